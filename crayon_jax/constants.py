@@ -1,0 +1,27 @@
+"""Protocol constants shared by sim, prompts and model (PROTOCOL.md)."""
+
+import math
+
+IMAGE_SIZE = 336
+FOVY_DEG = 35.0
+FOCAL_PX = (IMAGE_SIZE / 2) / math.tan(math.radians(FOVY_DEG / 2))  # ≈ 532.8 px
+PRINCIPAL_PX = IMAGE_SIZE / 2  # cx = cy = 168 (continuous pixel coordinates)
+
+# One reason code per trial (PROTOCOL.md §3). The index is the integer stored in Outcome.reason.
+REASONS = (
+    "ok",
+    "unparsed",
+    "off_object",
+    "no_depth",
+    "start_in_collision",
+    "no_contact",
+    "wrong_link",
+    "no_motion",
+    "wrong_direction",
+    "unstable",
+    "not_settled",
+)
+REASON_ID = {name: i for i, name in enumerate(REASONS)}
+
+TASKS = ("pull", "push")  # pull = open (+1), push = close (-1)
+TASK_SIGN = {"pull": 1.0, "push": -1.0}

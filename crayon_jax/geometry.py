@@ -1,0 +1,253 @@
+"""Camera, frame and gripper-rotation math (pure jnp, batched over leading axes)."""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+
+from crayon_jax import constants
+from crayon_jax.types import Camera
+
+_EPS = 1e-9
+
+
+def intrinsics(
+    fovy_deg: float = constants.FOVY_DEG,
+    height: int = constants.IMAGE_SIZE,
+    width: int = constants.IMAGE_SIZE,
+) -> jax.Array:
+    """Pinhole intrinsics for a vertical field of view.
+
+    Args:
+      fovy_deg: vertical field of view in degrees.
+      height, width: image size in pixels.
+
+    Returns:
+      K ``[3, 3]`` with f = (height/2) / tan(fovy/2), principal point at the image centre in
+      continuous pixel coordinates (pixel (r, c) covers [r, r+1) x [c, c+1)).
+    """
+    f = (height / 2.0) / jnp.tan(jnp.deg2rad(fovy_deg) / 2.0)
+    return jnp.array([[f, 0.0, width / 2.0], [0.0, f, height / 2.0], [0.0, 0.0, 1.0]])
+
+
+def normalize(v: jax.Array, axis: int = -1) -> jax.Array:
+    """Unit vector along ``axis`` (zero vectors stay zero)."""
+    n = jnp.linalg.norm(v, axis=axis, keepdims=True)
+    return v / jnp.maximum(n, _EPS)
+
+
+def look_at(eye: jax.Array, target: jax.Array, world_up: jax.Array | None = None) -> jax.Array:
+    """Camera pose looking from ``eye`` at ``target`` (OpenCV axes: x right, y down, z forward).
+
+    Args:
+      eye: camera position ``[..., 3]``.
+      target: point looked at ``[..., 3]``.
+      world_up: up direction ``[3]`` (default +z).
+
+    Returns:
+      world_from_cam ``[..., 4, 4]``.
+    """
+    if world_up is None:
+        world_up = jnp.array([0.0, 0.0, 1.0])
+    z = normalize(target - eye)
+    x = normalize(jnp.cross(z, jnp.broadcast_to(world_up, z.shape)))
+    y = jnp.cross(z, x)
+    rot = jnp.stack([x, y, z], axis=-1)
+    top = jnp.concatenate([rot, eye[..., :, None]], axis=-1)
+    bottom = jnp.broadcast_to(jnp.array([0.0, 0.0, 0.0, 1.0]), top.shape[:-2] + (1, 4))
+    return jnp.concatenate([top, bottom], axis=-2)
+
+
+def spherical_eye(
+    distance: jax.Array,
+    azimuth: jax.Array,
+    elevation: jax.Array,
+    front_azimuth: float = jnp.pi,
+) -> jax.Array:
+    """Camera position on a sphere around the origin.
+
+    Args:
+      distance: radius ``[...]`` (m).
+      azimuth: angle about +z relative to the object's front ``[...]`` (rad).
+      elevation: angle above the xy-plane ``[...]`` (rad).
+      front_azimuth: azimuth of the object's front; PartNet front is -x, i.e. pi.
+
+    Returns:
+      eye ``[..., 3]``.
+    """
+    az = front_azimuth + azimuth
+    ce = jnp.cos(elevation)
+    return jnp.stack(
+        [distance * ce * jnp.cos(az), distance * ce * jnp.sin(az), distance * jnp.sin(elevation)],
+        axis=-1,
+    )
+
+
+def make_camera(
+    distance: jax.Array,
+    azimuth: jax.Array,
+    elevation: jax.Array,
+    target: jax.Array | None = None,
+) -> Camera:
+    """Protocol camera (336x336, fovy 35 deg) looking at ``target`` (default origin).
+
+    Args:
+      distance, azimuth, elevation: spherical placement, see ``spherical_eye`` ``[...]``.
+      target: look-at point ``[..., 3]``.
+
+    Returns:
+      Camera with ``K [..., 3, 3]`` and ``world_from_cam [..., 4, 4]``.
+    """
+    eye = spherical_eye(distance, azimuth, elevation)
+    if target is None:
+        target = jnp.zeros_like(eye)
+    pose = look_at(eye, target)
+    K = jnp.broadcast_to(intrinsics(), pose.shape[:-2] + (3, 3))
+    return Camera(K=K, world_from_cam=pose)
+
+
+def sample_camera(
+    key: jax.Array,
+    scale: float | jax.Array,
+    distance_range: tuple[float, float] = (4.5, 5.5),
+    elevation_deg: tuple[float, float] = (30.0, 60.0),
+    azimuth_deg: float = 45.0,
+) -> Camera:
+    """Samples one protocol camera (PROTOCOL.md §1).
+
+    Args:
+      key: PRNG key.
+      scale: object scale s; distance is U(4.5, 5.5) * s.
+      distance_range, elevation_deg, azimuth_deg: sampling ranges.
+
+    Returns:
+      Camera (unbatched; vmap over keys for a batch).
+    """
+    k1, k2, k3 = jax.random.split(key, 3)
+    dist = jax.random.uniform(k1, (), minval=distance_range[0], maxval=distance_range[1]) * scale
+    elev = jnp.deg2rad(jax.random.uniform(k2, (), minval=elevation_deg[0], maxval=elevation_deg[1]))
+    azim = jnp.deg2rad(jax.random.uniform(k3, (), minval=-azimuth_deg, maxval=azimuth_deg))
+    return make_camera(dist, azim, elev)
+
+
+def world_to_cam(points: jax.Array, camera: Camera) -> jax.Array:
+    """World points ``[..., 3]`` to camera coordinates ``[..., 3]``."""
+    rot = camera.world_from_cam[..., :3, :3]
+    t = camera.world_from_cam[..., :3, 3]
+    return jnp.einsum("...ji,...j->...i", rot, points - t)
+
+
+def cam_to_world(points: jax.Array, camera: Camera) -> jax.Array:
+    """Camera-frame points ``[..., 3]`` to world coordinates ``[..., 3]``."""
+    rot = camera.world_from_cam[..., :3, :3]
+    t = camera.world_from_cam[..., :3, 3]
+    return jnp.einsum("...ij,...j->...i", rot, points) + t
+
+
+def dirs_world_to_cam(vectors: jax.Array, camera: Camera) -> jax.Array:
+    """Rotates world directions ``[..., 3]`` into the camera frame (no translation)."""
+    rot = camera.world_from_cam[..., :3, :3]
+    return jnp.einsum("...ji,...j->...i", rot, vectors)
+
+
+def dirs_cam_to_world(vectors: jax.Array, camera: Camera) -> jax.Array:
+    """Rotates camera-frame directions ``[..., 3]`` into the world frame."""
+    rot = camera.world_from_cam[..., :3, :3]
+    return jnp.einsum("...ij,...j->...i", rot, vectors)
+
+
+def project(points: jax.Array, camera: Camera) -> tuple[jax.Array, jax.Array]:
+    """Projects world points to continuous pixel coordinates.
+
+    Args:
+      points: world points ``[..., 3]``.
+      camera: Camera (broadcastable to the points' batch shape).
+
+    Returns:
+      rowcol ``[..., 2]`` as (row, col), continuous (pixel (r, c) spans [r, r+1) x [c, c+1),
+      so its centre is (r + 0.5, c + 0.5)); depth ``[...]`` = camera-frame z (m).
+    """
+    pc = world_to_cam(points, camera)
+    z = pc[..., 2]
+    zs = jnp.where(jnp.abs(z) < _EPS, _EPS, z)
+    K = camera.K
+    col = K[..., 0, 0] * pc[..., 0] / zs + K[..., 0, 2]
+    row = K[..., 1, 1] * pc[..., 1] / zs + K[..., 1, 2]
+    return jnp.stack([row, col], axis=-1), z
+
+
+def unproject(rowcol: jax.Array, depth: jax.Array, camera: Camera) -> jax.Array:
+    """Inverse of ``project``: continuous (row, col) ``[..., 2]`` + depth ``[...]`` to world."""
+    K = camera.K
+    x = (rowcol[..., 1] - K[..., 0, 2]) / K[..., 0, 0] * depth
+    y = (rowcol[..., 0] - K[..., 1, 2]) / K[..., 1, 1] * depth
+    return cam_to_world(jnp.stack([x, y, depth], axis=-1), camera)
+
+
+def pixel_center(pixel: jax.Array) -> jax.Array:
+    """Integer pixel index (row, col) ``[..., 2]`` to its continuous centre."""
+    return pixel.astype(jnp.float32) + 0.5
+
+
+def gripper_rotation(z: jax.Array, y: jax.Array) -> tuple[jax.Array, jax.Array]:
+    """Gripper rotation from approach z and finger axis y, re-orthonormalised.
+
+    z is normalised; y is made orthogonal to z (Gram-Schmidt) and normalised; x = y cross z.
+
+    Args:
+      z: approach direction ``[..., 3]`` (into the surface).
+      y: finger axis ``[..., 3]`` (need not be exactly orthogonal to z).
+
+    Returns:
+      rot ``[..., 3, 3]`` with columns (x, y, z), and ``valid [...]``: False where z is zero,
+      y is (anti)parallel to z, or any input is non-finite.
+    """
+    finite = jnp.all(jnp.isfinite(z), -1) & jnp.all(jnp.isfinite(y), -1)
+    z = jnp.where(jnp.isfinite(z), z, 0.0)
+    y = jnp.where(jnp.isfinite(y), y, 0.0)
+    zn = jnp.linalg.norm(z, axis=-1)
+    zu = z / jnp.maximum(zn, _EPS)[..., None]
+    y_perp = y - jnp.sum(y * zu, -1, keepdims=True) * zu
+    yn = jnp.linalg.norm(y_perp, axis=-1)
+    yu = y_perp / jnp.maximum(yn, _EPS)[..., None]
+    xu = jnp.cross(yu, zu)
+    valid = finite & (zn > 1e-6) & (yn > 1e-3 * jnp.maximum(jnp.linalg.norm(y, axis=-1), _EPS))
+    rot = jnp.stack([xu, yu, zu], axis=-1)
+    eye = jnp.broadcast_to(jnp.eye(3), rot.shape)
+    return jnp.where(valid[..., None, None], rot, eye), valid
+
+
+def cam_to_mujoco_quat(world_from_cam: jax.Array) -> jax.Array:
+    """MuJoCo camera orientation quaternion (w, x, y, z) for an OpenCV camera pose.
+
+    MuJoCo cameras look along their -z with +y up, so R_mj = R_cv @ diag(1, -1, -1).
+
+    Args:
+      world_from_cam: ``[4, 4]`` (OpenCV convention).
+
+    Returns:
+      quaternion ``[4]``.
+    """
+    rot = world_from_cam[:3, :3] * jnp.array([1.0, -1.0, -1.0])
+    return mat_to_quat(rot)
+
+
+def mat_to_quat(rot: jax.Array) -> jax.Array:
+    """Rotation matrix ``[3, 3]`` to unit quaternion (w, x, y, z) (branch-free, Shepperd)."""
+    m = rot
+    t = jnp.trace(m)
+    cands = jnp.stack(
+        [
+            jnp.array([1 + t, m[2, 1] - m[1, 2], m[0, 2] - m[2, 0], m[1, 0] - m[0, 1]]),
+            jnp.array([m[2, 1] - m[1, 2], 1 + m[0, 0] - m[1, 1] - m[2, 2], m[0, 1] + m[1, 0],
+                       m[0, 2] + m[2, 0]]),
+            jnp.array([m[0, 2] - m[2, 0], m[0, 1] + m[1, 0], 1 - m[0, 0] + m[1, 1] - m[2, 2],
+                       m[1, 2] + m[2, 1]]),
+            jnp.array([m[1, 0] - m[0, 1], m[0, 2] + m[2, 0], m[1, 2] + m[2, 1],
+                       1 - m[0, 0] - m[1, 1] + m[2, 2]]),
+        ]
+    )
+    diag = jnp.array([t, m[0, 0], m[1, 1], m[2, 2]])
+    q = cands[jnp.argmax(diag)]
+    q = q / jnp.linalg.norm(q)
+    return q * jnp.sign(jnp.where(q[0] == 0, 1.0, q[0]))

@@ -1,0 +1,108 @@
+"""Simulation and scoring configuration (PROTOCOL.md §2–3); every constant has its default here."""
+
+from __future__ import annotations
+
+import dataclasses
+import difflib
+
+
+@dataclasses.dataclass(frozen=True)
+class SimConfig:
+    """Trial timing and solver settings.
+
+    The trial is ``settle -> approach -> grasp -> move -> hold`` (PROTOCOL.md §2); durations are
+    in steps of ``timestep`` seconds. Defaults: 300 steps = 1.2 s simulated.
+
+    Attributes:
+      timestep: physics step (s).
+      iterations, ls_iterations: constraint solver iterations (low for MJX speed).
+      settle_steps, approach_steps, grasp_steps, move_steps, hold_steps: phase lengths.
+      pre_contact: hand starts at P - pre_contact * z (m, unscaled by object scale).
+      move_distance: the move is move_distance * s along M (s = object scale).
+      suction_press: in suction mode the fingertips aim this far past P (m) to make contact.
+      move_mode: ``direction`` (move along M) or ``nearest_negative_axis`` (the released
+        scorer's rule: along the negative gripper axis best aligned with M).
+      settle_vel_tol: max |object joint velocity| at the end of settling (rad/s or m/s).
+      start_penetration_tol: a hand-object distance below -tol at t=0 is a start collision (m).
+      blowup_vel: any |qvel| above this (or a NaN) marks the trial unstable.
+    """
+
+    timestep: float = 0.004
+    iterations: int = 6
+    ls_iterations: int = 8
+    settle_steps: int = 25
+    approach_steps: int = 50
+    grasp_steps: int = 40
+    move_steps: int = 150
+    hold_steps: int = 35
+    pre_contact: float = 0.15
+    move_distance: float = 0.15
+    suction_press: float = 0.006
+    move_mode: str = "direction"
+    settle_vel_tol: float = 0.05
+    start_penetration_tol: float = 1e-3
+    blowup_vel: float = 1e3
+
+    @property
+    def total_steps(self) -> int:
+        """Number of physics steps of one trial."""
+        return (self.settle_steps + self.approach_steps + self.grasp_steps + self.move_steps
+                + self.hold_steps)
+
+
+@dataclasses.dataclass(frozen=True)
+class SuccessConfig:
+    """Success rule (PROTOCOL.md §3).
+
+    Attributes:
+      min_delta: |dq| threshold (rad or m).
+      min_range_frac: alternative threshold as a fraction of the joint range.
+      min_cos: cosine between touched-point displacement and the scored move direction.
+      require_sign: the joint must move in the task's sign (pull opens, push closes).
+      require_target_link: the first hand-object contact must be on the target link.
+      abort_on_start_collision: a hand in collision at t=0 fails with ``start_in_collision``.
+      drop_invalid: trials that could not run are dropped from the denominator (reference
+        preset); strict keeps every trial.
+    """
+
+    min_delta: float = 0.03
+    min_range_frac: float = 0.5
+    min_cos: float = 0.5
+    require_sign: bool = True
+    require_target_link: bool = True
+    abort_on_start_collision: bool = True
+    drop_invalid: bool = False
+
+
+@dataclasses.dataclass(frozen=True)
+class Protocol:
+    """A named preset: simulation settings plus success rule."""
+
+    name: str
+    sim: SimConfig
+    success: SuccessConfig
+
+
+PRESETS = {
+    "strict": Protocol("strict", SimConfig(), SuccessConfig()),
+    "reference": Protocol(
+        "reference",
+        SimConfig(move_mode="nearest_negative_axis"),
+        SuccessConfig(min_delta=0.01, require_sign=False, require_target_link=False,
+                      abort_on_start_collision=False, drop_invalid=True),
+    ),
+    "collection": Protocol("collection", SimConfig(), SuccessConfig(min_delta=0.1)),
+}
+
+
+def get_preset(name: str) -> Protocol:
+    """Returns a protocol preset by name, with a did-you-mean for typos.
+
+    Raises:
+      KeyError: unknown preset name.
+    """
+    if name not in PRESETS:
+        close = difflib.get_close_matches(name, PRESETS, n=1)
+        hint = f" Did you mean {close[0]!r}?" if close else ""
+        raise KeyError(f"Unknown protocol preset {name!r}; known: {sorted(PRESETS)}.{hint}")
+    return PRESETS[name]

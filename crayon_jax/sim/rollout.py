@@ -1,0 +1,278 @@
+"""One manipulation trial as a pure function, batched with jit(vmap(lax.scan(mjx.step))).
+
+A trial (PROTOCOL.md §2) is fully described by an open-loop control sequence for the hand's
+position servos plus, in suction mode, a weld that is switched on at the first finger contact.
+``make_plan`` and ``control_sequence`` are shared with the native MuJoCo backend
+(``sim/native.py``), and ``success.score`` turns the measurements of either backend into an
+``Outcome``, so both engines run the same trial and score it the same way.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from flax import struct
+from mujoco import mjx
+
+from crayon_jax import geometry
+from crayon_jax.sim import hand as hand_lib
+from crayon_jax.sim.config import Protocol, SimConfig
+from crayon_jax.sim.scene import Scene
+from crayon_jax.sim.success import Measure, score
+from crayon_jax.types import Outcome, Trial
+
+_PARK = np.array([-3.0, 0.0, 2.0])  # where the hand waits when a trial's pose is unusable
+
+
+@struct.dataclass
+class Plan:
+    """Host-independent trial plan derived from a Trial.
+
+    Attributes:
+      rot: gripper rotation ``[3, 3]``; euler: hand hinge targets ``[3]``.
+      contact: contact point P used ``[3]``.
+      pre, grasp: hand origin at pre-contact and at contact depth ``[3]``.
+      move: Cartesian move vector ``[3]`` (m); move_dir: its unit direction (scored).
+      object_qpos: sanitized initial object joint values ``[n_obj_q]``.
+      inputs_ok: False if the pose or joint values were non-finite or degenerate.
+    """
+
+    rot: jax.Array
+    euler: jax.Array
+    contact: jax.Array
+    pre: jax.Array
+    grasp: jax.Array
+    move: jax.Array
+    move_dir: jax.Array
+    object_qpos: jax.Array
+    inputs_ok: jax.Array
+
+
+def make_plan(scene: Scene, sim: SimConfig, trial: Trial) -> Plan:
+    """Derives hand targets from one (unbatched) trial.
+
+    Args:
+      scene: the compiled scene.
+      sim: timing/geometry settings.
+      trial: one trial (no batch axis).
+
+    Returns:
+      Plan.
+    """
+    pose = trial.pose
+    rot, rot_ok = geometry.gripper_rotation(pose.up, pose.forward)
+    m_raw = pose.move_dir
+    m_ok = jnp.all(jnp.isfinite(m_raw)) & (jnp.linalg.norm(jnp.nan_to_num(m_raw)) > 1e-6)
+    p_ok = jnp.all(jnp.isfinite(pose.contact))
+    q_ok = jnp.all(jnp.isfinite(trial.object_qpos))
+    ok = rot_ok & m_ok & p_ok & q_ok
+    park = jnp.asarray(_PARK) * scene.scale
+    contact = jnp.where(ok, jnp.nan_to_num(pose.contact), park)
+    move_dir = geometry.normalize(jnp.where(ok, jnp.nan_to_num(m_raw), jnp.array([0, 0, 1.0])))
+    if sim.move_mode == "nearest_negative_axis":
+        axes = -rot.T  # rows: -x, -y, -z of the gripper
+        move_dir = axes[jnp.argmax(axes @ move_dir)]
+    elif sim.move_mode != "direction":
+        raise ValueError(f"unknown move_mode {sim.move_mode!r}; use 'direction' or "
+                         "'nearest_negative_axis'")
+    z = rot[:, 2]
+    depth = scene.tip_offset - sim.suction_press if scene.suction else scene.grasp_offset
+    q0 = jnp.asarray(scene.mj_model.qpos0)[scene.obj_qadr]
+    return Plan(
+        rot=rot,
+        euler=hand_lib.euler_from_rot(rot),
+        contact=contact,
+        pre=contact - sim.pre_contact * z,
+        grasp=contact - depth * z,
+        move=sim.move_distance * scene.scale * move_dir,
+        move_dir=move_dir,
+        object_qpos=jnp.where(q_ok, jnp.nan_to_num(trial.object_qpos), q0),
+        inputs_ok=ok,
+    )
+
+
+def control_sequence(scene: Scene, sim: SimConfig, plan: Plan) -> jax.Array:
+    """Open-loop actuator targets for every step of the trial.
+
+    Phases: settle (hold at pre-contact), approach (linear to contact depth), grasp (fingers
+    close over the first half), move (smooth-step along ``plan.move``), hold.
+
+    Returns:
+      ctrl ``[T, nu]``.
+    """
+    t = jnp.arange(sim.total_steps, dtype=jnp.float32)
+    ta = sim.settle_steps
+    tg = ta + sim.approach_steps
+    tm = tg + sim.grasp_steps
+    a_app = jnp.clip((t - ta) / sim.approach_steps, 0.0, 1.0)
+    u = jnp.clip((t - tm) / sim.move_steps, 0.0, 1.0)
+    a_mov = u * u * (3.0 - 2.0 * u)
+    pos = plan.pre + a_app[:, None] * (plan.grasp - plan.pre) + a_mov[:, None] * plan.move
+    if scene.suction:
+        finger = jnp.zeros_like(t)
+    else:
+        close = jnp.clip((t - tg) / max(sim.grasp_steps // 2, 1), 0.0, 1.0)
+        finger = scene.finger_open * (1.0 - close)
+    nu = scene.mj_model.nu
+    ctrl = jnp.zeros((sim.total_steps, nu))
+    ctrl = ctrl.at[:, scene.hand_act[:3]].set(pos)
+    ctrl = ctrl.at[:, scene.hand_act[3:]].set(jnp.broadcast_to(plan.euler, (t.shape[0], 3)))
+    ctrl = ctrl.at[:, scene.finger_act].set(finger[:, None])
+    return ctrl
+
+
+def initial_qpos(scene: Scene, plan: Plan) -> jax.Array:
+    """Full qpos at t=0: object joints from the trial, hand at pre-contact, fingers open."""
+    qpos = jnp.asarray(scene.mj_model.qpos0)
+    qpos = qpos.at[scene.obj_qadr].set(plan.object_qpos)
+    qpos = qpos.at[scene.hand_qadr[:3]].set(plan.pre)
+    qpos = qpos.at[scene.hand_qadr[3:]].set(plan.euler)
+    finger = 0.0 if scene.suction else scene.finger_open
+    return qpos.at[scene.finger_qadr].set(finger)
+
+
+def _quat_mul(a, b):
+    w1, x1, y1, z1 = a[0], a[1], a[2], a[3]
+    w2, x2, y2, z2 = b[0], b[1], b[2], b[3]
+    return jnp.stack([
+        w1 * w2 - x1 * x2 - y1 * y2 - z1 * z2,
+        w1 * x2 + x1 * w2 + y1 * z2 - z1 * y2,
+        w1 * y2 - x1 * z2 + y1 * w2 + z1 * x2,
+        w1 * z2 + x1 * y2 - y1 * x2 + z1 * w2,
+    ])
+
+
+def weld_data(hand_pos, hand_mat, hand_quat, body_pos, body_mat, body_quat, point):
+    """Weld eq_data that holds hand and body in their current relative pose, anchored at point.
+
+    Args:
+      hand_pos/body_pos ``[3]``, hand_mat/body_mat ``[3, 3]``, hand_quat/body_quat ``[4]``:
+        current poses of the hand (eq body1) and the object body (eq body2).
+      point: world anchor ``[3]`` (the contact point).
+
+    Returns:
+      eq_data row ``[12]`` (MuJoCo 4 layout: anchor in body2, anchor in body1, relquat,
+      torquescale, 1).
+    """
+    a2 = body_mat.T @ (point - body_pos)
+    a1 = hand_mat.T @ (point - hand_pos)
+    inv_h = hand_quat * jnp.array([1.0, -1.0, -1.0, -1.0])
+    rel = _quat_mul(inv_h, body_quat)
+    return jnp.concatenate([a2, a1, rel, jnp.ones(2)])
+
+
+def contact_bodies(scene: Scene, geom: jax.Array) -> tuple[jax.Array, jax.Array]:
+    """For contacts ``geom [ncon, 2]``: (object body id, is-finger-contact) per contact."""
+    is_hand = jnp.asarray(scene.geom_is_hand)
+    body = jnp.asarray(scene.geom_body)
+    g0, g1 = geom[:, 0], geom[:, 1]
+    obj_geom = jnp.where(is_hand[g0], g1, g0)
+    hand_geom = jnp.where(is_hand[g0], g0, g1)
+    finger_bodies = jnp.asarray(
+        [scene.mj_model.body(f"finger_{s}").id for s in ("left", "right")]
+    )
+    is_finger = jnp.isin(body[hand_geom], finger_bodies)
+    return body[obj_geom], is_finger
+
+
+@struct.dataclass
+class _Carry:
+    data: mjx.Data
+    eq_data: jax.Array
+    first_body: jax.Array
+    first_step: jax.Array
+    unstable: jax.Array
+    settle_vel: jax.Array
+
+
+def make_rollout_fn(scene: Scene, protocol: Protocol) -> Callable[[Trial], Outcome]:
+    """Builds the batched trial function for one scene.
+
+    Args:
+      scene: compiled scene (one object, scale, target joint, mode).
+      protocol: preset with sim settings and success rule.
+
+    Returns:
+      ``rollout(trials) -> Outcome``, jit-compiled over ``vmap``: every leaf of ``trials`` has a
+      leading batch axis ``[B, ...]``; compiles once per batch size.
+    """
+    sim, rule = protocol.sim, protocol.success
+    m = scene.mjx_model
+    weld_of_body = np.full(scene.mj_model.nbody, -1, dtype=np.int32)
+    weld_of_body[scene.weld_body] = np.arange(len(scene.weld_body))
+    weld_of_body = jnp.asarray(weld_of_body)
+    ta = sim.settle_steps
+    tm = ta + sim.approach_steps + sim.grasp_steps
+    obj_dadr = jnp.asarray(scene.obj_dadr)
+    tb = scene.target_body
+
+    def attach(carry: _Carry, t) -> _Carry:
+        d = carry.data
+        body, is_finger = contact_bodies(scene, d.contact.geom)
+        k = weld_of_body[body]
+        hit = (d.contact.dist < 0) & is_finger & (k >= 0)
+        window = (t >= ta) & (t < tm) & ~jnp.any(d.eq_active)
+        i = jnp.argmin(jnp.where(hit, d.contact.dist, jnp.inf))
+        do = window & jnp.any(hit)
+        b = body[i]
+        h = scene.hand_body
+        row = weld_data(d.xpos[h], d.xmat[h], d.xquat[h], d.xpos[b], d.xmat[b], d.xquat[b],
+                        d.contact.pos[i])
+        eq_data = carry.eq_data.at[k[i]].set(jnp.where(do, row, carry.eq_data[k[i]]))
+        eq_active = d.eq_active.at[k[i]].set(d.eq_active[k[i]] | do)
+        return carry.replace(data=d.replace(eq_active=eq_active), eq_data=eq_data)
+
+    def step(carry: _Carry, xs):
+        t, u = xs
+        carry = carry.replace(data=carry.data.replace(ctrl=u))
+        if scene.suction:
+            carry = attach(carry, t)
+            model = m.replace(eq_data=carry.eq_data)
+        else:
+            model = m
+        d = mjx.step(model, carry.data)
+        body, _ = contact_bodies(scene, d.contact.geom)
+        active = d.contact.dist < 0
+        deepest = jnp.argmin(jnp.where(active, d.contact.dist, jnp.inf))
+        new = (carry.first_body < 0) & jnp.any(active)
+        bad = ~jnp.all(jnp.isfinite(d.qpos)) | jnp.any(jnp.abs(d.qvel) > sim.blowup_vel)
+        vel = jnp.max(jnp.abs(d.qvel[obj_dadr])) if scene.n_obj_q else jnp.zeros(())
+        return carry.replace(
+            data=d,
+            first_body=jnp.where(new, body[deepest], carry.first_body),
+            first_step=jnp.where(new, t, carry.first_step),
+            unstable=carry.unstable | bad,
+            settle_vel=jnp.where(t == ta - 1, vel, carry.settle_vel),
+        ), None
+
+    def single(trial: Trial) -> Outcome:
+        plan = make_plan(scene, sim, trial)
+        ctrl = control_sequence(scene, sim, plan)
+        d = mjx.make_data(m)
+        d = d.replace(qpos=initial_qpos(scene, plan), ctrl=ctrl[0])
+        d = mjx.forward(m, d)
+        start_dist = jnp.min(d.contact.dist) if d.contact.dist.shape[0] else jnp.inf
+        pos0, mat0 = d.xpos[tb], d.xmat[tb]
+        carry = _Carry(data=d, eq_data=m.eq_data, first_body=jnp.array(-1, jnp.int32),
+                       first_step=jnp.array(-1, jnp.int32), unstable=jnp.array(False),
+                       settle_vel=jnp.zeros(()))
+        steps = jnp.arange(sim.total_steps, dtype=jnp.int32)
+        carry, _ = jax.lax.scan(step, carry, (steps, ctrl))
+        d = carry.data
+        meas = Measure(
+            q0=plan.object_qpos[_target_index(scene)] if scene.n_obj_q else jnp.zeros(()),
+            q_final=d.qpos[scene.target_qadr],
+            link_pos0=pos0, link_mat0=mat0, link_pos=d.xpos[tb], link_mat=d.xmat[tb],
+            first_body=carry.first_body, first_step=carry.first_step,
+            start_dist=start_dist, settle_vel=carry.settle_vel, unstable=carry.unstable,
+        )
+        return score(scene, sim, rule, trial, plan, meas)
+
+    return jax.jit(jax.vmap(single))
+
+
+def _target_index(scene: Scene) -> int:
+    return int(np.nonzero(scene.obj_qadr == scene.target_qadr)[0][0])

@@ -1,0 +1,101 @@
+"""Typed pytrees passed between modules (no imports from crayon_jax)."""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+from flax import struct
+
+
+@struct.dataclass
+class Camera:
+    """A pinhole camera in the OpenCV convention (x right, y down, z forward).
+
+    Attributes:
+      K: intrinsics ``[..., 3, 3]``.
+      world_from_cam: camera pose ``[..., 4, 4]``; columns of the rotation block are the camera
+        x/y/z axes in world coordinates.
+      height, width: image size in pixels (static).
+    """
+
+    K: jax.Array
+    world_from_cam: jax.Array
+    height: int = struct.field(pytree_node=False, default=336)
+    width: int = struct.field(pytree_node=False, default=336)
+
+
+@struct.dataclass
+class Pose:
+    """A contact pose in the world frame.
+
+    Attributes:
+      contact: contact point P ``[..., 3]``.
+      up: gripper z (approach, pointing into the surface) ``[..., 3]``.
+      forward: gripper y (finger axis, "left" in the paper) ``[..., 3]``.
+      move_dir: unit moving direction M ``[..., 3]``.
+    """
+
+    contact: jax.Array
+    up: jax.Array
+    forward: jax.Array
+    move_dir: jax.Array
+
+
+@struct.dataclass
+class Trial:
+    """Inputs of one manipulation trial on a fixed scene (batch with a leading axis).
+
+    Attributes:
+      object_qpos: initial joint values of the object ``[..., n_obj_q]``.
+      pose: the contact pose to execute (world frame).
+      task_sign: +1 pull (open), -1 push (close) ``[...]``.
+      camera: camera the trial was observed with (not used by physics).
+      valid: False for padding entries ``[...]`` (bool).
+    """
+
+    object_qpos: jax.Array
+    pose: Pose
+    task_sign: jax.Array
+    camera: Camera
+    valid: jax.Array
+
+
+@struct.dataclass
+class Outcome:
+    """Result of a trial (PROTOCOL.md §3). Shapes are per trial; batches add a leading axis.
+
+    Attributes:
+      success: strict/preset success ``[]`` bool.
+      reason: index into ``constants.REASONS`` ``[]`` int32.
+      joint_delta: final - initial target joint value ``[]``.
+      joint_init: initial target joint value ``[]``.
+      touched_disp: world displacement of the touched point ``[3]``.
+      disp_cos: cosine of touched_disp with the scored move direction ``[]``.
+      first_contact_body: MuJoCo body id of the first hand-object contact, -1 if none ``[]``.
+      first_contact_step: step index of that contact, -1 if none ``[]``.
+      start_in_collision, unstable, settled: flags ``[]`` bool.
+      valid: copy of Trial.valid ``[]`` bool.
+    """
+
+    success: jax.Array
+    reason: jax.Array
+    joint_delta: jax.Array
+    joint_init: jax.Array
+    touched_disp: jax.Array
+    disp_cos: jax.Array
+    first_contact_body: jax.Array
+    first_contact_step: jax.Array
+    start_in_collision: jax.Array
+    unstable: jax.Array
+    settled: jax.Array
+    valid: jax.Array
+
+
+def tree_index(tree, i):
+    """Returns the i-th element along the leading axis of every leaf."""
+    return jax.tree_util.tree_map(lambda x: x[i], tree)
+
+
+def tree_stack(trees):
+    """Stacks a list of identical pytrees along a new leading axis."""
+    return jax.tree_util.tree_map(lambda *xs: jnp.stack(xs), *trees)
