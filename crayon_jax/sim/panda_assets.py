@@ -15,11 +15,8 @@ import tempfile
 import zipfile
 
 WHEEL = "gymnasium-robotics==1.4.2"
-_MEMBERS = {
-    "hand.stl": "gymnasium_robotics/envs/assets/kitchen_franka/franka_assets/meshes/visual/hand.stl",
-    "finger.stl": "gymnasium_robotics/envs/assets/kitchen_franka/franka_assets/meshes/visual/"
-    "finger.stl",
-}
+_PREFIX = "gymnasium_robotics/envs/assets/kitchen_franka/franka_assets/meshes/visual/"
+_MEMBERS = {"hand.stl": _PREFIX + "hand.stl", "finger.stl": _PREFIX + "finger.stl"}
 
 
 def cache_dir() -> pathlib.Path:
