@@ -46,7 +46,7 @@ def bench_scene(fixture: str, joint: str, batches: list[int], native_n: int, rep
         trials = policies.batch(policies.gt_trial, jax.random.PRNGKey(b), b, sc,
                                 fx.handles[joint], task="mixed")
         t0 = time.perf_counter()
-        compiled = fn.lower(trials).compile()
+        compiled = fn.jitted.lower(trials).compile()
         compile_s = time.perf_counter() - t0
         out = compiled(trials)
         jax.block_until_ready(out)

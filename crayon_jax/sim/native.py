@@ -9,6 +9,7 @@ releases the GIL inside ``mj_step``); each worker owns its ``MjData`` (and, in s
 from __future__ import annotations
 
 import concurrent.futures
+import copy
 import os
 from collections.abc import Callable
 
@@ -18,7 +19,13 @@ import mujoco
 import numpy as np
 
 from crayon_jax.sim.config import Protocol
-from crayon_jax.sim.rollout import control_sequence, initial_qpos, make_plan, weld_data
+from crayon_jax.sim.rollout import (
+    control_sequence,
+    initial_qpos,
+    make_plan,
+    validate_trials,
+    weld_data,
+)
 from crayon_jax.sim.scene import Scene
 from crayon_jax.sim.success import Measure, score
 from crayon_jax.types import Outcome, Trial
@@ -109,11 +116,12 @@ def make_native_rollout_fn(scene: Scene, protocol: Protocol, threads: int | None
     ti = int(np.nonzero(scene.obj_qadr == scene.target_qadr)[0][0])
 
     def rollout(trials: Trial) -> Outcome:
+        validate_trials(scene, trials)
         plans, ctrls, qpos0 = prepare(trials)
         ctrls, qpos0 = np.asarray(ctrls, np.float64), np.asarray(qpos0, np.float64)
         n = qpos0.shape[0]
         if scene.suction:
-            models = [_copy_model(scene.mj_model) for _ in range(n)]
+            models = [copy.copy(scene.mj_model) for _ in range(n)]  # eq_data is per trial
         else:
             models = [scene.mj_model] * n
         with concurrent.futures.ThreadPoolExecutor(threads) as pool:
@@ -124,9 +132,3 @@ def make_native_rollout_fn(scene: Scene, protocol: Protocol, threads: int | None
         return finish(trials, plans, meas)
 
     return rollout
-
-
-def _copy_model(m: mujoco.MjModel) -> mujoco.MjModel:
-    import copy
-
-    return copy.copy(m)

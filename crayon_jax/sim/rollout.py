@@ -211,16 +211,16 @@ def make_rollout_fn(scene: Scene, protocol: Protocol) -> Callable[[Trial], Outco
 
     def attach(carry: _Carry, t) -> _Carry:
         d = carry.data
-        body, is_finger = contact_bodies(scene, d.contact.geom)
+        body, is_finger = contact_bodies(scene, d._impl.contact.geom)
         k = weld_of_body[body]
-        hit = (d.contact.dist < 0) & is_finger & (k >= 0)
+        hit = (d._impl.contact.dist < 0) & is_finger & (k >= 0)
         window = (t >= ta) & (t < tm) & ~jnp.any(d.eq_active)
-        i = jnp.argmin(jnp.where(hit, d.contact.dist, jnp.inf))
+        i = jnp.argmin(jnp.where(hit, d._impl.contact.dist, jnp.inf))
         do = window & jnp.any(hit)
         b = body[i]
         h = scene.hand_body
         row = weld_data(d.xpos[h], d.xmat[h], d.xquat[h], d.xpos[b], d.xmat[b], d.xquat[b],
-                        d.contact.pos[i])
+                        d._impl.contact.pos[i])
         eq_data = carry.eq_data.at[k[i]].set(jnp.where(do, row, carry.eq_data[k[i]]))
         eq_active = d.eq_active.at[k[i]].set(d.eq_active[k[i]] | do)
         return carry.replace(data=d.replace(eq_active=eq_active), eq_data=eq_data)
@@ -234,9 +234,9 @@ def make_rollout_fn(scene: Scene, protocol: Protocol) -> Callable[[Trial], Outco
         else:
             model = m
         d = mjx.step(model, carry.data)
-        body, _ = contact_bodies(scene, d.contact.geom)
-        active = d.contact.dist < 0
-        deepest = jnp.argmin(jnp.where(active, d.contact.dist, jnp.inf))
+        body, _ = contact_bodies(scene, d._impl.contact.geom)
+        active = d._impl.contact.dist < 0
+        deepest = jnp.argmin(jnp.where(active, d._impl.contact.dist, jnp.inf))
         new = (carry.first_body < 0) & jnp.any(active)
         bad = ~jnp.all(jnp.isfinite(d.qpos)) | jnp.any(jnp.abs(d.qvel) > sim.blowup_vel)
         vel = jnp.max(jnp.abs(d.qvel[obj_dadr])) if scene.n_obj_q else jnp.zeros(())
@@ -254,7 +254,7 @@ def make_rollout_fn(scene: Scene, protocol: Protocol) -> Callable[[Trial], Outco
         d = mjx.make_data(m)
         d = d.replace(qpos=initial_qpos(scene, plan), ctrl=ctrl[0])
         d = mjx.forward(m, d)
-        start_dist = jnp.min(d.contact.dist) if d.contact.dist.shape[0] else jnp.inf
+        start_dist = jnp.min(d._impl.contact.dist) if d._impl.contact.dist.shape[0] else jnp.inf
         pos0, mat0 = d.xpos[tb], d.xmat[tb]
         carry = _Carry(data=d, eq_data=m.eq_data, first_body=jnp.array(-1, jnp.int32),
                        first_step=jnp.array(-1, jnp.int32), unstable=jnp.array(False),
@@ -271,7 +271,52 @@ def make_rollout_fn(scene: Scene, protocol: Protocol) -> Callable[[Trial], Outco
         )
         return score(scene, sim, rule, trial, plan, meas)
 
-    return jax.jit(jax.vmap(single))
+    jitted = jax.jit(jax.vmap(single))
+
+    def run(trials: Trial) -> Outcome:
+        validate_trials(scene, trials)
+        return jitted(trials)
+
+    run.jitted = jitted  # for .lower(...).compile() in benchmarks and compile-count checks
+    return run
+
+
+def validate_trials(scene: Scene, trials: Trial) -> int:
+    """Checks a batched Trial's shapes on the host before it reaches jit.
+
+    Args:
+      scene: the scene the trials are for.
+      trials: batched Trial.
+
+    Returns:
+      The batch size B.
+
+    Raises:
+      ValueError: a field has the wrong shape; the message names the field, the expected and
+        the actual shape.
+    """
+    b = np.shape(trials.task_sign)
+    if len(b) != 1:
+        raise ValueError(f"Trial.task_sign must have shape [B], got {b}")
+    n = b[0]
+    expect = {
+        "object_qpos": (trials.object_qpos, (n, scene.n_obj_q)),
+        "pose.contact": (trials.pose.contact, (n, 3)),
+        "pose.up": (trials.pose.up, (n, 3)),
+        "pose.forward": (trials.pose.forward, (n, 3)),
+        "pose.move_dir": (trials.pose.move_dir, (n, 3)),
+        "valid": (trials.valid, (n,)),
+        "camera.K": (trials.camera.K, (n, 3, 3)),
+        "camera.world_from_cam": (trials.camera.world_from_cam, (n, 4, 4)),
+    }
+    for name, (value, shape) in expect.items():
+        if tuple(np.shape(value)) != shape:
+            raise ValueError(
+                f"Trial.{name} has shape {tuple(np.shape(value))}, expected {shape} for scene "
+                f"{scene.name} (batch {n}, {scene.n_obj_q} object joints "
+                f"{scene.object_joint_names()})"
+            )
+    return n
 
 
 def _target_index(scene: Scene) -> int:

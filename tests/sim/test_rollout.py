@@ -1,0 +1,121 @@
+"""Batched MJX trials: agreement with native MuJoCo, protocol success, bad input, compile once."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from conftest import N, _compile, take
+
+from crayon_jax.constants import REASON_ID, REASONS
+from crayon_jax.sim import config, fixtures, native, policies
+from crayon_jax.sim import scene as scene_lib
+
+
+def _reasons(out):
+    return [REASONS[int(r)] for r in np.asarray(out.reason)]
+
+
+# Final joint position tolerance (m or rad). Drawer and door: 5e-3, about 2.5% of the 0.2 rad
+# door swing; the engines differ in float32 vs float64 and solver details. Lid: the pull lifts
+# the lid on an arc while the hand moves straight, so the grip slips, and where it slips is
+# sensitive to round-off; measured differences reach 0.074 rad on a 0.16 rad lift, so 0.08.
+_TOL = {"drawer": 5e-3, "door": 5e-3, "lid": 0.08}
+
+
+@pytest.mark.parametrize("name", ["drawer", "door", "lid"])
+def test_mjx_matches_native_mujoco(grasp_scenes, gt_results, name):
+    """The same trials stepped by mujoco.mj_step agree with the MJX rollout (see _TOL)."""
+    c = grasp_scenes[name]
+    trials, mjx_out = gt_results[name]
+    idx = np.arange(12)
+    nat = native.make_native_rollout_fn(c.scene, config.get_preset("strict"))(take(trials, idx))
+    mjx_sub = take(mjx_out, idx)
+    np.testing.assert_allclose(nat.joint_delta, mjx_sub.joint_delta, atol=_TOL[name])
+    assert _reasons(nat) == _reasons(mjx_sub)
+    np.testing.assert_array_equal(nat.first_contact_body, mjx_sub.first_contact_body)
+
+
+def test_ground_truth_policy_strict_success(gt_results):
+    """GT policy: strict success >= 0.95 over 3 x 96 = 288 randomised trials (seeded)."""
+    succ = np.concatenate([np.asarray(out.success) for _, out in gt_results.values()])
+    assert succ.shape[0] >= 256
+    reasons = {}
+    for k, (_, out) in gt_results.items():
+        reasons[k] = {r: _reasons(out).count(r) for r in set(_reasons(out))}
+    assert succ.mean() >= 0.95, reasons
+
+
+def test_random_policy_fails(grasp_scenes):
+    succ = []
+    for i, c in enumerate(grasp_scenes.values()):
+        trials = policies.batch(policies.random_trial, jax.random.PRNGKey(200 + i), N, c.scene,
+                                c.fixture.collision_geoms, task="mixed")
+        out = c.fn(trials)
+        succ.append(np.asarray(out.success))
+    rate = np.concatenate(succ).mean()
+    assert rate <= 0.2
+
+
+def test_second_call_does_not_recompile(grasp_scenes, gt_results):
+    c = grasp_scenes["drawer"]
+    trials, _ = gt_results["drawer"]
+    before = c.fn.jitted._cache_size()
+    shifted = trials.replace(object_qpos=trials.object_qpos * 0.5)
+    c.fn(shifted)
+    assert c.fn.jitted._cache_size() == before == 1
+
+
+def test_suction_opens_flat_drawer():
+    """Suction mode: a contact-activated weld opens a drawer with no handle."""
+    c = _compile("cabinet", "drawer_slide", suction=True, handles=False)
+    trials = policies.batch(policies.suction_trial, jax.random.PRNGKey(5), 8, c.scene,
+                            c.fixture.handles["drawer_slide"], task="pull")
+    out = c.fn(trials)
+    assert float(out.success.mean()) >= 0.875, _reasons(out)
+    assert np.all(np.asarray(out.joint_delta) > 0.05)
+    # and the weld engaged on the drawer, i.e. a real contact came first
+    np.testing.assert_array_equal(out.first_contact_body, c.scene.target_body)
+    nat = native.make_native_rollout_fn(c.scene, config.get_preset("strict"))(take(trials,
+                                                                                 [0, 1, 2]))
+    np.testing.assert_allclose(nat.joint_delta, out.joint_delta[:3], atol=2e-3)
+
+
+def test_bad_inputs_get_reason_codes(grasp_scenes, gt_results):
+    """NaN pose, degenerate rotation, hand inside the object: reason codes, batch survives."""
+    c = grasp_scenes["drawer"]
+    trials, good = gt_results["drawer"]
+    pose = trials.pose
+    contact = pose.contact.at[0].set(jnp.nan)
+    up = pose.up.at[1].set(pose.forward[1])  # y parallel to z
+    # hand origin placed deep inside the cabinet: fingers start in collision with the carcass
+    inside = jnp.array([0.0, 0.0, 0.2])
+    contact = contact.at[2].set(inside + 0.15 * pose.up[2])
+    bad = trials.replace(pose=pose.replace(contact=contact, up=up))
+    out = c.fn(bad)
+    r = _reasons(out)
+    assert r[0] == "unparsed" and r[1] == "unparsed"
+    assert r[2] == "start_in_collision"
+    np.testing.assert_array_equal(out.success[3:], good.success[3:])
+    assert np.all(np.isfinite(np.asarray(out.joint_delta)))
+
+
+def test_wrong_shapes_raise_clear_error(grasp_scenes, gt_results):
+    c = grasp_scenes["drawer"]
+    trials, _ = gt_results["drawer"]
+    bad = trials.replace(object_qpos=trials.object_qpos[:, :1])
+    with pytest.raises(ValueError, match="object_qpos"):
+        c.fn(bad)
+
+
+def test_unknown_joint_and_preset_raise():
+    fx = fixtures.make_fixture("cabinet")
+    with pytest.raises(KeyError, match="movable joints"):
+        scene_lib.build_scene(fx.spec, "drawer_slid", collision_geoms=fx.collision_geoms)
+    with pytest.raises(KeyError, match="Did you mean 'strict'"):
+        config.get_preset("strikt")
+    with pytest.raises(KeyError, match="known fixtures"):
+        fixtures.make_fixture("fridge")
+
+
+def test_reason_codes_are_the_protocol_list():
+    assert REASONS[0] == "ok" and len(REASONS) == 11 and REASON_ID["not_settled"] == 10
