@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from crayon_jax import geometry
-from crayon_jax.types import Camera
+from crayon_jax.types import Camera, tree_index
 
 
 def _identity_camera():
@@ -58,8 +58,7 @@ def test_project_unproject_roundtrip_batched():
     back = geometry.unproject(rc, depth, cams)
     np.testing.assert_allclose(back, pts, atol=1e-4)
     # batched == stacked singles
-    single = jnp.stack([geometry.project(pts[i], jax.tree_util.tree_map(lambda x: x[i], cams))[0]
-                        for i in range(16)])
+    single = jnp.stack([geometry.project(pts[i], tree_index(cams, i))[0] for i in range(16)])
     np.testing.assert_allclose(rc, single, atol=1e-4)
 
 
