@@ -26,7 +26,6 @@ import numpy as np
 from mujoco import rollout as mj_rollout
 
 from crayon_jax.sim import config, fixtures, native, policies, rollout
-from crayon_jax.sim import scene as scene_lib
 
 
 def _device_name() -> str:
@@ -36,9 +35,10 @@ def _device_name() -> str:
     return dev.device_kind
 
 
-def bench_scene(fixture: str, joint: str, batches: list[int], native_n: int, repeats: int):
+def bench_scene(fixture: str, joint: str, batches: list[int], native_n: int, repeats: int,
+                full_pairs: bool = False):
     fx = fixtures.make_fixture(fixture)
-    sc = scene_lib.build_scene(fx.spec, joint, scale=1.0, collision_geoms=fx.collision_geoms)
+    sc = fx.make_scene(joint, scale=1.0, full_pairs=full_pairs)
     proto = config.get_preset("strict")
     fn = rollout.make_rollout_fn(sc, proto)
     rows = []
@@ -103,14 +103,16 @@ def main():
     p.add_argument("--native-n", type=int, default=1024)
     p.add_argument("--repeats", type=int, default=3)
     p.add_argument("--out", default="")
+    p.add_argument("--full-pairs", action="store_true",
+                   help="pair every object collision geom with every hand proxy")
     a = p.parse_args()
     batches = [int(x) for x in a.batches.split(",")]
     result = dict(device=_device_name(), date=datetime.date.today().isoformat(),
                   host=platform.node(), cpus=os.cpu_count(), jax=jax.__version__,
-                  mujoco=mujoco.__version__, scenes=[])
+                  mujoco=mujoco.__version__, full_pairs=a.full_pairs, scenes=[])
     for item in a.scenes.split(","):
         fixture, joint = item.split(":")
-        rows, base = bench_scene(fixture, joint, batches, a.native_n, a.repeats)
+        rows, base = bench_scene(fixture, joint, batches, a.native_n, a.repeats, a.full_pairs)
         result["scenes"].append(dict(rows=rows, baseline=base))
     if a.out:
         with open(a.out, "w") as f:

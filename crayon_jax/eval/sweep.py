@@ -12,7 +12,6 @@ from tqdm import tqdm
 from crayon_jax.constants import REASON_ID
 from crayon_jax.eval.metrics import summarize
 from crayon_jax.sim import config, fixtures, native, policies, rollout
-from crayon_jax.sim import scene as scene_lib
 from crayon_jax.types import Trial
 
 FIXTURE_SCENES = (("cabinet", "drawer_slide"), ("cabinet", "door_hinge"), ("chest", "lid_hinge"))
@@ -84,7 +83,7 @@ def run_fixture_sweep(
     for fixture, joint, policy in jobs:
         if (fixture, joint) not in built:
             fx = fixtures.make_fixture(fixture)
-            sc = scene_lib.build_scene(fx.spec, joint, collision_geoms=fx.collision_geoms)
+            sc = fx.make_scene(joint)
             fn = (rollout.make_rollout_fn(sc, protocol) if backend == "mjx"
                   else native.make_native_rollout_fn(sc, protocol))
             built[(fixture, joint)] = (fx, sc, fn)

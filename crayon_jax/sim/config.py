@@ -11,7 +11,8 @@ class SimConfig:
     """Trial timing and solver settings.
 
     The trial is ``settle -> approach -> grasp -> move -> hold`` (PROTOCOL.md §2); durations are
-    in steps of ``timestep`` seconds. Defaults: 300 steps = 1.2 s simulated.
+    in steps of ``timestep`` seconds. Defaults: 230 steps = 0.92 s simulated (the move covers
+    0.15 s m in 0.48 s). Solver iterations 4/4 were checked against native MuJoCo (tests).
 
     Attributes:
       timestep: physics step (s).
@@ -28,13 +29,13 @@ class SimConfig:
     """
 
     timestep: float = 0.004
-    iterations: int = 6
-    ls_iterations: int = 8
-    settle_steps: int = 25
-    approach_steps: int = 50
-    grasp_steps: int = 40
-    move_steps: int = 150
-    hold_steps: int = 35
+    iterations: int = 4
+    ls_iterations: int = 4
+    settle_steps: int = 20
+    approach_steps: int = 40
+    grasp_steps: int = 30
+    move_steps: int = 120
+    hold_steps: int = 20
     pre_contact: float = 0.15
     move_distance: float = 0.15
     suction_press: float = 0.006

@@ -53,6 +53,40 @@ class Fixture:
     spec: mujoco.MjSpec
     handles: dict[str, HandleInfo]
     collision_geoms: tuple[str, ...]
+    reach: dict[str, tuple[tuple[str, ...], tuple[str, ...]]]
+
+    def pair_geoms(self, joint: str, full: bool = False
+                   ) -> tuple[tuple[str, ...], tuple[str, ...]]:
+        """Contact-pair budget of a scene acting on ``joint``.
+
+        Returns ``(link_geoms, surroundings)``: the target link's geoms are paired with every
+        hand proxy, the carcass parts the hand can reach from the front with the palm only.
+        MJX evaluates every pair at every step, so this budget sets its speed
+        (reference/mjx_probe.md; BENCHMARKS.md). ``full=True`` pairs every collision geom with
+        every proxy.
+        """
+        if joint not in self.reach:
+            raise KeyError(f"fixture {self.name!r} has no joint {joint!r}; joints: "
+                           f"{sorted(self.reach)}")
+        if full:
+            return self.collision_geoms, ()
+        link, around = self.reach[joint]
+        return (tuple(g for g in link if g in self.collision_geoms),
+                tuple(g for g in around if g in self.collision_geoms))
+
+    def make_scene(self, joint: str, *, full_pairs: bool = False, **kwargs):
+        """Builds the compiled scene for ``joint`` with this fixture's pair budget.
+
+        Args:
+          joint: target joint name.
+          full_pairs: pair every collision geom with every hand proxy (slower, full fidelity).
+          **kwargs: passed to ``scene.build_scene`` (scale, sim, hand, suction, name).
+        """
+        from crayon_jax.sim.scene import build_scene
+
+        link, around = self.pair_geoms(joint, full=full_pairs)
+        return build_scene(self.spec, joint, collision_geoms=link, palm_only_geoms=around,
+                           **kwargs)
 
 
 def _box(body, name, center, half, rgba, collide, geoms, density=150.0):
@@ -138,7 +172,11 @@ def make_cabinet(handles: bool = True) -> Fixture:
         face="door_panel", face_center=(-0.01, 0.55, 0.1), face_normal=(-1.0, 0.0, 0.0),
     )
     infos = {"drawer_slide": drawer_info, "door_hinge": door_info}
-    return Fixture("cabinet", "StorageFurniture", spec, infos, tuple(geoms))
+    reach = {
+        "drawer_slide": (("drawer_front", "drawer_handle"), ("top", "left", "right")),
+        "door_hinge": (("door_panel", "door_handle"), ("left", "right", "bottom")),
+    }
+    return Fixture("cabinet", "StorageFurniture", spec, infos, tuple(geoms), reach)
 
 
 def make_chest(handles: bool = True) -> Fixture:
@@ -175,7 +213,8 @@ def make_chest(handles: bool = True) -> Fixture:
         normal=(0.0, 0.0, 1.0), bar_axis=(0.0, 1.0, 0.0), half_length=0.12,
         face="lid_panel", face_center=(-0.45, 0.2, 0.03), face_normal=(0.0, 0.0, 1.0),
     )
-    return Fixture("chest", "Box", spec, {"lid_hinge": lid_info}, tuple(geoms))
+    reach = {"lid_hinge": (("lid_panel", "lid_handle"), ("wall_front", "wall_left", "wall_right"))}
+    return Fixture("chest", "Box", spec, {"lid_hinge": lid_info}, tuple(geoms), reach)
 
 
 FIXTURES = {"cabinet": make_cabinet, "chest": make_chest}

@@ -49,6 +49,9 @@ class HandParams:
       force_limit, torque_limit: base actuator limits.
       hand_mass, finger_mass: kg (gravity compensated).
       friction: sliding friction of hand contact pairs.
+      finger_proxy: ``box`` (default: flat pads, a reliable grip on handle bars) or
+        ``capsule`` (cheaper in MJX, 2 contacts per pair instead of 4, but on the fixtures'
+        bars the grip slipped in half the pull trials, measured 2026-12-13).
     """
 
     scale: float = 1.2
@@ -64,6 +67,7 @@ class HandParams:
     hand_mass: float = 0.73
     finger_mass: float = 0.05
     friction: float = 1.2
+    finger_proxy: str = "box"
 
 
 def add_hand(spec: mujoco.MjSpec, params: HandParams, suction: bool = False) -> None:
@@ -118,12 +122,19 @@ def add_hand(spec: mujoco.MjSpec, params: HandParams, suction: bool = False) -> 
         finger.add_geom(name=f"finger_{side}_visual", type=mujoco.mjtGeom.mjGEOM_MESH,
                         meshname="panda_finger", material="panda_dark", contype=0,
                         conaffinity=0, group=1, mass=0.0)
-        finger.add_geom(
-            name=f"finger_{side}_pad", type=mujoco.mjtGeom.mjGEOM_BOX,
-            size=[_FINGER_HALF_X * s, _FINGER_HALF_Y * s, _FINGER_LEN / 2 * s],
-            pos=[0, _FINGER_HALF_Y * s, _FINGER_LEN / 2 * s],
-            contype=0, conaffinity=0, group=3, mass=0.0, rgba=[0.9, 0.4, 0.2, 0.3],
-        )
+        if params.finger_proxy == "box":
+            size = [_FINGER_HALF_X * s, _FINGER_HALF_Y * s, _FINGER_LEN / 2 * s]
+            pad = dict(type=mujoco.mjtGeom.mjGEOM_BOX, size=size,
+                       pos=[0, _FINGER_HALF_Y * s, _FINGER_LEN / 2 * s])
+        elif params.finger_proxy == "capsule":
+            r = _FINGER_HALF_Y * s  # inner surface at finger y = 0, like the real finger
+            pad = dict(type=mujoco.mjtGeom.mjGEOM_CAPSULE, size=[r, _FINGER_LEN / 2 * s - r, 0],
+                       pos=[0, r, _FINGER_LEN / 2 * s])
+        else:
+            raise ValueError(f"finger_proxy must be 'box' or 'capsule', got "
+                             f"{params.finger_proxy!r}")
+        finger.add_geom(name=f"finger_{side}_pad", contype=0, conaffinity=0, group=3, mass=0.0,
+                        rgba=[0.9, 0.4, 0.2, 0.3], **pad)
 
     limits = {"hand_x": params.force_limit, "hand_ry": params.torque_limit}
     for name in HAND_JOINTS:

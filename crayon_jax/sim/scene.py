@@ -127,6 +127,7 @@ def build_scene(
     suction: bool = False,
     collision_geoms: tuple[str, ...] | None = None,
     pair_bodies: tuple[str, ...] | None = None,
+    palm_only_geoms: tuple[str, ...] = (),
     name: str | None = None,
 ) -> Scene:
     """Assembles object + hand into a compiled scene with explicit hand-object contact pairs.
@@ -144,6 +145,8 @@ def build_scene(
       collision_geoms: object geoms to pair with the hand (default: all geoms in group 3, or
         all object geoms if none is in group 3).
       pair_bodies: restrict pairs to these object bodies (default: all).
+      palm_only_geoms: further object geoms paired with the palm proxy only (cheap
+        capsule-box pairs for surroundings the fingers are unlikely to touch).
       name: scene label.
 
     Returns:
@@ -185,10 +188,13 @@ def build_scene(
     spec.worldbody.add_camera(name="protocol", pos=[-5, 0, 2], fovy=35.0)
     hand_lib.add_hand(spec, hand, suction=suction)
     mu = hand.friction
+    friction = [mu, mu, 0.005, 1e-4, 1e-4]
     for hg in hand_lib.HAND_COLLISION_GEOMS:
         for og in collision_geoms:
-            spec.add_pair(geomname1=hg, geomname2=og, condim=3, friction=[mu, mu, 0.005, 1e-4,
-                                                                          1e-4])
+            spec.add_pair(geomname1=hg, geomname2=og, condim=3, friction=friction)
+    for og in palm_only_geoms:
+        if og not in collision_geoms:
+            spec.add_pair(geomname1="hand_palm", geomname2=og, condim=3, friction=friction)
     weld_bodies: list[str] = []
     if suction:
         bodies = {spec.geom(g).parent.name for g in collision_geoms}

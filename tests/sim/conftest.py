@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from crayon_jax.sim import config, fixtures, policies, rollout
-from crayon_jax.sim import scene as scene_lib
+from crayon_jax.sim.scene import Scene
 
 N = 96  # one batch size for every MJX call of a scene, so each scene compiles once
 
@@ -15,15 +15,14 @@ N = 96  # one batch size for every MJX call of a scene, so each scene compiles o
 @dataclasses.dataclass
 class Compiled:
     fixture: fixtures.Fixture
-    scene: scene_lib.Scene
+    scene: Scene
     joint: str
     fn: object
 
 
 def _compile(name, joint, suction=False, handles=True):
     fx = fixtures.make_fixture(name, handles=handles)
-    sc = scene_lib.build_scene(fx.spec, joint, scale=1.0, collision_geoms=fx.collision_geoms,
-                               suction=suction)
+    sc = fx.make_scene(joint, scale=1.0, suction=suction)
     return Compiled(fx, sc, joint, rollout.make_rollout_fn(sc, config.get_preset("strict")))
 
 

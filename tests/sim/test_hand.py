@@ -7,7 +7,6 @@ import numpy as np
 
 from crayon_jax import geometry
 from crayon_jax.sim import fixtures, hand
-from crayon_jax.sim import scene as scene_lib
 
 
 def test_euler_roundtrip():
@@ -22,7 +21,7 @@ def test_euler_roundtrip():
 
 def test_mujoco_hand_frame_matches_commanded_rotation():
     fx = fixtures.make_fixture("chest")
-    sc = scene_lib.build_scene(fx.spec, "lid_hinge", collision_geoms=fx.collision_geoms)
+    sc = fx.make_scene("lid_hinge")
     m = sc.mj_model
     d = mujoco.MjData(m)
     rot, _ = geometry.gripper_rotation(jnp.array([0.3, -0.5, -0.8]), jnp.array([1.0, 0.2, 0.0]))
