@@ -1,9 +1,14 @@
 """Native MuJoCo backend: the same trial (plan, controls, attach rule, scoring) on the C engine.
 
 Used as the reference the MJX rollout is tested against, and for CPU sweeps, where native
-MuJoCo is far faster than MJX (reference/mjx_probe.md). Trials run on a thread pool (MuJoCo
-releases the GIL inside ``mj_step``); each worker owns its ``MjData`` (and, in suction mode, its
-``MjModel`` copy, since activation writes the weld's ``eq_data``).
+MuJoCo is far faster than MJX (reference/mjx_probe.md). Two paths:
+
+- ``rollout`` (default without suction): the open-loop control sequences go through
+  ``mujoco.rollout`` (C++ thread pool, one ``MjData`` per thread); first contacts come from the
+  scene's contact sensors (``Scene.native_model``), the rest from the recorded states.
+- ``step`` (suction, or on request): a Python ``mj_step`` loop per trial on a thread pool, which
+  can switch the suction weld on at the first finger contact (each trial gets its own
+  ``MjModel`` copy, since activation writes the weld's ``eq_data``).
 """
 
 from __future__ import annotations
@@ -17,6 +22,7 @@ import jax
 import jax.numpy as jnp
 import mujoco
 import numpy as np
+from mujoco import rollout as mj_rollout
 
 from crayon_jax.sim.config import Protocol
 from crayon_jax.sim.rollout import (
@@ -87,20 +93,79 @@ def _run_one(scene: Scene, sim, model: mujoco.MjModel, qpos0: np.ndarray, ctrl: 
     )
 
 
-def make_native_rollout_fn(scene: Scene, protocol: Protocol, threads: int | None = None
-                           ) -> Callable[[Trial], Outcome]:
+def _rollout_measure(scene: Scene, sim, qpos0: np.ndarray, ctrl: np.ndarray, threads: int
+                     ) -> dict:
+    """All trials through ``mujoco.rollout``; measurements from states and contact sensors."""
+    m = scene.native_model
+    n = qpos0.shape[0]
+    spec = mujoco.mjtState.mjSTATE_FULLPHYSICS
+    nstate = mujoco.mj_stateSize(m, spec)
+    q_off = mujoco.mj_stateSize(m, mujoco.mjtState.mjSTATE_TIME)
+    v_off = q_off + m.nq
+    d = mujoco.MjData(m)
+    state0 = np.zeros((n, nstate))
+    tb = scene.target_body
+    pos0, mat0, start = np.zeros((n, 3)), np.zeros((n, 3, 3)), np.full(n, np.inf)
+    for i in range(n):
+        d.qpos[:] = qpos0[i]
+        d.qvel[:] = 0
+        d.ctrl[:] = ctrl[i, 0]
+        mujoco.mj_forward(m, d)
+        if d.ncon:
+            start[i] = d.contact.dist[: d.ncon].min()
+        pos0[i], mat0[i] = d.xpos[tb], d.xmat[tb].reshape(3, 3)
+        mujoco.mj_getState(m, d, state0[i], spec)
+    datas = [mujoco.MjData(m) for _ in range(max(1, min(threads, n)))]
+    state, sens = mj_rollout.rollout(m, datas, state0, ctrl)
+    qpos, qvel = state[:, :, q_off:v_off], state[:, :, v_off:v_off + m.nv]
+    found = sens[:, :, 0::2] > 0  # [n, T, n_sensor]
+    dist = np.where(found, sens[:, :, 1::2], np.inf)
+    any_t = found.any(axis=2)
+    has = any_t.any(axis=1)
+    first_step = np.where(has, any_t.argmax(axis=1), -1)
+    first_sensor = dist[np.arange(n), np.maximum(first_step, 0)].argmin(axis=1)
+    first_body = np.where(has, scene.sensor_body[first_sensor], -1)
+    link_pos, link_mat = np.zeros((n, 3)), np.zeros((n, 3, 3))
+    for i in range(n):
+        d.qpos[:] = qpos[i, -1]
+        mujoco.mj_kinematics(m, d)
+        link_pos[i], link_mat[i] = d.xpos[tb], d.xmat[tb].reshape(3, 3)
+    finite = np.isfinite(state).all(axis=(1, 2))
+    unstable = ~finite | (np.abs(np.nan_to_num(qvel)) > sim.blowup_vel).any(axis=(1, 2))
+    ta = sim.settle_steps
+    settle = (np.abs(qvel[:, ta - 1][:, scene.obj_dadr]).max(axis=1) if scene.n_obj_q
+              else np.zeros(n))
+    return dict(q_final=qpos[:, -1, scene.target_qadr], link_pos=link_pos, link_mat=link_mat,
+                link_pos0=pos0, link_mat0=mat0, first_body=first_body.astype(np.int32),
+                first_step=first_step.astype(np.int32), start_dist=start, settle_vel=settle,
+                unstable=unstable)
+
+
+def make_native_rollout_fn(scene: Scene, protocol: Protocol, threads: int | None = None,
+                           mode: str = "auto") -> Callable[[Trial], Outcome]:
     """Builds ``rollout(trials) -> Outcome`` running every trial on native MuJoCo.
 
     Args:
       scene: compiled scene.
       protocol: preset (same meaning as for the MJX rollout).
       threads: worker threads (default: all CPU cores).
+      mode: ``auto`` (``rollout`` unless the scene uses suction), ``rollout`` or ``step``.
 
     Returns:
       A function of a batched Trial ``[B, ...]`` returning a batched Outcome (jax arrays).
+
+    Raises:
+      ValueError: unknown mode, or ``rollout`` requested for a suction scene (the weld is
+        switched on by a closed-loop contact test that an open-loop rollout cannot make).
     """
     sim, rule = protocol.sim, protocol.success
     threads = threads or os.cpu_count() or 1
+    if mode == "auto":
+        mode = "step" if scene.suction else "rollout"
+    if mode not in ("rollout", "step"):
+        raise ValueError(f"unknown native mode {mode!r}; use auto, rollout or step")
+    if mode == "rollout" and scene.suction:
+        raise ValueError(f"scene {scene.name}: suction needs mode='step'")
 
     @jax.jit
     @jax.vmap
@@ -120,6 +185,10 @@ def make_native_rollout_fn(scene: Scene, protocol: Protocol, threads: int | None
         plans, ctrls, qpos0 = prepare(trials)
         ctrls, qpos0 = np.asarray(ctrls, np.float64), np.asarray(qpos0, np.float64)
         n = qpos0.shape[0]
+        if mode == "rollout":
+            stack = {k: jnp.asarray(v) for k, v in
+                     _rollout_measure(scene, sim, qpos0, ctrls, threads).items()}
+            return finish(trials, plans, Measure(q0=plans.object_qpos[:, ti], **stack))
         if scene.suction:
             models = [copy.copy(scene.mj_model) for _ in range(n)]  # eq_data is per trial
         else:

@@ -14,6 +14,11 @@ from crayon_jax.sim.config import SimConfig
 # Weld eq_data: [anchor on body2 (3), anchor on body1 (3), relative quat (4), torquescale, 1];
 # the real anchors and relative pose are written at activation time (rollout / native).
 _WELD_DATA0 = np.array([0, 0, 0, 0, 0, 0, 1, 0, 0, 0, 1, 1], dtype=np.float64)
+# Contact sensor: data bits 1 << mjCONDATA_FOUND | 1 << mjCONDATA_DIST ("found dist"), reduce 1
+# = mindist.
+_CONTACT_DATA = (1 << int(mujoco.mjtConDataField.mjCONDATA_FOUND)) | (
+    1 << int(mujoco.mjtConDataField.mjCONDATA_DIST))
+_REDUCE_MINDIST = 1
 _MOVABLE = (int(mujoco.mjtJoint.mjJNT_HINGE), int(mujoco.mjtJoint.mjJNT_SLIDE))
 
 
@@ -77,6 +82,11 @@ class Scene:
       tip_offset: hand origin to fingertips along z (m).
       finger_open: per-finger opening (m).
       n_pairs: number of explicit contact pairs.
+      native_model: the same model plus one contact sensor per paired object body (hand
+        subtree vs that body; data = found, min distance). Sensors do not change the physics;
+        MJX cannot compile body-matching contact sensors, so it gets ``mj_model``. The native
+        backend reads first contacts from these sensors out of ``mujoco.rollout``.
+      sensor_body ``[n_sensor]``: object body id of each contact sensor.
     """
 
     name: str
@@ -104,6 +114,8 @@ class Scene:
     tip_offset: float
     finger_open: float
     n_pairs: int
+    native_model: mujoco.MjModel | None = None
+    sensor_body: np.ndarray | None = None
 
     @property
     def n_obj_q(self) -> int:
@@ -204,8 +216,18 @@ def build_scene(
                               data=_WELD_DATA0)
             weld_bodies.append(b)
     m = spec.compile()
-    return _index_scene(m, spec, target_joint, scale, suction, weld_bodies,
-                        name or f"{spec.modelname}/{target_joint}@{scale:.2f}", hand)
+    scene = _index_scene(m, spec, target_joint, scale, suction, weld_bodies,
+                         name or f"{spec.modelname}/{target_joint}@{scale:.2f}", hand)
+    paired = sorted({spec.geom(g).parent.name for g in (*collision_geoms, *palm_only_geoms)})
+    for b in paired:
+        spec.add_sensor(name=f"contact_{b}", type=mujoco.mjtSensor.mjSENS_CONTACT,
+                        objtype=mujoco.mjtObj.mjOBJ_XBODY, objname="hand",
+                        reftype=mujoco.mjtObj.mjOBJ_BODY, refname=b,
+                        intprm=[_CONTACT_DATA, _REDUCE_MINDIST, 1])
+    native = spec.compile()
+    body_ids = [mujoco.mj_name2id(native, mujoco.mjtObj.mjOBJ_BODY, b) for b in paired]
+    return dataclasses.replace(scene, native_model=native,
+                               sensor_body=np.array(body_ids, dtype=np.int32))
 
 
 def _index_scene(m, spec, target_joint, scale, suction, weld_bodies, name, hand) -> Scene:

@@ -126,3 +126,20 @@ def test_unknown_joint_and_preset_raise():
 
 def test_reason_codes_are_the_protocol_list():
     assert REASONS[0] == "ok" and len(REASONS) == 11 and REASON_ID["not_settled"] == 10
+
+
+def test_native_rollout_path_equals_step_loop(grasp_scenes, gt_results):
+    """mujoco.rollout + contact sensors measure exactly what the mj_step loop measures."""
+    c = grasp_scenes["door"]
+    trials, _ = gt_results["door"]
+    sub = take(trials, np.arange(16))
+    proto = config.get_preset("strict")
+    a = native.make_native_rollout_fn(c.scene, proto, mode="rollout")(sub)
+    b = native.make_native_rollout_fn(c.scene, proto, mode="step")(sub)
+    np.testing.assert_array_equal(a.reason, b.reason)
+    np.testing.assert_array_equal(a.first_contact_body, b.first_contact_body)
+    np.testing.assert_array_equal(a.first_contact_step, b.first_contact_step)
+    np.testing.assert_allclose(a.joint_delta, b.joint_delta, atol=1e-9)
+    with pytest.raises(ValueError, match="suction needs mode='step'"):
+        sc = fixtures.make_fixture("cabinet").make_scene("drawer_slide", suction=True)
+        native.make_native_rollout_fn(sc, proto, mode="rollout")
