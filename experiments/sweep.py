@@ -1,6 +1,6 @@
 """Main job: a batched sweep of ground-truth and random policies on the procedural fixtures.
 
-  python -m experiments.sweep                 # default: 64 trials per scene and policy, CPU
+  python -m experiments.sweep                 # default: 256 trials per scene and policy, CPU
   python -m experiments.sweep --trials 4096 --batch 4096 --backend mjx   # on a GPU
 
 Prints a result table and writes ``<out>/results.json`` and ``<out>/success.png`` atomically.
@@ -50,8 +50,8 @@ def _plot(rows, path: pathlib.Path) -> None:
 
 def main(argv=None) -> None:
     p = argparse.ArgumentParser(description="Fixture sweep (GT and random policies).")
-    p.add_argument("--trials", type=int, default=64, help="trials per scene and policy")
-    p.add_argument("--batch", type=int, default=64, help="fixed batch size")
+    p.add_argument("--trials", type=int, default=256, help="trials per scene and policy")
+    p.add_argument("--batch", type=int, default=256, help="fixed batch size")
     p.add_argument("--backend", default="auto", help="auto | mjx | native")
     p.add_argument("--preset", default="strict", help="strict | reference | collection")
     p.add_argument("--seed", type=int, default=0)

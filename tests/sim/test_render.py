@@ -1,0 +1,36 @@
+"""Renders of fixture scenes: depth buffer agrees with geometry.project at the contact pixel."""
+
+import os
+
+import jax
+import numpy as np
+import pytest
+
+from crayon_jax import geometry
+from crayon_jax.sim import fixtures, policies
+from crayon_jax.types import tree_index
+
+pytestmark = pytest.mark.skipif(os.environ.get("MUJOCO_GL") not in ("egl", "osmesa"),
+                                reason="needs MUJOCO_GL=egl (apt libegl1 libgl1); .ci/run sets it")
+
+
+def test_depth_at_projected_contact_matches_projection():
+    from crayon_jax.sim.render import SceneRenderer
+
+    fx = fixtures.make_fixture("cabinet")
+    sc = fx.make_scene("door_hinge")
+    trials = policies.batch(policies.gt_trial, jax.random.PRNGKey(0), 4, sc,
+                            fx.handles["door_hinge"])
+    r = SceneRenderer(sc)
+    try:
+        for i in range(4):
+            t = tree_index(trials, i)
+            rgb, depth = r.render(np.asarray(t.object_qpos), t.camera)
+            assert rgb.shape == (336, 336, 3) and rgb.dtype == np.uint8
+            rc, z = geometry.project(t.pose.contact, t.camera)
+            row, col = np.asarray(rc).astype(int)
+            # the contact lies on the handle's front face, so the depth buffer sees it
+            assert abs(float(depth[row, col]) - float(z)) < 0.02
+            assert rgb[row, col].sum() > 0  # object, not background
+    finally:
+        r.close()
