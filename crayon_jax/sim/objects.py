@@ -1,0 +1,174 @@
+"""Converted PartNet-Mobility objects (``mjcf_assets/``) as scenes, with surface-sampled GT trials.
+
+Reads only the converter's output files (manifest records and ``object.xml``), never the
+``assets/`` code. The contact-pair budget follows reference/mjx_probe.md: the target link's
+hulls are paired with every hand proxy, the parent link's hulls with the palm only.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import mujoco
+import numpy as np
+
+from crayon_jax import geometry
+from crayon_jax.sim.policies import _kinematics, _random_perp, joint_move_dir, sample_object_qpos
+from crayon_jax.sim.scene import Scene, build_scene
+from crayon_jax.types import Pose, Trial
+
+
+@dataclasses.dataclass(frozen=True)
+class ObjectAsset:
+    """One converted object: its manifest record and the path of its MJCF."""
+
+    object_id: str
+    category: str
+    record: dict
+    xml_path: Path
+
+    def spec(self) -> mujoco.MjSpec:
+        """A fresh MjSpec of the object at scale 1."""
+        return mujoco.MjSpec.from_file(str(self.xml_path))
+
+    @property
+    def joints(self) -> list[dict]:
+        """Movable joints of the manifest record."""
+        return self.record["joints"]
+
+
+def load_asset(assets_root: str | Path, object_id: str) -> ObjectAsset:
+    """Loads one converted object's record.
+
+    Raises:
+      FileNotFoundError: no record (run the converter, ``crayon-convert``, first).
+      ValueError: the object was skipped or failed its stability check (the reason is quoted).
+    """
+    root = Path(assets_root)
+    rec_path = root / str(object_id) / "record.json"
+    if not rec_path.is_file():
+        raise FileNotFoundError(f"no converted object {object_id!r} under {root} "
+                                f"({rec_path} missing); run crayon-convert on the dataset first")
+    rec = json.loads(rec_path.read_text())
+    if rec.get("status") != "ok":
+        raise ValueError(f"object {object_id} has status {rec.get('status')!r}: "
+                         f"{rec.get('skip_reason') or rec.get('stability')}")
+    return ObjectAsset(str(object_id), rec.get("category", ""), rec, root / rec["xml_path"])
+
+
+def list_assets(assets_root: str | Path) -> list[str]:
+    """Ids of converted objects with status ``ok``, sorted."""
+    out = []
+    for rec_path in sorted(Path(assets_root).glob("*/record.json")):
+        rec = json.loads(rec_path.read_text())
+        if rec.get("status") == "ok":
+            out.append(rec["id"])
+    return out
+
+
+def object_scene(asset: ObjectAsset, joint: str, **kwargs) -> Scene:
+    """Scene for one movable joint of a converted object (pair budget in the module doc).
+
+    Args:
+      asset: the converted object.
+      joint: movable joint name (URDF name).
+      **kwargs: ``scale``, ``sim``, ``hand``, ``suction`` for ``build_scene``.
+    """
+    info = {j["name"]: j for j in asset.joints}
+    if joint not in info:
+        raise KeyError(f"object {asset.object_id} has no movable joint {joint!r}; movable "
+                       f"joints: {sorted(info)}")
+    spec = asset.spec()
+    child, parent = info[joint]["child_link"], info[joint]["parent_link"]
+    link = tuple(g.name for g in spec.geoms if g.group == 3 and g.parent.name == child)
+    around = tuple(g.name for g in spec.geoms if g.group == 3 and g.parent.name == parent)
+    if not link:
+        raise ValueError(f"object {asset.object_id}: link {child!r} of joint {joint!r} has no "
+                         "collision hulls")
+    return build_scene(spec, joint, collision_geoms=link, palm_only_geoms=around,
+                       name=f"{asset.object_id}/{joint}@{kwargs.get('scale', 1.0):.2f}",
+                       **kwargs)
+
+
+@dataclasses.dataclass(frozen=True)
+class SurfaceSamples:
+    """Points on the target link's collision surface, in the link frame of the scene.
+
+    Attributes:
+      points ``[K, 3]``, normals ``[K, 3]`` (outward).
+    """
+
+    points: np.ndarray
+    normals: np.ndarray
+
+
+def link_surface_samples(scene: Scene, n: int = 2048, seed: int = 0) -> SurfaceSamples:
+    """Area-weighted samples on the target link's paired hulls (host, once per scene)."""
+    m = scene.mj_model
+    d = mujoco.MjData(m)
+    mujoco.mj_kinematics(m, d)
+    b = scene.target_body
+    tris, nrm = [], []
+    for g in range(m.ngeom):
+        if m.geom_bodyid[g] != b or m.geom_group[g] != 3 or m.geom_type[g] != 7:
+            continue
+        mid = m.geom_dataid[g]
+        va, vn = m.mesh_vertadr[mid], m.mesh_vertnum[mid]
+        fa, fn = m.mesh_faceadr[mid], m.mesh_facenum[mid]
+        v = m.mesh_vert[va:va + vn] @ d.geom_xmat[g].reshape(3, 3).T + d.geom_xpos[g]
+        f = m.mesh_face[fa:fa + fn]
+        t = v[f]
+        tris.append(t)
+        centre = v.mean(axis=0)
+        fnorm = np.cross(t[:, 1] - t[:, 0], t[:, 2] - t[:, 0])
+        # orient outward from the hull centre (hull faces are convex)
+        flip = np.sign(np.sum(fnorm * (t.mean(axis=1) - centre), axis=1, keepdims=True))
+        nrm.append(fnorm * np.where(flip == 0, 1.0, flip))
+    if not tris:
+        raise ValueError(f"scene {scene.name}: target link has no mesh hulls to sample")
+    tris, nrm = np.concatenate(tris), np.concatenate(nrm)
+    area = np.linalg.norm(nrm, axis=1) / 2
+    rng = np.random.default_rng(seed)
+    idx = rng.choice(len(tris), size=n, p=area / area.sum())
+    u, v = rng.random((2, n))
+    swap = u + v > 1
+    u, v = np.where(swap, 1 - u, u), np.where(swap, 1 - v, v)
+    t = tris[idx]
+    pts = t[:, 0] + u[:, None] * (t[:, 1] - t[:, 0]) + v[:, None] * (t[:, 2] - t[:, 0])
+    normals = nrm[idx] / np.linalg.norm(nrm[idx], axis=1, keepdims=True)
+    rot, pos = d.xmat[b].reshape(3, 3), d.xpos[b]
+    return SurfaceSamples(points=(pts - pos) @ rot, normals=normals @ rot)
+
+
+def surface_trial(key: jax.Array, scene: Scene, samples: SurfaceSamples, task_sign: float,
+                  approach_noise: float = 0.05) -> Trial:
+    """GT trial on a converted object (PROTOCOL.md §4): a surface point facing the camera.
+
+    z = -normal + U(-0.05, 0.05)^3 (normalised), y random perpendicular to z, M from the joint
+    kinematics. Visibility is approximated by "normal faces the camera" (no occlusion test; the
+    render-mask sampler of the dataset issue replaces it).
+    """
+    kq, ks, kz, ky, kcam = jax.random.split(key, 5)
+    task_sign = jnp.asarray(task_sign, jnp.float32)
+    qpos = sample_object_qpos(kq, scene, task_sign)
+    d = _kinematics(scene, qpos)
+    b = scene.target_body
+    rot, pos = d.xmat[b], d.xpos[b]
+    pts = pos + jnp.asarray(samples.points) @ rot.T
+    nrm = jnp.asarray(samples.normals) @ rot.T
+    cam = geometry.sample_camera(kcam, scene.scale)
+    eye = cam.world_from_cam[:3, 3]
+    facing = jnp.sum(nrm * (eye - pts), axis=1) > 0
+    p = jnp.where(facing, 1.0, 1e-6)
+    i = jax.random.choice(ks, pts.shape[0], p=p / p.sum())
+    contact, normal = pts[i], nrm[i]
+    z = geometry.normalize(-normal + jax.random.uniform(kz, (3,), minval=-approach_noise,
+                                                        maxval=approach_noise))
+    y = _random_perp(ky, z)
+    mdir = joint_move_dir(scene, d, contact, task_sign)
+    return Trial(object_qpos=qpos, pose=Pose(contact=contact, up=z, forward=y, move_dir=mdir),
+                 task_sign=task_sign, camera=cam, valid=jnp.array(True))
