@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import copy
+
 import mujoco
 import numpy as np
 
@@ -24,7 +26,7 @@ class SceneRenderer:
 
     def __init__(self, scene: Scene, height: int = 336, width: int = 336):
         self.scene = scene
-        self.model = _copy(scene.mj_model)
+        self.model = copy.copy(scene.mj_model)  # camera pose is written per render
         self.model.vis.global_.offwidth = max(self.model.vis.global_.offwidth, width)
         self.model.vis.global_.offheight = max(self.model.vis.global_.offheight, height)
         self.data = mujoco.MjData(self.model)
@@ -72,9 +74,3 @@ class SceneRenderer:
     def close(self) -> None:
         """Frees the GL context."""
         self.renderer.close()
-
-
-def _copy(m: mujoco.MjModel) -> mujoco.MjModel:
-    import copy
-
-    return copy.copy(m)
