@@ -75,8 +75,11 @@ class HullConfig:
       max_hull_vertices: cap on vertices per hull (MJX wants <= 64).
       sliver_volume_frac: drop hulls whose volume is below this fraction of the link's largest.
       min_thickness: flat pieces (zero volume) are thickened to this many metres.
-      coacd_threshold, coacd_preprocess_resolution, coacd_resolution, coacd_mcts_iterations:
+      coacd_threshold, coacd_preprocess_mode, coacd_preprocess_resolution, coacd_resolution,
+      coacd_mcts_iterations:
         CoACD parameters (concavity threshold and search effort; lower effort = faster).
+        The defaults are ~2.5x faster than CoACD's own at equal measured quality on PartNet
+        (mjcf_assets/README.md). preprocess_mode "off" segfaults on PartNet meshes: keep "auto".
     """
 
     method: str = "hybrid"
@@ -86,9 +89,10 @@ class HullConfig:
     sliver_volume_frac: float = 1e-3
     min_thickness: float = 0.002
     coacd_threshold: float = 0.1
-    coacd_preprocess_resolution: int = 30
-    coacd_resolution: int = 1000
-    coacd_mcts_iterations: int = 50
+    coacd_preprocess_mode: str = "auto"
+    coacd_preprocess_resolution: int = 20
+    coacd_resolution: int = 500
+    coacd_mcts_iterations: int = 20
 
     def key(self) -> str:
         """Stable text of every field, used in cache keys."""
@@ -344,6 +348,7 @@ def _coacd(mesh: trimesh.Trimesh, cfg: HullConfig) -> list[np.ndarray]:
         coacd.Mesh(np.asarray(mesh.vertices), np.asarray(mesh.faces)),
         threshold=cfg.coacd_threshold,
         max_convex_hull=cfg.max_hulls,
+        preprocess_mode=cfg.coacd_preprocess_mode,
         preprocess_resolution=cfg.coacd_preprocess_resolution,
         resolution=cfg.coacd_resolution,
         mcts_iterations=cfg.coacd_mcts_iterations,
