@@ -1,0 +1,259 @@
+"""Converter on the hand-made fixture: MJCF contract, meshes, bad input, resumable runs."""
+
+import json
+import math
+import subprocess
+import sys
+from pathlib import Path
+
+import mujoco
+import numpy as np
+import pytest
+import trimesh
+
+from crayon_jax.assets import convert, manifest, meshes, urdf
+
+FAST = convert.ConvertConfig(hull=meshes.HullConfig(method="parts"))
+
+
+@pytest.fixture
+def converted(fixture_obj, tmp_path):
+    rec = convert.convert_object(fixture_obj, tmp_path / "out", FAST)
+    return rec, tmp_path / "out"
+
+
+def test_fixture_converts(converted):
+    rec, out = converted
+    assert rec["status"] == "ok", rec["skip_reason"] or rec["stability"]
+    assert rec["category"] == "FixtureCabinet"
+    assert rec["xml_path"] == "fixture/object.xml"
+    assert set(manifest.RECORD_FIELDS) <= set(rec)
+    assert rec["mjx_cost"] is None
+    on_disk = json.loads((out / "fixture" / "record.json").read_text())
+    assert on_disk == json.loads(json.dumps(rec))
+    assert not [p for p in out.iterdir() if p.name.startswith(".tmp_")]
+
+
+def test_mjcf_contract(converted):
+    rec, out = converted
+    m = mujoco.MjModel.from_xml_path(str(out / rec["xml_path"]))
+    bodies = {m.body(i).name for i in range(m.nbody)}
+    assert {
+        ln.name for ln in urdf.parse_urdf(out.parent / "ds/fixture/mobility.urdf").links
+    } <= bodies
+    assert m.body("base").parentid[0] == 0 and m.nq == 4  # no free joint
+    expect = {
+        "joint_door": (mujoco.mjtJoint.mjJNT_HINGE, (0, math.pi / 2)),
+        "joint_drawer": (mujoco.mjtJoint.mjJNT_SLIDE, (0, 0.3)),
+        "joint_knob_slide": (mujoco.mjtJoint.mjJNT_SLIDE, (-0.05, -0.01)),
+        "joint_knob": (mujoco.mjtJoint.mjJNT_HINGE, (-math.pi, math.pi)),
+    }
+    for name, (jtype, rng) in expect.items():
+        j = m.joint(name)
+        assert j.type[0] == jtype
+        np.testing.assert_allclose(j.range, rng, atol=1e-9)
+        assert m.jnt_limited[j.id]
+        assert m.dof_damping[j.dofadr[0]] == 10 and m.dof_frictionloss[j.dofadr[0]] == 4
+        assert m.dof_armature[j.dofadr[0]] == pytest.approx(0.01)
+    for g in range(m.ngeom):
+        name = m.geom(g).name
+        assert m.geom_contype[g] == 0 and m.geom_conaffinity[g] == 0
+        assert m.geom_type[g] == mujoco.mjtGeom.mjGEOM_MESH
+        assert m.geom_group[g] == (3 if "_hull" in name else 2), name
+    hull_meshes = [m.geom_dataid[g] for g in range(m.ngeom) if "_hull" in m.geom(g).name]
+    assert hull_meshes and max(m.mesh_vertnum[i] for i in hull_meshes) <= 64
+    for b in range(1, m.nbody):
+        assert m.body_mass[b] >= 0.05 - 1e-9
+        assert (m.body_inertia[b] > 0).all()
+    # textured door: a PNG texture made from the JPG, used by a material
+    assert m.ntex == 1 and (out / "fixture/textures/tex0.png").is_file()
+    door_geoms = [g for g in range(m.ngeom) if m.geom(g).name.startswith("link_door_vis")]
+    assert m.mat_texid[m.geom_matid[door_geoms[0]]].max() == 0
+    body_geom = m.geom("link_body_vis0")
+    np.testing.assert_allclose(m.mat_rgba[body_geom.matid[0]], [0.2, 0.4, 0.8, 1.0])
+
+
+def test_joint_world_axes_match_urdf(converted):
+    rec, out = converted
+    m = mujoco.MjModel.from_xml_path(str(out / rec["xml_path"]))
+    d = mujoco.MjData(m)
+    robot = urdf.parse_urdf(out.parent / "ds/fixture/mobility.urdf")
+    rng = np.random.default_rng(1)
+    for _ in range(5):
+        q = {
+            n: rng.uniform(*m.joint(n).range)
+            for n in ["joint_door", "joint_drawer", "joint_knob_slide", "joint_knob"]
+        }
+        for n, v in q.items():
+            d.qpos[m.joint(n).qposadr[0]] = v
+        mujoco.mj_kinematics(m, d)
+        poses = urdf.link_world_poses(robot, q)
+        for j in robot.movable_joints():
+            t = poses[j.child]
+            np.testing.assert_allclose(d.xaxis[m.joint(j.name).id], t[:3, :3] @ j.axis, atol=1e-9)
+            if j.type != "prismatic":  # MuJoCo's slide anchor is the pre-translation point
+                np.testing.assert_allclose(d.xanchor[m.joint(j.name).id], t[:3, 3], atol=1e-9)
+        for ln, t in poses.items():
+            np.testing.assert_allclose(d.xpos[m.body(ln).id], t[:3, 3], atol=1e-9)
+    # manifest joint entries carry world axes at q = 0 and semantics
+    door = next(j for j in rec["joints"] if j["name"] == "joint_door")
+    np.testing.assert_allclose(door["axis_world"], [0, 0, -1], atol=1e-9)
+    assert door["semantic"] == {"kind": "hinge", "label": "door"}
+    drawer = next(j for j in rec["joints"] if j["name"] == "joint_drawer")
+    np.testing.assert_allclose(drawer["axis_world"], [-1, 0, 0], atol=1e-9)  # front = -x
+
+
+def test_stability_fixture(converted):
+    rec, _ = converted
+    st = rec["stability"]
+    assert st["ok"] and st["settle"]["ok"]
+    assert set(st["joints"]) == {"joint_door", "joint_drawer", "joint_knob_slide", "joint_knob"}
+    for r in st["joints"].values():
+        assert r["open_s"] is not None and r["close_s"] is not None
+
+
+def test_bad_mesh_missing(fixture_obj, tmp_path):
+    (fixture_obj / "textured_objs/door.obj").unlink()
+    rec = convert.convert_object(fixture_obj, tmp_path / "out", FAST)
+    assert rec["status"] == "skipped"
+    assert "mesh file not found" in rec["skip_reason"] and "door.obj" in rec["skip_reason"]
+    assert "link_door" in rec["skip_reason"]
+    assert sorted(p.name for p in (tmp_path / "out/fixture").iterdir()) == ["record.json"]
+
+
+def test_bad_malformed_urdf(fixture_obj, tmp_path):
+    (fixture_obj / "mobility.urdf").write_text("<robot><link name='base'>")
+    rec = convert.convert_object(fixture_obj, tmp_path / "out", FAST)
+    assert rec["status"] == "skipped" and "malformed XML" in rec["skip_reason"]
+
+
+def test_bad_joint_without_limits(fixture_obj, tmp_path):
+    p = fixture_obj / "mobility.urdf"
+    p.write_text(p.read_text().replace('<limit lower="0" upper="0.3"/>', ""))
+    rec = convert.convert_object(fixture_obj, tmp_path / "out", FAST)
+    assert rec["status"] == "skipped"
+    assert "joint_drawer" in rec["skip_reason"] and "without <limit" in rec["skip_reason"]
+
+
+def test_bad_zero_volume_mesh(fixture_obj, tmp_path):
+    # every door face degenerate (collinear vertices): zero area and zero volume
+    (fixture_obj / "textured_objs/door.obj").write_text(
+        "v 0 0 0\nv 1 0 0\nv 2 0 0\nv 3 0 0\nf 1 2 3\nf 2 3 4\n"
+    )
+    rec = convert.convert_object(fixture_obj, tmp_path / "out", FAST)
+    assert rec["status"] == "skipped"
+    assert "zero" in rec["skip_reason"] and "link_door" in rec["skip_reason"]
+
+
+def test_flat_mesh_is_thickened(fixture_obj, tmp_path):
+    # a flat (zero-volume, positive-area) door is thickened to min_thickness, not skipped
+    (fixture_obj / "textured_objs/door.obj").write_text(
+        "v -0.4 -0.3 0.27\nv 0 -0.3 0.27\nv 0 0.3 0.27\nv -0.4 0.3 0.27\nf 1 2 3\nf 1 3 4\n"
+    )
+    rec = convert.convert_object(fixture_obj, tmp_path / "out", FAST)
+    assert rec["status"] == "ok", rec["skip_reason"]
+    assert rec["hulls_per_link"]["link_door"] == 1
+
+
+def test_nonexistent_root(tmp_path):
+    with pytest.raises(FileNotFoundError, match="dataset root not found"):
+        convert.convert_dataset(tmp_path / "nope", tmp_path / "out", FAST, progress=False)
+    r = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "experiments.convert_assets",
+            str(tmp_path / "nope"),
+            "--out",
+            str(tmp_path / "out"),
+        ],
+        capture_output=True,
+        text=True,
+        cwd=Path(__file__).resolve().parents[2],
+    )
+    assert r.returncode == 2 and "dataset root not found" in r.stderr
+
+
+def test_dataset_run_resumable_and_bad_object_isolated(tmp_path, make_obj):
+    ds, out = tmp_path / "ds", tmp_path / "out"
+    make_obj(ds, "good")
+    bad = make_obj(ds, "bad")
+    (bad / "mobility.urdf").write_text("not xml")
+    (ds / "empty").mkdir()  # a folder without mobility.urdf is not an object
+    man = convert.convert_dataset(ds, out, FAST, workers=1, progress=False)
+    assert man["counts"] == {"ok": 1, "unstable": 0, "skipped": 1}
+    assert man["objects"]["bad"]["skip_reason"].startswith("URDFError")
+    assert manifest.load_manifest(out) == json.loads((out / "manifest.json").read_text())
+    stamp = (out / "good/record.json").stat().st_mtime_ns
+    man2 = convert.convert_dataset(ds, out, FAST, workers=1, progress=False)
+    assert (out / "good/record.json").stat().st_mtime_ns == stamp  # not redone
+    assert man2["counts"] == man["counts"]
+    convert.convert_dataset(ds, out, FAST, ids=["good"], force=True, progress=False)
+    assert (out / "good/record.json").stat().st_mtime_ns != stamp
+
+
+def test_load_manifest_rejects_bad(tmp_path):
+    with pytest.raises(FileNotFoundError):
+        manifest.load_manifest(tmp_path)
+    (tmp_path / "manifest.json").write_text(json.dumps({"schema_version": 99, "objects": {}}))
+    with pytest.raises(ValueError, match="schema_version"):
+        manifest.load_manifest(tmp_path)
+
+
+def test_obj_reader_polygons_and_materials(tmp_path):
+    (tmp_path / "a.mtl").write_text("newmtl red\nKd 1 0 0\nnewmtl blue\nKd 0 0 1\nd 0.5\n")
+    (tmp_path / "a.obj").write_text(
+        "mtllib a.mtl\nv 0 0 0\nv 1 0 0\nv 1 1 0\nv 0 1 0\nv 0 0 1\n"
+        "usemtl red\nf 1 2 3 4\nusemtl blue\nf -1 -4 -5\n"
+    )
+    parts = meshes.load_obj(tmp_path / "a.obj")
+    assert [p.material.rgba for p in parts] == [(1.0, 0.0, 0.0, 1.0), (0.0, 0.0, 1.0, 0.5)]
+    assert len(parts[0].faces) == 2 and len(parts[1].faces) == 1
+    with pytest.raises(meshes.MeshError, match="not found"):
+        meshes.load_obj(tmp_path / "missing.obj")
+    (tmp_path / "b.obj").write_text("v 0 0\nf 1 2 3\n")
+    with pytest.raises(meshes.MeshError, match="malformed OBJ"):
+        meshes.load_obj(tmp_path / "b.obj")
+
+
+def test_hull_vertex_cap_and_slivers():
+    sphere = trimesh.creation.icosphere(subdivisions=3)  # 642 vertices
+    capped = meshes.cap_vertices(sphere.convex_hull, 64)
+    assert len(capped.vertices) <= 64 and capped.volume > 0.85 * sphere.volume
+    big = trimesh.creation.box(extents=[1, 1, 1])
+    sliver = trimesh.creation.box(extents=[1e-3, 1e-1, 1e-1])
+    sliver.apply_translation([2, 0, 0])
+    hulls = meshes.decompose([big, sliver], meshes.HullConfig(method="parts"))
+    assert len(hulls) == 1  # 1e-5 of the largest volume: dropped
+
+
+def test_hybrid_splits_concave_piece(tmp_path):
+    # an open box (a "bucket"): one hull fills it; hybrid sends it to CoACD
+    walls = [
+        ([-0.5, -0.5, -0.5], [0.5, 0.5, -0.45]),
+        ([-0.5, -0.5, -0.5], [-0.45, 0.5, 0.5]),
+        ([0.45, -0.5, -0.5], [0.5, 0.5, 0.5]),
+        ([-0.5, -0.5, -0.5], [0.5, -0.45, 0.5]),
+        ([-0.5, 0.45, -0.5], [0.5, 0.5, 0.5]),
+    ]
+    bucket = trimesh.util.concatenate(
+        [
+            trimesh.creation.box(
+                extents=np.subtract(h, lo),
+                transform=trimesh.transformations.translation_matrix((np.add(lo, h)) / 2),
+            )
+            for lo, h in walls
+        ]
+    )
+    pts = meshes.sample_surface(bucket.vertices, bucket.faces, 2000)
+    parts = meshes.decompose([bucket], meshes.HullConfig(method="parts"))
+    cfg = meshes.HullConfig(method="hybrid")
+    hybrid, hit = meshes.decompose_cached([bucket], cfg, tmp_path / "cache")
+    assert not hit and len(parts) == 1 and 2 <= len(hybrid) <= cfg.max_hulls
+    assert all(len(h.vertices) <= 64 for h in hybrid)
+    of_parts = np.percentile(meshes.overfill(parts, [bucket]), 95)
+    of_hybrid = np.percentile(meshes.overfill(hybrid, [bucket]), 95)
+    assert of_hybrid < 0.5 * of_parts
+    assert np.percentile(meshes.distance_to_hulls(pts, hybrid), 99) < 0.03
+    again, hit = meshes.decompose_cached([bucket], cfg, tmp_path / "cache")
+    assert hit and len(again) == len(hybrid)
