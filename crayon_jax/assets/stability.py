@@ -1,8 +1,10 @@
 """Plain-MuJoCo stability check of a converted object (host-only, no MJX).
 
-1. Settle: all joints start at their value nearest 0 inside the range, gravity on, `settle_s`
-   seconds; pass if every state stays finite, no MuJoCo warning fires, every joint stays within
-   its range (plus a tolerance) and the final joint speeds are below `settle_qvel`.
+1. Settle: all joints start at their value nearest 0 inside the range, gravity on, at least
+   `settle_s` and at most `settle_max_s` seconds; pass if every state stays finite, no MuJoCo
+   warning fires, every joint stays within its range (plus a tolerance) and all joint speeds
+   stay below `settle_qvel` for `quiet_s` before the end. Parts heavy enough to beat the joint
+   friction fall to a limit first (e.g. a toaster lever); `drift` records how far each moved.
 2. Drive: for each movable joint, from its lower limit, a generalised force
    qfrc_applied = bias (gravity/Coriolis compensation) + (frictionloss * `friction_margin` +
    damping * range / `drive_time_s`) pushes it to the upper limit, then the opposite force pulls
@@ -26,8 +28,10 @@ class StabilityConfig:
 
     Attributes:
       timestep: integrator step (s); matches the sim core's 0.004.
-      settle_s: settle duration.
-      settle_qvel: max final |qvel| after settling (rad/s or m/s).
+      settle_s: minimum settle duration.
+      settle_max_s: maximum settle duration.
+      quiet_s: the speeds must stay below `settle_qvel` this long to count as settled.
+      settle_qvel: max |qvel| of a settled object (rad/s or m/s).
       drive_time_s: nominal traverse time used to size the driving force.
       friction_margin: driving force exceeds frictionloss by this factor.
       max_drive_s: give up traversing after this long.
@@ -38,6 +42,8 @@ class StabilityConfig:
 
     timestep: float = 0.004
     settle_s: float = 1.0
+    settle_max_s: float = 5.0
+    quiet_s: float = 0.2
     settle_qvel: float = 0.05
     drive_time_s: float = 1.0
     friction_margin: float = 1.5
@@ -90,7 +96,8 @@ def check_stability(model: mujoco.MjModel, cfg: StabilityConfig = StabilityConfi
     """Run the settle and drive checks on `model` (modified: its timestep is set to cfg's).
 
     Returns:
-      {"ok": bool, "settle": {"ok", "reason", "max_qvel_end", "drift"},
+      {"ok": bool, "settle": {"ok", "reason", "settled_s", "max_qvel_end",
+                              "drift": {joint: q_end - q_start}},
        "joints": {name: {"ok", "reason", "open_s", "close_s", "peak_force", "max_qvel"}},
        "timestep": float}. Times are simulated seconds, None if the end was not reached.
     """
@@ -101,21 +108,30 @@ def check_stability(model: mujoco.MjModel, cfg: StabilityConfig = StabilityConfi
     q0 = _start_qpos(model)
     data.qpos[:] = q0
     mujoco.mj_forward(model, data)
-    reason = None
-    for _ in range(int(round(cfg.settle_s / cfg.timestep))):
+    reason, quiet, settled_at = None, 0.0, None
+    for _ in range(int(round(cfg.settle_max_s / cfg.timestep))):
         mujoco.mj_step(model, data)
         reason = _bad(model, data, cfg)
         if reason:
             break
-    end_qvel = (
-        float(np.abs(data.qvel).max(initial=0.0)) if np.isfinite(data.qvel).all() else math.inf
-    )
-    if reason is None and end_qvel > cfg.settle_qvel:
-        reason = f"still moving after {cfg.settle_s} s (|qvel| {end_qvel:.3g})"
-    drift = float(np.abs(data.qpos - q0).max(initial=0.0)) if np.isfinite(data.qpos).all() else None
+        moving = np.abs(data.qvel).max(initial=0.0) > cfg.settle_qvel
+        quiet = 0.0 if moving else quiet + cfg.timestep
+        if quiet >= cfg.quiet_s - 1e-9 and data.time >= cfg.settle_s - 1e-9:
+            settled_at = round(float(data.time), 4)
+            break
+    finite = bool(np.isfinite(data.qpos).all() and np.isfinite(data.qvel).all())
+    end_qvel = float(np.abs(data.qvel).max(initial=0.0)) if finite else math.inf
+    if reason is None and settled_at is None:
+        reason = f"still moving after {cfg.settle_max_s} s (|qvel| {end_qvel:.3g})"
+    drift = {}
+    for j in _movable(model):
+        a = model.jnt_qposadr[j]
+        name = mujoco.mj_id2name(model, mujoco.mjtObj.mjOBJ_JOINT, j)
+        drift[name] = round(float(data.qpos[a] - q0[a]), 6) if finite else None
     out["settle"] = {
         "ok": reason is None,
         "reason": reason,
+        "settled_s": settled_at,
         "max_qvel_end": end_qvel,
         "drift": drift,
     }
