@@ -124,10 +124,17 @@ def _convert_into(obj_dir: Path, tmp: Path, rec: dict, cfg: ConvertConfig, out_r
     visuals, hulls, hits, n_dec = {}, {}, 0, 0
     for link in robot.links:
         try:
-            visuals[link.name] = _meshes.link_visual_meshes(obj_dir, link.visuals)
+            vis = _meshes.link_visual_meshes(obj_dir, link.visuals)
             pieces = _meshes.link_collision_pieces(obj_dir, link.collisions or link.visuals)
         except _meshes.MeshError as e:
             raise _meshes.MeshError(f"object {oid} link {link.name!r}: {e}") from e
+        # MuJoCo needs >= 4 vertices per mesh: a lone triangle of one material is dropped.
+        visuals[link.name] = [vm for vm in vis if len(vm.vertices) >= 4]
+        if len(visuals[link.name]) < len(vis):
+            rec["warnings"].append(
+                f"link {link.name}: dropped {len(vis) - len(visuals[link.name])} visual mesh(es) "
+                "with < 4 vertices (MuJoCo minimum)"
+            )
         hulls[link.name], hit = _meshes.decompose_cached(pieces, cfg.hull, cache)
         hits += hit
         n_dec += bool(pieces)

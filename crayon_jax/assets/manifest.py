@@ -39,8 +39,8 @@
     conversion_time_s float   wall time of this object's conversion (incl. stability check)
     stability       dict|None  crayon_jax.assets.stability.check_stability output
     warnings        [str]
-    mjx_cost        null   placeholder, filled by the sim core: e.g. {"compile_s", "step_s",
-                           "device", "n_pairs"}
+    mjx_cost        null   placeholder, filled by the sim core with `update_record(out_root, id,
+                           mjx_cost={"compile_s", "step_s", "device", "n_pairs", ...})`
 """
 
 from __future__ import annotations
@@ -150,3 +150,32 @@ def load_manifest(path: str | Path) -> dict:
         if missing or rec["status"] not in STATUSES:
             raise ValueError(f"{path}: object {oid} record is invalid (missing {missing})")
     return man
+
+
+def update_record(out_root: str | Path, object_id: str, **fields) -> dict:
+    """Set fields of one object's record (e.g. `mjx_cost={...}`) and refresh `manifest.json`.
+
+    The hook for results computed after conversion (the sim core's MJX cost). Both files are
+    rewritten atomically; unknown field names raise KeyError.
+
+    Returns:
+      the updated record.
+    """
+    out_root = Path(out_root)
+    unknown = sorted(set(fields) - set(RECORD_FIELDS))
+    if unknown:
+        raise KeyError(f"unknown record fields {unknown}; known: {RECORD_FIELDS}")
+    rec_path = out_root / str(object_id) / "record.json"
+    if not rec_path.is_file():
+        raise FileNotFoundError(f"no record for object {object_id}: {rec_path}")
+    rec = json.loads(rec_path.read_text())
+    rec.update(fields)
+    write_json_atomic(rec_path, rec)
+    old = (
+        json.loads((out_root / "manifest.json").read_text())
+        if (out_root / "manifest.json").is_file()
+        else {}
+    )
+    man = build_manifest(out_root, old.get("dataset_root", ""), old.get("config", {}))
+    write_json_atomic(out_root / "manifest.json", man)
+    return rec

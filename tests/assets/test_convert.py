@@ -257,3 +257,13 @@ def test_hybrid_splits_concave_piece(tmp_path):
     assert np.percentile(meshes.distance_to_hulls(pts, hybrid), 99) < 0.03
     again, hit = meshes.decompose_cached([bucket], cfg, tmp_path / "cache")
     assert hit and len(again) == len(hybrid)
+
+
+def test_update_record_hook(converted):
+    rec, out = converted
+    (out / "manifest.json").write_text(json.dumps(manifest.build_manifest(out, "ds", {})))
+    manifest.update_record(out, "fixture", mjx_cost={"compile_s": 1.5})
+    man = manifest.load_manifest(out)
+    assert man["objects"]["fixture"]["mjx_cost"] == {"compile_s": 1.5}
+    with pytest.raises(KeyError, match="unknown record fields"):
+        manifest.update_record(out, "fixture", bogus=1)
