@@ -323,18 +323,44 @@ def convert_dataset(
 
 
 def _run_isolated(ids, dataset_root, out_root, cfg, bar, refresh):
-    ctx = multiprocessing.get_context("spawn")
+    """Convert `ids` one per fresh process; a native crash (CoACD aborts on a few PartNet
+    meshes) is retried once with "parts" hulls, which use no CoACD, and recorded as a warning."""
+    fallback = dataclasses.replace(cfg, hull=dataclasses.replace(cfg.hull, method="parts"))
     for oid in ids:
-        with cf.ProcessPoolExecutor(max_workers=1, mp_context=ctx) as pool:
-            try:
-                rec = pool.submit(_worker, (dataset_root / oid, out_root, cfg)).result()
-            except cf.process.BrokenProcessPool:
-                rec = _manifest.empty_record(oid)
-                rec["skip_reason"] = "worker process crashed (native code) while converting"
-                (out_root / oid).mkdir(exist_ok=True)
+        rec = _run_one(dataset_root / oid, out_root, cfg)
+        if rec is None and cfg.hull.method != "parts":
+            rec = _run_one(dataset_root / oid, out_root, fallback)
+            if rec is not None:
+                rec["warnings"].append(
+                    f"hull method {cfg.hull.method!r} crashed the worker (native code); "
+                    "converted with 'parts' hulls instead"
+                )
                 _write_record(out_root / oid, rec)
+        if rec is None:
+            rec = _manifest.empty_record(oid)
+            rec["category"] = _safe_category(dataset_root / oid)
+            rec["skip_reason"] = "worker process crashed (native code) while converting"
+            (out_root / oid).mkdir(exist_ok=True)
+            _write_record(out_root / oid, rec)
         if bar is not None:
             bar.update(1)
             bar.set_postfix_str(f"{oid}:{rec['status']}")
         refresh()
     return []
+
+
+def _run_one(obj_dir: Path, out_root: Path, cfg: ConvertConfig) -> dict | None:
+    """`convert_object` in a fresh process; None if that process crashed."""
+    ctx = multiprocessing.get_context("spawn")
+    with cf.ProcessPoolExecutor(max_workers=1, mp_context=ctx) as pool:
+        try:
+            return pool.submit(_worker, (obj_dir, out_root, cfg)).result()
+        except cf.process.BrokenProcessPool:
+            return None
+
+
+def _safe_category(obj_dir: Path) -> str:
+    try:
+        return _urdf.read_category(obj_dir / "meta.json")
+    except Exception:  # noqa: BLE001 - only used to label a crash record
+        return ""

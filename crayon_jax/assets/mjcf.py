@@ -17,7 +17,9 @@ Model (object at scale 1, MuJoCo world z-up, no free joint):
 - visual geoms: `<link>_vis<k>`, group 2, contype/conaffinity 0, density 0, with material;
 - collision geoms: `<link>_hull<k>`, type mesh, group 3, contype/conaffinity 0 (the sim core adds
   explicit contact pairs), density 0;
-- each body has an explicit `inertial` from its hulls (uniform `density`), at least `min_mass`.
+- each body has an explicit `inertial` from its hulls, at least `min_mass` (mass model in
+  `body_inertial`: PartNet parts are hollow shells, so a hull weighs the lesser of a solid of
+  `density` and a shell of `areal_density`).
 """
 
 from __future__ import annotations
@@ -42,7 +44,9 @@ class MjcfConfig:
       damping: joint damping (N*m*s/rad or N*s/m).
       frictionloss: joint dry friction (N*m or N).
       armature: joint armature (kg*m^2 or kg), for numerical stability.
-      density: hull density (kg/m^3) for body inertia.
+      density: solid density (kg/m^3) of a hull, an upper bound for small solid parts.
+      areal_density: shell mass per unit area (kg/m^2) of a hull's faces, counted once for the
+        two sides of a thin panel (hull area / 2); 10 kg/m^2 is ~1.5 cm of wood or ~1.3 mm steel.
       min_mass: minimum body mass (kg); bodies with no hulls get this mass.
       min_inertia_radius: minimum radius of gyration (m) used to floor principal inertias.
       continuous_range: limits given to unbounded (continuous) joints.
@@ -52,6 +56,7 @@ class MjcfConfig:
     frictionloss: float = 4.0
     armature: float = 0.01
     density: float = 500.0
+    areal_density: float = 10.0
     min_mass: float = 0.05
     min_inertia_radius: float = 0.02
     continuous_range: tuple[float, float] = (-math.pi, math.pi)
@@ -75,7 +80,12 @@ def write_obj(path: Path, vertices: np.ndarray, faces: np.ndarray, uv: np.ndarra
 
 
 def body_inertial(hulls: list[trimesh.Trimesh], cfg: MjcfConfig):
-    """Mass properties of a body from its convex hulls at uniform density.
+    """Mass properties of a body from its convex hulls.
+
+    Each hull weighs min(density * volume, areal_density * area / 2): PartNet meshes are the
+    surfaces of hollow objects (a suitcase lid, a cabinet body), and a solid fill at any
+    plausible density makes them 10-100x too heavy for damping 10 to settle and a gripper to
+    move. The hull's solid inertia tensor is scaled to that mass.
 
     Returns:
       (mass, com [3], inertia [3, 3] about the com in the body frame); bodies without hulls get
@@ -83,13 +93,13 @@ def body_inertial(hulls: list[trimesh.Trimesh], cfg: MjcfConfig):
     """
     mass, com, inertia = 0.0, np.zeros(3), np.zeros((3, 3))
     if hulls:
-        ms = [cfg.density * h.volume for h in hulls]
+        ms = [min(cfg.density * h.volume, cfg.areal_density * h.area / 2) for h in hulls]
         cs = [np.asarray(h.center_mass) for h in hulls]
         mass = float(sum(ms))
         com = sum(m * c for m, c in zip(ms, cs, strict=False)) / mass
-        for h, m, c in zip(hulls, ms, cs, strict=False):
+        for h, m, c in zip(hulls, ms, cs, strict=True):
             # trimesh's moment_inertia is about the hull's centre of mass at density 1.
-            i_c = np.asarray(h.moment_inertia) * cfg.density
+            i_c = np.asarray(h.moment_inertia) * (m / h.volume)
             d = c - com
             inertia += i_c + m * (np.dot(d, d) * np.eye(3) - np.outer(d, d))
     if mass < cfg.min_mass:
