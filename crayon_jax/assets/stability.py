@@ -42,7 +42,7 @@ class StabilityConfig:
 
     timestep: float = 0.004
     settle_s: float = 1.0
-    settle_max_s: float = 5.0
+    settle_max_s: float = 10.0
     quiet_s: float = 0.2
     settle_qvel: float = 0.05
     drive_time_s: float = 1.0
