@@ -17,7 +17,9 @@ tiny slivers dropped. Two methods (see `HullConfig.method`):
   from hull-surface samples to the piece surface exceeds `concave_tol`) is split by CoACD
   first. CoACD time is spent only where it changes the shape.
 
-Decompositions are cached on disk as `.npz` keyed by a hash of the input mesh and the config.
+Decompositions are cached on disk as `.npz`: a link's final hulls keyed by a hash of its pieces
+and the whole `HullConfig`, and each CoACD split keyed by the piece and the CoACD settings only
+(so re-converting with another `max_hulls` skips the expensive part).
 
 Imports beyond numpy/trimesh/mujoco: `coacd` (the decomposition the issue asks for) and
 `scipy.spatial` (trimesh's own dependency for nearest-point queries), both imported lazily.
@@ -75,6 +77,8 @@ class HullConfig:
       max_hull_vertices: cap on vertices per hull (MJX wants <= 64).
       sliver_volume_frac: drop hulls whose volume is below this fraction of the link's largest.
       min_thickness: flat pieces (zero volume) are thickened to this many metres.
+      coacd_max_hulls: CoACD's own cap per concave piece; independent of `max_hulls` so cached
+        splits are reused when only the merge target changes.
       coacd_threshold, coacd_preprocess_mode, coacd_preprocess_resolution, coacd_resolution,
       coacd_mcts_iterations:
         CoACD parameters (concavity threshold and search effort; lower effort = faster).
@@ -89,6 +93,7 @@ class HullConfig:
     sliver_volume_frac: float = 1e-3
     min_thickness: float = 0.002
     coacd_threshold: float = 0.1
+    coacd_max_hulls: int = 8
     coacd_preprocess_mode: str = "auto"
     coacd_preprocess_resolution: int = 20
     coacd_resolution: int = 500
@@ -97,6 +102,20 @@ class HullConfig:
     def key(self) -> str:
         """Stable text of every field, used in cache keys."""
         return repr(dataclasses.astuple(self))
+
+    def coacd_key(self) -> str:
+        """Stable text of the fields that decide a CoACD split (its cache key)."""
+        return repr(
+            (
+                self.coacd_threshold,
+                self.coacd_max_hulls,
+                self.coacd_preprocess_mode,
+                self.coacd_preprocess_resolution,
+                self.coacd_resolution,
+                self.coacd_mcts_iterations,
+                self.max_hull_vertices,
+            )
+        )
 
 
 # ---------------------------------------------------------------------------------------------
@@ -340,14 +359,31 @@ def _merge_parts(hulls: list[trimesh.Trimesh], max_hulls: int, min_thickness) ->
     return [h for h in out if h is not None]
 
 
-def _coacd(mesh: trimesh.Trimesh, cfg: HullConfig) -> list[np.ndarray]:
-    import coacd  # lazy: only needed for method "coacd"
+def _coacd(mesh: trimesh.Trimesh, cfg: HullConfig, cache_dir=None) -> list[np.ndarray]:
+    """CoACD pieces (vertex arrays) of `mesh`, cached as `<cache_dir>/coacd_<sha1>.npz`.
+
+    The key holds only the mesh and the CoACD settings, so changing `max_hulls` (the merge
+    target) reuses every cached CoACD split.
+    """
+    path = None
+    if cache_dir is not None:
+        h = hashlib.sha1(cfg.coacd_key().encode())
+        h.update(np.ascontiguousarray(mesh.vertices, dtype=np.float64).tobytes())
+        h.update(np.ascontiguousarray(mesh.faces, dtype=np.int64).tobytes())
+        path = Path(cache_dir) / f"coacd_{h.hexdigest()}.npz"
+        if path.is_file():
+            try:
+                with np.load(path) as z:
+                    return [z[f"v{k}"] for k in range(int(z["n"]))]
+            except Exception:
+                pass  # corrupt entry: recompute
+    import coacd  # lazy: only needed when a piece is concave
 
     coacd.set_log_level("error")
     parts = coacd.run_coacd(
         coacd.Mesh(np.asarray(mesh.vertices), np.asarray(mesh.faces)),
         threshold=cfg.coacd_threshold,
-        max_convex_hull=cfg.max_hulls,
+        max_convex_hull=cfg.coacd_max_hulls,
         preprocess_mode=cfg.coacd_preprocess_mode,
         preprocess_resolution=cfg.coacd_preprocess_resolution,
         resolution=cfg.coacd_resolution,
@@ -355,15 +391,30 @@ def _coacd(mesh: trimesh.Trimesh, cfg: HullConfig) -> list[np.ndarray]:
         max_ch_vertex=cfg.max_hull_vertices,
         seed=0,
     )
-    return [np.asarray(v) for v, _ in parts]
+    out = [np.asarray(v, dtype=np.float64) for v, _ in parts]
+    if path is not None:
+        arrays = {"n": np.array(len(out))} | {f"v{k}": v for k, v in enumerate(out)}
+        _save_npz(path, arrays)
+    return out
 
 
-def decompose(pieces: list[trimesh.Trimesh], cfg: HullConfig) -> list[trimesh.Trimesh]:
+def _save_npz(path: Path, arrays: dict) -> None:
+    """Write an .npz atomically (temp file in the same folder, then os.replace)."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, suffix=".npz.tmp")
+    os.close(fd)
+    with open(tmp, "wb") as fh:
+        np.savez(fh, **arrays)
+    os.replace(tmp, path)
+
+
+def decompose(pieces: list[trimesh.Trimesh], cfg: HullConfig, cache_dir=None) -> list:
     """Convex decomposition of one link's collision pieces.
 
     Args:
       pieces: link-frame trimesh pieces (from `link_collision_pieces`).
       cfg: `HullConfig`.
+      cache_dir: where CoACD splits are cached (None: no cache).
     Returns:
       convex hulls (trimesh), each with <= cfg.max_hull_vertices vertices, at most
       cfg.max_hulls of them, slivers dropped; [] if `pieces` is empty.
@@ -380,7 +431,7 @@ def decompose(pieces: list[trimesh.Trimesh], cfg: HullConfig) -> list[trimesh.Tr
             if h is None:
                 continue
             if _concavity(h, p) > cfg.concave_tol:
-                split = [_hull(v, cfg.min_thickness) for v in _coacd(p, cfg)]
+                split = [_hull(v, cfg.min_thickness) for v in _coacd(p, cfg, cache_dir)]
                 split = [s for s in split if s is not None]
                 hulls.extend(split if split else [h])
             else:
@@ -388,7 +439,7 @@ def decompose(pieces: list[trimesh.Trimesh], cfg: HullConfig) -> list[trimesh.Tr
         hulls = _merge_parts(hulls, cfg.max_hulls, cfg.min_thickness)
     elif cfg.method == "coacd":
         mesh = trimesh.util.concatenate(pieces)
-        hulls = [_hull(v, cfg.min_thickness) for v in _coacd(mesh, cfg)]
+        hulls = [_hull(v, cfg.min_thickness) for v in _coacd(mesh, cfg, cache_dir)]
         hulls = [h for h in hulls if h is not None]
         if not hulls:  # CoACD can fail on degenerate (flat) input: fall back to part hulls
             hulls = _merge_parts(
@@ -436,7 +487,7 @@ def decompose_cached(pieces, cfg: HullConfig, cache_dir: str | Path | None):
       (hulls, cache_hit: bool).
     """
     if cache_dir is None or not pieces:
-        return decompose(pieces, cfg), False
+        return decompose(pieces, cfg, cache_dir), False
     cache_dir = Path(cache_dir)
     path = cache_dir / f"{mesh_hash(pieces, cfg)}.npz"
     if path.is_file():
@@ -448,16 +499,11 @@ def decompose_cached(pieces, cfg: HullConfig, cache_dir: str | Path | None):
                 ], True
         except Exception:
             pass  # corrupt cache entry: recompute and overwrite
-    hulls = decompose(pieces, cfg)
-    cache_dir.mkdir(parents=True, exist_ok=True)
+    hulls = decompose(pieces, cfg, cache_dir)
     arrays = {"n": np.array(len(hulls))}
     for k, h in enumerate(hulls):
         arrays[f"v{k}"], arrays[f"f{k}"] = np.asarray(h.vertices), np.asarray(h.faces)
-    fd, tmp = tempfile.mkstemp(dir=cache_dir, suffix=".npz.tmp")
-    os.close(fd)
-    with open(tmp, "wb") as fh:
-        np.savez(fh, **arrays)
-    os.replace(tmp, path)
+    _save_npz(path, arrays)
     return hulls, False
 
 

@@ -257,6 +257,12 @@ def test_hybrid_splits_concave_piece(tmp_path):
     assert np.percentile(meshes.distance_to_hulls(pts, hybrid), 99) < 0.03
     again, hit = meshes.decompose_cached([bucket], cfg, tmp_path / "cache")
     assert hit and len(again) == len(hybrid)
+    # a new merge target reuses the cached CoACD split (one coacd_*.npz, no new one)
+    fewer, hit = meshes.decompose_cached(
+        [bucket], meshes.HullConfig(method="hybrid", max_hulls=2), tmp_path / "cache"
+    )
+    assert not hit and len(fewer) <= 2
+    assert len(list((tmp_path / "cache").glob("coacd_*.npz"))) == 1
 
 
 def test_update_record_hook(converted):
