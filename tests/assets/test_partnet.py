@@ -26,7 +26,7 @@ from crayon_jax.assets import convert, meshes, urdf
 PARTNET = Path(__file__).resolve().parents[3] / "shared" / "partnet_mobility"
 CI_IDS = ["10040", "3763", "101564", "21473", "40147", "148", "7221", "100189", "103485", "11700"]
 SURFACE_P99_M = 0.02
-SURFACE_MAX_FRAC = 0.05
+SURFACE_MAX_FRAC = 0.025
 
 pytestmark = pytest.mark.skipif(
     not (PARTNET / "index.json").is_file(),
