@@ -157,6 +157,9 @@ def _convert_into(obj_dir: Path, tmp: Path, rec: dict, cfg: ConvertConfig, out_r
     except ValueError as e:
         raise _urdf.URDFError(f"object {oid}: MuJoCo could not compile the MJCF: {e}") from e
 
+    mj_joints = {mujoco.mj_id2name(model, mujoco.mjtObj.mjOBJ_JOINT, k) for k in range(model.njnt)}
+    if mj_joints != {j.name for j in robot.movable_joints()}:
+        raise RuntimeError(f"object {oid}: compiled joints {sorted(mj_joints)} != URDF's movable")
     poses = _urdf.link_world_poses(robot)
     joints = []
     for j in robot.movable_joints():
@@ -176,8 +179,6 @@ def _convert_into(obj_dir: Path, tmp: Path, rec: dict, cfg: ConvertConfig, out_r
                 "semantic": {"kind": kind, "label": label} if kind else None,
             }
         )
-        if model.joint(j.name).id < 0:  # pragma: no cover - mujoco raises KeyError first
-            raise RuntimeError(f"joint {j.name} missing after compile")
 
     pts = [(_mjcf_pts(vm.vertices, poses[ln])) for ln, vms in visuals.items() for vm in vms]
     if not pts:

@@ -180,7 +180,7 @@ def test_dataset_run_resumable_and_bad_object_isolated(tmp_path, make_obj):
     bad = make_obj(ds, "bad")
     (bad / "mobility.urdf").write_text("not xml")
     (ds / "empty").mkdir()  # a folder without mobility.urdf is not an object
-    man = convert.convert_dataset(ds, out, FAST, workers=1, progress=False)
+    man = convert.convert_dataset(ds, out, FAST, workers=2, progress=False)  # 2 processes
     assert man["counts"] == {"ok": 1, "unstable": 0, "skipped": 1}
     assert man["objects"]["bad"]["skip_reason"].startswith("URDFError")
     assert manifest.load_manifest(out) == json.loads((out / "manifest.json").read_text())
