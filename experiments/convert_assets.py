@@ -55,6 +55,12 @@ def main(argv=None) -> int:
         progress=not a.no_progress,
     )
     print(f"{len(man['objects'])} objects in {Path(a.out) / 'manifest.json'}: {man['counts']}")
+    by_cat: dict[str, dict[str, int]] = {}
+    for rec in man["objects"].values():
+        c = by_cat.setdefault(rec["category"] or "?", {})
+        c[rec["status"]] = c.get(rec["status"], 0) + 1
+    for cat, c in sorted(by_cat.items()):
+        print(f"  {cat}: {c}")
     for oid, rec in man["objects"].items():
         if rec["status"] != "ok":
             reason = rec["skip_reason"] or _unstable_reason(rec)
