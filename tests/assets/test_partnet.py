@@ -20,11 +20,10 @@ import mujoco
 import numpy as np
 import pytest
 import trimesh
+from partnet_ci import CI_IDS, PARTNET  # the session-wide CI subset (tests/conftest.py)
 
 from crayon_jax.assets import convert, meshes, urdf
 
-PARTNET = Path(__file__).resolve().parents[3] / "shared" / "partnet_mobility"
-CI_IDS = ["10040", "3763", "101564", "21473", "40147", "148", "7221", "100189", "103485", "11700"]
 SURFACE_P99_M = 0.02
 SURFACE_MAX_FRAC = 0.025
 
@@ -36,15 +35,6 @@ pytestmark = pytest.mark.skipif(
 
 def _index():
     return {o["id"]: o for o in json.loads((PARTNET / "index.json").read_text())["objects"]}
-
-
-@pytest.fixture(scope="session")
-def ci_converted(tmp_path_factory):
-    out = tmp_path_factory.mktemp("partnet_ci")
-    man = convert.convert_dataset(
-        PARTNET, out, convert.ConvertConfig(), ids=CI_IDS, workers=1, progress=False
-    )
-    return out, man
 
 
 @pytest.fixture(scope="session")

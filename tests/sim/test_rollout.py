@@ -4,7 +4,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from conftest import N, _compile, take
+from sim_helpers import N, _compile, take
 
 from crayon_jax.constants import REASON_ID, REASONS
 from crayon_jax.sim import config, fixtures, native, policies

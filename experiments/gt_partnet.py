@@ -1,0 +1,98 @@
+"""Ground-truth trials on every converted PartNet-Mobility object's movable joints.
+
+  python -m experiments.gt_partnet --assets mjcf_assets --trials 64 --out runs/gt_partnet
+
+Per joint and mode (suction, finger grasp): ``--trials`` surface-sampled GT trials (contact on
+the movable link facing the camera, z = -normal + noise, M = opening/closing direction, mixed
+pull/push), strict preset, native backend. A joint "succeeds" when at least one of its GT
+trials succeeds (labelling by search, PROTOCOL.md §4); the success rate is reported too.
+Writes ``<out>/gt_partnet.json`` (resumable: finished objects are kept) and prints a
+per-category table.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import pathlib
+import tempfile
+from collections import defaultdict
+
+
+def _save(path: pathlib.Path, data) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent)
+    with os.fdopen(fd, "w") as f:
+        json.dump(data, f, indent=1)
+    os.replace(tmp, path)
+
+
+def main(argv=None) -> None:
+    p = argparse.ArgumentParser(description="GT trials on converted PartNet objects")
+    p.add_argument("--assets", default="mjcf_assets")
+    p.add_argument("--trials", type=int, default=64)
+    p.add_argument("--ids", default="", help="comma-separated subset (default: all ok)")
+    p.add_argument("--out", default="runs/gt_partnet")
+    p.add_argument("--seed", type=int, default=0)
+    a = p.parse_args(argv)
+
+    import jax
+    import numpy as np
+    from tqdm import tqdm
+
+    from crayon_jax.constants import REASONS
+    from crayon_jax.sim import config, native, objects, policies
+
+    out_path = pathlib.Path(a.out) / "gt_partnet.json"
+    done = json.loads(out_path.read_text()) if out_path.is_file() else {}
+    ids = a.ids.split(",") if a.ids else objects.list_assets(a.assets)
+    proto = config.get_preset("strict")
+    for oid in tqdm(ids, desc="objects"):
+        if oid in done:
+            continue
+        rows = []
+        try:
+            asset = objects.load_asset(a.assets, oid)
+            for j in asset.joints:
+                for mode in ("suction", "grasp"):
+                    sc = objects.object_scene(asset, j["name"], suction=mode == "suction")
+                    smp = objects.link_surface_samples(sc, seed=a.seed)
+                    key = jax.random.PRNGKey(a.seed + int(oid) % 100003)
+                    tr = policies.batch(objects.surface_trial, key, a.trials, sc, smp)
+                    out = native.make_native_rollout_fn(sc, proto)(tr)
+                    reasons = [REASONS[i] for i in np.asarray(out.reason)]
+                    rows.append(dict(joint=j["name"], type=j["type"], mode=mode,
+                                     label=(j.get("semantic") or {}).get("label"),
+                                     pairs=sc.n_pairs, rate=float(np.mean(out.success)),
+                                     any=bool(np.any(out.success)),
+                                     reasons={r: reasons.count(r) for r in set(reasons)}))
+            done[oid] = dict(category=asset.category, joints=rows)
+        except Exception as e:  # one bad object is recorded with its reason, not fatal
+            done[oid] = dict(category="?", error=f"{type(e).__name__}: {e}")
+        _save(out_path, done)
+
+    per_cat = defaultdict(lambda: [0, 0, 0])  # joints, any-success (either mode), suction rate
+    for rec in done.values():
+        if "error" in rec:
+            continue
+        joints = defaultdict(list)
+        for r in rec["joints"]:
+            joints[r["joint"]].append(r)
+        for rs in joints.values():
+            c = per_cat[rec["category"]]
+            c[0] += 1
+            c[1] += any(r["any"] for r in rs)
+            c[2] += max(r["rate"] for r in rs)
+    tot = [sum(v[i] for v in per_cat.values()) for i in range(3)]
+    print(f"{'category':18s} {'joints':>6s} {'succeed':>8s} {'mean best rate':>15s}")
+    for cat, (n, k, r) in sorted(per_cat.items()):
+        print(f"{cat:18s} {n:6d} {k / n:8.2f} {r / n:15.2f}")
+    if tot[0]:
+        print(f"{'all':18s} {tot[0]:6d} {tot[1] / tot[0]:8.2f} {tot[2] / tot[0]:15.2f}")
+    errors = {k: v["error"] for k, v in done.items() if "error" in v}
+    print(f"objects: {len(done)}, errors: {len(errors)} {errors if errors else ''}")
+
+
+if __name__ == "__main__":
+    main()
