@@ -2,10 +2,11 @@
 
   python -m experiments.gt_partnet --assets mjcf_assets --trials 64 --out runs/gt_partnet
 
-Per joint and mode (suction, finger grasp): ``--trials`` surface-sampled GT trials (contact on
-the movable link facing the camera, z = -normal + noise, M = opening/closing direction, mixed
-pull/push), strict preset, native backend. A joint "succeeds" when at least one of its GT
-trials succeeds (labelling by search, PROTOCOL.md §4); the success rate is reported too.
+Per joint and mode (suction, finger grasp): ``--trials`` surface-sampled GT trials (object
+state settled first; contact on the movable link facing the camera, z = -normal + noise,
+M = opening/closing direction, mixed pull/push), strict preset, native backend. A joint
+"succeeds" when at least one of its GT trials succeeds (labelling by search, PROTOCOL.md §4);
+the success rate is reported too.
 Writes ``<out>/gt_partnet.json`` (resumable: finished objects are kept) and prints a
 per-category table.
 """
@@ -42,7 +43,7 @@ def main(argv=None) -> None:
     from tqdm import tqdm
 
     from crayon_jax.constants import REASONS
-    from crayon_jax.sim import config, native, objects, policies
+    from crayon_jax.sim import config, native, objects
 
     out_path = pathlib.Path(a.out) / "gt_partnet.json"
     done = json.loads(out_path.read_text()) if out_path.is_file() else {}
@@ -59,7 +60,7 @@ def main(argv=None) -> None:
                     sc = objects.object_scene(asset, j["name"], suction=mode == "suction")
                     smp = objects.link_surface_samples(sc, seed=a.seed)
                     key = jax.random.PRNGKey(a.seed + int(oid) % 100003)
-                    tr = policies.batch(objects.surface_trial, key, a.trials, sc, smp)
+                    tr = objects.surface_trials(key, sc, smp, a.trials)
                     out = native.make_native_rollout_fn(sc, proto)(tr)
                     reasons = [REASONS[i] for i in np.asarray(out.reason)]
                     rows.append(dict(joint=j["name"], type=j["type"], mode=mode,

@@ -201,3 +201,50 @@ def make_native_rollout_fn(scene: Scene, protocol: Protocol, threads: int | None
         return finish(trials, plans, meas)
 
     return rollout
+
+
+def settle_object_qpos(scene: Scene, object_qpos: np.ndarray, steps: int = 250,
+                       vel_tol: float = 0.02, threads: int | None = None
+                       ) -> tuple[np.ndarray, np.ndarray]:
+    """Lets sampled object states come to rest before the image is taken (PROTOCOL.md §1).
+
+    Parts that gravity moves (heavy lids, laptop screens) fall until friction or a limit holds
+    them; the trial then starts from where they rest, so both backends get the same settled
+    state. The hand is parked out of reach by its servo.
+
+    Args:
+      scene: compiled scene.
+      object_qpos: sampled object joint values ``[B, n_obj_q]``.
+      steps: settle steps (default 1 s at 4 ms).
+      vel_tol: max |object joint velocity| at the end to count as settled.
+      threads: rollout threads (default: all cores).
+
+    Returns:
+      (settled object qpos ``[B, n_obj_q]``, settled flags ``[B]`` bool).
+    """
+    from crayon_jax.sim.rollout import _PARK
+
+    m = scene.native_model
+    q = np.asarray(object_qpos, np.float64)
+    n = q.shape[0]
+    spec = mujoco.mjtState.mjSTATE_FULLPHYSICS
+    q_off = mujoco.mj_stateSize(m, mujoco.mjtState.mjSTATE_TIME)
+    d = mujoco.MjData(m)
+    state0 = np.zeros((n, mujoco.mj_stateSize(m, spec)))
+    park = _PARK * scene.scale
+    ctrl = np.zeros((1, 1, m.nu))
+    ctrl[..., scene.hand_act[:3]] = park
+    for i in range(n):
+        d.qpos[:] = m.qpos0
+        d.qpos[scene.obj_qadr] = q[i]
+        d.qpos[scene.hand_qadr[:3]] = park
+        d.qvel[:] = 0
+        mujoco.mj_getState(m, d, state0[i], spec)
+    threads = threads or os.cpu_count() or 1
+    datas = [mujoco.MjData(m) for _ in range(max(1, min(threads, n)))]
+    state, _ = mj_rollout.rollout(m, datas, state0, np.broadcast_to(ctrl, (n, steps, m.nu)))
+    qpos = state[:, -1, q_off:q_off + m.nq]
+    qvel = state[:, -1, q_off + m.nq:q_off + m.nq + m.nv]
+    settled = np.abs(qvel[:, scene.obj_dadr]).max(axis=1) < vel_tol if scene.n_obj_q else (
+        np.ones(n, bool))
+    return qpos[:, scene.obj_qadr], settled & np.isfinite(qpos).all(axis=1)

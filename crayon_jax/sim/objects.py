@@ -84,7 +84,8 @@ def object_scene(asset: ObjectAsset, joint: str, **kwargs) -> Scene:
                        f"joints: {sorted(info)}")
     spec = asset.spec()
     child, parent = info[joint]["child_link"], info[joint]["parent_link"]
-    link = tuple(g.name for g in spec.geoms if g.group == 3 and g.parent.name == child)
+    moving = _subtree_names(spec, child)
+    link = tuple(g.name for g in spec.geoms if g.group == 3 and g.parent.name in moving)
     around = tuple(g.name for g in spec.geoms if g.group == 3 and g.parent.name == parent)
     if not link:
         raise ValueError(f"object {asset.object_id}: link {child!r} of joint {joint!r} has no "
@@ -92,6 +93,16 @@ def object_scene(asset: ObjectAsset, joint: str, **kwargs) -> Scene:
     return build_scene(spec, joint, collision_geoms=link, palm_only_geoms=around,
                        name=f"{asset.object_id}/{joint}@{kwargs.get('scale', 1.0):.2f}",
                        **kwargs)
+
+
+def _subtree_names(spec: mujoco.MjSpec, root: str) -> set[str]:
+    """Names of body ``root`` and its descendants (helper links carry no geometry)."""
+    names, stack = set(), [spec.body(root)]
+    while stack:
+        b = stack.pop()
+        names.add(b.name)
+        stack.extend(b.bodies)
+    return names
 
 
 @dataclasses.dataclass(frozen=True)
@@ -114,7 +125,8 @@ def link_surface_samples(scene: Scene, n: int = 2048, seed: int = 0) -> SurfaceS
     b = scene.target_body
     tris, nrm = [], []
     for g in range(m.ngeom):
-        if m.geom_bodyid[g] != b or m.geom_group[g] != 3 or m.geom_type[g] != 7:
+        if (m.geom_bodyid[g] not in scene.target_bodies or m.geom_group[g] != 3
+                or m.geom_type[g] != 7):
             continue
         mid = m.geom_dataid[g]
         va, vn = m.mesh_vertadr[mid], m.mesh_vertnum[mid]
@@ -145,16 +157,21 @@ def link_surface_samples(scene: Scene, n: int = 2048, seed: int = 0) -> SurfaceS
 
 
 def surface_trial(key: jax.Array, scene: Scene, samples: SurfaceSamples, task_sign: float,
-                  approach_noise: float = 0.05) -> Trial:
+                  approach_noise: float = 0.05, qpos: jax.Array | None = None) -> Trial:
     """GT trial on a converted object (PROTOCOL.md §4): a surface point facing the camera.
 
     z = -normal + U(-0.05, 0.05)^3 (normalised), y random perpendicular to z, M from the joint
     kinematics. Visibility is approximated by "normal faces the camera" (no occlusion test; the
     render-mask sampler of the dataset issue replaces it).
+
+    Args:
+      qpos: initial object joint values ``[n_obj_q]`` (default: sampled here, unsettled; see
+        ``surface_trials`` for settled states).
     """
     kq, ks, kz, ky, kcam = jax.random.split(key, 5)
     task_sign = jnp.asarray(task_sign, jnp.float32)
-    qpos = sample_object_qpos(kq, scene, task_sign)
+    if qpos is None:
+        qpos = sample_object_qpos(kq, scene, task_sign)
     d = _kinematics(scene, qpos)
     b = scene.target_body
     rot, pos = d.xmat[b], d.xpos[b]
@@ -172,3 +189,26 @@ def surface_trial(key: jax.Array, scene: Scene, samples: SurfaceSamples, task_si
     mdir = joint_move_dir(scene, d, contact, task_sign)
     return Trial(object_qpos=qpos, pose=Pose(contact=contact, up=z, forward=y, move_dir=mdir),
                  task_sign=task_sign, camera=cam, valid=jnp.array(True))
+
+
+def surface_trials(key: jax.Array, scene: Scene, samples: SurfaceSamples, n: int,
+                   task: str = "mixed", settle_steps: int = 250) -> Trial:
+    """``n`` GT trials whose object states were settled first (``native.settle_object_qpos``).
+
+    Returns:
+      Trial with leading axis ``[n]``.
+    """
+    from crayon_jax.sim.native import settle_object_qpos
+
+    if task not in ("pull", "push", "mixed"):
+        raise ValueError(f"unknown task {task!r}; use pull, push or mixed")
+    signs = {"pull": np.ones(n), "push": -np.ones(n),
+             "mixed": np.where(np.arange(n) % 2 == 0, 1.0, -1.0)}[task]
+    kq, kt = jax.random.split(key)
+    signs = jnp.asarray(signs, jnp.float32)
+    q = jax.jit(jax.vmap(lambda k, sg: sample_object_qpos(k, scene, sg)))(
+        jax.random.split(kq, n), signs)
+    if settle_steps:
+        q, _ = settle_object_qpos(scene, np.asarray(q), steps=settle_steps)
+    make = jax.jit(jax.vmap(lambda k, sg, qq: surface_trial(k, scene, samples, sg, qpos=qq)))
+    return make(jax.random.split(kt, n), signs, jnp.asarray(q, jnp.float32))

@@ -71,6 +71,9 @@ class Scene:
       scale: object scale s; suction: suction mode.
       target_joint: name; target_qadr / target_dadr: its qpos / dof address; target_body: id of
         its child body; target_range ``[2]``; target_type: ``hinge`` or ``slide``.
+      target_bodies ``[k]``: the child body and its descendants (PartNet joints often move a
+        geometry-free helper link whose child carries the part); a first contact on any of
+        them counts as "on the target link".
       obj_qadr ``[n_obj_q]``: qpos addresses of the object's joints (the Trial.object_qpos order).
       obj_dadr ``[n_obj_q]``: their dof addresses.
       hand_qadr ``[6]``, finger_qadr ``[2]``: hand base and finger qpos addresses.
@@ -99,6 +102,7 @@ class Scene:
     target_dadr: int
     target_body: int
     target_range: np.ndarray
+    target_bodies: np.ndarray
     target_type: str
     obj_qadr: np.ndarray
     obj_dadr: np.ndarray
@@ -230,6 +234,15 @@ def build_scene(
                                sensor_body=np.array(body_ids, dtype=np.int32))
 
 
+def _subtree(m: mujoco.MjModel, root: int) -> np.ndarray:
+    """Body ids of ``root`` and all its descendants."""
+    ids = [root]
+    for b in range(root + 1, m.nbody):
+        if m.body_parentid[b] in ids:
+            ids.append(b)
+    return np.array(ids, dtype=np.int32)
+
+
 def _index_scene(m, spec, target_joint, scale, suction, weld_bodies, name, hand) -> Scene:
     jid = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_JOINT, target_joint)
     hand_names = set(hand_lib.HAND_JOINTS) | set(hand_lib.FINGER_JOINTS)
@@ -261,6 +274,7 @@ def _index_scene(m, spec, target_joint, scale, suction, weld_bodies, name, hand)
         target_dadr=int(m.jnt_dofadr[jid]),
         target_body=int(m.jnt_bodyid[jid]),
         target_range=np.array(m.jnt_range[jid], dtype=np.float64),
+        target_bodies=_subtree(m, int(m.jnt_bodyid[jid])),
         target_type="slide" if m.jnt_type[jid] == mujoco.mjtJoint.mjJNT_SLIDE else "hinge",
         obj_qadr=np.array([m.jnt_qposadr[j] for j in obj_j], dtype=np.int32),
         obj_dadr=np.array([m.jnt_dofadr[j] for j in obj_j], dtype=np.int32),

@@ -90,7 +90,8 @@ def score(scene, sim: SimConfig, rule: SuccessConfig, trial: Trial, plan, meas: 
     checks.append(("not_settled", ~settled))
     if rule.require_target_link:
         checks.append(("no_contact", meas.first_body < 0))
-        checks.append(("wrong_link", meas.first_body != scene.target_body))
+        on_target = jnp.any(meas.first_body == jnp.asarray(scene.target_bodies))
+        checks.append(("wrong_link", ~on_target))
     checks.append(("no_motion", ~moved))
     checks.append(("wrong_direction", ~sign_ok | ~(cos > rule.min_cos)))
     reason = jnp.array(REASON_ID["ok"], jnp.int32)
