@@ -20,6 +20,7 @@ import time
 import jax
 import mujoco
 import numpy as np
+from _timing import compile_and_time
 
 from crayon_jax.sim import config, native, objects, policies, rollout
 
@@ -33,18 +34,7 @@ def bench_object(assets: str, oid: str, batch: int, native_n: int, repeats: int)
     trials = policies.batch(objects.surface_trial, jax.random.PRNGKey(int(oid) % 9973), batch,
                             sc, samples)
     fn = rollout.make_rollout_fn(sc, proto)
-    t0 = time.perf_counter()
-    compiled = fn.jitted.lower(trials).compile()
-    compile_s = time.perf_counter() - t0
-    out = compiled(trials)
-    jax.block_until_ready(out)
-    times = []
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        out = compiled(trials)
-        jax.block_until_ready(out)
-        times.append(time.perf_counter() - t0)
-    run_s = float(np.median(times))
+    out, compile_s, run_s = compile_and_time(fn.jitted, trials, repeats)
     n = min(native_n, batch)
     sub = jax.tree_util.tree_map(lambda x: x[:n], trials)
     nat_fn = native.make_native_rollout_fn(sc, proto)

@@ -23,6 +23,7 @@ import jax
 import jax.numpy as jnp
 import mujoco
 import numpy as np
+from _timing import compile_and_time
 from mujoco import rollout as mj_rollout
 
 from crayon_jax.sim import config, fixtures, native, policies, rollout
@@ -45,18 +46,7 @@ def bench_scene(fixture: str, joint: str, batches: list[int], native_n: int, rep
     for b in batches:
         trials = policies.batch(policies.gt_trial, jax.random.PRNGKey(b), b, sc,
                                 fx.handles[joint], task="mixed")
-        t0 = time.perf_counter()
-        compiled = fn.jitted.lower(trials).compile()
-        compile_s = time.perf_counter() - t0
-        out = compiled(trials)
-        jax.block_until_ready(out)
-        times = []
-        for _ in range(repeats):
-            t0 = time.perf_counter()
-            out = compiled(trials)
-            jax.block_until_ready(out)
-            times.append(time.perf_counter() - t0)
-        run_s = float(np.median(times))
+        out, compile_s, run_s = compile_and_time(fn.jitted, trials, repeats)
         rows.append(dict(scene=sc.name, pairs=sc.n_pairs, batch=b, compile_s=compile_s,
                          run_s=run_s, trials_per_s=b / run_s,
                          gt_success=float(jnp.mean(out.success))))

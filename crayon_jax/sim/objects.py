@@ -17,7 +17,13 @@ import mujoco
 import numpy as np
 
 from crayon_jax import geometry
-from crayon_jax.sim.policies import _kinematics, _random_perp, joint_move_dir, sample_object_qpos
+from crayon_jax.sim.policies import (
+    _kinematics,
+    _random_perp,
+    joint_move_dir,
+    sample_object_qpos,
+    task_signs,
+)
 from crayon_jax.sim.scene import Scene, build_scene
 from crayon_jax.types import Pose, Trial
 
@@ -200,12 +206,8 @@ def surface_trials(key: jax.Array, scene: Scene, samples: SurfaceSamples, n: int
     """
     from crayon_jax.sim.native import settle_object_qpos
 
-    if task not in ("pull", "push", "mixed"):
-        raise ValueError(f"unknown task {task!r}; use pull, push or mixed")
-    signs = {"pull": np.ones(n), "push": -np.ones(n),
-             "mixed": np.where(np.arange(n) % 2 == 0, 1.0, -1.0)}[task]
+    signs = task_signs(task, n)
     kq, kt = jax.random.split(key)
-    signs = jnp.asarray(signs, jnp.float32)
     q = jax.jit(jax.vmap(lambda k, sg: sample_object_qpos(k, scene, sg)))(
         jax.random.split(kq, n), signs)
     if settle_steps:

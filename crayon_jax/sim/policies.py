@@ -162,15 +162,24 @@ def random_trial(key: jax.Array, scene: Scene, collision_geoms: tuple[str, ...],
                  task_sign=task_sign, camera=cam, valid=jnp.array(True))
 
 
+def task_signs(task: str, n: int) -> jax.Array:
+    """Task signs ``[n]``: all +1 (``pull``), all -1 (``push``) or alternating (``mixed``).
+
+    Raises:
+      ValueError: unknown task name.
+    """
+    if task not in ("pull", "push", "mixed"):
+        raise ValueError(f"unknown task {task!r}; use pull, push or mixed")
+    signs = {"pull": np.ones(n), "push": -np.ones(n),
+             "mixed": np.where(np.arange(n) % 2 == 0, 1.0, -1.0)}[task]
+    return jnp.asarray(signs, jnp.float32)
+
+
 def batch(fn, key: jax.Array, n: int, *args, task: str = "mixed") -> Trial:
     """Samples ``n`` trials with ``fn(key, *args, task_sign)``; ``task`` pull/push/mixed.
 
     Returns:
       Trial with leading axis ``[n]``.
     """
-    if task not in ("pull", "push", "mixed"):
-        raise ValueError(f"unknown task {task!r}; use pull, push or mixed")
-    signs = {"pull": np.ones(n), "push": -np.ones(n),
-             "mixed": np.where(np.arange(n) % 2 == 0, 1.0, -1.0)}[task]
     keys = jax.random.split(key, n)
-    return jax.jit(jax.vmap(lambda k, sgn: fn(k, *args, sgn)))(keys, jnp.asarray(signs))
+    return jax.jit(jax.vmap(lambda k, sgn: fn(k, *args, sgn)))(keys, task_signs(task, n))
