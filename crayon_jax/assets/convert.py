@@ -307,13 +307,8 @@ def convert_dataset(
                     pending.append(oid)
                     continue
                 except Exception as e:  # noqa: BLE001
-                    rec = _manifest.empty_record(oid)
-                    rec["skip_reason"] = f"{type(e).__name__}: {e}"
-                    (out_root / oid).mkdir(exist_ok=True)
-                    _write_record(out_root / oid, rec)
-                if bar is not None:
-                    bar.update(1)
-                    bar.set_postfix_str(f"{oid}:{rec['status']}")
+                    rec = _skip_record(out_root, oid, f"{type(e).__name__}: {e}")
+                _progress(bar, oid, rec)
                 refresh()
         if broken and pending:
             # Crashed pool: run the rest one at a time so the culprit is identified exactly.
@@ -321,6 +316,21 @@ def convert_dataset(
     if bar is not None:
         bar.close()
     return refresh()
+
+
+def _skip_record(out_root: Path, oid: str, reason: str, category: str = "") -> dict:
+    """Writes and returns a ``skipped`` record for an object whose conversion failed."""
+    rec = _manifest.empty_record(oid, category)
+    rec["skip_reason"] = reason
+    (out_root / oid).mkdir(exist_ok=True)
+    _write_record(out_root / oid, rec)
+    return rec
+
+
+def _progress(bar, oid: str, rec: dict) -> None:
+    if bar is not None:
+        bar.update(1)
+        bar.set_postfix_str(f"{oid}:{rec['status']}")
 
 
 def _run_isolated(ids, dataset_root, out_root, cfg, bar, refresh):
@@ -338,14 +348,10 @@ def _run_isolated(ids, dataset_root, out_root, cfg, bar, refresh):
                 )
                 _write_record(out_root / oid, rec)
         if rec is None:
-            rec = _manifest.empty_record(oid)
-            rec["category"] = _safe_category(dataset_root / oid)
-            rec["skip_reason"] = "worker process crashed (native code) while converting"
-            (out_root / oid).mkdir(exist_ok=True)
-            _write_record(out_root / oid, rec)
-        if bar is not None:
-            bar.update(1)
-            bar.set_postfix_str(f"{oid}:{rec['status']}")
+            rec = _skip_record(out_root, oid,
+                               "worker process crashed (native code) while converting",
+                               category=_safe_category(dataset_root / oid))
+        _progress(bar, oid, rec)
         refresh()
     return []
 
