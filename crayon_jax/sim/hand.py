@@ -70,16 +70,15 @@ class HandParams:
     finger_proxy: str = "box"
 
 
-def add_hand(spec: mujoco.MjSpec, params: HandParams, suction: bool = False) -> None:
+def add_hand(spec: mujoco.MjSpec, params: HandParams) -> None:
     """Adds the floating hand (bodies, joints, actuators, visual meshes) to ``spec``.
 
     Collision proxies get ``contype = conaffinity = 0``: the scene adds explicit contact pairs.
 
     Args:
       spec: the scene spec to modify in place.
-      params: hand parameters.
-      suction: suction mode; fingers start and stay closed (the attachment itself is a weld
-        added by the scene).
+      params: hand parameters. (Suction mode needs no change here: the fingers are commanded
+        closed and the scene adds the weld.)
     """
     s = params.scale
     mesh_dir = panda_assets.panda_mesh_dir()
@@ -154,7 +153,6 @@ def add_hand(spec: mujoco.MjSpec, params: HandParams, suction: bool = False) -> 
         act.set_to_position(kp=params.kp_finger, kv=params.kv_finger)
         act.forcelimited = mujoco.mjtLimited.mjLIMITED_TRUE
         act.forcerange = [-params.finger_force, params.finger_force]
-    del suction  # the suction weld lives in the scene (it needs the object bodies)
 
 
 HAND_COLLISION_GEOMS = ("hand_palm", "finger_left_pad", "finger_right_pad")

@@ -202,7 +202,7 @@ def build_scene(
     spec.worldbody.add_light(name="key", pos=[-3, -2, 4], dir=[3, 2, -4], diffuse=[0.7] * 3)
     spec.worldbody.add_light(name="fill", pos=[-2, 3, 3], dir=[2, -3, -3], diffuse=[0.35] * 3)
     spec.worldbody.add_camera(name="protocol", pos=[-5, 0, 2], fovy=35.0)
-    hand_lib.add_hand(spec, hand, suction=suction)
+    hand_lib.add_hand(spec, hand)
     mu = hand.friction
     friction = [mu, mu, 0.005, 1e-4, 1e-4]
     for hg in hand_lib.HAND_COLLISION_GEOMS:
