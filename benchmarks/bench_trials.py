@@ -56,9 +56,11 @@ def bench_scene(fixture: str, joint: str, batches: list[int], native_n: int, rep
     n = min(native_n, batches[-1])
     trials = policies.batch(policies.gt_trial, jax.random.PRNGKey(7), n, sc, fx.handles[joint],
                             task="mixed")
-    prep = jax.jit(jax.vmap(lambda tr: (
-        rollout.control_sequence(sc, proto.sim, rollout.make_plan(sc, proto.sim, tr)),
-        rollout.initial_qpos(sc, rollout.make_plan(sc, proto.sim, tr)))))
+    def _prep(tr):
+        plan = rollout.make_plan(sc, proto.sim, tr)
+        return rollout.control_sequence(sc, proto.sim, plan), rollout.initial_qpos(sc, plan)
+
+    prep = jax.jit(jax.vmap(_prep))
     ctrl, qpos0 = (np.asarray(x, np.float64) for x in prep(trials))
     m = sc.mj_model
     d = mujoco.MjData(m)

@@ -55,7 +55,6 @@ class SceneRenderer:
         d.qpos[:] = qpos
         if hide_hand:
             d.qpos[sc.hand_qadr[:3]] = [0.0, 0.0, -50.0]
-        mujoco.mj_forward(m, d)
         pose = np.asarray(camera.world_from_cam)
         m.cam_pos[self.cam_id] = pose[:3, 3]
         m.cam_quat[self.cam_id] = np.asarray(geometry.cam_to_mujoco_quat(pose))
