@@ -25,3 +25,15 @@ REASON_ID = {name: i for i, name in enumerate(REASONS)}
 
 TASKS = ("pull", "push")  # pull = open (+1), push = close (-1)
 TASK_SIGN = {"pull": 1.0, "push": -1.0}
+
+# Crayon prompts (PROTOCOL.md §6).
+STROKE_LENGTH_M = 0.13  # red (-z) and green (-y) strokes end at the projection of P - 0.13 v
+MOVE_STROKE_PX = 10.0  # yellow stroke: fixed 10 px toward the projection of P + 0.13 M
+STROKE_WIDTH_PX = 5
+DOT_RADIUS_PX = 3
+COLORS = {  # RGB, exact (no antialiasing)
+    "contact": (0, 0, 255),
+    "up": (255, 0, 0),
+    "forward": (0, 128, 0),
+    "move": (255, 255, 0),
+}

@@ -156,6 +156,26 @@ def dirs_cam_to_world(vectors: jax.Array, camera: Camera) -> jax.Array:
     return jnp.einsum("...ij,...j->...i", rot, vectors)
 
 
+def project_cam(points_cam: jax.Array, K: jax.Array) -> jax.Array:
+    """Projects camera-frame points (OpenCV axes) to continuous pixel (row, col).
+
+    The single pinhole projection of the project: ``project`` (world points), prompt drawing and
+    the projection loss all call it.
+
+    Args:
+      points_cam: ``[..., 3]`` camera-frame points (z forward, > 0 in front of the camera).
+      K: intrinsics ``[..., 3, 3]`` (broadcastable).
+
+    Returns:
+      rowcol ``[..., 2]`` continuous (pixel (r, c) spans [r, r+1) x [c, c+1)).
+    """
+    z = points_cam[..., 2]
+    zs = jnp.where(jnp.abs(z) < _EPS, _EPS, z)
+    col = K[..., 0, 0] * points_cam[..., 0] / zs + K[..., 0, 2]
+    row = K[..., 1, 1] * points_cam[..., 1] / zs + K[..., 1, 2]
+    return jnp.stack([row, col], axis=-1)
+
+
 def project(points: jax.Array, camera: Camera) -> tuple[jax.Array, jax.Array]:
     """Projects world points to continuous pixel coordinates.
 
@@ -168,12 +188,28 @@ def project(points: jax.Array, camera: Camera) -> tuple[jax.Array, jax.Array]:
       so its centre is (r + 0.5, c + 0.5)); depth ``[...]`` = camera-frame z (m).
     """
     pc = world_to_cam(points, camera)
-    z = pc[..., 2]
-    zs = jnp.where(jnp.abs(z) < _EPS, _EPS, z)
-    K = camera.K
-    col = K[..., 0, 0] * pc[..., 0] / zs + K[..., 0, 2]
-    row = K[..., 1, 1] * pc[..., 1] / zs + K[..., 1, 2]
-    return jnp.stack([row, col], axis=-1), z
+    return project_cam(pc, camera.K), pc[..., 2]
+
+
+def stroke_vector(contact_cam: jax.Array, direction_cam: jax.Array, K: jax.Array,
+                  length: float) -> jax.Array:
+    """Image-plane vector of a prompt stroke: from the contact's projection to that of
+    ``contact + length * direction`` (PROTOCOL.md §6).
+
+    Shared by prompt drawing (``prompts.draw``) and the projection loss (``losses``), so drawn
+    prompts and training targets use the same numbers.
+
+    Args:
+      contact_cam: contact point P ``[..., 3]`` in the camera frame.
+      direction_cam: 3D direction ``[..., 3]`` in the camera frame (signed: e.g. ``-z`` for the
+        red stroke).
+      K: intrinsics ``[..., 3, 3]``.
+      length: metres along ``direction_cam``.
+
+    Returns:
+      ``[..., 2]`` pixel offset (drow, dcol).
+    """
+    return project_cam(contact_cam + length * direction_cam, K) - project_cam(contact_cam, K)
 
 
 def unproject(rowcol: jax.Array, depth: jax.Array, camera: Camera) -> jax.Array:

@@ -42,6 +42,27 @@ class Pose:
 
 
 @struct.dataclass
+class Prompt:
+    """A 2D crayon prompt on the image (PROTOCOL.md §6). Pixel coordinates are continuous
+    (row, col): pixel (r, c) spans [r, r+1) x [c, c+1).
+
+    Attributes:
+      contact_px: contact point (row, col) ``[..., 2]``.
+      up_px: red stroke (gripper z, drawn toward -z) as offset (drow, dcol) from the contact to
+        its end ``[..., 2]``.
+      forward_px: green stroke (gripper y, drawn toward -y) offset ``[..., 2]``.
+      move_px: yellow stroke (moving direction, toward +M) offset ``[..., 2]``.
+      valid: which of (contact, up, forward, move) are present ``[..., 4]`` bool.
+    """
+
+    contact_px: jax.Array
+    up_px: jax.Array
+    forward_px: jax.Array
+    move_px: jax.Array
+    valid: jax.Array
+
+
+@struct.dataclass
 class Trial:
     """Inputs of one manipulation trial on a fixed scene (batch with a leading axis).
 

@@ -1,0 +1,1 @@
+"""Crayon visual prompts: drawing, texts, extraction (PROTOCOL.md §6)."""
