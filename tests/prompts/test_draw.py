@@ -55,7 +55,7 @@ def test_golden_pixels_level_d():
     # green covers rows 168..170 x cols 166..170: 2 rows x 13 + 3 rows x 11 stay red.
     assert red.sum() == 2 * 13 + 3 * 11
     # Green: column band 166..170, rows down to 182.35 -> last row 181.
-    assert green[168:182, 166:171].all()
+    assert green[171:182, 166:171].all()  # rows 168..170 x cols 166..168 are under yellow
     assert not green[182:].any() and not green[:, 165].any() and not green[:, 171].any()
     # Yellow: 10 px to the left, centre 168.5 to 158.5 (both ends included): columns 158..168.
     assert yellow[166:171, 158:166].all() and yellow.sum() == 5 * 11
