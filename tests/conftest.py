@@ -6,6 +6,12 @@ import sys
 from pathlib import Path
 
 os.environ.setdefault("JAX_PLATFORMS", "cpu")
+# Offscreen rendering on a CPU machine goes through EGL (Mesa) where it is installed.
+if "MUJOCO_GL" not in os.environ:
+    import ctypes.util
+
+    if ctypes.util.find_library("EGL"):
+        os.environ["MUJOCO_GL"] = "egl"
 
 _ROOT = str(Path(__file__).resolve().parents[1])
 if sys.path[0] != _ROOT:

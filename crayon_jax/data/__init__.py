@@ -1,0 +1,1 @@
+"""Training data: splits, generation (sim + prompts -> shards) and loading."""

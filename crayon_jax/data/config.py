@@ -1,0 +1,77 @@
+"""Named data-generation configs (``debug`` for CI, ``paper`` ~10k samples)."""
+
+from __future__ import annotations
+
+import dataclasses
+import difflib
+
+
+@dataclasses.dataclass(frozen=True)
+class DataConfig:
+    """How a dataset is generated (PROTOCOL.md §1, §4; collection preset of §3).
+
+    Attributes:
+      name: config name.
+      source: ``fixtures`` (procedural cabinet/chest) or ``partnet`` (converted objects).
+      objects: fixture names or object ids; empty = every converted object of ``split``.
+      split: which split's objects to use (``train`` for training data).
+      views_per_job: camera views (each with its own settled object state) per scene job.
+      candidates_per_view: GT candidates (pixels on the target link's mask) per view.
+      keep_per_view: at most this many successes kept per view (diversity of images).
+      rounds: scene jobs per (object, joint); each job draws its own scale, so MJX compiles once
+        per job.
+      target_samples: stop once this many samples exist (0 = run every job).
+      tasks: tasks drawn per view, uniformly.
+      scale_range: object scale U(lo, hi) per job.
+      approach_noise: z = -normal + U(-a, a)^3.
+      preset: success preset validating the candidates.
+      backend: ``auto`` | ``mjx`` | ``native``.
+      compile_workers: parallel MJX compiles (threads) on an accelerator.
+      seed: root seed; job i uses fold_in(seed, i), so shards are reproducible one by one.
+      doc: what it is for, how long it takes.
+    """
+
+    name: str
+    source: str = "partnet"
+    objects: tuple[str, ...] = ()
+    split: str = "train"
+    views_per_job: int = 48
+    candidates_per_view: int = 32
+    keep_per_view: int = 2
+    rounds: int = 1
+    target_samples: int = 0
+    tasks: tuple[str, ...] = ("pull", "push")
+    scale_range: tuple[float, float] = (0.7, 1.2)
+    approach_noise: float = 0.05
+    preset: str = "collection"
+    backend: str = "auto"
+    compile_workers: int = 12
+    seed: int = 0
+    doc: str = ""
+
+
+CONFIGS = {
+    "debug": DataConfig(
+        name="debug", source="fixtures", objects=("cabinet", "chest"), views_per_job=4,
+        candidates_per_view=8, keep_per_view=2, backend="native", compile_workers=1,
+        doc="CI: the fixture cabinet (drawer, door) and chest (lid), 3 jobs x 4 views x 8 "
+            "candidates on the native backend; ~1 min on 2 CPU cores."),
+    "paper": DataConfig(
+        name="paper", views_per_job=48, candidates_per_view=32, keep_per_view=2, rounds=2,
+        target_samples=10_000,
+        doc="~10k samples from the seen-category train objects (the paper's size); one GPU, "
+            "MJX validation (BENCHMARKS.md)."),
+}
+
+
+def get_config(name: str, **overrides) -> DataConfig:
+    """A named config, optionally with fields replaced.
+
+    Raises:
+      KeyError: unknown name (with a did-you-mean suggestion).
+    """
+    if name not in CONFIGS:
+        close = difflib.get_close_matches(name, CONFIGS, n=1)
+        hint = f"; did you mean {close[0]!r}?" if close else ""
+        raise KeyError(f"unknown data config {name!r}{hint} known: {sorted(CONFIGS)}")
+    return dataclasses.replace(CONFIGS[name], **overrides)

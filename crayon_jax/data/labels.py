@@ -1,0 +1,142 @@
+"""Ground-truth candidates from a rendered view (PROTOCOL.md §4), host numpy.
+
+Contact pixels are drawn on the target link's visible mask, the 3D point comes from the metric
+depth, the approach from the surface normal estimated on the depth map (so only observed
+surface is used), y is random ⟂ z and M follows the joint kinematics.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import mujoco
+import numpy as np
+
+from crayon_jax.sim.scene import Scene
+
+VIEW_REASONS = ("ok", "empty_mask", "no_depth", "not_settled")
+VIEW_REASON_ID = {n: i for i, n in enumerate(VIEW_REASONS)}
+FAR_FRACTION = 0.99  # depth >= this fraction of the far plane = nothing hit
+
+
+@dataclasses.dataclass(frozen=True)
+class Candidates:
+    """GT candidates of one view (world frame).
+
+    Attributes:
+      pixel ``[n, 2]`` int (row, col); contact, up, forward, move ``[n, 3]``.
+    """
+
+    pixel: np.ndarray
+    contact: np.ndarray
+    up: np.ndarray
+    forward: np.ndarray
+    move: np.ndarray
+
+
+def backproject(depth: np.ndarray, K: np.ndarray, world_from_cam: np.ndarray) -> np.ndarray:
+    """World points ``[H, W, 3]`` of every pixel centre (same model as ``geometry.unproject``)."""
+    h, w = depth.shape
+    rr, cc = np.mgrid[:h, :w].astype(np.float64) + 0.5
+    x = (cc - K[0, 2]) / K[0, 0] * depth
+    y = (rr - K[1, 2]) / K[1, 1] * depth
+    pc = np.stack([x, y, depth], -1)
+    return pc @ world_from_cam[:3, :3].T + world_from_cam[:3, 3]
+
+
+def depth_normals(points: np.ndarray, mask: np.ndarray, eye: np.ndarray
+                  ) -> tuple[np.ndarray, np.ndarray]:
+    """Surface normals from back-projected points by central differences, facing the camera.
+
+    Args:
+      points: ``[H, W, 3]`` world points; mask ``[H, W]`` bool (the surface to use); eye ``[3]``.
+
+    Returns:
+      normals ``[H, W, 3]`` (unit) and ``ok [H, W]``: the pixel and its 4 neighbours lie in the
+      mask (so the differences stay on the same part).
+    """
+    ok = mask.copy()
+    ok[1:-1, 1:-1] &= mask[:-2, 1:-1] & mask[2:, 1:-1] & mask[1:-1, :-2] & mask[1:-1, 2:]
+    ok[[0, -1], :] = False
+    ok[:, [0, -1]] = False
+    du = np.zeros_like(points)
+    dv = np.zeros_like(points)
+    du[:, 1:-1] = points[:, 2:] - points[:, :-2]
+    dv[1:-1] = points[2:] - points[:-2]
+    n = np.cross(du, dv)
+    norm = np.linalg.norm(n, axis=-1, keepdims=True)
+    ok &= norm[..., 0] > 1e-12
+    n = n / np.maximum(norm, 1e-12)
+    flip = np.sum(n * (eye - points), -1) < 0
+    n[flip] *= -1
+    return n, ok
+
+
+def _perp(rng: np.random.Generator, z: np.ndarray) -> np.ndarray:
+    v = rng.normal(size=z.shape)
+    v -= np.sum(v * z, -1, keepdims=True) * z
+    return v / np.linalg.norm(v, axis=-1, keepdims=True)
+
+
+def move_directions(scene: Scene, object_qpos: np.ndarray, points: np.ndarray,
+                    task_sign: float) -> np.ndarray:
+    """Opening (x task sign) direction of points on the target link ``[n, 3]`` (host MuJoCo).
+
+    Prismatic: the joint axis; revolute: the tangent axis x (point - anchor).
+    """
+    m = scene.mj_model
+    d = mujoco.MjData(m)
+    d.qpos[scene.obj_qadr] = object_qpos
+    mujoco.mj_kinematics(m, d)
+    jid = int(np.nonzero(m.jnt_qposadr == scene.target_qadr)[0][0])
+    axis, anchor = d.xaxis[jid].copy(), d.xanchor[jid].copy()
+    if scene.target_type == "slide":
+        mv = np.broadcast_to(axis, points.shape).copy()
+    else:
+        mv = np.cross(axis, points - anchor)
+    n = np.linalg.norm(mv, axis=-1, keepdims=True)
+    return mv / np.maximum(n, 1e-12) * task_sign
+
+
+def view_candidates(rng: np.random.Generator, scene: Scene, object_qpos: np.ndarray,
+                    depth: np.ndarray, seg: np.ndarray, K: np.ndarray,
+                    world_from_cam: np.ndarray, n: int, task_sign: float,
+                    approach_noise: float = 0.05, far: float | None = None
+                    ) -> tuple[str, Candidates | None]:
+    """Samples ``n`` GT candidates on the target link's visible mask.
+
+    Args:
+      rng: numpy Generator; scene: compiled scene; object_qpos ``[n_obj_q]`` (settled).
+      depth ``[H, W]`` metric camera z; seg ``[H, W]`` body ids (-1 background).
+      K ``[3, 3]``, world_from_cam ``[4, 4]``: the view's camera.
+      n: candidates; task_sign: +1 pull / -1 push.
+      far: depth of the far plane (pixels at >= 99% of it hit nothing).
+
+    Returns:
+      (view reason, candidates): ``empty_mask`` when the target link is not visible,
+      ``no_depth`` when none of its pixels has a finite, hit depth; else ``ok``.
+    """
+    far = float(scene.mj_model.vis.map.zfar * scene.mj_model.stat.extent) if far is None else far
+    mask = np.isin(seg, scene.target_bodies)
+    if not mask.any():
+        return "empty_mask", None
+    good = mask & np.isfinite(depth) & (depth > 0) & (depth < FAR_FRACTION * far)
+    if not good.any():
+        return "no_depth", None
+    pts = backproject(np.where(good, depth, 0.0), K, world_from_cam)
+    eye = world_from_cam[:3, 3]
+    normals, ok = depth_normals(pts, good, eye)
+    pool = np.argwhere(ok if ok.any() else good)
+    pick = pool[rng.choice(len(pool), size=n, replace=len(pool) < n)]
+    r, c = pick[:, 0], pick[:, 1]
+    contact = pts[r, c]
+    nrm = normals[r, c]
+    if not ok.any():  # a sliver of a part: approach along the view ray
+        nrm = eye - contact
+        nrm /= np.linalg.norm(nrm, axis=-1, keepdims=True)
+    z = -nrm + rng.uniform(-approach_noise, approach_noise, nrm.shape)
+    z /= np.linalg.norm(z, axis=-1, keepdims=True)
+    y = _perp(rng, z)
+    mv = move_directions(scene, object_qpos, contact, task_sign)
+    return "ok", Candidates(pixel=pick.astype(np.int32), contact=contact, up=z, forward=y,
+                            move=mv)

@@ -1,0 +1,156 @@
+"""Debug dataset: build, read back, re-projection, resume after a kill, bad views."""
+
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from crayon_jax import constants, geometry
+from crayon_jax.data import generate as gen
+from crayon_jax.data import labels, loader
+from crayon_jax.data.config import get_config
+from crayon_jax.prompts import templates
+from crayon_jax.types import Camera
+
+ROOT = Path(__file__).resolve().parents[2]
+
+
+def test_debug_builds_and_loads(debug_dataset):
+    out, summary = debug_dataset
+    assert summary["shards"] == 3 and summary["samples"] > 0
+    assert set(summary["per_category"]) == {"StorageFurniture", "Box"}
+    att = sum(c["attempts"] for c in summary["per_category"].values())
+    assert att == sum(summary["attempt_reasons"].values()) == 3 * 4 * 8
+    seen = 0
+    for b in loader.iterate_batches(out, 4, level="mixed", shuffle=True, seed=1):
+        assert b["image"].shape == (4, 336, 336, 3) and b["image"].dtype == np.uint8
+        assert b["depth"].shape == (4, 336, 336) and b["pose_world"].shape == (4, 4, 3)
+        seen += int(b["valid"].sum())
+        for q, lv in zip(b["question"], b["level"], strict=True):
+            assert ("yellow" in q) == (lv == "d")
+    assert seen == summary["samples"]
+
+
+def test_every_sample_reprojects_onto_its_prompt(debug_dataset):
+    out, _ = debug_dataset
+    for b in loader.iterate_batches(out, 8, shuffle=False):
+        cam = Camera(K=jnp.asarray(b["K"]), world_from_cam=jnp.asarray(b["world_from_cam"]))
+        P, z, y, m = (jnp.asarray(b["pose_world"][:, i]) for i in range(4))
+        rc, depth = geometry.project(P, cam)
+        ok = b["valid"]
+        assert np.all(np.abs(np.asarray(rc) - b["contact_px"])[ok] <= 1.0)
+        assert np.array_equal(np.floor(np.asarray(rc))[ok].astype(int), b["pixel"][ok])
+        # Depth map at the pixel agrees with the contact's depth (it was lifted from it).
+        d_map = b["depth"][np.arange(8), b["pixel"][:, 0], b["pixel"][:, 1]]
+        np.testing.assert_allclose(d_map[ok], np.asarray(depth)[ok], atol=1e-3)
+        red_end, _ = geometry.project(P - 0.13 * z, cam)
+        assert np.all(np.abs(np.asarray(red_end) - rc - b["up_px"])[ok] <= 1.0)
+        green_end, _ = geometry.project(P - 0.13 * y, cam)
+        assert np.all(np.abs(np.asarray(green_end) - rc - b["forward_px"])[ok] <= 1.0)
+        # Texts agree with the stored numbers.
+        for i in np.nonzero(ok)[0]:
+            a = templates.parse_answer(b["answer"][i])
+            assert a.contact_rc == tuple(b["pixel"][i])
+            assert list(a.up) == templates.bin_value(b["pose_cam"][i, 1]).tolist()
+        # Pull samples move along +M: the stored pose's M is unit.
+        np.testing.assert_allclose(np.linalg.norm(np.asarray(m), axis=-1)[ok], 1.0, atol=1e-5)
+
+
+def _shard_arrays(p):
+    with np.load(p) as f:
+        return {k: f[k] for k in f.files if k != "meta"}
+
+
+def test_kill_and_resume_loses_and_duplicates_nothing(debug_dataset, tmp_path):
+    ref, _ = debug_dataset
+    out = tmp_path / "resumed"
+    cmd = [sys.executable, "-m", "experiments.gen_data", "--config", "debug", "--out",
+           str(out), "--no-progress"]
+    env = dict(os.environ, PYTHONPATH=str(ROOT))
+    proc = subprocess.Popen(cmd, cwd=ROOT, env=env, stdout=subprocess.DEVNULL,
+                            stderr=subprocess.DEVNULL, start_new_session=True)
+    first = gen.shard_path(out, 0)
+    t0 = time.time()
+    while not first.exists() and proc.poll() is None and time.time() - t0 < 300:
+        time.sleep(0.05)
+    os.killpg(proc.pid, signal.SIGKILL)  # mid-run: shard 0 written, the next one in progress
+    proc.wait()
+    assert first.exists()
+    n_before = len(list(out.glob("shard_*.npz")))
+    assert n_before < 3, "the generator finished before it could be killed"
+    subprocess.run(cmd, cwd=ROOT, env=env, check=True, stdout=subprocess.DEVNULL)
+    shards = sorted(p.name for p in out.glob("shard_*.npz"))
+    assert shards == sorted(p.name for p in Path(ref).glob("shard_*.npz"))
+    assert not list(out.glob(".*tmp"))  # no half-written file left behind
+    for name in shards:
+        a, b = _shard_arrays(out / name), _shard_arrays(Path(ref) / name)
+        assert a.keys() == b.keys()
+        for k in a:
+            np.testing.assert_array_equal(a[k], b[k], err_msg=f"{name}:{k}")
+
+
+def test_bad_views_are_logged_and_the_run_goes_on(tmp_path, monkeypatch):
+    real = gen.SceneRenderer.render_all
+    calls = {"n": 0}
+
+    def faulty(self, qpos, camera, hide_hand=True, rng=None, segmentation=True):
+        rgb, depth, seg = real(self, qpos, camera, hide_hand, rng, segmentation)
+        calls["n"] += 1
+        v = (calls["n"] - 1) % 4
+        if v == 0:  # non-finite depth everywhere
+            depth = np.full_like(depth, np.nan)
+        elif v == 1:  # a camera that sees no movable part
+            seg = np.where(np.isin(seg, self.scene.target_bodies), -1, seg)
+        return rgb, depth, seg
+
+    monkeypatch.setattr(gen.SceneRenderer, "render_all", faulty)
+    cfg = get_config("debug", objects=("cabinet",))
+    summary = gen.generate(cfg, tmp_path, progress=False, max_jobs=1)  # the drawer settles
+    with np.load(gen.shard_path(tmp_path, 0)) as f:
+        reasons = [labels.VIEW_REASONS[r] for r in f["view_reason"]]
+        assert reasons[:2] == ["no_depth", "empty_mask"]
+        assert set(f["view"].tolist()) <= {2, 3}
+        assert len(f["att_reason"]) == 2 * 8  # only the two good views made attempts
+    assert summary["view_reasons"]["no_depth"] == 1
+    assert summary["view_reasons"]["empty_mask"] == 1
+
+
+def test_view_candidates_hand_worked_plane():
+    # A fronto-parallel wall at depth 5 seen by a camera at the origin: normals face the
+    # camera (-z world), contacts lie on the wall, z = +z world up to the noise.
+    from crayon_jax.sim import fixtures
+
+    scene = fixtures.make_fixture("cabinet").make_scene("drawer_slide")
+    K = np.asarray(geometry.intrinsics(), np.float64)
+    W = np.eye(4)
+    depth = np.full((336, 336), 5.0, np.float32)
+    seg = np.full((336, 336), -1, np.int32)
+    seg[100:200, 100:200] = scene.target_bodies[0]
+    rng = np.random.default_rng(0)
+    q = np.zeros(scene.n_obj_q)
+    reason, cd = labels.view_candidates(rng, scene, q, depth, seg, K, W, 64, 1.0, 0.05)
+    assert reason == "ok"
+    assert np.all((cd.pixel >= 101) & (cd.pixel <= 198))  # eroded mask
+    np.testing.assert_allclose(cd.contact[:, 2], 5.0, atol=1e-5)
+    assert np.all(cd.up[:, 2] > 0.99)
+    np.testing.assert_allclose(np.sum(cd.up * cd.forward, -1), 0.0, atol=1e-9)
+    assert labels.view_candidates(rng, scene, q, depth, np.full_like(seg, -1), K, W, 4, 1.0
+                                  )[0] == "empty_mask"
+    far = np.full_like(depth, constants.IMAGE_SIZE * 1e3)
+    assert labels.view_candidates(rng, scene, q, far, seg, K, W, 4, 1.0)[0] == "no_depth"
+
+
+def test_config_errors(tmp_path):
+    with pytest.raises(KeyError, match="did you mean 'debug'"):
+        get_config("debgu")
+    with pytest.raises(ValueError, match="assets root"):
+        gen.plan_jobs(get_config("paper"), tmp_path / "missing")
+    gen.generate(get_config("debug", objects=("chest",)), tmp_path, progress=False)
+    with pytest.raises(ValueError, match="another config"):
+        gen.generate(get_config("debug", seed=5), tmp_path, progress=False)
