@@ -13,6 +13,8 @@ from __future__ import annotations
 import argparse
 import json
 
+from experiments._env import setup_gl
+
 
 def main(argv=None) -> None:
     p = argparse.ArgumentParser(description="crayon_jax dataset generation")
@@ -23,14 +25,16 @@ def main(argv=None) -> None:
     p.add_argument("--target", type=int, default=None, help="override target_samples")
     p.add_argument("--max-jobs", type=int, default=None)
     p.add_argument("--seed", type=int, default=None)
+    p.add_argument("--workers", type=int, default=None, help="override: jobs run at once")
     p.add_argument("--no-progress", action="store_true")
     a = p.parse_args(argv)
+    setup_gl()
 
     from crayon_jax.data.config import get_config
     from crayon_jax.data.generate import generate
 
     over = {k: v for k, v in (("backend", a.backend), ("target_samples", a.target),
-                              ("seed", a.seed)) if v is not None}
+                              ("seed", a.seed), ("workers", a.workers)) if v is not None}
     cfg = get_config(a.config, **over)
     out = a.out or f"runs/data_{cfg.name}"
     summary = generate(cfg, out, assets_root=a.assets, progress=not a.no_progress,

@@ -24,9 +24,10 @@ class DataConfig:
       tasks: tasks drawn per view, uniformly.
       scale_range: object scale U(lo, hi) per job.
       approach_noise: z = -normal + U(-a, a)^3.
+      settle_steps: steps (4 ms) each sampled object state settles before its image.
       preset: success preset validating the candidates.
       backend: ``auto`` | ``mjx`` | ``native``.
-      compile_workers: parallel MJX compiles (threads) on an accelerator.
+      workers: jobs run at once (threads: overlaps MJX compiles, renders and rollouts).
       seed: root seed; job i uses fold_in(seed, i), so shards are reproducible one by one.
       doc: what it is for, how long it takes.
     """
@@ -43,9 +44,10 @@ class DataConfig:
     tasks: tuple[str, ...] = ("pull", "push")
     scale_range: tuple[float, float] = (0.7, 1.2)
     approach_noise: float = 0.05
+    settle_steps: int = 500
     preset: str = "collection"
     backend: str = "auto"
-    compile_workers: int = 12
+    workers: int = 1
     seed: int = 0
     doc: str = ""
 
@@ -53,12 +55,12 @@ class DataConfig:
 CONFIGS = {
     "debug": DataConfig(
         name="debug", source="fixtures", objects=("cabinet", "chest"), views_per_job=4,
-        candidates_per_view=8, keep_per_view=2, backend="native", compile_workers=1,
+        candidates_per_view=8, keep_per_view=2, backend="native",
         doc="CI: the fixture cabinet (drawer, door) and chest (lid), 3 jobs x 4 views x 8 "
             "candidates on the native backend; ~1 min on 2 CPU cores."),
     "paper": DataConfig(
-        name="paper", views_per_job=48, candidates_per_view=32, keep_per_view=2, rounds=2,
-        target_samples=10_000,
+        name="paper", views_per_job=64, candidates_per_view=32, keep_per_view=3, rounds=2,
+        target_samples=10_000, workers=12,
         doc="~10k samples from the seen-category train objects (the paper's size); one GPU, "
             "MJX validation (BENCHMARKS.md)."),
 }

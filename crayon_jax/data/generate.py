@@ -158,7 +158,7 @@ def prepare_job(job: Job, cfg: DataConfig, assets_root=None) -> Prepared:
     kq, kc = jax.random.split(key)
     q = np.asarray(jax.vmap(lambda k, s: policies.sample_object_qpos(k, scene, s))(
         jax.random.split(kq, V), jnp.asarray(signs)))
-    q, settled = native.settle_object_qpos(scene, q)
+    q, settled = native.settle_object_qpos(scene, q, steps=cfg.settle_steps)
     cams = jax.vmap(lambda k: geometry.sample_camera(k, scene.scale))(jax.random.split(kc, V))
     K_all, W_all = np.asarray(cams.K, np.float64), np.asarray(cams.world_from_cam, np.float64)
     renderer = SceneRenderer(scene)
@@ -416,39 +416,41 @@ def generate(cfg: DataConfig, out_dir: str | Path, assets_root: str | Path | Non
     bar.set_postfix(samples=total)
     t_start = time.perf_counter()
 
-    def finish(prep: Prepared) -> int:
+    def run_job(job: Job) -> int:
+        prep = prepare_job(job, cfg, assets_root)
         out = validate(prep, backend, cfg.preset) if prep.trials is not None else None
         arrays = assemble_shard(prep, out, cfg)
-        write_atomic(shard_path(out_dir, prep.job.index), arrays)
+        write_atomic(shard_path(out_dir, job.index), arrays)
         return int(arrays["n"])
 
-    workers = cfg.compile_workers if backend == "mjx" else 1
     reached = lambda: cfg.target_samples and total >= cfg.target_samples
-    if workers <= 1:
+    if cfg.workers <= 1:
         for job in todo:
             if reached():
                 break
-            total += finish(prepare_job(job, cfg, assets_root))
+            total += run_job(job)
             bar.update(1)
             bar.set_postfix(samples=total)
     else:
-        with concurrent.futures.ThreadPoolExecutor(workers) as pool:
+        # Jobs run in threads: MJX compiles, native rollouts and EGL renders (one GL context
+        # per job) release the GIL, so a many-core host overlaps them.
+        with concurrent.futures.ThreadPoolExecutor(cfg.workers) as pool:
             pending: set = set()
-            for job in todo:
-                while len(pending) >= 2 * workers:
-                    fin, pending = concurrent.futures.wait(
-                        pending, return_when=concurrent.futures.FIRST_COMPLETED)
-                    for f in fin:
-                        total += f.result()
-                        bar.update(1)
-                        bar.set_postfix(samples=total)
-                if reached():
+            jobs_iter = iter(todo)
+            while True:
+                while len(pending) < cfg.workers and not reached():
+                    job = next(jobs_iter, None)
+                    if job is None:
+                        break
+                    pending.add(pool.submit(run_job, job))
+                if not pending:
                     break
-                pending.add(pool.submit(finish, prepare_job(job, cfg, assets_root)))
-            for f in concurrent.futures.as_completed(pending):
-                total += f.result()
-                bar.update(1)
-                bar.set_postfix(samples=total)
+                fin, pending = concurrent.futures.wait(
+                    pending, return_when=concurrent.futures.FIRST_COMPLETED)
+                for f in fin:
+                    total += f.result()
+                    bar.update(1)
+                    bar.set_postfix(samples=total)
     bar.close()
     summary = summarize(out_dir)
     summary.update(config=cfg.name, backend=backend, device=_device_name(),

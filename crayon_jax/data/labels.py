@@ -116,27 +116,49 @@ def view_candidates(rng: np.random.Generator, scene: Scene, object_qpos: np.ndar
       (view reason, candidates): ``empty_mask`` when the target link is not visible,
       ``no_depth`` when none of its pixels has a finite, hit depth; else ``ok``.
     """
-    far = float(scene.mj_model.vis.map.zfar * scene.mj_model.stat.extent) if far is None else far
-    mask = np.isin(seg, scene.target_bodies)
-    if not mask.any():
+    if not np.isin(seg, scene.target_bodies).any():
         return "empty_mask", None
-    good = mask & np.isfinite(depth) & (depth > 0) & (depth < FAR_FRACTION * far)
+    good = target_pixels(scene, depth, seg, far)
     if not good.any():
         return "no_depth", None
-    pts = backproject(np.where(good, depth, 0.0), K, world_from_cam)
-    eye = world_from_cam[:3, 3]
-    normals, ok = depth_normals(pts, good, eye)
+    pts, normals, ok = surface(depth, good, K, world_from_cam)
     pool = np.argwhere(ok if ok.any() else good)
     pick = pool[rng.choice(len(pool), size=n, replace=len(pool) < n)]
-    r, c = pick[:, 0], pick[:, 1]
+    return "ok", candidates_at(rng, scene, object_qpos, pts, normals, ok, pick, world_from_cam,
+                               task_sign, approach_noise)
+
+
+def target_pixels(scene: Scene, depth: np.ndarray, seg: np.ndarray, far: float | None = None
+                  ) -> np.ndarray:
+    """``[H, W]`` bool: pixels of the target link with a finite, hit depth."""
+    far = float(scene.mj_model.vis.map.zfar * scene.mj_model.stat.extent) if far is None else far
+    return (np.isin(seg, scene.target_bodies) & np.isfinite(depth) & (depth > 0)
+            & (depth < FAR_FRACTION * far))
+
+
+def surface(depth: np.ndarray, good: np.ndarray, K: np.ndarray, world_from_cam: np.ndarray
+            ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """World points ``[H, W, 3]``, normals ``[H, W, 3]`` and normal validity ``[H, W]`` of the
+    ``good`` pixels of a depth map."""
+    pts = backproject(np.where(good, depth, 0.0), K, world_from_cam)
+    normals, ok = depth_normals(pts, good, world_from_cam[:3, 3])
+    return pts, normals, ok
+
+
+def candidates_at(rng: np.random.Generator, scene: Scene, object_qpos: np.ndarray,
+                  pts: np.ndarray, normals: np.ndarray, ok: np.ndarray, pixels: np.ndarray,
+                  world_from_cam: np.ndarray, task_sign: float, approach_noise: float = 0.05
+                  ) -> Candidates:
+    """GT candidates at given pixels ``[n, 2]`` (PROTOCOL.md §4): P from depth, z = -normal +
+    U(-a, a)^3, y random ⟂ z, M from the joint kinematics. Pixels without a valid normal (a
+    sliver of a part) approach along the view ray."""
+    r, c = pixels[:, 0], pixels[:, 1]
     contact = pts[r, c]
-    nrm = normals[r, c]
-    if not ok.any():  # a sliver of a part: approach along the view ray
-        nrm = eye - contact
-        nrm /= np.linalg.norm(nrm, axis=-1, keepdims=True)
+    ray = world_from_cam[:3, 3] - contact
+    ray /= np.linalg.norm(ray, axis=-1, keepdims=True)
+    nrm = np.where(ok[r, c][:, None], normals[r, c], ray)
     z = -nrm + rng.uniform(-approach_noise, approach_noise, nrm.shape)
     z /= np.linalg.norm(z, axis=-1, keepdims=True)
     y = _perp(rng, z)
     mv = move_directions(scene, object_qpos, contact, task_sign)
-    return "ok", Candidates(pixel=pick.astype(np.int32), contact=contact, up=z, forward=y,
-                            move=mv)
+    return Candidates(pixel=pixels.astype(np.int32), contact=contact, up=z, forward=y, move=mv)
