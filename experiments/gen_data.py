@@ -27,6 +27,7 @@ def main(argv=None) -> None:
     p.add_argument("--seed", type=int, default=None)
     p.add_argument("--workers", type=int, default=None, help="override: jobs run at once")
     p.add_argument("--no-progress", action="store_true")
+    p.add_argument("--log-jobs", action="store_true", help="one line per finished job")
     a = p.parse_args(argv)
     setup_gl()
 
@@ -38,7 +39,7 @@ def main(argv=None) -> None:
     cfg = get_config(a.config, **over)
     out = a.out or f"runs/data_{cfg.name}"
     summary = generate(cfg, out, assets_root=a.assets, progress=not a.no_progress,
-                       max_jobs=a.max_jobs)
+                       max_jobs=a.max_jobs, log_jobs=a.log_jobs)
     print(json.dumps(summary, indent=1))
 
 

@@ -377,7 +377,8 @@ def summarize(out_dir: str | Path) -> dict:
 
 
 def generate(cfg: DataConfig, out_dir: str | Path, assets_root: str | Path | None = None,
-             progress: bool = True, max_jobs: int | None = None) -> dict:
+             progress: bool = True, max_jobs: int | None = None, log_jobs: bool = False
+             ) -> dict:
     """Generates (or resumes) a dataset.
 
     Args:
@@ -387,6 +388,7 @@ def generate(cfg: DataConfig, out_dir: str | Path, assets_root: str | Path | Non
       assets_root: converted objects (``partnet`` source).
       progress: show a progress bar.
       max_jobs: stop after this many jobs in total (finished ones count).
+      log_jobs: print one line per finished job (samples, timings).
 
     Returns:
       The summary (also written to ``summary.json``).
@@ -418,10 +420,17 @@ def generate(cfg: DataConfig, out_dir: str | Path, assets_root: str | Path | Non
 
     def run_job(job: Job) -> int:
         prep = prepare_job(job, cfg, assets_root)
+        t0 = time.perf_counter()
         out = validate(prep, backend, cfg.preset) if prep.trials is not None else None
+        sim_s = time.perf_counter() - t0
         arrays = assemble_shard(prep, out, cfg)
         write_atomic(shard_path(out_dir, job.index), arrays)
-        return int(arrays["n"])
+        n = int(arrays["n"])
+        if log_jobs:
+            bar.write(f"job {job.index} {job.object_id}/{job.joint}: {n} samples of "
+                      f"{len(prep.cand_view)} attempts, prepare {prep.prep_s:.1f} s, "
+                      f"validate {sim_s:.1f} s, t = {time.perf_counter() - t_start:.0f} s")
+        return n
 
     reached = lambda: cfg.target_samples and total >= cfg.target_samples
     if cfg.workers <= 1:
