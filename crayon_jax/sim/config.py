@@ -26,6 +26,9 @@ class SimConfig:
       settle_vel_tol: max |object joint velocity| at the end of settling (rad/s or m/s).
       start_penetration_tol: a hand-object distance below -tol at t=0 is a start collision (m).
       blowup_vel: any |qvel| above this (or a NaN) marks the trial unstable.
+      hull_buckets: MJX only: the (primitive, hull) pairs of one geom-type pair run as at most
+        this many padded kernels (``sim/mjx_hulls.py``; same contacts; fewer kernels compile
+        faster, more waste less padded work); 0 = MJX's own grouping, one kernel per hull.
     """
 
     timestep: float = 0.004
@@ -43,6 +46,7 @@ class SimConfig:
     settle_vel_tol: float = 0.05
     start_penetration_tol: float = 1e-3
     blowup_vel: float = 1e3
+    hull_buckets: int = 3
 
     @property
     def total_steps(self) -> int:

@@ -19,6 +19,7 @@ from mujoco import mjx
 
 from crayon_jax import geometry
 from crayon_jax.sim import hand as hand_lib
+from crayon_jax.sim import mjx_hulls
 from crayon_jax.sim.config import Protocol, SimConfig
 from crayon_jax.sim.scene import Scene
 from crayon_jax.sim.success import Measure, score
@@ -271,7 +272,15 @@ def make_rollout_fn(scene: Scene, protocol: Protocol) -> Callable[[Trial], Outco
         )
         return score(scene, sim, rule, trial, plan, meas)
 
-    jitted = jax.jit(jax.vmap(single))
+    if sim.hull_buckets < 0:
+        raise ValueError(f"hull_buckets must be >= 0 (0 = MJX's per-hull kernels), got "
+                         f"{sim.hull_buckets}")
+
+    def traced(trial: Trial) -> Outcome:
+        with mjx_hulls.shared_hull_kernels(sim.hull_buckets > 0, max(sim.hull_buckets, 1)):
+            return single(trial)
+
+    jitted = jax.jit(jax.vmap(traced))
 
     def run(trials: Trial) -> Outcome:
         validate_trials(scene, trials)

@@ -1,0 +1,302 @@
+"""MJX convex-hull collision for converted objects: correct face normals, one kernel per type.
+
+Two problems of mujoco-mjx 3.17.0 with the converter's hulls (measured on 7221, 2026-12-13):
+
+1. **Wrong face normals.** ``mjx._src.mesh.convex`` merges coplanar triangles into polygons and
+   takes each polygon's normal from its first, second and last vertex. On long thin polygons
+   (hull slivers of door panels, 1 m x 4 cm) those three points are nearly collinear, so the
+   normal can point anywhere: on 7221's ``link_0_hull3`` a face normal was -z where the face is
+   a -x face, with hull vertices 1.12 m in front of the face plane. The separating-axis test
+   then finds a false separating axis, and MJX reports a finger 0.04-0.26 m away where native
+   MuJoCo (GJK/EPA on vertices) finds it 0.013-0.021 m inside the hull. ``convex_mesh`` keeps
+   MJX's polygons but takes each normal from the whole polygon (Newell's method), oriented
+   outward, and rewinds polygons counter-clockwise about it (MJX's clipping expects that).
+2. **One narrow-phase kernel per hull.** ``collision_driver`` groups pairs by geom types *and
+   mesh id*, so every paired hull traces and compiles its own SAT kernel and compile time grows
+   with the hull count. ``collision`` (a drop-in for ``collision_driver.collision``, installed
+   while tracing by ``shared_hull_kernels``) pads the hulls of one type pair to common sizes
+   and runs them as one vmapped kernel. Padding repeats vertices, faces and edges, which
+   changes no support value, separating axis or clipping polygon, so contacts are the same
+   (tested against the per-hull kernels).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import warnings
+
+import jax
+import mujoco
+import numpy as np
+import trimesh
+from jax import numpy as jp
+from mujoco import mjx
+from mujoco.mjx._src import collision_convex as _cc
+from mujoco.mjx._src import collision_driver as _cd
+from mujoco.mjx._src import math as _math
+from mujoco.mjx._src import mesh as _mesh
+from mujoco.mjx._src.collision_types import ConvexInfo, GeomInfo
+from mujoco.mjx._src.types import ConvexMesh, GeomType
+
+
+def _mesh_vert_face(m: mujoco.MjModel, mesh_id: int) -> tuple[np.ndarray, np.ndarray]:
+    """Vertices ``[V, 3]`` and triangles ``[T, 3]`` of a mesh's convex hull (MuJoCo's graph)."""
+    vert_beg = m.mesh_vertadr[mesh_id]
+    vert = m.mesh_vert[vert_beg:vert_beg + m.mesh_vertnum[mesh_id]]
+    graph = m.mesh_graph[m.mesh_graphadr[mesh_id]:]
+    numvert, numface = graph[0], graph[1]
+    i = 2 + numvert
+    vert_globalid = graph[i:i + numvert]
+    i += numvert + numvert + 3 * numface
+    face_globalid = graph[i:i + 3 * numface].reshape((-1, 3))
+    local = np.zeros(int(vert_globalid.max()) + 1, dtype=np.int64)
+    local[vert_globalid] = np.arange(numvert)
+    return np.asarray(vert[vert_globalid], dtype=np.float64), local[face_globalid]
+
+
+def polygon_normals(vert: np.ndarray, face: np.ndarray) -> np.ndarray:
+    """Unit normals of polygons by Newell's method (exact for planar, least squares otherwise).
+
+    Args:
+      vert: vertices ``[V, 3]``; face: vertex indices ``[F, P]`` in winding order (repeated
+        trailing indices allowed).
+
+    Returns:
+      ``[F, 3]`` normals following the right-hand rule of the winding.
+    """
+    p = vert[face]
+    n = np.cross(p, np.roll(p, -1, axis=1)).sum(axis=1)
+    return n / np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-300)
+
+
+def convex_mesh(m: mujoco.MjModel, mesh_id: int) -> ConvexMesh:
+    """MJX ``ConvexMesh`` of one hull with outward Newell face normals (module doc, item 1).
+
+    Args:
+      m: compiled model; mesh_id: the mesh.
+
+    Returns:
+      ConvexMesh with vert ``[V, 3]``, face ``[F, P, 3]``, face_normal ``[F, 3]``, edge
+      ``[E, 2]``, edge_face_normal ``[E, 2, 3]``.
+    """
+    vert, tri = _mesh_vert_face(m, mesh_id)
+    tm = trimesh.Trimesh(vertices=vert, faces=tri, process=True)
+    vert = np.array(tm.vertices)
+    with warnings.catch_warnings():
+        warnings.filterwarnings("ignore", message=".*coplanar face with more than")
+        face = np.array(_mesh._merge_coplanar(m, tm, mesh_id))  # noqa: SLF001  (pinned mjx)
+    normal = polygon_normals(vert, face)
+    centre = vert.mean(axis=0)
+    inward = np.sum(normal * (vert[face].mean(axis=1) - centre), axis=1) < 0
+    for f in np.nonzero(inward)[0]:
+        row = face[f]
+        k = len(row) - int(np.argmax(row[::-1] != row[-1])) + 1  # drop the trailing repeats
+        uniq = row[:k][::-1]
+        face[f] = np.concatenate([uniq, np.full(len(row) - k, uniq[-1])])
+    normal = np.where(inward[:, None], -normal, normal)
+    edge, edge_face_normal = _mesh._get_edge_normals(face, normal)  # noqa: SLF001
+    c = ConvexMesh(vert, vert[face], normal, edge, edge_face_normal)
+    return jax.tree_util.tree_map(lambda x: jp.array(x, dtype=jp.float32)
+                                  if x.dtype.kind == "f" else jp.array(x), c)
+
+
+def put_model(m: mujoco.MjModel) -> mjx.Model:
+    """``mjx.put_model`` with every collision mesh processed by ``convex_mesh``."""
+    with warnings.catch_warnings():
+        warnings.filterwarnings("ignore", message=".*coplanar face with more than")
+        mm = mjx.put_model(m)
+    meshes = tuple(None if c is None else convex_mesh(m, i)
+                   for i, c in enumerate(mm._impl.mesh_convex))
+    return mm.replace(_impl=mm._impl.replace(mesh_convex=meshes))
+
+
+def hull_face_violation(mesh: ConvexMesh) -> float:
+    """Largest distance of a hull vertex in front of one of its face planes (m); ~0 if valid."""
+    v, f, n = (np.asarray(x, np.float64) for x in (mesh.vert, mesh.face, mesh.face_normal))
+    return float(np.einsum("fvk,fk->fv", v[None] - f[:, :1], n).max())
+
+
+def _pad(x: jax.Array, n: int, axis: int = 0) -> jax.Array:
+    width = [(0, 0)] * x.ndim
+    width[axis] = (0, n - x.shape[axis])
+    return jp.pad(x, width, mode="edge")
+
+
+def stack_meshes(meshes: list[ConvexMesh]) -> ConvexMesh:
+    """Pads hulls to common sizes by repeating their last vertex/face/edge and stacks them.
+
+    Returns:
+      ConvexMesh whose fields have a leading axis ``[n_mesh, ...]``.
+    """
+    nv = max(c.vert.shape[0] for c in meshes)
+    nf = max(c.face.shape[0] for c in meshes)
+    npv = max(c.face.shape[1] for c in meshes)
+    ne = max(c.edge.shape[0] for c in meshes)
+    out = []
+    for c in meshes:
+        face = _pad(_pad(c.face, npv, axis=1), nf)
+        out.append(ConvexMesh(_pad(c.vert, nv), face, _pad(c.face_normal, nf),
+                              _pad(c.edge, ne), _pad(c.edge_face_normal, ne)))
+    return jax.tree_util.tree_map(lambda *x: jp.stack(x), *out)
+
+
+def _cap_cvx(cap, cvx):
+    dist, pos, n = _cc._capsule_convex(cap, cvx)  # noqa: SLF001
+    return dist, pos, jax.vmap(_math.make_frame)(n)
+
+
+def _cvx_cvx(c1, c2):
+    dist, pos, n = _cc._convex_convex(c1, c2)  # noqa: SLF001
+    return dist, pos, jax.vmap(_math.make_frame)(n)
+
+
+def _sph_cvx(s, c):
+    dist, pos, n = _cc._sphere_convex(s, c)  # noqa: SLF001
+    return dist, pos, _math.make_frame(n)
+
+
+# geom-type pairs (ordered as collision_driver orders them) whose mesh side is batched here
+_BATCHED = {
+    (GeomType.SPHERE, GeomType.MESH): (_sph_cvx, 1),
+    (GeomType.CAPSULE, GeomType.MESH): (_cap_cvx, 2),
+    (GeomType.BOX, GeomType.MESH): (_cvx_cvx, 4),
+}
+
+
+def _collide_batched(m, d, types, geom, mesh_ids):
+    """One vmapped narrow phase for pairs (primitive, hull) of one type pair; mesh per pair."""
+    fn, ncon = _BATCHED[types]
+    g1, g2 = geom.T
+    info1 = GeomInfo(d.geom_xpos[g1], d.geom_xmat[g1], m.geom_size[g1])
+    axes1 = 0
+    if types[0] == GeomType.BOX:
+        info1 = _mesh.box(info1)
+        axes1 = jax.tree_util.tree_map(lambda x: None, info1).replace(
+            pos=0, mat=0, size=0, face=0, vert=0)
+    uniq, idx = np.unique(mesh_ids, return_inverse=True)
+    stacked = stack_meshes([m._impl.mesh_convex[i] for i in uniq])
+    per_pair = jax.tree_util.tree_map(lambda x: x[jp.asarray(idx)], stacked)
+    info2 = ConvexInfo(d.geom_xpos[g2], d.geom_xmat[g2], m.geom_size[g2], **vars(per_pair))
+    dist, pos, frame = jax.vmap(fn, in_axes=(axes1, 0))(info1, info2)
+    if ncon > 1:
+        dist, pos, frame = (jp.concatenate(x) for x in (dist, pos, frame))
+    return dist, pos, frame, ncon
+
+
+def _mesh_cost(c: ConvexMesh) -> int:
+    """Padded-work proxy of a hull in the SAT kernels: edge pairs dominate, then faces."""
+    return int(c.edge.shape[0]) * 12 + int(c.face.shape[0]) * int(c.face.shape[1])
+
+
+def partition_meshes(costs: list[int], k: int) -> list[int]:
+    """Splits meshes into at most ``k`` buckets that minimise the padded work.
+
+    Meshes sorted by cost are cut into contiguous runs; a run costs (its size) x (its largest
+    cost), as every member is padded to the largest. Exact dynamic programme (n is small).
+
+    Args:
+      costs: per-mesh cost ``[n]``; k: bucket budget >= 1.
+
+    Returns:
+      bucket index per mesh ``[n]`` (0 = cheapest run).
+    """
+    n = len(costs)
+    order = np.argsort(costs, kind="stable")
+    c = np.asarray(costs, dtype=np.int64)[order]
+    k = max(1, min(k, n))
+    best = np.full((k + 1, n + 1), np.inf)
+    cut = np.zeros((k + 1, n + 1), dtype=np.int64)
+    best[0, 0] = 0
+    for j in range(1, k + 1):
+        for i in range(1, n + 1):
+            for s in range(j - 1, i):
+                v = best[j - 1, s] + (i - s) * c[i - 1]
+                if v < best[j, i]:
+                    best[j, i], cut[j, i] = v, s
+    j = int(np.argmin(best[1:, n])) + 1
+    out_sorted, i = np.zeros(n, dtype=np.int64), n
+    while j > 0:
+        s = cut[j, i]
+        out_sorted[s:i] = j - 1
+        i, j = s, j - 1
+    out = np.zeros(n, dtype=np.int64)
+    out[order] = out_sorted
+    return [int(b) for b in out]
+
+
+_BUCKETS = [1]  # kernels per (type pair, condim); set by shared_hull_kernels
+
+
+def collision(m: mjx.Model, d: mjx.Data) -> mjx.Data:
+    """``collision_driver.collision`` with (primitive, hull) pairs batched per type pair.
+
+    Same contacts as MJX's (item 2 of the module doc); only their order differs, grouped by
+    condim as MJX groups them. The hulls of one type pair run as at most ``_BUCKETS[0]``
+    kernels (``partition_meshes``). Other type pairs run MJX's functions unchanged.
+    """
+    if d._impl.ncon == 0:
+        return d
+    if _cd._numeric(m, "max_geom_pairs") > -1 or _cd._numeric(m, "max_contact_points") > -1:
+        return _STOCK_COLLISION(m, d)  # their culling is per MJX group; keep MJX's semantics
+    groups = _cd._contact_groups(m, d)
+    meshes: dict = {}
+    for key in groups:
+        types = tuple(int(t) for t in key.types)
+        if types in _BATCHED:
+            meshes.setdefault((types, key.condim), set()).add(int(key.data_ids[1]))
+    bucket = {}
+    for tk, ids in meshes.items():
+        ids = sorted(ids)
+        costs = [_mesh_cost(m._impl.mesh_convex[i]) for i in ids]
+        parts = partition_meshes(costs, _BUCKETS[0])
+        bucket.update({(tk, i): b for i, b in zip(ids, parts, strict=True)})
+    merged: dict = {}
+    for key, contact in groups.items():
+        tk = (tuple(int(t) for t in key.types), key.condim)
+        mk = (*tk, bucket[(tk, int(key.data_ids[1]))]) if tk[0] in _BATCHED else key
+        merged.setdefault(mk, []).append((key, contact))
+    condim_groups: dict = {}
+    for mk, items in merged.items():
+        if isinstance(mk, tuple):
+            contact = jax.tree_util.tree_map(lambda *x: jp.concatenate(x), *[c for _, c in items])
+            mesh_ids = np.concatenate([np.full(c.geom.shape[0], k.data_ids[1]) for k, c in items])
+            dist, pos, frame, ncon = _collide_batched(m, d, mk[0], contact.geom, mesh_ids)
+            condim = mk[1]
+        else:
+            (key, contact), = items
+            func = _cd._COLLISION_FUNC[key.types]
+            ncon = func.ncon
+            dist, pos, frame = func(m, d, key, contact.geom)
+            condim = key.condim
+        if ncon > 1:
+            contact = jax.tree_util.tree_map(lambda x, r=ncon: jp.repeat(x, r, axis=0), contact)
+        condim_groups.setdefault(condim, []).append(contact.replace(dist=dist, pos=pos,
+                                                                    frame=frame))
+    contacts = sum([condim_groups[k] for k in sorted(condim_groups)], [])
+    contact = jax.tree_util.tree_map(lambda *x: jp.concatenate(x), *contacts)
+    return d.tree_replace({"_impl.contact": contact})
+
+
+_STOCK_COLLISION = _cd.collision
+
+
+@contextlib.contextmanager
+def shared_hull_kernels(enabled: bool = True, buckets: int = 1):
+    """While active, MJX's forward pass (``mjx.step``) traces ``collision`` instead of MJX's.
+
+    Use around tracing (``jit(...).lower`` or the first call); compiled programs keep whatever
+    was traced.
+
+    Args:
+      enabled: False leaves MJX's own collision in place.
+      buckets: kernels per geom-type pair (1: fastest compile; more: less padded work).
+    """
+    if not enabled:
+        yield
+        return
+    _cd.collision, old = collision, _BUCKETS[0]
+    _BUCKETS[0] = int(buckets)
+    try:
+        yield
+    finally:
+        _cd.collision, _BUCKETS[0] = _STOCK_COLLISION, old

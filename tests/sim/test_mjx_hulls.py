@@ -1,0 +1,119 @@
+"""MJX hull collision fixes (sim/mjx_hulls.py): outward face normals, shared kernels, buckets."""
+
+import itertools
+
+import jax
+import jax.numpy as jnp
+import mujoco
+import numpy as np
+import pytest
+from mujoco import mjx
+from mujoco.mjx._src import mesh as mjx_mesh
+
+from crayon_jax.sim import config, mjx_hulls, objects, policies, rollout
+from crayon_jax.sim import scene as scene_lib
+
+
+def _hull_ids(m: mujoco.MjModel) -> list[int]:
+    return sorted({int(m.geom_dataid[g]) for g in range(m.ngeom)
+                   if m.geom_type[g] == mujoco.mjtGeom.mjGEOM_MESH and m.geom_group[g] == 3})
+
+
+def test_face_normals_are_outward_on_7221(ci_converted):
+    """Every hull face plane has all hull vertices behind it (to 2 mm); MJX's own preprocessing
+    puts vertices up to > 0.1 m in front of some face (the cause of the missed contacts)."""
+    root, _ = ci_converted
+    asset = objects.load_asset(root, "7221")
+    sc = objects.object_scene(asset, asset.joints[0]["name"])
+    m = sc.mj_model
+    ids = _hull_ids(m)
+    assert len(ids) >= 8
+    ours = [mjx_hulls.hull_face_violation(mjx_hulls.convex_mesh(m, i)) for i in ids]
+    assert max(ours) < 2e-3, ours
+    with pytest.warns(UserWarning, match="coplanar face"):
+        stock = [mjx_hulls.hull_face_violation(mjx_mesh.convex(m, i)) for i in ids]
+    assert max(stock) > 0.1, ("MJX's hull normals look fixed upstream; "
+                              f"sim/mjx_hulls.convex_mesh may be unnecessary now: {stock}")
+    # the scene's MJX model carries the corrected hulls
+    got = [mjx_hulls.hull_face_violation(sc.mjx_model._impl.mesh_convex[i]) for i in ids]
+    np.testing.assert_allclose(got, ours)
+
+
+def test_shared_kernels_give_mjx_contacts(ci_converted):
+    """Shared (padded, bucketed) kernels return the same contacts as MJX's per-hull kernels."""
+    root, _ = ci_converted
+    asset = objects.load_asset(root, "7221")
+    joint = asset.joints[0]["name"]
+    full = objects.object_scene(asset, joint)
+    # four hulls of the door and the body, with different sizes (cheap to compile both ways)
+    hulls = ("link_0_hull1", "link_0_hull3", "link_0_hull7", "link_1_hull2")
+    sc = scene_lib.build_scene(asset.spec(), joint, collision_geoms=hulls)
+    trials = policies.batch(objects.surface_trial, jax.random.PRNGKey(1), 12, full,
+                            objects.link_surface_samples(full, n=256))
+    sim = config.SimConfig()
+
+    def grasp_qpos(tr):  # hand at contact depth: fingers and palm touch the door
+        plan = rollout.make_plan(sc, sim, tr)
+        q = rollout.initial_qpos(sc, plan)
+        return q.at[sc.hand_qadr[:3]].set(plan.grasp)
+
+    qs = jax.vmap(grasp_qpos)(trials)
+    m = sc.mjx_model
+
+    def contacts(shared):
+        def f(q):
+            d = mjx.kinematics(m, mjx.make_data(m).replace(qpos=q))
+            with mjx_hulls.shared_hull_kernels(shared, buckets=2):
+                d = mjx.collision(m, d)
+            c = d._impl.contact
+            return c.dist, c.pos, c.geom
+        return [np.asarray(x) for x in jax.jit(jax.vmap(f))(qs)]
+
+    stock, shared = contacts(False), contacts(True)
+    n_touch = 0
+    for i in range(qs.shape[0]):
+        def by_pair(dist, pos, geom):
+            out = {}
+            for k in range(dist.shape[0]):
+                out.setdefault(tuple(geom[k]), []).append((dist[k], *pos[k]))
+            return {p: np.array(sorted(v)) for p, v in out.items()}
+        a = by_pair(stock[0][i], stock[1][i], stock[2][i])
+        b = by_pair(shared[0][i], shared[1][i], shared[2][i])
+        assert a.keys() == b.keys()
+        for p in a:
+            np.testing.assert_allclose(b[p], a[p], atol=2e-5)
+        n_touch += int(np.any(stock[0][i] < 0))
+    assert n_touch >= 3, n_touch  # the comparison covers real penetrations
+
+
+def _padded_work(part: np.ndarray, costs: np.ndarray) -> int:
+    return sum(int(np.sum(part == b)) * int(costs[part == b].max()) for b in set(part))
+
+
+def test_partition_meshes_is_optimal():
+    """The bucket DP matches brute force over every assignment of meshes to <= k buckets."""
+    rng = np.random.default_rng(0)
+    for _ in range(20):
+        costs = rng.integers(10, 300, rng.integers(1, 8))
+        for k in (1, 2, 3):
+            part = np.array(mjx_hulls.partition_meshes([int(c) for c in costs], k))
+            assert len(set(part)) <= k
+            best = min(_padded_work(np.array(p), costs)
+                       for p in itertools.product(range(k), repeat=len(costs)))
+            assert _padded_work(part, costs) == best
+
+
+def test_stack_meshes_pads_without_changing_support(ci_converted):
+    """Padding repeats entries: every padded hull has the same support in any direction."""
+    root, _ = ci_converted
+    asset = objects.load_asset(root, "7221")
+    sc = objects.object_scene(asset, asset.joints[0]["name"])
+    meshes = [sc.mjx_model._impl.mesh_convex[i] for i in _hull_ids(sc.mj_model)[:5]]
+    st = mjx_hulls.stack_meshes(meshes)
+    dirs = jax.random.normal(jax.random.PRNGKey(0), (32, 3))
+    for j, c in enumerate(meshes):
+        np.testing.assert_allclose(jnp.max(st.vert[j] @ dirs.T, axis=0),
+                                   jnp.max(c.vert @ dirs.T, axis=0), rtol=1e-6)
+        assert set(map(tuple, np.asarray(st.face_normal[j]).round(6))) == set(
+            map(tuple, np.asarray(c.face_normal).round(6)))
+    assert st.vert.shape[0] == 5 and st.edge.shape[1] == max(c.edge.shape[0] for c in meshes)
