@@ -2,16 +2,20 @@
 
 Usage:
   python benchmarks/bench_partnet.py --assets mjcf_assets --ids 7221,40147 --batch 16384
+  ... --hull-buckets 3,0 --variant-ids 7221   # also MJX's per-hull kernels (0) on 7221
 
 Per object (first movable joint, finger grasp, strict preset, surface-sampled GT trials):
 MJX compile time and trials/s at ``--batch``; native backend (``mujoco.rollout`` + contact
 sensors, all host cores) trials/s on ``--native-n`` of the same trials; and on those trials the
-agreement of the two engines (same success, same reason, |dq| difference).
+agreement of the two engines (same success, same reason, |dq| difference). ``--hull-buckets``
+lists ``SimConfig.hull_buckets`` variants: the first is the headline (and the one compared with
+native); the others are timed too, on ``--variant-ids`` only.
 """
 
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import datetime
 import json
 import os
@@ -25,35 +29,47 @@ from _timing import compile_and_time
 from crayon_jax.sim import config, native, objects, policies, rollout
 
 
-def bench_object(assets: str, oid: str, batch: int, native_n: int, repeats: int) -> dict:
+def bench_object(assets: str, oid: str, batch: int, native_n: int, repeats: int,
+                 buckets: list[int]) -> dict:
+    """One object: MJX compile/throughput per hull-bucket variant, native throughput, agreement."""
     asset = objects.load_asset(assets, oid)
     joint = asset.joints[0]["name"]
     sc = objects.object_scene(asset, joint)
     samples = objects.link_surface_samples(sc)
-    proto = config.get_preset("strict")
+    base = config.get_preset("strict")
     trials = policies.batch(objects.surface_trial, jax.random.PRNGKey(int(oid) % 9973), batch,
                             sc, samples)
-    fn = rollout.make_rollout_fn(sc, proto)
-    out, compile_s, run_s = compile_and_time(fn.jitted, trials, repeats)
+    variants, out = [], None
+    for k in buckets:
+        proto = dataclasses.replace(base, sim=dataclasses.replace(base.sim, hull_buckets=k))
+        fn = rollout.make_rollout_fn(sc, proto)
+        res, compile_s, run_s = compile_and_time(fn.jitted, trials, repeats)
+        out = res if out is None else out
+        variants.append(dict(hull_buckets=k, compile_s=compile_s, run_s=run_s,
+                             mjx_trials_per_s=batch / run_s))
+        print(json.dumps(dict(object=oid, pairs=sc.n_pairs, **variants[-1])), flush=True)
     n = min(native_n, batch)
     sub = jax.tree_util.tree_map(lambda x: x[:n], trials)
-    nat_fn = native.make_native_rollout_fn(sc, proto)
+    nat_fn = native.make_native_rollout_fn(sc, base)
     nat_fn(sub)
     t0 = time.perf_counter()
     nat = nat_fn(sub)
     native_s = time.perf_counter() - t0
     mj = jax.tree_util.tree_map(lambda x: np.asarray(x)[:n], out)
     dq = np.abs(np.asarray(nat.joint_delta) - mj.joint_delta)
+    head = variants[0]
     row = dict(
         object=oid, category=asset.category, joint=joint, pairs=sc.n_pairs, batch=batch,
-        compile_s=compile_s, run_s=run_s, mjx_trials_per_s=batch / run_s,
+        hull_buckets=head["hull_buckets"], compile_s=head["compile_s"], run_s=head["run_s"],
+        mjx_trials_per_s=head["mjx_trials_per_s"], variants=variants,
         native_n=n, native_trials_per_s=n / native_s,
         mjx_success=float(np.mean(mj.success)), native_success=float(np.mean(nat.success)),
         success_agree=float(np.mean(np.asarray(nat.success) == mj.success)),
         reason_agree=float(np.mean(np.asarray(nat.reason) == mj.reason)),
-        dq_abs_diff_p95=float(np.percentile(dq, 95)), dq_abs_diff_max=float(dq.max()),
+        dq_abs_diff_p50=float(np.percentile(dq, 50)), dq_abs_diff_p95=float(np.percentile(dq, 95)),
+        dq_abs_diff_max=float(dq.max()), dq_within_0p01=float(np.mean(dq <= 0.01)),
     )
-    print(json.dumps(row), flush=True)
+    print(json.dumps({k: v for k, v in row.items() if k != "variants"}), flush=True)
     return row
 
 
@@ -64,29 +80,45 @@ def main():
     p.add_argument("--batch", type=int, default=16384)
     p.add_argument("--native-n", type=int, default=1024)
     p.add_argument("--repeats", type=int, default=2)
+    p.add_argument("--hull-buckets", default="3",
+                   help="comma list of SimConfig.hull_buckets variants (first = headline)")
+    p.add_argument("--variant-ids", default="",
+                   help="objects on which the other variants run too (default: all)")
     p.add_argument("--out", default="")
     a = p.parse_args()
     dev = jax.devices()[0]
     res = dict(device=dev.device_kind if dev.platform != "cpu" else f"cpu-{os.cpu_count()}core",
                date=datetime.date.today().isoformat(), cpus=os.cpu_count(),
                jax=jax.__version__, mujoco=mujoco.__version__, rows=[])
+    buckets = [int(k) for k in a.hull_buckets.split(",")]
+    vids = set(a.variant_ids.split(",")) if a.variant_ids else None
     for oid in a.ids.split(","):
         try:
-            res["rows"].append(bench_object(a.assets, oid, a.batch, a.native_n, a.repeats))
+            ks = buckets if vids is None or oid in vids else buckets[:1]
+            res["rows"].append(bench_object(a.assets, oid, a.batch, a.native_n, a.repeats, ks))
         except Exception as e:  # one bad object is reported, not fatal
             print(json.dumps(dict(object=oid, error=f"{type(e).__name__}: {e}")), flush=True)
+        _summarize(res)
+        if a.out:  # after every object, so a run stopped at its time limit keeps its rows
+            with open(a.out, "w") as f:
+                json.dump(res, f, indent=1)
+    print(json.dumps({k: v for k, v in res.items() if k != "rows"}), flush=True)
+
+
+def _summarize(res: dict) -> None:
     rows = res["rows"]
-    if rows:
-        res["median_mjx_trials_per_s"] = float(np.median([r["mjx_trials_per_s"] for r in rows]))
-        res["median_native_trials_per_s"] = float(
-            np.median([r["native_trials_per_s"] for r in rows]))
-        res["success_agree_pooled"] = float(
-            np.sum([r["success_agree"] * r["native_n"] for r in rows])
-            / np.sum([r["native_n"] for r in rows]))
-        print(json.dumps({k: v for k, v in res.items() if k != "rows"}), flush=True)
-    if a.out:
-        with open(a.out, "w") as f:
-            json.dump(res, f, indent=1)
+    if not rows:
+        return
+    med = lambda k: float(np.median([r[k] for r in rows]))  # noqa: E731
+    res.update(
+        n_objects=len(rows), median_mjx_trials_per_s=med("mjx_trials_per_s"),
+        median_native_trials_per_s=med("native_trials_per_s"), median_compile_s=med("compile_s"),
+        median_speedup=float(np.median([r["mjx_trials_per_s"] / r["native_trials_per_s"]
+                                        for r in rows])),
+        success_agree_pooled=float(np.sum([r["success_agree"] * r["native_n"] for r in rows])
+                                   / np.sum([r["native_n"] for r in rows])),
+        dq_within_0p01_pooled=float(np.sum([r["dq_within_0p01"] * r["native_n"] for r in rows])
+                                    / np.sum([r["native_n"] for r in rows])))
 
 
 if __name__ == "__main__":

@@ -1,12 +1,17 @@
 """MJX cost per converted object: compile time and step time of its scene with the hand.
 
   python -m experiments.mjx_cost --assets mjcf_assets --ids 7221,40147 --batch 64
+  nice -n 15 python -m experiments.mjx_cost --resume --shuffle   # all objects, resumable
 
 For each object's first movable joint (finger grasp, default pair budget) the jitted batched
-trial (``rollout.make_rollout_fn``) is lowered and compiled (``compile_s``), then run once on
-``--batch`` surface-sampled GT trials (``step_s`` = run time / (batch x steps)). Results go into
-each object's manifest record (``mjx_cost``, via ``assets.manifest.update_record``) and
-``<out>/mjx_cost.json``; a summary (median, p90) is printed.
+trial (``rollout.make_rollout_fn``) is lowered and compiled cold: ``compile_s`` is wall clock,
+``compile_cpu_s`` the CPU time of this process (what a shared machine inflates least); no
+persistent compile cache. It then runs once on ``--batch`` surface-sampled GT trials
+(``step_s`` = run time / (batch x steps)). Results go into each object's manifest record
+(``mjx_cost``, via ``assets.manifest.update_record``, with the ``settings`` they were measured
+under) and ``<out>/mjx_cost.json``. ``--resume`` skips objects whose record already holds a
+cost for the same settings. The summary (median, p90, max) covers every record measured under
+the current settings, so a resumed sweep reports the whole distribution.
 """
 
 from __future__ import annotations
@@ -16,14 +21,53 @@ import json
 import pathlib
 import time
 
+# Bump when the measured program changes in a way that makes old numbers incomparable.
+COST_VERSION = 2  # 2: hull normals fixed (sim/mjx_hulls.py), hull_buckets recorded
+
+
+def settings_of(batch: int, device: str, hull_buckets: int) -> dict:
+    """The settings an ``mjx_cost`` record is keyed by (resume and summary match on them)."""
+    return dict(version=COST_VERSION, batch=batch, device=device, hull_buckets=hull_buckets)
+
+
+def summarize(assets: str, settings: dict) -> dict:
+    """Compile-time distribution over all records measured under ``settings``."""
+    import numpy as np
+
+    rows = []
+    for rec_path in sorted(pathlib.Path(assets).glob("*/record.json")):
+        cost = json.loads(rec_path.read_text()).get("mjx_cost") or {}
+        if cost.get("settings") == settings:
+            rows.append(cost)
+    if not rows:
+        return dict(n=0)
+    c = np.array([r["compile_s"] for r in rows])
+    cpu = np.array([r.get("compile_cpu_s", np.nan) for r in rows])
+    return dict(n=len(rows), compile_s_median=float(np.median(c)),
+                compile_s_p90=float(np.percentile(c, 90)), compile_s_max=float(c.max()),
+                compile_s_min=float(c.min()), within_60s=int(np.sum(c <= 60)),
+                compile_cpu_s_median=float(np.median(cpu)),
+                compile_cpu_s_p90=float(np.percentile(cpu, 90)),
+                compile_cpu_s_max=float(cpu.max()),
+                pairs_median=float(np.median([r["n_pairs"] for r in rows])),
+                pairs_max=int(max(r["n_pairs"] for r in rows)), settings=settings)
+
 
 def main(argv=None) -> None:
     p = argparse.ArgumentParser(description="MJX compile/step cost per converted object")
     p.add_argument("--assets", default="mjcf_assets")
     p.add_argument("--ids", default="", help="comma-separated subset (default: all ok)")
     p.add_argument("--batch", type=int, default=64)
+    p.add_argument("--hull-buckets", type=int, default=None,
+                   help="SimConfig.hull_buckets (default: the preset's; 0 = MJX per-hull kernels)")
+    p.add_argument("--shuffle", action="store_true",
+                   help="visit objects in a fixed random order (a partial sweep stays unbiased)")
+    p.add_argument("--resume", action="store_true",
+                   help="skip objects already measured under the same settings")
     p.add_argument("--out", default="runs/mjx_cost")
     a = p.parse_args(argv)
+
+    import dataclasses
 
     import jax
     import numpy as np
@@ -32,41 +76,50 @@ def main(argv=None) -> None:
     from crayon_jax.sim import config, objects, policies, rollout
 
     ids = a.ids.split(",") if a.ids else objects.list_assets(a.assets)
-    proto = config.get_preset("strict")
+    if a.shuffle:
+        ids = [ids[i] for i in np.random.default_rng(0).permutation(len(ids))]
+    base = config.get_preset("strict")
+    buckets = base.sim.hull_buckets if a.hull_buckets is None else a.hull_buckets
+    proto = dataclasses.replace(base, sim=dataclasses.replace(base.sim, hull_buckets=buckets))
     dev = jax.devices()[0]
     device = dev.device_kind if dev.platform != "cpu" else "cpu"
-    rows = []
-    for oid in ids:
+    settings = settings_of(a.batch, device, buckets)
+    rows, t_start = [], time.perf_counter()
+    for k, oid in enumerate(ids):
         try:
             asset = objects.load_asset(a.assets, oid)
+            if a.resume and (asset.record.get("mjx_cost") or {}).get("settings") == settings:
+                continue
             joint = asset.joints[0]["name"]
             sc = objects.object_scene(asset, joint)
             trials = policies.batch(objects.surface_trial, jax.random.PRNGKey(0), a.batch, sc,
                                     objects.link_surface_samples(sc, n=512))
             fn = rollout.make_rollout_fn(sc, proto)
-            t0 = time.perf_counter()
+            t0, c0 = time.perf_counter(), time.process_time()
             compiled = fn.jitted.lower(trials).compile()
             compile_s = time.perf_counter() - t0
+            compile_cpu_s = time.process_time() - c0
             t0 = time.perf_counter()
             jax.block_until_ready(compiled(trials))
             run_s = time.perf_counter() - t0
-            cost = dict(compile_s=compile_s, step_s=run_s / (a.batch * proto.sim.total_steps),
+            cost = dict(compile_s=compile_s, compile_cpu_s=compile_cpu_s,
+                        step_s=run_s / (a.batch * proto.sim.total_steps),
                         trial_s=run_s / a.batch, batch=a.batch, device=device,
-                        n_pairs=sc.n_pairs, joint=joint)
+                        n_pairs=sc.n_pairs, joint=joint, jax=jax.__version__,
+                        date=time.strftime("%Y-%m-%d"), settings=settings)
             manifest.update_record(a.assets, oid, mjx_cost=cost)
             rows.append(dict(object=oid, category=asset.category, **cost))
-            print(json.dumps(rows[-1]), flush=True)
+            print(json.dumps(dict(i=k + 1, of=len(ids),
+                                  elapsed_s=round(time.perf_counter() - t_start, 1),
+                                  **{x: v for x, v in rows[-1].items() if x != "settings"})),
+                  flush=True)
         except Exception as e:  # reported, the run goes on
             print(json.dumps(dict(object=oid, error=f"{type(e).__name__}: {e}")), flush=True)
-    if rows:
-        c = np.array([r["compile_s"] for r in rows])
-        summary = dict(n=len(rows), compile_s_median=float(np.median(c)),
-                       compile_s_p90=float(np.percentile(c, 90)), compile_s_max=float(c.max()),
-                       pairs_median=float(np.median([r["n_pairs"] for r in rows])))
-        print(json.dumps(summary))
-        out = pathlib.Path(a.out)
-        out.mkdir(parents=True, exist_ok=True)
-        (out / "mjx_cost.json").write_text(json.dumps(dict(summary=summary, rows=rows), indent=1))
+    summary = summarize(a.assets, settings)
+    print(json.dumps(summary), flush=True)
+    out = pathlib.Path(a.out)
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "mjx_cost.json").write_text(json.dumps(dict(summary=summary, rows=rows), indent=1))
 
 
 if __name__ == "__main__":
