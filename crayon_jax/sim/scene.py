@@ -201,8 +201,17 @@ def build_scene(
     spec.option.ls_iterations = sim.ls_iterations
     spec.option.integrator = mujoco.mjtIntegrator.mjINT_IMPLICITFAST
     spec.option.cone = mujoco.mjtCone.mjCONE_PYRAMIDAL
-    spec.worldbody.add_light(name="key", pos=[-3, -2, 4], dir=[3, 2, -4], diffuse=[0.7] * 3)
-    spec.worldbody.add_light(name="fill", pos=[-2, 3, 3], dir=[2, -3, -3], diffuse=[0.35] * 3)
+    # Lighting of the SAPIEN base (reference/maniplm_protocol.md §1): ambient 0.5, a
+    # directional light along (0, 1, -1) of 0.5 and white point lights at (1, 2, 2),
+    # (1, -2, 2), (-1, 0, 1); the renderer jitters them slightly.
+    spec.visual.headlight.ambient = [0.5] * 3
+    spec.visual.headlight.diffuse = [0.0] * 3
+    spec.visual.headlight.specular = [0.0] * 3
+    spec.worldbody.add_light(name="sun", type=mujoco.mjtLightType.mjLIGHT_DIRECTIONAL,
+                             pos=[0, -2, 3], dir=[0, 1, -1], diffuse=[0.5] * 3, castshadow=False)
+    for i, pos in enumerate(([1, 2, 2], [1, -2, 2], [-1, 0, 1])):
+        spec.worldbody.add_light(name=f"point{i}", type=mujoco.mjtLightType.mjLIGHT_POINT,
+                                 pos=pos, diffuse=[0.5] * 3, castshadow=False)
     spec.worldbody.add_camera(name="protocol", pos=[-5, 0, 2], fovy=35.0)
     hand_lib.add_hand(spec, hand)
     mu = hand.friction
