@@ -1,0 +1,560 @@
+"""Crayon pixels -> typed Prompt: colour classes, dot fit, occlusion-aware stroke fits (host)."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import cv2
+import jax.numpy as jnp
+import numpy as np
+
+from crayon_jax import constants
+from crayon_jax.types import Prompt
+
+# Element order of Prompt.valid and of the protocol's draw order (PROTOCOL.md §6).
+ELEMENTS = ("contact", "up", "forward", "move")
+COLOR_NAMES = {"contact": "blue", "up": "red", "forward": "green", "move": "yellow"}
+_PALETTE = np.array([constants.COLORS[e] for e in ELEMENTS], np.int16)  # [4, 3]
+BACKGROUND = -1
+UNKNOWN = 4  # saturated, crayon-like pixel that matches no crayon colour
+
+
+class PromptExtractionError(ValueError):
+    """The image cannot be read as a crayon prompt; the message names the problem."""
+
+
+class ImageFormatError(PromptExtractionError):
+    """Not an ``[H, W, 3]`` uint8 colour image of the expected size."""
+
+
+class NoDotError(PromptExtractionError):
+    """No blue contact dot in the image."""
+
+
+class MultipleDotsError(PromptExtractionError):
+    """More than one blue contact dot."""
+
+
+@dataclasses.dataclass(frozen=True)
+class ExtractConfig:
+    """Tolerances of the extractor.
+
+    Attributes:
+      image_size: required (height, width); ``None`` accepts any size.
+      color_tol: per-channel tolerance around each crayon colour (inclusive); hand-drawn or
+        re-encoded crayons within +-20 of the protocol colours are read.
+      unknown_saturation: a pixel matching no crayon colour whose channel spread (max - min) is
+        at least this is "crayon-like, unknown colour" (reported, never used).
+      unknown_min_px: unknown-colour blobs smaller than this near the prompt are ignored.
+      dot_radii: disk radii tried for the contact dot (protocol: 3).
+      min_dot_px: an isolated blue blob with fewer pixels that touches no stroke is a speck
+        (ignored and reported), not a dot.
+      max_gap_px: a stroke may start this far from the contact (hand-drawn strokes need not
+        touch the dot).
+      search_radius_px: strokes are looked for within this distance of the contact.
+      min_stroke_px: a colour with fewer visible pixels than this counts as missing.
+      widths: stroke widths tried (protocol: 5).
+      min_inlier_fraction: a stroke whose best straight-stroke fit explains fewer of its visible
+        pixels is reported as not one straight stroke and marked invalid.
+      soft_px: edge softness of the stroke model (px); see ``_stroke_loss``.
+      width_prior: loss per pixel of width away from the protocol's 5 px.
+      protocol_order: the crayons were drawn in the protocol's order (blue, red, green,
+        yellow), so a stroke cannot contain pixels of a colour drawn before it. Set False for
+        images drawn in another order: only background then bounds a stroke.
+    """
+
+    image_size: tuple[int, int] | None = (constants.IMAGE_SIZE, constants.IMAGE_SIZE)
+    color_tol: int = 24
+    unknown_saturation: int = 150
+    unknown_min_px: int = 5
+    dot_radii: tuple[int, ...] = (2, 3, 4, 5)
+    min_dot_px: int = 5
+    max_gap_px: float = 10.0
+    search_radius_px: float = 60.0
+    min_stroke_px: int = 3
+    widths: tuple[float, ...] = (3.0, 4.0, 5.0, 6.0, 7.0, 8.0)
+    min_inlier_fraction: float = 0.7
+    soft_px: float = 0.25
+    protocol_order: bool = True
+    width_prior: float = 1.0
+
+
+@dataclasses.dataclass(frozen=True)
+class StrokeReport:
+    """What was read for one stroke colour.
+
+    Attributes:
+      found: the stroke is in Prompt.valid.
+      n_pixels: visible pixels of its colour attached to the prompt.
+      length_px: fitted length from the contact to the stroke end (0 if not found).
+      width_px: fitted width.
+      angle_deg: direction atan2(drow, dcol) in degrees.
+      inlier_fraction: share of its visible pixels inside the fitted stroke.
+      reason: why it is missing or invalid ("" when found).
+    """
+
+    found: bool
+    n_pixels: int
+    length_px: float = 0.0
+    width_px: float = 0.0
+    angle_deg: float = 0.0
+    inlier_fraction: float = 0.0
+    reason: str = ""
+
+
+@dataclasses.dataclass(frozen=True)
+class ExtractionReport:
+    """Diagnostics of one extraction (host-side, not a pytree).
+
+    Attributes:
+      level: the prompt level implied by the strokes found ("a"-"d"), or "" if the strokes
+        found are not a protocol level (e.g. green without red).
+      contact_source: "dot" (disk fit only) or "dot+strokes" (disk pixel refined by strokes).
+      dot_pixels: visible blue pixels of the dot (the strokes hide part of it).
+      dot_radius: fitted disk radius.
+      strokes: StrokeReport per element name ("up", "forward", "move").
+      unknown_colors: ``(mean_rgb, n_pixels, (row, col))`` per unknown-colour blob near the
+        prompt; never used for the prompt.
+      ignored_specks: centres (row, col) of tiny isolated blue specks that were not dots.
+      notes: human-readable remarks.
+    """
+
+    level: str
+    contact_source: str
+    dot_pixels: int
+    dot_radius: int
+    strokes: dict[str, StrokeReport]
+    unknown_colors: tuple[tuple[tuple[int, int, int], int, tuple[float, float]], ...]
+    ignored_specks: tuple[tuple[float, float], ...]
+    notes: tuple[str, ...]
+
+
+def check_image(rgb, image_size: tuple[int, int] | None = (constants.IMAGE_SIZE,) * 2
+                ) -> np.ndarray:
+    """Validates an RGB prompt image.
+
+    Args:
+      rgb: candidate image (array-like).
+      image_size: required (height, width), or None.
+
+    Returns:
+      the image as a ``[H, W, 3]`` uint8 numpy array.
+
+    Raises:
+      ImageFormatError: naming the problem (dtype, grayscale, alpha channel, size).
+    """
+    img = np.asarray(rgb)
+    if img.dtype != np.uint8:
+        raise ImageFormatError(f"expected a uint8 RGB image, got dtype {img.dtype} "
+                               "(convert floats in [0, 1] with (x * 255).round().astype(uint8))")
+    if img.ndim == 2 or (img.ndim == 3 and img.shape[-1] == 1):
+        raise ImageFormatError(f"grayscale image of shape {img.shape}: crayon prompts are read "
+                               "by colour, so an [H, W, 3] RGB image is needed")
+    if img.ndim != 3:
+        raise ImageFormatError(f"expected an [H, W, 3] RGB image, got shape {img.shape}")
+    if img.shape[-1] == 4:
+        raise ImageFormatError(f"RGBA image of shape {img.shape}: drop the alpha channel "
+                               "(img[..., :3]) first")
+    if img.shape[-1] != 3:
+        raise ImageFormatError(f"expected 3 colour channels, got shape {img.shape}")
+    if image_size is not None and tuple(img.shape[:2]) != tuple(image_size):
+        raise ImageFormatError(f"wrong image size {img.shape[0]}x{img.shape[1]} (HxW), "
+                               f"expected {image_size[0]}x{image_size[1]}")
+    i16 = img.astype(np.int16)
+    if not np.any(i16[..., 0] != i16[..., 1]) and not np.any(i16[..., 1] != i16[..., 2]):
+        raise ImageFormatError("grayscale image stored as RGB (R == G == B everywhere): it "
+                               "cannot hold coloured crayons")
+    return img
+
+
+def classify_pixels(rgb: np.ndarray, tol: int = 24, unknown_saturation: int = 150
+                    ) -> np.ndarray:
+    """Crayon colour class of every pixel.
+
+    Args:
+      rgb: ``[H, W, 3]`` uint8.
+      tol: per-channel tolerance (inclusive) around each crayon colour.
+      unknown_saturation: channel spread from which an unmatched pixel is ``UNKNOWN``.
+
+    Returns:
+      ``[H, W]`` int8: index into ``ELEMENTS`` (0 blue, 1 red, 2 green, 3 yellow),
+      ``BACKGROUND`` (-1) or ``UNKNOWN`` (4).
+    """
+    x = rgb.astype(np.int16)
+    dist = np.abs(x[:, :, None, :] - _PALETTE[None, None]).max(-1)  # [H, W, 4] Chebyshev
+    best = dist.argmin(-1)
+    cls = np.where(dist.min(-1) <= tol, best, BACKGROUND).astype(np.int8)
+    spread = x.max(-1) - x.min(-1)
+    cls[(cls == BACKGROUND) & (spread >= unknown_saturation)] = UNKNOWN
+    return cls
+
+
+# ---------------------------------------------------------------------------------------------
+# Contact dot
+
+
+def _disk_offsets(r: int) -> np.ndarray:
+    rr, cc = np.mgrid[-r:r + 1, -r:r + 1]
+    keep = rr ** 2 + cc ** 2 <= r * r
+    return np.stack([rr[keep], cc[keep]], -1)
+
+
+def _dot_clusters(cls: np.ndarray, cfg: ExtractConfig):
+    """Groups blue pixels into dot candidates; returns (dots, specks) as lists of [n, 2] ints."""
+    blue = (cls == 0).astype(np.uint8)
+    if not blue.any():
+        return [], []
+    # Pieces of one dot cut apart by 5-px strokes lie within a 7x7 box: merge across gaps <= 6.
+    merged = cv2.dilate(blue, cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (7, 7)))
+    n, lab = cv2.connectedComponents(merged, connectivity=8)
+    crayon = ((cls >= 1) & (cls <= 3)).astype(np.uint8)
+    near_stroke = cv2.dilate(crayon, np.ones((3, 3), np.uint8)).astype(bool)
+    dots, specks = [], []
+    for k in range(1, n):
+        px = np.argwhere((lab == k) & (blue > 0))
+        attached = near_stroke[px[:, 0], px[:, 1]].any()
+        (dots if (len(px) >= cfg.min_dot_px or attached) else specks).append(px)
+    return dots, specks
+
+
+def _fit_dot(px: np.ndarray, cls: np.ndarray, cfg: ExtractConfig):
+    """Disk centres (integer pixels) and radius consistent with the visible blue pixels.
+
+    A candidate disk must contain every visible blue pixel, and each of its pixels must be blue
+    or covered by a later crayon; the cost counts violations of both. Returns all candidates of
+    least cost (ties are broken by the strokes) and that radius.
+    """
+    h, w = cls.shape
+    lo, hi = px.min(0), px.max(0)
+    covered = cls >= 0  # blue, strokes, unknown colours may lie on the dot; background may not
+    best_cost, best = None, []
+    for r in cfg.dot_radii:
+        off = _disk_offsets(r)
+        r_lo, r_hi = min(hi[0] - r, lo[0]), max(lo[0] + r, hi[0])
+        c_lo, c_hi = min(hi[1] - r, lo[1]), max(lo[1] + r, hi[1])
+        rr, cc = np.mgrid[r_lo:r_hi + 1, c_lo:c_hi + 1]
+        cand = np.stack([rr.ravel(), cc.ravel()], -1)
+        if len(cand) == 0:
+            continue
+        disk = cand[:, None, :] + off[None]  # [C, D, 2]
+        inside = ((disk >= 0) & (disk < np.array([h, w]))).all(-1)
+        dr = np.clip(disk[..., 0], 0, h - 1)
+        dc = np.clip(disk[..., 1], 0, w - 1)
+        bad_cover = (~covered[dr, dc] | ~inside).sum(-1)
+        d2 = ((px[None, :, :] - cand[:, None, :]) ** 2).sum(-1)
+        outside_blue = (d2 > r * r).sum(-1)
+        cost = bad_cover + outside_blue
+        m = cost.min()
+        # Ties across radii go to the radius nearest the protocol's (3 px).
+        key = (int(m), abs(r - constants.DOT_RADIUS_PX))
+        if best_cost is None or key < best_cost:
+            best_cost, best = key, [(tuple(c), r) for c in cand[cost == m]]
+    return best, best_cost[0]
+
+
+# ---------------------------------------------------------------------------------------------
+# Strokes
+
+
+def _select_stroke_pixels(cls: np.ndarray, contact: np.ndarray, cfg: ExtractConfig
+                          ) -> dict[int, np.ndarray]:
+    """Pixels of each stroke colour that belong to the prompt.
+
+    A connected piece of a colour belongs to the prompt if it comes within ``max_gap_px`` of the
+    contact, or touches a piece already accepted (a stroke cut in two by a later stroke), and
+    lies within ``search_radius_px``.
+    """
+    h, w = cls.shape
+    rr, cc = np.mgrid[:h, :w]
+    dist = np.hypot(rr + 0.5 - contact[0], cc + 0.5 - contact[1])
+    region = dist <= cfg.search_radius_px
+    pieces = []  # (colour, mask, min distance)
+    for k in (1, 2, 3):
+        m = ((cls == k) & region).astype(np.uint8)
+        n, lab = cv2.connectedComponents(m, connectivity=8)
+        for i in range(1, n):
+            pm = lab == i
+            pieces.append([k, pm, float(dist[pm].min()), False])
+    accepted = np.zeros((h, w), np.uint8)
+    accepted[cls == 0] = 1  # the dot itself
+    changed = True
+    while changed:
+        changed = False
+        grown = cv2.dilate(accepted, np.ones((3, 3), np.uint8)).astype(bool)
+        for p in pieces:
+            if p[3]:
+                continue
+            if p[2] <= cfg.max_gap_px or (grown & p[1]).any():
+                p[3] = True
+                accepted[p[1]] = 1
+                changed = True
+    out = {}
+    for k in (1, 2, 3):
+        masks = [p[1] for p in pieces if p[0] == k and p[3]]
+        out[k] = np.argwhere(np.any(masks, axis=0)) if masks else np.zeros((0, 2), int)
+    return out
+
+
+def _sigmoid(x):
+    return 0.5 * (1.0 + np.tanh(0.5 * x))
+
+
+def _stroke_loss(theta: np.ndarray, contact: np.ndarray, vis: np.ndarray, bg: np.ndarray,
+                 width: float, soft: float):
+    """Soft disagreement between a straight stroke model and the observed pixels.
+
+    The model is the flat-ended rectangle ``width`` wide from the contact along ``theta``
+    (``(drow, dcol) = (cos, sin)``), its start and end taken from the visible pixels inside it.
+    A visible pixel outside the model costs ``1 - m``, a background pixel inside costs ``m``,
+    where ``m`` is a sigmoid membership with edge softness ``soft``; pixels of other crayons
+    cost nothing (they may hide this stroke or lie under it). The soft edge puts the optimum in
+    the middle of the range of directions that explain the pixels equally well.
+
+    Args:
+      theta: ``[T]`` directions (rad).
+      contact: ``[2]`` (row, col).
+      vis: ``[V, 2]`` pixel centres of this stroke's colour.
+      bg: ``[B, 2]`` background pixel centres near the stroke.
+      width: stroke width (px).
+
+    Returns:
+      loss ``[T]``, length ``[T]`` (contact to end), inliers ``[T]`` (visible pixels inside).
+    """
+    u = np.stack([np.cos(theta), np.sin(theta)], -1)  # [T, 2]
+    dv = vis - contact
+    a_v = u @ dv.T  # [T, V]
+    x_v = (u[:, 1:2] * -dv[:, 0] + u[:, 0:1] * dv[:, 1])
+    half = width / 2.0
+    in_strip = np.abs(x_v) <= half
+    big = 1e9
+    end = np.where(in_strip, a_v, -big).max(-1) + 0.5
+    start = np.maximum(np.where(in_strip, a_v, big).min(-1) - 0.5, 0.0)
+    end = np.maximum(end, start)
+    k = 1.0 / soft
+
+    def member(a, x):
+        return (_sigmoid(k * (half - np.abs(x))) * _sigmoid(k * (a - start[:, None]))
+                * _sigmoid(k * (end[:, None] - a)))
+
+    loss = (1.0 - member(a_v, x_v)).sum(-1)
+    if len(bg):
+        db = bg - contact
+        a_b = u @ db.T
+        x_b = (u[:, 1:2] * -db[:, 0] + u[:, 0:1] * db[:, 1])
+        loss = loss + member(a_b, x_b).sum(-1)
+    inl = (in_strip & (a_v >= start[:, None] - 0.5) & (a_v <= end[:, None])).sum(-1)
+    return loss, end, inl
+
+
+def _fit_stroke(contact, vis, bg, cfg: ExtractConfig, theta0=None, span_deg=2.0,
+                step_deg=0.1, widths=None):
+    """Best (loss, direction, width, length, inliers) of one stroke through ``contact``.
+
+    Without ``theta0`` a 1-degree scan of the full circle (protocol width) picks the start;
+    then directions within ``span_deg`` of it at ``step_deg`` are tried for each width.
+    """
+    soft = cfg.soft_px
+    widths = cfg.widths if widths is None else widths
+    if theta0 is None:
+        theta = np.deg2rad(np.arange(0.0, 360.0, 1.0))
+        loss, _, _ = _stroke_loss(theta, contact, vis, bg, constants.STROKE_WIDTH_PX, soft)
+        theta0 = theta[int(np.argmin(loss))]
+    span, step = np.deg2rad(span_deg), np.deg2rad(step_deg)
+    fine = theta0 + np.arange(-span, span + step / 2, step)
+    best = None
+    for wd in widths:
+        loss, end, inl = _stroke_loss(fine, contact, vis, bg, wd, soft)
+        # A width other than the protocol's must explain enough extra pixels to be chosen.
+        loss = loss + cfg.width_prior * abs(wd - constants.STROKE_WIDTH_PX)
+        i = int(np.argmin(loss))
+        if best is None or loss[i] < best[0]:
+            best = (float(loss[i]), float(fine[i]), float(wd), float(end[i]), int(inl[i]))
+    return best
+
+
+def _refine_contact(centres: np.ndarray, strokes: dict, cfg: ExtractConfig):
+    """Contact where the fitted strokes agree best, inside one candidate dot pixel.
+
+    Stage 1 scores each candidate pixel centre with freshly fitted strokes; stage 2 searches a
+    5x5 sub-pixel grid of the best three pixels (the protocol dot is centred on the pixel that
+    contains the contact, so the contact lies in that pixel).
+
+    Args:
+      centres: ``[C, 2]`` candidate pixel centres.
+      strokes: name -> (visible ``[V, 2]``, background ``[B, 2]``).
+
+    Returns:
+      (contact ``[2]``, {name: fit}) with fits as returned by ``_fit_stroke``.
+    """
+    def total(c, init=None, span=2.0, step=0.5, widths=None):
+        fits = {n: _fit_stroke(c, v, b, cfg, None if init is None else init[n][1], span, step,
+                               widths) for n, (v, b) in strokes.items()}
+        return sum(f[0] for f in fits.values()), fits
+
+    p5 = (constants.STROKE_WIDTH_PX,)
+    stage1 = sorted(((total(c, widths=p5), i) for i, c in enumerate(centres)),
+                    key=lambda t: t[0][0])[:3]
+    sub = (np.arange(5) + 0.5) / 5.0 - 0.5
+    grid = np.stack(np.meshgrid(sub, sub, indexing="ij"), -1).reshape(-1, 2)
+    best = None
+    for (_, fits), i in stage1:
+        for g in grid:
+            c = centres[i] + g
+            tot, f = total(c, fits, span=3.0, step=0.25, widths=p5)
+            if best is None or tot < best[0] - 1e-9:
+                best = (tot, c, f)
+    _, c, f = best
+    return c, total(c, f, span=1.5, step=0.1)[1]
+
+
+def _forbidden_near(cls: np.ndarray, vis: np.ndarray, k: int, protocol_order: bool,
+                    margin: int = 6) -> np.ndarray:
+    """Pixels near a stroke that it cannot cover: background, and with the protocol's draw
+    order (blue, red, green, yellow) also crayons drawn before it (it would hide them)."""
+    lo = np.maximum(vis.min(0) - margin, 0)
+    hi = np.minimum(vis.max(0) + margin + 1, cls.shape)
+    sub = cls[lo[0]:hi[0], lo[1]:hi[1]]
+    bad = sub == BACKGROUND
+    if protocol_order:
+        bad |= (sub >= 0) & (sub < k)
+    return np.argwhere(bad) + lo
+
+
+def _level_of(found: dict[str, bool]) -> str:
+    key = (found["up"], found["forward"], found["move"])
+    return {(False, False, False): "a", (True, False, False): "b", (True, True, False): "c",
+            (True, True, True): "d"}.get(key, "")
+
+
+def extract_prompt(rgb, cfg: ExtractConfig = ExtractConfig()) -> tuple[Prompt, ExtractionReport]:
+    """Reads the crayon prompt drawn on an RGB image.
+
+    The blue dot gives the contact pixel (a disk fit that tolerates strokes hiding most of it);
+    each of red, green and yellow is fitted as one straight stroke through the contact
+    (occlusion-aware: pixels of other crayons may hide it, background may not lie in it), and
+    the contact is refined inside the dot pixel to the point the strokes agree on. Strokes that
+    are absent, too small or not straight are reported and left invalid, never guessed.
+
+    Args:
+      rgb: ``[H, W, 3]`` uint8 image with crayons (levels (a)-(d), machine- or hand-drawn).
+      cfg: tolerances.
+
+    Returns:
+      (Prompt, ExtractionReport). Prompt leaves: ``contact_px [2]`` (continuous (row, col)),
+      ``up_px``/``forward_px``/``move_px [2]`` (drow, dcol) offsets from the contact to each
+      stroke's end (zero where invalid), ``valid [4]``.
+
+    Raises:
+      ImageFormatError: bad dtype, grayscale, alpha channel or wrong size.
+      NoDotError: no blue dot.
+      MultipleDotsError: more than one blue dot.
+    """
+    img = check_image(rgb, cfg.image_size)
+    cls = classify_pixels(img, cfg.color_tol, cfg.unknown_saturation)
+    dots, specks = _dot_clusters(cls, cfg)
+    notes = []
+    if len(dots) > 1:
+        where = ", ".join(f"({p[:, 0].mean():.0f}, {p[:, 1].mean():.0f})" for p in dots)
+        raise MultipleDotsError(f"{len(dots)} blue contact dots found at (row, col) {where}; a "
+                                "prompt has exactly one")
+    names = ("up", "forward", "move")
+    if dots:
+        px = dots[0]
+        cands, dot_cost = _fit_dot(px, cls, cfg)
+        if dot_cost > 0:
+            notes.append(f"dot is not a clean disk ({dot_cost} pixels disagree with the best "
+                         "disk)")
+        radius = cands[0][1]
+    else:
+        px = np.zeros((0, 2), int)
+        cands, radius = _hidden_dot_candidates(cls), constants.DOT_RADIUS_PX
+    centres = np.unique(np.array([c for c, _ in cands], np.float64).reshape(-1, 2), axis=0) + 0.5
+    rough = centres.mean(0) if len(centres) else np.zeros(2)
+    pieces = _select_stroke_pixels(cls, rough, cfg) if len(centres) else {
+        k: np.zeros((0, 2), int) for k in (1, 2, 3)}
+    strokes = {}
+    for k, name in zip((1, 2, 3), names, strict=True):
+        if len(pieces[k]) >= cfg.min_stroke_px:
+            strokes[name] = (pieces[k] + 0.5, _forbidden_near(cls, pieces[k], k,
+                                                               cfg.protocol_order) + 0.5)
+    if not dots:
+        if len(strokes) < 2:
+            extra = f" ({len(specks)} tiny blue speck(s) ignored)" if specks else ""
+            raise NoDotError(f"no blue contact dot (RGB {constants.COLORS['contact']} "
+                             f"+-{cfg.color_tol}) found{extra}, and no two strokes meet "
+                             "over a hidden one")
+        notes.append("the dot is hidden under the strokes; contact from their common start")
+    if strokes:
+        contact, fit = _refine_contact(centres, strokes, cfg)
+        fits = {n: (strokes[n][0], fit[n]) for n in strokes}
+        source = "dot+strokes" if dots else "strokes"
+    else:
+        contact, fits, source = rough, {}, "dot"
+    offsets = {n: np.zeros(2) for n in names}
+    reports = {}
+    found = {}
+    for k, name in zip((1, 2, 3), names, strict=True):
+        n_px = len(pieces[k])
+        if name not in fits:
+            reason = "absent" if n_px == 0 else f"only {n_px} visible pixel(s)"
+            reports[name] = StrokeReport(False, n_px, reason=reason)
+            found[name] = False
+            continue
+        vis, (_, th, wd, length, inl) = fits[name]
+        frac = inl / max(n_px, 1)
+        ok = frac >= cfg.min_inlier_fraction and length > 0.5
+        reason = "" if ok else (f"not one straight stroke ({frac:.0%} of its pixels fit)"
+                                if frac < cfg.min_inlier_fraction else "zero length")
+        reports[name] = StrokeReport(ok, n_px, length, wd, float(np.rad2deg(
+            np.arctan2(np.cos(th), np.sin(th)))), frac, reason)
+        found[name] = ok
+        if ok:
+            offsets[name] = length * np.array([np.cos(th), np.sin(th)])
+    unknown = _unknown_blobs(img, cls, contact, cfg)
+    if unknown:
+        notes.append(f"{len(unknown)} blob(s) of an unknown crayon-like colour near the prompt "
+                     "were ignored")
+    level = _level_of(found)
+    if not level:
+        notes.append("the strokes found do not form a protocol level (a)-(d)")
+    report = ExtractionReport(
+        level=level, contact_source=source, dot_pixels=len(px), dot_radius=radius,
+        strokes=reports, unknown_colors=tuple(unknown),
+        ignored_specks=tuple((float(s[:, 0].mean() + 0.5), float(s[:, 1].mean() + 0.5))
+                             for s in specks),
+        notes=tuple(notes))
+    prompt = Prompt(
+        contact_px=jnp.asarray(contact, jnp.float32),
+        up_px=jnp.asarray(offsets["up"], jnp.float32),
+        forward_px=jnp.asarray(offsets["forward"], jnp.float32),
+        move_px=jnp.asarray(offsets["move"], jnp.float32),
+        valid=jnp.asarray([True, found["up"], found["forward"], found["move"]]))
+    return prompt, report
+
+
+def _hidden_dot_candidates(cls: np.ndarray):
+    """Pixels whose protocol disk lies entirely under crayon strokes (a fully hidden dot)."""
+    crayon = ((cls >= 1) & (cls <= 3)).astype(np.uint8)
+    r = constants.DOT_RADIUS_PX
+    k = np.zeros((2 * r + 1, 2 * r + 1), np.uint8)
+    off = _disk_offsets(r) + r
+    k[off[:, 0], off[:, 1]] = 1
+    inside = cv2.erode(crayon, k, borderValue=0)
+    return [(tuple(p), r) for p in np.argwhere(inside > 0)]
+
+
+def _unknown_blobs(img, cls, contact, cfg: ExtractConfig):
+    h, w = cls.shape
+    rr, cc = np.mgrid[:h, :w]
+    near = np.hypot(rr + 0.5 - contact[0], cc + 0.5 - contact[1]) <= cfg.search_radius_px
+    m = ((cls == UNKNOWN) & near).astype(np.uint8)
+    n, lab = cv2.connectedComponents(m, connectivity=8)
+    out = []
+    for i in range(1, n):
+        pm = lab == i
+        cnt = int(pm.sum())
+        if cnt >= cfg.unknown_min_px:
+            rgb = tuple(int(v) for v in img[pm].mean(0).round())
+            pos = np.argwhere(pm).mean(0) + 0.5
+            out.append((rgb, cnt, (float(pos[0]), float(pos[1]))))
+    return out
