@@ -1,0 +1,186 @@
+"""Prompt extraction: hand-worked prompts, bad inputs, and round trips on renders of shared
+objects (protocol and hand-drawn-style strokes)."""
+
+import os
+
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from crayon_jax import constants, geometry
+from crayon_jax.prompts import draw, extract
+from crayon_jax.types import Camera, Pose, Prompt
+from experiments import extract_eval
+
+F = constants.FOCAL_PX
+needs_gl = pytest.mark.skipif(os.environ.get("MUJOCO_GL") not in ("egl", "osmesa"),
+                              reason="needs MUJOCO_GL=egl (apt libegl1 libgl1); .ci/run sets it")
+GRAY = np.full((336, 336, 3), 128, np.uint8)
+
+
+def _prompt(contact, up, fwd, move, valid=(True, True, True, True)):
+    return Prompt(contact_px=np.asarray(contact, np.float64), up_px=np.asarray(up, np.float64),
+                  forward_px=np.asarray(fwd, np.float64), move_px=np.asarray(move, np.float64),
+                  valid=np.asarray(valid))
+
+
+def _angle(a, b):
+    return extract_eval.angle_deg(np.asarray(a, np.float64), np.asarray(b, np.float64))
+
+
+def test_hand_worked_prompt_of_test_draw():
+    # test_draw's pose: contact (168.5, 168.5), red 13.85 px right, green 13.85 px down, yellow
+    # 10 px left; the dot is hidden except its top pixel (165, 168).
+    p = jnp.array([0.5 / F * 5.0, 0.5 / F * 5.0, 5.0])
+    pose = Pose(contact=p, up=jnp.array([-1.0, 0, 0]), forward=jnp.array([0, -1.0, 0]),
+                move_dir=jnp.array([-1.0, 0, 0]))
+    pr = draw.prompt_from_pose(pose, Camera(K=geometry.intrinsics(), world_from_cam=jnp.eye(4)))
+    img = draw.draw_prompt(GRAY, pr, "d")
+    e, rep = extract.extract_prompt(img)
+    assert rep.dot_pixels == 1 and rep.level == "d" and rep.contact_source == "dot+strokes"
+    assert np.linalg.norm(np.asarray(e.contact_px) - [168.5, 168.5]) <= 0.5
+    for name, true in (("up", [0, 1]), ("forward", [1, 0]), ("move", [0, -1])):
+        assert _angle(getattr(e, f"{name}_px"), true) < 2.0, name
+    # lengths: 13.85 px for red/green (fitted end within a pixel), 10 for yellow
+    assert abs(rep.strokes["up"].length_px - 13.85) < 1.0
+    assert abs(rep.strokes["move"].length_px - 10.0) < 1.0
+
+
+@pytest.mark.parametrize("level", ["a", "b", "c", "d"])
+def test_levels_found_exactly(level):
+    pr = _prompt([120.3, 200.7], [-9.0, 8.0], [7.0, 9.5], [-2.0, -9.8])
+    e, rep = extract.extract_prompt(draw.draw_prompt(GRAY, pr, level))
+    n = "abcd".index(level)
+    assert np.asarray(e.valid).tolist() == [True] + [j < n for j in range(3)]
+    assert rep.level == level
+    assert np.linalg.norm(np.asarray(e.contact_px) - [120.3, 200.7]) <= 0.71
+    for j, name in enumerate(("up", "forward", "move")):
+        if j < n:
+            assert _angle(getattr(e, f"{name}_px"), getattr(pr, f"{name}_px")) < 3.0
+        else:
+            assert rep.strokes[name].reason == "absent"
+            np.testing.assert_array_equal(np.asarray(getattr(e, f"{name}_px")), 0.0)
+
+
+def test_fully_hidden_dot_from_strokes_common_start():
+    # Found by random search: the three strokes cover every pixel of this dot.
+    pr = _prompt([142.55783, 128.41934], [-0.47195, -8.38741], [-9.00681, 8.54695],
+                 [9.08857, 4.17108])
+    img = draw.draw_prompt(GRAY, pr, "d")
+    assert not np.all(img == constants.COLORS["contact"], axis=-1).any()
+    e, rep = extract.extract_prompt(img)
+    assert rep.contact_source == "strokes" and rep.dot_pixels == 0
+    assert np.linalg.norm(np.asarray(e.contact_px) - pr.contact_px) <= 1.0
+    for name in ("up", "forward", "move"):
+        assert _angle(getattr(e, f"{name}_px"), getattr(pr, f"{name}_px")) < 8.0
+
+
+def test_stroke_hidden_under_yellow_is_reported_missing():
+    # A drawer pull: red (-z) and yellow (+M) point the same way; red is 8 px, shorter than the
+    # 10-px yellow, so yellow hides it completely: it must be missing, not guessed.
+    pr = _prompt([150.5, 150.5], [0.0, 8.0], [9.0, 0.0], [0.0, 10.0])
+    e, rep = extract.extract_prompt(draw.draw_prompt(GRAY, pr, "d"))
+    assert not bool(e.valid[1]) and rep.strokes["up"].reason == "absent"
+    assert bool(e.valid[2]) and bool(e.valid[3])
+    assert rep.level == ""  # green and yellow without red is no protocol level
+    np.testing.assert_array_equal(np.asarray(e.up_px), 0.0)
+
+
+def test_unknown_colour_is_reported_not_used():
+    pr = _prompt([100.5, 100.5], [-10.0, 3.0], [4.0, 10.0], [0.0, -10.0])
+    img = draw.draw_prompt(GRAY, pr, "b")
+    draw._draw_stroke(img, np.array([100.5, 100.5]), np.array([10.0, 6.0]), (255, 0, 255), 5)
+    e, rep = extract.extract_prompt(img)
+    assert np.asarray(e.valid).tolist() == [True, True, False, False]
+    assert len(rep.unknown_colors) == 1
+    rgb, n_px, _ = rep.unknown_colors[0]
+    assert rgb == (255, 0, 255) and n_px > 20
+    assert any("unknown" in s for s in rep.notes)
+
+
+def test_colour_tolerance_and_beyond():
+    pr = _prompt([200.5, 90.5], [-11.0, 4.0], [3.0, 12.0], [9.0, -4.0])
+    img = draw.draw_prompt(GRAY, pr, "b").astype(np.int16)
+    red = np.all(img == (255, 0, 0), axis=-1)
+    shifted = img.copy()
+    shifted[red] = (235, 20, 20)  # every channel 20 off: still red
+    e, _ = extract.extract_prompt(shifted.astype(np.uint8))
+    assert bool(e.valid[1]) and _angle(e.up_px, pr.up_px) < 3.0
+    shifted[red] = (200, 60, 60)  # 55 off: not a crayon colour any more
+    e, rep = extract.extract_prompt(shifted.astype(np.uint8))
+    assert not bool(e.valid[1]) and rep.strokes["up"].reason == "absent"
+
+
+def test_bad_inputs_name_the_problem():
+    pr = _prompt([100.5, 100.5], [-10.0, 3.0], [4.0, 10.0], [0.0, -10.0])
+    img = draw.draw_prompt(GRAY, pr, "d")
+    brown = np.full((336, 336, 3), (130, 110, 90), np.uint8)
+    with pytest.raises(extract.NoDotError, match="no blue contact dot"):
+        extract.extract_prompt(brown)
+    with pytest.raises(extract.NoDotError, match="no blue contact dot"):  # one stroke only
+        extract.extract_prompt(draw.draw_prompt(
+            brown, pr.replace(valid=np.array([False, True, False, False])), "d"))
+    two = draw.draw_prompt(img, _prompt([250.5, 60.5], [0, 0], [0, 0], [0, 0]), "a")
+    with pytest.raises(extract.MultipleDotsError, match="2 blue contact dots"):
+        extract.extract_prompt(two)
+    with pytest.raises(extract.ImageFormatError, match="grayscale"):
+        extract.extract_prompt(img[..., 0])
+    with pytest.raises(extract.ImageFormatError, match="grayscale image stored as RGB"):
+        extract.extract_prompt(GRAY)
+    with pytest.raises(extract.ImageFormatError, match="wrong image size 300x336"):
+        extract.extract_prompt(img[:300])
+    with pytest.raises(extract.ImageFormatError, match="uint8"):
+        extract.extract_prompt(img.astype(np.float32) / 255)
+    with pytest.raises(extract.ImageFormatError, match="RGBA"):
+        extract.extract_prompt(np.concatenate([img, img[..., :1]], -1))
+    # any size is accepted when asked
+    e, _ = extract.extract_prompt(img[:300], extract.ExtractConfig(image_size=None))
+    assert np.linalg.norm(np.asarray(e.contact_px) - [100.5, 100.5]) <= 0.71
+
+
+def test_tiny_blue_speck_is_not_a_second_dot():
+    pr = _prompt([100.5, 100.5], [-10.0, 3.0], [4.0, 10.0], [0.0, -10.0])
+    img = draw.draw_prompt(GRAY, pr, "d")
+    img[300, 300] = (0, 0, 255)
+    e, rep = extract.extract_prompt(img)
+    assert rep.ignored_specks == ((300.5, 300.5),)
+    assert np.linalg.norm(np.asarray(e.contact_px) - [100.5, 100.5]) <= 1.0
+
+
+# --- round trips on renders of shared objects (CI subset) -----------------------------------
+
+CI_RENDER_IDS = ("40147", "7221", "100189")
+
+
+@pytest.fixture(scope="module")
+def ci_views(ci_converted):
+    root, _ = ci_converted
+    return extract_eval.render_views(root, CI_RENDER_IDS, views_per_object=2, seed=3)
+
+
+def _check_bounds(records, contact_max):
+    summ = extract_eval.summarize(records)
+    for level in "abcd":
+        s = summ[level]
+        assert s["raised"] == 0, level
+        assert s["contact_p95"] <= 1.0 and s["contact_max"] <= contact_max, (level, s)
+        assert s["strokes_false_positive"] == 0, (level, s)
+        if level != "a":
+            assert s["dir_p50"] <= 3.0 and s["dir_p95"] <= 8.0, (level, s)
+            assert s["strokes_found"] >= 0.9 * s["strokes_drawn"], (level, s)
+    return summ
+
+
+@needs_gl
+def test_round_trip_on_renders_protocol_strokes(ci_views):
+    recs = extract_eval.round_trip(ci_views, n_prompts=36, seed=11)
+    assert len({r["prompt"] for r in recs}) == 36
+    # The protocol dot is centred on the contact's pixel: the contact is found in it.
+    _check_bounds(recs, contact_max=0.75)
+
+
+@needs_gl
+def test_round_trip_on_renders_hand_drawn_strokes(ci_views):
+    # width 3.5-7 px, colours +-20 per channel, strokes starting 0-4 px from the contact
+    recs = extract_eval.round_trip(ci_views, n_prompts=36, seed=12, hand=True)
+    _check_bounds(recs, contact_max=1.5)
