@@ -1,0 +1,1 @@
+"""Local drawing page for crayon prompts (static page + stdlib server)."""

@@ -1,0 +1,44 @@
+"""Serves the crayon drawing page on renders of converted objects (or the procedural cabinet).
+
+  MUJOCO_GL=egl python -m experiments.prompt_web --ids 7221 40147 --port 8765
+  # then open http://127.0.0.1:8765/ ; Ctrl-C stops it
+
+Each object gets ``--views`` random protocol views (``extract_eval.render_views``). The page's
+"extract + lift" button reads the drawn crayons (``prompts.extract``), lifts them with the
+render's depth (``prompts.lift``, the placeholder until a trained policy is plugged into
+``web.server.make_server(policy=...)``) and draws the lifted pose's prompt back.
+"""
+
+from __future__ import annotations
+
+import argparse
+
+
+def main(argv=None) -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--assets", default="mjcf_assets")
+    ap.add_argument("--ids", nargs="*", default=["7221", "40147"])
+    ap.add_argument("--views", type=int, default=2)
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--host", default="127.0.0.1")
+    ap.add_argument("--port", type=int, default=8765)
+    args = ap.parse_args(argv)
+    from crayon_jax.prompts.web import server
+    from experiments.extract_eval import render_views
+
+    views = {f"{v['oid']}-{v['joint']}-{v['view']}": server.View(v["rgb"], v["depth"],
+                                                               v["camera"])
+             for v in render_views(args.assets, args.ids, args.views, args.seed)}
+    srv = server.make_server(views, args.host, args.port)
+    host, port = srv.server_address[:2]
+    print(f"serving {len(views)} renders on http://{host}:{port}/ (Ctrl-C stops)")
+    try:
+        srv.serve_forever()
+    except KeyboardInterrupt:
+        pass
+    finally:
+        srv.server_close()
+
+
+if __name__ == "__main__":
+    main()
