@@ -1,0 +1,99 @@
+"""Trains and evaluates the automatic-prompt scorer (prompts/auto.py) on renders.
+
+  MUJOCO_GL=egl python -m experiments.auto_prompt_eval     # ~2 min on 2 CPU cores
+
+Data: ``extract_eval.render_views`` of converted objects and GT-style poses on the target link
+(``extract_eval.sample_poses``: z = -n + noise, y random perpendicular to z, M from the joint).
+Features use only the depth map and the target-part mask at the sampled contact; targets are
+the candidates nearest the exact prompt directions. Objects are split train / held-out by id.
+Reported per stroke on held-out objects: median angle error of the top-scored candidate,
+share within one candidate step (11.25 deg), against a uniformly random candidate and (for
+red) the analytic "image direction of the observed normal" rule.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+
+import numpy as np
+
+
+def build(views, per_view: int, seed: int):
+    import jax
+
+    from crayon_jax.prompts import auto, draw
+    from experiments.extract_eval import sample_poses
+
+    rng = np.random.default_rng(seed)
+    feats, offs, oids = [], {s: [] for s in auto.STROKES}, []
+    for v in views:
+        poses = sample_poses(v, per_view, rng)
+        if poses is None:
+            continue
+        pr = jax.tree_util.tree_map(np.asarray, draw.prompt_from_pose(poses, v["camera"]))
+        K = np.asarray(v["camera"].K)
+        for i in range(per_view):
+            if not pr.valid[i].all():
+                continue
+            feats.append(auto.candidate_features(v["depth"], K, v["target"], pr.contact_px[i]))
+            for s in auto.STROKES:
+                offs[s].append(getattr(pr, f"{s}_px")[i])
+            oids.append(v["oid"])
+    return np.stack(feats), {s: np.stack(o) for s, o in offs.items()}, np.array(oids)
+
+
+def main(argv=None) -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--assets", default="mjcf_assets")
+    ap.add_argument("--train-ids", nargs="*", default=["7221", "40147", "100243", "103498"])
+    ap.add_argument("--test-ids", nargs="*", default=["8877", "11178"])
+    ap.add_argument("--views", type=int, default=8)
+    ap.add_argument("--per-view", type=int, default=40)
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--out", default=None, help="write the summary JSON here")
+    args = ap.parse_args(argv)
+    import jax
+
+    from crayon_jax.prompts import auto
+    from experiments.extract_eval import render_views
+
+    ids = args.train_ids + args.test_ids
+    views = render_views(args.assets, ids, args.views, args.seed)
+    feats, offs, oids = build(views, args.per_view, args.seed + 1)
+    train = np.isin(oids, args.train_ids)
+    tgt = {s: auto.nearest_candidate(o) for s, o in offs.items()}
+    params, hist = auto.train_scorer(
+        jax.random.PRNGKey(args.seed), feats[train], {s: t[train] for s, t in tgt.items()},
+        {s: np.ones(train.sum(), bool) for s in auto.STROKES})
+    d = auto.candidate_directions()
+    rng = np.random.default_rng(args.seed + 2)
+    summ = dict(n_train=int(train.sum()), n_test=int((~train).sum()), loss=hist)
+    for s in auto.STROKES:
+        o = offs[s][~train]
+        ou = o / np.linalg.norm(o, axis=1, keepdims=True)
+        pick = np.asarray(jax.numpy.argmax(auto.score(params[s], feats[~train]), -1))
+
+        def err(idx, ou=ou):
+            return np.degrees(np.arccos(np.clip(np.sum(d[idx] * ou, 1), -1, 1)))
+
+        e_model = err(pick)
+        e_rand = err(rng.integers(0, auto.N_CANDIDATES, len(ou)))
+        row = dict(model_median=float(np.median(e_model)),
+                   model_within_step=float(np.mean(e_model <= 11.25)),
+                   random_median=float(np.median(e_rand)),
+                   random_within_step=float(np.mean(e_rand <= 11.25)))
+        if s == "up":
+            # feature 4 is cos(d, image normal): argmax = the normal's image direction
+            e_rule = err(np.argmax(feats[~train][:, :, 4], -1))
+            row.update(rule_median=float(np.median(e_rule)),
+                       rule_within_step=float(np.mean(e_rule <= 11.25)))
+        summ[s] = row
+    print(json.dumps(summ, indent=1))
+    if args.out:
+        with open(args.out, "w") as f:
+            json.dump(summ, f, indent=1)
+
+
+if __name__ == "__main__":
+    main()
