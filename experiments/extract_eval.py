@@ -303,7 +303,10 @@ def main(argv=None) -> None:
               f"{r['contact_p95']:.2f} / {r['contact_max']:.2f} | {d} | "
               f"{r['strokes_found']}/{r['strokes_drawn']} | {r['strokes_false_positive']}")
     if args.results:
-        cmd = "python -m experiments.extract_eval " + " ".join(argv or [])
+        import sys
+
+        cmd = "python -m experiments.extract_eval " + " ".join(
+            sys.argv[1:] if argv is None else argv)
         date = datetime.date.today().isoformat()
         a = summ["all"]
         lines = [
