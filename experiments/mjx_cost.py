@@ -22,7 +22,7 @@ import pathlib
 import time
 
 # Bump when the measured program changes in a way that makes old numbers incomparable.
-COST_VERSION = 2  # 2: hull normals fixed (sim/mjx_hulls.py), hull_buckets recorded
+COST_VERSION = 3  # 3: hull normals fixed, shared hull kernels (sim/mjx_hulls.py)
 
 
 def settings_of(batch: int, device: str, hull_buckets: int) -> dict:

@@ -116,18 +116,31 @@ def hull_face_violation(mesh: ConvexMesh) -> float:
     return float(np.einsum("fvk,fk->fv", v[None] - f[:, :1], n).max())
 
 
-def _pad(x: jax.Array, n: int, axis: int = 0) -> jax.Array:
+def _concrete(x) -> bool:
+    return not isinstance(x, jax.core.Tracer)
+
+
+def _pad(x, n: int, axis: int = 0):
+    xp = np if isinstance(x, np.ndarray) else jp
     width = [(0, 0)] * x.ndim
     width[axis] = (0, n - x.shape[axis])
-    return jp.pad(x, width, mode="edge")
+    return xp.pad(x, width, mode="edge")
 
 
 def stack_meshes(meshes: list[ConvexMesh]) -> ConvexMesh:
     """Pads hulls to common sizes by repeating their last vertex/face/edge and stacks them.
 
+    Concrete hulls (a model closed over by the traced function) are padded in numpy, so the
+    result enters the program as constants; traced ones with jnp.
+
     Returns:
       ConvexMesh whose fields have a leading axis ``[n_mesh, ...]``.
     """
+    if all(_concrete(x) for c in meshes for x in jax.tree_util.tree_leaves(c)):
+        meshes = [jax.tree_util.tree_map(np.asarray, c) for c in meshes]
+        xp = np
+    else:
+        xp = jp
     nv = max(c.vert.shape[0] for c in meshes)
     nf = max(c.face.shape[0] for c in meshes)
     npv = max(c.face.shape[1] for c in meshes)
@@ -137,7 +150,7 @@ def stack_meshes(meshes: list[ConvexMesh]) -> ConvexMesh:
         face = _pad(_pad(c.face, npv, axis=1), nf)
         out.append(ConvexMesh(_pad(c.vert, nv), face, _pad(c.face_normal, nf),
                               _pad(c.edge, ne), _pad(c.edge_face_normal, ne)))
-    return jax.tree_util.tree_map(lambda *x: jp.stack(x), *out)
+    return jax.tree_util.tree_map(lambda *x: xp.stack(x), *out)
 
 
 def _cap_cvx(cap, cvx):
@@ -175,7 +188,7 @@ def _collide_batched(m, d, types, geom, mesh_ids):
             pos=0, mat=0, size=0, face=0, vert=0)
     uniq, idx = np.unique(mesh_ids, return_inverse=True)
     stacked = stack_meshes([m._impl.mesh_convex[i] for i in uniq])
-    per_pair = jax.tree_util.tree_map(lambda x: x[jp.asarray(idx)], stacked)
+    per_pair = jax.tree_util.tree_map(lambda x: x[idx], stacked)  # numpy: constants
     info2 = ConvexInfo(d.geom_xpos[g2], d.geom_xmat[g2], m.geom_size[g2], **vars(per_pair))
     dist, pos, frame = jax.vmap(fn, in_axes=(axes1, 0))(info1, info2)
     if ncon > 1:

@@ -1,5 +1,6 @@
 """MJX hull collision fixes (sim/mjx_hulls.py): outward face normals, shared kernels, buckets."""
 
+import dataclasses
 import itertools
 
 import jax
@@ -61,10 +62,9 @@ def test_shared_kernels_give_mjx_contacts(ci_converted):
     m = sc.mjx_model
 
     def contacts(shared):
-        def f(q):
-            d = mjx.kinematics(m, mjx.make_data(m).replace(qpos=q))
+        def f(q):  # mjx.forward looks collision_driver.collision up at trace time
             with mjx_hulls.shared_hull_kernels(shared, buckets=2):
-                d = mjx.collision(m, d)
+                d = mjx.forward(m, mjx.make_data(m).replace(qpos=q))
             c = d._impl.contact
             return c.dist, c.pos, c.geom
         return [np.asarray(x) for x in jax.jit(jax.vmap(f))(qs)]
@@ -88,6 +88,29 @@ def test_shared_kernels_give_mjx_contacts(ci_converted):
 
 def _padded_work(part: np.ndarray, costs: np.ndarray) -> int:
     return sum(int(np.sum(part == b)) * int(costs[part == b].max()) for b in set(part))
+
+
+def test_shared_kernels_rollout_equals_per_hull(ci_converted):
+    """Whole MJX trials (suction, 3763) with shared kernels match MJX's per-hull kernels.
+
+    A free-running scan caught a bug that single forward passes did not (a traced gather of the
+    padded hulls returned no contacts inside the loop); the hulls now enter as constants.
+    """
+    root, _ = ci_converted
+    asset = objects.load_asset(root, "3763")
+    sc = objects.object_scene(asset, asset.joints[0]["name"], suction=True)
+    trials = policies.batch(objects.surface_trial, jax.random.PRNGKey(0), 4, sc,
+                            objects.link_surface_samples(sc, n=256))
+    base = config.get_preset("strict")
+    outs = []
+    for k in (0, 3):
+        proto = dataclasses.replace(base, sim=dataclasses.replace(base.sim, hull_buckets=k))
+        outs.append(rollout.make_rollout_fn(sc, proto)(trials))
+    per_hull, shared = outs
+    np.testing.assert_array_equal(shared.reason, per_hull.reason)
+    np.testing.assert_array_equal(shared.first_contact_body, per_hull.first_contact_body)
+    np.testing.assert_allclose(shared.joint_delta, per_hull.joint_delta, atol=2e-3)
+    assert np.mean(np.asarray(per_hull.success)) >= 0.5  # the trials make contact and move
 
 
 def test_partition_meshes_is_optimal():
