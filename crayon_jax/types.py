@@ -112,6 +112,47 @@ class Outcome:
     valid: jax.Array
 
 
+@struct.dataclass
+class Observation:
+    """What the policy reads (batch with a leading axis B).
+
+    Attributes:
+      image: RGB render with the crayon prompt drawn ``[B, 336, 336, 3]`` uint8.
+      tokens: prompt token ids (BOS + wrapped question), LEFT-padded so every prompt ends at
+        the last column ``[B, L]`` int32.
+      token_mask: True at real tokens, False at padding ``[B, L]`` bool.
+    """
+
+    image: jax.Array
+    tokens: jax.Array
+    token_mask: jax.Array
+
+
+@struct.dataclass
+class PosePrediction:
+    """A decoded policy answer (camera frame, OpenCV axes; batch with a leading axis B).
+
+    Attributes:
+      contact_px: predicted contact pixel as continuous (row, col): integer pixel + 0.5,
+        ``[B, 2]`` float32.
+      up: gripper z (approach) unit vector from the bin centres ``[B, 3]``.
+      forward: gripper y (finger axis, "left") unit vector ``[B, 3]``.
+      move_dir: moving direction unit vector ``[B, 3]``.
+      ok: the answer tokens follow the answer grammar (always True for constrained decoding)
+        ``[B]`` bool.
+      answer_tokens: raw answer token ids, EOS last ``[B, N]`` int32 (text via the tokenizer).
+      bins: the 9 direction bins (z xyz, y xyz, moving xyz) ``[B, 9]`` int32.
+    """
+
+    contact_px: jax.Array
+    up: jax.Array
+    forward: jax.Array
+    move_dir: jax.Array
+    ok: jax.Array
+    answer_tokens: jax.Array
+    bins: jax.Array
+
+
 def tree_index(tree, i):
     """Returns the i-th element along the leading axis of every leaf."""
     return jax.tree_util.tree_map(lambda x: x[i], tree)

@@ -1,0 +1,121 @@
+"""Grammar-constrained greedy decoding with a KV cache, and answer ids -> PosePrediction.
+
+The answer is a fixed token template with 11 number slots (``tokenizer.AnswerGrammar``): at a
+forced position the only allowed token is the template's, at a slot only the number tokens of
+its kind (pixel 0..335 or bin -50..49). So every decode parses, whatever the weights.
+
+Two equivalent decoders:
+- ``decode_stepwise``: one token per step, ``lax.scan`` over the fixed answer length.
+- ``decode_jump``: feeds each run of forced tokens as one chunk ("jump-forward"), so only 11
+  model calls are made (prefill + 10 chunks). Forced tokens have a single allowed token, so its
+  output is the same as the stepwise decoder's (tested); it is the policy's default.
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from crayon_jax.model import tokenizer as tk
+from crayon_jax.prompts import templates
+from crayon_jax.types import Observation, PosePrediction
+
+
+def allowed_table(tok: tk.Tokenizer | None = None) -> np.ndarray:
+    """``[N, V]`` bool: tokens allowed at each answer position."""
+    tok = tok or tk.get_tokenizer()
+    g = tok.grammar
+    allow = np.zeros((g.length, tok.vocab_size), bool)
+    for i in range(g.length):
+        if g.slot_kind[i] == 0:
+            allow[i, g.forced[i]] = True
+        else:
+            lo, hi = tok.number_range(int(g.slot_kind[i]))
+            allow[i, lo:hi + 1] = True
+    return allow
+
+
+def _pick(logits, allow_row):
+    return jnp.argmax(jnp.where(allow_row, logits, -jnp.inf), axis=-1).astype(jnp.int32)
+
+
+def decode_stepwise(model, obs: Observation) -> jax.Array:
+    """Greedy constrained decoding, one token per step (``lax.scan``, fixed length).
+
+    Args:
+      model: ``VLA``.
+      obs: Observation with left-padded prompts ``tokens [B, L]``.
+
+    Returns:
+      answer token ids ``[B, N]`` int32 (N = grammar length, EOS last).
+    """
+    tok = tk.get_tokenizer()
+    allow = jnp.asarray(allowed_table(tok))
+    B, L = obs.tokens.shape
+    N = tok.grammar.length
+    state = model.init_state(obs, L + N)
+    logits, state = model.extend(state, obs.tokens, obs.token_mask, 0)
+    ones = jnp.ones((B, 1), bool)
+
+    def step(carry, i):
+        last, state = carry
+        t = _pick(last, allow[i])
+        lg, state = model.extend(state, t[:, None], ones, L + i)
+        return (lg[:, -1], state), t
+
+    (_, _), ids = jax.lax.scan(step, (logits[:, -1], state), jnp.arange(N))
+    return ids.T
+
+
+def decode_jump(model, obs: Observation) -> jax.Array:
+    """Greedy constrained decoding feeding forced runs as chunks (11 model calls).
+
+    Same contract and output as ``decode_stepwise``.
+    """
+    tok = tk.get_tokenizer()
+    g = tok.grammar
+    allow = jnp.asarray(allowed_table(tok))
+    B, L = obs.tokens.shape
+    N = g.length
+    forced = jnp.broadcast_to(jnp.asarray(np.maximum(g.forced, 0)), (B, N))
+    slots = [int(s) for s in g.slot_pos]
+    state = model.init_state(obs, L + N)
+    chunk = jnp.concatenate([obs.tokens, forced[:, :slots[0]]], axis=1)
+    mask = jnp.concatenate([obs.token_mask, jnp.ones((B, slots[0]), bool)], axis=1)
+    logits, state = model.extend(state, chunk, mask, 0)
+    ids = forced
+    prev = slots[0]
+    t = _pick(logits[:, -1], allow[prev])
+    ids = ids.at[:, prev].set(t)
+    for s in slots[1:]:
+        chunk = jnp.concatenate([t[:, None], forced[:, prev + 1:s]], axis=1)
+        logits, state = model.extend(state, chunk, jnp.ones(chunk.shape, bool), L + prev)
+        t = _pick(logits[:, -1], allow[s])
+        ids = ids.at[:, s].set(t)
+        prev = s
+    return ids
+
+
+def prediction_from_ids(ids: jax.Array) -> PosePrediction:
+    """Answer ids ``[B, N]`` -> PosePrediction (unit bin-centre directions, camera frame)."""
+    tok = tk.get_tokenizer()
+    g = tok.grammar
+    allow = jnp.asarray(allowed_table(tok))
+    N = g.length
+    ok = jnp.all(jnp.take_along_axis(allow[None].repeat(ids.shape[0], 0),
+                                     ids[..., None], axis=-1)[..., 0], axis=-1)
+    vals = tok.number_value(ids[:, jnp.asarray(g.slot_pos)])
+    rc = vals[:, :2].astype(jnp.float32) + 0.5
+    bins = vals[:, 2:].astype(jnp.int32)
+    dirs = ((bins.astype(jnp.float32) + 0.5) * templates.BIN_WIDTH).reshape(-1, 3, 3)
+    dirs = dirs / jnp.linalg.norm(dirs, axis=-1, keepdims=True)  # centres are never all 0
+    del N
+    return PosePrediction(contact_px=rc, up=dirs[:, 0], forward=dirs[:, 1],
+                          move_dir=dirs[:, 2], ok=ok, answer_tokens=ids, bins=bins)
+
+
+def answer_texts(ids) -> list[str]:
+    """Host-side answer strings of ids ``[B, N]`` (EOS dropped)."""
+    tok = tk.get_tokenizer()
+    return [tok.decode(row) for row in np.asarray(ids)]

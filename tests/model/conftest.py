@@ -1,0 +1,6 @@
+"""Lets model tests import their helpers (``train_util``)."""
+
+import sys
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).parent))

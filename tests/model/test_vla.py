@@ -1,0 +1,155 @@
+"""VLA: shapes for every preset, zero-init adapters, load, freeze filter, cache consistency."""
+
+import dataclasses
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import optax
+import pytest
+from flax import nnx
+from train_util import make_batch, make_train_step, synth_samples
+
+from crayon_jax.model import config as mc
+from crayon_jax.model import decode
+from crayon_jax.model.freeze import path_str, trainable_paths
+from crayon_jax.model.policy import make_policy_fn
+from crayon_jax.types import PosePrediction
+
+TINY = mc.get_config("tiny")
+NO_ADAPTERS = dataclasses.replace(TINY, lora_rank=0, adapter_len=0)
+
+
+@pytest.fixture(scope="module")
+def tiny_model():
+    return TINY.create(jax.random.key(0))
+
+
+def _check_prediction(pred: PosePrediction, B: int, N: int):
+    assert pred.contact_px.shape == (B, 2) and pred.contact_px.dtype == jnp.float32
+    for d in (pred.up, pred.forward, pred.move_dir):
+        assert d.shape == (B, 3) and d.dtype == jnp.float32
+    assert pred.ok.shape == (B,) and pred.ok.dtype == jnp.bool_
+    assert pred.answer_tokens.shape == (B, N) and pred.answer_tokens.dtype == jnp.int32
+    assert pred.bins.shape == (B, 9) and pred.bins.dtype == jnp.int32
+
+
+def test_tiny_shapes(tiny_model):
+    obs = TINY.fake_obs(3)
+    assert obs.image.shape == (3, 336, 336, 3) and obs.image.dtype == jnp.uint8
+    assert obs.tokens.shape == obs.token_mask.shape == (3, TINY.max_prompt_len)
+    logits = tiny_model(obs.image, obs.tokens, obs.token_mask)
+    assert logits.shape == (3, TINY.max_prompt_len, TINY.vocab_size)
+    assert logits.dtype == jnp.float32 and np.all(np.isfinite(logits))
+    pred = make_policy_fn(tiny_model, TINY)(obs)
+    _check_prediction(pred, 3, TINY.answer_len)
+    assert np.all(pred.ok)
+    np.testing.assert_allclose(np.linalg.norm(pred.up, axis=-1), 1.0, rtol=1e-5)
+
+
+@pytest.mark.parametrize("name", ["small", "base"])
+def test_preset_shapes_abstract(name):
+    cfg = mc.get_config(name)
+    graphdef, state = nnx.split(cfg.abstract())
+    n = sum(int(np.prod(v.get_value().shape)) for _, v in nnx.to_flat_state(state))
+    lo, hi = {"small": (20e6, 50e6), "base": (300e6, 400e6)}[name]
+    assert lo <= n <= hi, n
+
+    def policy(state, obs):
+        m = nnx.merge(graphdef, state)
+        return decode.prediction_from_ids(decode.decode_jump(m, obs))
+
+    pred = jax.eval_shape(policy, state, cfg.inputs_spec(4))
+    _check_prediction(pred, 4, cfg.answer_len)
+    logits = jax.eval_shape(lambda s, o: nnx.merge(graphdef, s)(o.image, o.tokens,
+                                                                o.token_mask),
+                            state, cfg.inputs_spec(2))
+    assert logits.shape == (2, cfg.max_prompt_len, cfg.vocab_size)
+
+
+def _forward(model, obs):
+    return model(obs.image, obs.tokens, obs.token_mask)
+
+
+def test_zero_init_adapters_are_bitwise_identity():
+    base = NO_ADAPTERS.create(jax.random.key(1))
+    adapted = TINY.create(jax.random.key(2))
+    nnx.update(adapted, nnx.state(base))  # same base weights, fresh zero-init adapters
+    obs = TINY.fake_obs(2)
+    ref = np.asarray(_forward(base, obs))
+    np.testing.assert_array_equal(np.asarray(_forward(adapted, obs)), ref)
+    np.testing.assert_array_equal(make_policy_fn(adapted)(obs).answer_tokens,
+                                  make_policy_fn(base)(obs).answer_tokens)
+    # the adapters are live: non-zero LoRA B or gate changes the output
+    blk = adapted.lm["blocks"][1]
+    blk.mlp.w2.lora_b[...] = jnp.full(blk.mlp.w2.lora_b.shape, 0.1)
+    assert not np.array_equal(np.asarray(_forward(adapted, obs)), ref)
+    blk.mlp.w2.lora_b[...] = jnp.zeros(blk.mlp.w2.lora_b.shape)
+    np.testing.assert_array_equal(np.asarray(_forward(adapted, obs)), ref)
+    blk.attn.adapter_gate[...] = jnp.full(blk.attn.adapter_gate.shape, 0.5)
+    assert not np.array_equal(np.asarray(_forward(adapted, obs)), ref)
+
+
+def test_load_checks_tree(tiny_model):
+    obs = TINY.fake_obs(1)
+    state = nnx.state(tiny_model)
+    loaded = TINY.load(state)
+    np.testing.assert_array_equal(_forward(loaded, obs), _forward(tiny_model, obs))
+    # a base checkpoint loads into an adapter model when adapters may be missing
+    base = NO_ADAPTERS.create(jax.random.key(1))
+    ad = TINY.load(nnx.state(base), missing_ok=mc.TRAIN_ADAPTERS)
+    np.testing.assert_array_equal(_forward(ad, obs), _forward(base, obs))
+    with pytest.raises(ValueError, match="missing"):
+        TINY.load(nnx.state(base))
+    with pytest.raises(ValueError, match="unexpected"):
+        NO_ADAPTERS.load(state)
+    wide = dataclasses.replace(TINY, lm_mlp=96)
+    with pytest.raises(ValueError, match="lm/blocks/0/mlp/w1/kernel"):
+        wide.load(state)
+
+
+def test_freeze_filter_selects_adapters_and_head(tiny_model):
+    paths = trainable_paths(tiny_model, mc.TRAIN_ADAPTERS)
+    assert "lm/head/kernel" in paths
+    assert all(p == "lm/head/kernel" or p.rsplit("/", 1)[-1] in
+               ("lora_a", "lora_b", "adapter_prompt", "adapter_gate") for p in paths)
+    base_paths = trainable_paths(tiny_model, mc.TRAIN_BASE)
+    assert not set(paths) & set(base_paths) - {"lm/head/kernel"}
+    assert any(p.startswith("vit/") for p in base_paths)
+
+
+def test_finetune_step_changes_only_selected_params():
+    cfg = dataclasses.replace(TINY, trainable=mc.TRAIN_ADAPTERS)
+    model = cfg.create(jax.random.key(3))
+    before = {path_str(p): np.asarray(v.get_value())
+              for p, v in nnx.to_flat_state(nnx.state(model))}
+    batch = make_batch(cfg, synth_samples(4, seed=5))
+    step, tr, fr, opt, graphdef = make_train_step(model, cfg, optax.adam(1e-2))
+    for _ in range(2):
+        tr, opt, terms = step(tr, fr, opt, batch)
+    assert all(np.isfinite(float(v)) for v in terms.values())
+    after = {path_str(p): np.asarray(v.get_value())
+             for p, v in nnx.to_flat_state(nnx.state(nnx.merge(graphdef, tr, fr)))}
+    selected = set(trainable_paths(model, cfg.trainable))
+    changed = {p for p in before if not np.array_equal(before[p], after[p])}
+    assert changed <= selected, changed - selected
+    assert "lm/head/kernel" in changed
+    assert any(p.endswith("lora_b") for p in changed)
+    assert any(p.endswith("adapter_gate") for p in changed)
+
+
+def test_cached_extend_matches_teacher_forcing(tiny_model):
+    obs = TINY.fake_obs(2)
+    L = obs.tokens.shape[1]
+    ans = make_policy_fn(tiny_model)(obs).answer_tokens
+    seq = jnp.concatenate([obs.tokens, ans], 1)
+    mask = jnp.concatenate([obs.token_mask, jnp.ones(ans.shape, bool)], 1)
+    full = tiny_model(obs.image, seq, mask)
+    state = tiny_model.init_state(obs, seq.shape[1])
+    lg1, state = tiny_model.extend(state, obs.tokens, obs.token_mask, 0)
+    lg2, state = tiny_model.extend(state, ans[:, :5], jnp.ones((2, 5), bool), L)
+    np.testing.assert_allclose(lg1[:, -1], full[:, L - 1], rtol=1e-4, atol=1e-4)
+    np.testing.assert_allclose(lg2, full[:, L:L + 5], rtol=1e-4, atol=1e-4)
+    # logits_from computes the same rows
+    part = tiny_model(obs.image, seq, mask, L - 1)
+    np.testing.assert_allclose(part, full[:, L - 1:], rtol=1e-5, atol=1e-5)
