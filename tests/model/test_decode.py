@@ -1,0 +1,79 @@
+"""Constrained decoding: always parses (random and adversarial weights), both decoders agree."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from crayon_jax.model import config as mc
+from crayon_jax.model import decode
+from crayon_jax.model import tokenizer as tk
+from crayon_jax.model.policy import make_policy_fn
+from crayon_jax.prompts import templates
+
+TINY = mc.get_config("tiny")
+
+
+def _parse_all(pred):
+    out = []
+    for text in decode.answer_texts(pred.answer_tokens):
+        out.append(templates.parse_answer(text))  # raises AnswerParseError if unparsable
+    return out
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_random_weights_always_parse(seed):
+    model = TINY.create(jax.random.key(seed))
+    obs = TINY.fake_obs(6, key=jax.random.key(seed))
+    pred = make_policy_fn(model)(obs)
+    answers = _parse_all(pred)
+    assert np.all(pred.ok)
+    # the parsed text and the in-graph prediction agree
+    for a, rc, bins in zip(answers, np.asarray(pred.contact_px), np.asarray(pred.bins),
+                           strict=True):
+        np.testing.assert_array_equal(np.floor(rc), a.contact_rc)
+        np.testing.assert_array_equal(bins, [*a.up, *a.left, *a.move])
+
+
+def test_adversarial_head_still_parses():
+    """A head whose unconstrained argmax is a forbidden token everywhere cannot break it."""
+    model = TINY.create(jax.random.key(4))
+    k = model.lm["head"].kernel
+    # logits of PAD and BOS are +-50 * sum(h): one of the two dominates at every position
+    k[...] = k[...].at[:, tk.PAD].set(50.0).at[:, tk.BOS].set(-50.0)
+    obs = TINY.fake_obs(4)
+    pred = make_policy_fn(model)(obs)
+    L = obs.tokens.shape[1]
+    seq = jnp.concatenate([obs.tokens, pred.answer_tokens], 1)
+    free = np.argmax(model(obs.image, seq, jnp.ones(seq.shape, bool), L - 1), -1)[:, :-1]
+    assert np.mean(np.isin(free, [tk.PAD, tk.BOS])) > 0.9  # unconstrained decoding fails
+    _parse_all(pred)
+    assert np.all(pred.ok) and not np.any(np.isin(pred.answer_tokens, [tk.PAD, tk.BOS]))
+
+
+def test_jump_equals_stepwise_and_no_recompile():
+    model = TINY.create(jax.random.key(5))
+    obs = TINY.fake_obs(5)
+    jump = make_policy_fn(model)
+    step = make_policy_fn(model, stepwise=True)
+    a, b = jump(obs), step(obs)
+    np.testing.assert_array_equal(a.answer_tokens, b.answer_tokens)
+    obs2 = TINY.fake_obs(5, key=jax.random.key(9))
+    jump(obs2)
+    assert jump.jitted._cache_size() == 1  # same shapes: compiled once
+
+
+def test_prediction_from_ids_hand_worked():
+    tok = tk.get_tokenizer()
+    text = templates.answer_text((10, 20), [49, 0, -50], [0, 24, 0], [-1, -1, -1])
+    ids = jnp.asarray([tok.answer_ids(text)], jnp.int32)
+    p = decode.prediction_from_ids(ids)
+    np.testing.assert_allclose(p.contact_px, [[10.5, 20.5]])
+    up = np.array([0.99, 0.01, -0.99])
+    np.testing.assert_allclose(p.up[0], up / np.linalg.norm(up), rtol=1e-6)
+    np.testing.assert_allclose(p.forward[0], [0.01 / 0.49, 1.0, 0.01 / 0.49] /
+                               np.linalg.norm([0.01 / 0.49, 1.0, 0.01 / 0.49]), rtol=1e-5)
+    np.testing.assert_allclose(p.move_dir[0], -np.ones(3) / np.sqrt(3), rtol=1e-6)
+    assert bool(p.ok[0])
+    bad = ids.at[0, 0].set(tk.PAD)
+    assert not bool(decode.prediction_from_ids(bad).ok[0])
