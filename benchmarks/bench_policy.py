@@ -1,0 +1,100 @@
+"""Policy throughput: constrained greedy decoding of the whole answer, per preset and batch.
+
+Usage (one GPU): ``python benchmarks/bench_policy.py --configs small,base --out out.jsonl``.
+Prints one JSON line per (config, batch): predictions/s, compile seconds, median run seconds,
+XLA memory estimate and the device's peak bytes so far. Random weights: decoding cost does
+not depend on the weights (the answer length is fixed by the grammar).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from flax import nnx
+
+from crayon_jax.model.config import get_config
+from crayon_jax.model.policy import make_policy_fn
+
+
+def _tile_obs(obs, batch):
+    reps = -(-batch // obs.tokens.shape[0])
+    return jax.tree_util.tree_map(
+        lambda a: jnp.tile(a, (reps,) + (1,) * (a.ndim - 1))[:batch], obs)
+
+
+def bench(name: str, batches, stepwise: bool, repeats: int, deadline: float, out):
+    cfg = get_config(name)
+    model = cfg.create(jax.random.key(0))
+    n_params = sum(int(np.prod(v.get_value().shape))
+                   for _, v in nnx.to_flat_state(nnx.state(model, nnx.Param)))
+    policy = make_policy_fn(model, cfg, stepwise=stepwise)
+    base_obs = cfg.fake_obs(64)
+    for b in batches:
+        if time.time() > deadline:
+            print(json.dumps({"config": name, "batch": b, "skipped": "time budget"}), flush=True)
+            continue
+        obs = jax.block_until_ready(_tile_obs(base_obs, b))
+        args = (policy.state, obs)
+        try:
+            jitted = policy.jitted
+            t0 = time.perf_counter()
+            compiled = jitted.lower(*args).compile()
+            compile_s = time.perf_counter() - t0
+            mem = compiled.memory_analysis()
+            out_ = compiled(*args)
+            jax.block_until_ready(out_)
+            times = []
+            for _ in range(repeats):
+                t0 = time.perf_counter()
+                out_ = compiled(*args)
+                jax.block_until_ready(out_)
+                times.append(time.perf_counter() - t0)
+            run_s = float(np.median(times))
+        except Exception as e:  # OOM at large batch: record and stop growing
+            print(json.dumps({"config": name, "batch": b, "error": str(e)[:300]}), flush=True)
+            break
+        stats = jax.devices()[0].memory_stats() or {}
+        rec = {
+            "config": name, "params_M": round(n_params / 1e6, 2), "batch": b,
+            "decoder": "stepwise" if stepwise else "jump",
+            "predictions_per_s": round(b / run_s, 1), "run_s": round(run_s, 5),
+            "compile_s": round(compile_s, 2),
+            "xla_temp_GiB": round(getattr(mem, "temp_size_in_bytes", 0) / 2**30, 3),
+            "xla_args_GiB": round(getattr(mem, "argument_size_in_bytes", 0) / 2**30, 3),
+            "peak_GiB_so_far": round(stats.get("peak_bytes_in_use", 0) / 2**30, 2),
+            "ok_fraction": float(np.mean(np.asarray(out_.ok))),
+            "device": jax.devices()[0].device_kind,
+        }
+        print(json.dumps(rec), flush=True)
+        out.write(json.dumps(rec) + "\n")
+        out.flush()
+        del compiled, out_, obs, args
+
+
+def main():
+    p = argparse.ArgumentParser(description=__doc__)
+    p.add_argument("--plan", default="small:1,64,512,2048,8192;small-step:2048;base:1,128,512")
+    p.add_argument("--repeats", type=int, default=5)
+    p.add_argument("--budget_s", type=float, default=300.0)
+    p.add_argument("--out", default="bench_policy.jsonl")
+    a = p.parse_args()
+    import flax
+
+    print(json.dumps({"jax": jax.__version__, "flax": flax.__version__,
+                      "devices": [d.device_kind for d in jax.devices()]}), flush=True)
+    deadline = time.time() + a.budget_s
+    with open(a.out, "w") as out:
+        for item in a.plan.split(";"):
+            name, bs = item.split(":")
+            stepwise = name.endswith("-step")
+            bench(name.removesuffix("-step"), [int(x) for x in bs.split(",")], stepwise,
+                  a.repeats, deadline, out)
+
+
+if __name__ == "__main__":
+    main()
