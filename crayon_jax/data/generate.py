@@ -418,7 +418,19 @@ def generate(cfg: DataConfig, out_dir: str | Path, assets_root: str | Path | Non
     bar.set_postfix(samples=total)
     t_start = time.perf_counter()
 
+    failures: list[dict] = []
+
     def run_job(job: Job) -> int:
+        try:
+            return _run_job(job)
+        except Exception as e:  # one bad object is skipped with its reason; a rerun retries it
+            failures.append(dict(job=job.index, object=job.object_id, joint=job.joint,
+                                 error=f"{type(e).__name__}: {e}"))
+            bar.write(f"job {job.index} {job.object_id}/{job.joint} failed: "
+                      f"{failures[-1]['error']}")
+            return 0
+
+    def _run_job(job: Job) -> int:
         prep = prepare_job(job, cfg, assets_root)
         t0 = time.perf_counter()
         out = validate(prep, backend, cfg.preset) if prep.trials is not None else None
@@ -463,7 +475,7 @@ def generate(cfg: DataConfig, out_dir: str | Path, assets_root: str | Path | Non
     bar.close()
     summary = summarize(out_dir)
     summary.update(config=cfg.name, backend=backend, device=_device_name(),
-                   wall_s_this_run=time.perf_counter() - t_start)
+                   wall_s_this_run=time.perf_counter() - t_start, failed_jobs=failures)
     _write_json_atomic(out_dir / "summary.json", summary)
     return summary
 

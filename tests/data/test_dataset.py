@@ -154,3 +154,19 @@ def test_config_errors(tmp_path):
     gen.generate(get_config("debug", objects=("chest",)), tmp_path, progress=False)
     with pytest.raises(ValueError, match="another config"):
         gen.generate(get_config("debug", seed=5), tmp_path, progress=False)
+
+
+def test_a_failing_job_is_skipped_with_its_reason(tmp_path, monkeypatch):
+    real = gen.prepare_job
+
+    def broken(job, cfg, assets_root=None):
+        if job.index == 0:
+            raise ValueError("mesh will not load")
+        return real(job, cfg, assets_root)
+
+    monkeypatch.setattr(gen, "prepare_job", broken)
+    cfg = get_config("debug", objects=("cabinet",), views_per_job=2, candidates_per_view=4)
+    summary = gen.generate(cfg, tmp_path, progress=False)
+    assert [f["job"] for f in summary["failed_jobs"]] == [0]
+    assert "mesh will not load" in summary["failed_jobs"][0]["error"]
+    assert not gen.shard_path(tmp_path, 0).exists() and gen.shard_path(tmp_path, 1).exists()
