@@ -7,31 +7,59 @@ import pytest
 from crayon_jax.constants import REASONS
 from crayon_jax.sim import config, native, objects, policies, rollout
 
+# Five CI objects of five categories, both grasp modes; 16 surface-sampled GT trials each.
+AGREE_CASES = [("3763", True), ("7221", True), ("40147", False), ("10040", False),
+               ("11700", False)]
 
-# 7221 (Microwave) is left out on purpose: there MJX's box-vs-mesh collision missed finger
-# penetrations that native MuJoCo reports at t=0 (e.g. -0.013 m on link_0_hull3, MJX min
-# distance +0.041), so 6 of 16 trials differed (start_in_collision natively, ok on MJX);
-# recorded in BENCHMARKS.md as an open MJX discrepancy.
-@pytest.mark.parametrize("oid,suction", [("40147", False)])
-def test_object_scene_backends_agree(ci_converted, oid, suction):
-    """Same surface-sampled GT trials on MJX and native MuJoCo: same success on >= 15 of 16."""
+
+@pytest.fixture(scope="module")
+def backend_pairs(ci_converted):
+    """(object, native Outcome, MJX Outcome) for AGREE_CASES (same trials on both engines)."""
     root, _ = ci_converted
-    asset = objects.load_asset(root, oid)
-    joint = asset.joints[0]["name"]
-    sc = objects.object_scene(asset, joint, suction=suction)
-    assert sc.n_pairs > 0 and sc.target_joint == joint
-    samples = objects.link_surface_samples(sc, n=512)
-    # samples lie on the target link: moving the joint moves them rigidly (link frame)
-    assert samples.points.shape == (512, 3)
-    np.testing.assert_allclose(np.linalg.norm(samples.normals, axis=1), 1.0, atol=1e-6)
-    trials = policies.batch(objects.surface_trial, jax.random.PRNGKey(0), 16, sc, samples)
     proto = config.get_preset("strict")
-    nat = native.make_native_rollout_fn(sc, proto)(trials)
-    mjx_out = rollout.make_rollout_fn(sc, proto)(trials)
-    agree = np.asarray(nat.success) == np.asarray(mjx_out.success)
-    assert agree.mean() >= 15 / 16, ([REASONS[i] for i in np.asarray(nat.reason)],
-                                     [REASONS[i] for i in np.asarray(mjx_out.reason)])
-    assert np.all(np.isfinite(np.asarray(mjx_out.joint_delta)))
+    out = []
+    for oid, suction in AGREE_CASES:
+        asset = objects.load_asset(root, oid)
+        joint = asset.joints[0]["name"]
+        sc = objects.object_scene(asset, joint, suction=suction)
+        assert sc.n_pairs > 0 and sc.target_joint == joint
+        samples = objects.link_surface_samples(sc, n=512)
+        assert samples.points.shape == (512, 3)
+        np.testing.assert_allclose(np.linalg.norm(samples.normals, axis=1), 1.0, atol=1e-6)
+        trials = policies.batch(objects.surface_trial, jax.random.PRNGKey(0), 16, sc, samples)
+        nat = native.make_native_rollout_fn(sc, proto)(trials)
+        out.append((oid, nat, rollout.make_rollout_fn(sc, proto)(trials)))
+    return out
+
+
+def test_object_scene_backends_agree(backend_pairs):
+    """MJX and native MuJoCo on the same trials of 5 converted objects (80 trials):
+
+    - success agrees on >= 98% of trials (pooled), the reason code on >= 95%;
+    - final joint position (dq): within 0.01 (rad or m) on every trial both engines score a
+      success, and within 0.05 on >= 90% of all trials (failed pushes that slip along a part
+      are chaotic: measured up to 0.5 on 40147).
+
+    7221 is included on purpose: before ``sim/mjx_hulls.py`` fixed MJX's hull normals, MJX
+    missed finger penetrations there at t=0 (6 of 16 trials differed).
+    """
+    succ, reason, dq, both_ok = [], [], [], []
+    for oid, nat, mjx_out in backend_pairs:
+        s_n, s_m = np.asarray(nat.success), np.asarray(mjx_out.success)
+        succ.append(s_n == s_m)
+        reason.append(np.asarray(nat.reason) == np.asarray(mjx_out.reason))
+        d = np.abs(np.asarray(nat.joint_delta) - np.asarray(mjx_out.joint_delta))
+        dq.append(d)
+        both_ok.append(d[s_n & s_m])
+        assert np.all(np.isfinite(np.asarray(mjx_out.joint_delta))), oid
+        assert succ[-1].mean() >= 14 / 16, (oid, [REASONS[i] for i in np.asarray(nat.reason)],
+                                            [REASONS[i] for i in np.asarray(mjx_out.reason)])
+    succ, reason, dq = map(np.concatenate, (succ, reason, dq))
+    both_ok = np.concatenate(both_ok)
+    assert succ.mean() >= 0.98, succ.mean()
+    assert reason.mean() >= 0.95, reason.mean()
+    assert both_ok.size >= 20 and np.all(both_ok <= 0.01), both_ok
+    assert np.mean(dq <= 0.05) >= 0.9, np.sort(dq)
 
 
 def test_load_asset_errors(ci_converted, tmp_path):
