@@ -33,3 +33,47 @@ def ci_converted(tmp_path_factory):
         PARTNET, out, convert.ConvertConfig(), ids=CI_IDS, workers=1, progress=False
     )
     return out, man
+
+
+def _can_render() -> bool:
+    return os.environ.get("MUJOCO_GL") in ("egl", "osmesa")
+
+
+@pytest.fixture(scope="session")
+def debug_datasets(tmp_path_factory):
+    """Factory ``make(**overrides) -> (root, summary)``: the ``debug`` data config with fields
+    replaced, generated once per session per distinct override set (fixtures, native backend,
+    CPU). Skips where nothing can render offscreen."""
+    built = {}
+
+    def make(**overrides):
+        if not _can_render():
+            pytest.skip("the debug dataset renders: needs libEGL (.ci/setup installs it)")
+        key = tuple(sorted(overrides.items()))
+        if key not in built:
+            from crayon_jax.data.config import get_config
+            from crayon_jax.data.generate import generate
+
+            out = tmp_path_factory.mktemp("data_debug")
+            built[key] = out, generate(get_config("debug", **overrides), out, progress=False)
+        return built[key]
+
+    return make
+
+
+@pytest.fixture(scope="session")
+def debug_dataset(debug_datasets):
+    """The ``debug`` dataset as configured (3 jobs x 4 views x 8 candidates, ~16 samples)."""
+    return debug_datasets()
+
+
+# 3 jobs x 12 views x 8 candidates, up to 4 kept per view: 74 samples (~17 s on 2 CPU cores).
+DEBUG_64 = dict(views_per_job=12, candidates_per_view=8, keep_per_view=4)
+
+
+@pytest.fixture(scope="session")
+def debug_dataset_64(debug_datasets):
+    """A ``debug`` variant with at least 64 samples (``DEBUG_64``), e.g. for overfitting."""
+    out, summary = debug_datasets(**DEBUG_64)
+    assert summary["samples"] >= 64, summary["samples"]
+    return out, summary

@@ -49,15 +49,15 @@ class ModelConfig:
 
     name: str = "tiny"
     image_size: int = constants.IMAGE_SIZE
-    patch_size: int = 56
-    vit_dim: int = 64
+    patch_size: int = 112
+    vit_dim: int = 16
     vit_depth: int = 2
-    vit_heads: int = 2
-    vit_mlp: int = 128
+    vit_heads: int = 1
+    vit_mlp: int = 32
     lm_dim: int = 64
     lm_depth: int = 2
-    lm_heads: int = 2
-    lm_mlp: int = 128
+    lm_heads: int = 4
+    lm_mlp: int = 256
     max_prompt_len: int = 168
     lora_rank: int = 4
     lora_alpha: float = 4.0
@@ -159,7 +159,10 @@ class ModelConfig:
 
 
 CONFIGS: dict[str, ModelConfig] = {
-    # CI: trains in seconds on a CPU.
+    # CI: trains in seconds on a CPU. 9 image tokens and a narrow ViT: its tests memorise
+    # from the text (tests/model/test_overfit.py), and the LM's cost is per token. 4 heads of
+    # 16 and a 256-wide MLP memorised 64 samples in ~200 steps where 2 heads / 128 had not
+    # in 300 (0.17 s a 16-sample step on 2 CPU cores without adapters).
     "tiny": ModelConfig(),
     # One GPU, batched evaluation of thousands of trials: ~35M params, 144 image tokens.
     "small": ModelConfig(

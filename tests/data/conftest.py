@@ -1,11 +1,8 @@
-"""A debug dataset built once per test session (fixtures, native backend, CPU)."""
+"""Dataset tests render; the session dataset fixtures live in ``tests/conftest.py``."""
 
 import os
 
 import pytest
-
-from crayon_jax.data.config import get_config
-from crayon_jax.data.generate import generate
 
 
 def pytest_collection_modifyitems(config, items):
@@ -14,10 +11,3 @@ def pytest_collection_modifyitems(config, items):
         for it in items:
             if "tests/data/" in str(it.fspath) and "test_splits" not in str(it.fspath):
                 it.add_marker(skip)
-
-
-@pytest.fixture(scope="session")
-def debug_dataset(tmp_path_factory):
-    out = tmp_path_factory.mktemp("data_debug")
-    summary = generate(get_config("debug"), out, progress=False)
-    return out, summary

@@ -1,4 +1,4 @@
-"""Lets model tests import their helpers (``train_util``)."""
+"""Lets model tests import their helpers (``synth``)."""
 
 import sys
 from pathlib import Path

@@ -8,12 +8,13 @@ import numpy as np
 import optax
 import pytest
 from flax import nnx
-from train_util import make_batch, make_train_step, synth_samples
+from synth import synth_samples
 
 from crayon_jax.model import config as mc
 from crayon_jax.model import decode
 from crayon_jax.model.freeze import path_str, trainable_paths
 from crayon_jax.model.policy import make_policy_fn
+from crayon_jax.train.step import LossWeights, batch_from_loader, make_train_step
 from crayon_jax.types import PosePrediction
 
 TINY = mc.get_config("tiny")
@@ -123,13 +124,16 @@ def test_finetune_step_changes_only_selected_params():
     model = cfg.create(jax.random.key(3))
     before = {path_str(p): np.asarray(v.get_value())
               for p, v in nnx.to_flat_state(nnx.state(model))}
-    batch = make_batch(cfg, synth_samples(4, seed=5))
-    step, tr, fr, opt, graphdef = make_train_step(model, cfg, optax.adam(1e-2))
+    batch = batch_from_loader(synth_samples(4, seed=5), cfg.max_prompt_len)
+    step, state = make_train_step(model, optax.adam(1e-2), weights=LossWeights.from_config(cfg),
+                                  trainable=cfg.trainable)
     for _ in range(2):
-        tr, opt, terms = step(tr, fr, opt, batch)
+        state, terms = step(state, batch)
+    assert int(state.step) == 2
     assert all(np.isfinite(float(v)) for v in terms.values())
+    assert float(terms["proj"]) > 0 and float(terms["ortho"]) > 0  # level (d): all 3 strokes
     after = {path_str(p): np.asarray(v.get_value())
-             for p, v in nnx.to_flat_state(nnx.state(nnx.merge(graphdef, tr, fr)))}
+             for p, v in nnx.to_flat_state(nnx.state(state.model()))}
     selected = set(trainable_paths(model, cfg.trainable))
     changed = {p for p in before if not np.array_equal(before[p], after[p])}
     assert changed <= selected, changed - selected

@@ -1,0 +1,1 @@
+"""Training: teacher-forced steps over loader batches (``step.py``)."""

@@ -1,0 +1,217 @@
+"""Teacher-forced training step: loader batch -> TrainBatch, per-term losses, jitted update."""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Callable, Mapping
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import optax
+from flax import nnx, struct
+
+from crayon_jax import losses
+from crayon_jax.model import decode, heads
+from crayon_jax.model.config import ModelConfig
+from crayon_jax.model.freeze import split_trainable
+from crayon_jax.model.tokenizer import get_tokenizer
+from crayon_jax.prompts import templates
+from crayon_jax.types import Observation, Prompt
+
+
+@struct.dataclass
+class TrainBatch:
+    """One teacher-forcing batch (B examples).
+
+    Attributes:
+      image: ``[B, S, S, 3]`` uint8, crayons drawn.
+      tokens: ``[B, L + N]`` int32: left-padded prompt (L = ``max_prompt_len``), then the N
+        answer tokens (EOS last).
+      token_mask: ``[B, L + N]`` bool (False on prompt padding).
+      answer: ``[B, N]`` int32 target answer tokens.
+      contact_cam: ``[B, 3]`` ground-truth contact point, camera frame (for L_P).
+      K: ``[B, 3, 3]`` intrinsics.
+      prompt: batched Prompt; ``valid`` cleared for strokes the example's level does not show.
+      valid: ``[B]`` bool, False for padding examples (excluded from every mean).
+    """
+
+    image: jax.Array
+    tokens: jax.Array
+    token_mask: jax.Array
+    answer: jax.Array
+    contact_cam: jax.Array
+    K: jax.Array
+    prompt: Prompt
+    valid: jax.Array
+
+    @property
+    def prompt_len(self) -> int:
+        """L (static: from shapes)."""
+        return self.tokens.shape[1] - self.answer.shape[1]
+
+    def observation(self) -> Observation:
+        """The model input without the answer (what the policy sees)."""
+        L = self.prompt_len
+        return Observation(image=self.image, tokens=self.tokens[:, :L],
+                           token_mask=self.token_mask[:, :L])
+
+
+def batch_from_loader(batch: Mapping, max_prompt_len: int) -> TrainBatch:
+    """TrainBatch from one ``data.loader.iterate_batches`` dict (host numpy -> jnp).
+
+    Needs the keys ``image``, ``question``, ``answer``, ``level``, ``valid``, ``K``,
+    ``pose_cam`` (row 0 = contact), ``contact_px``, ``up_px``, ``forward_px``, ``move_px``
+    and ``prompt_valid``.
+
+    Args:
+      batch: the loader dict (B examples).
+      max_prompt_len: L, the model's fixed prompt length.
+
+    Raises:
+      TokenizeError: a question or answer the tokenizer cannot encode.
+    """
+    tok = get_tokenizer()
+    ptok, pmask = tok.encode_prompts([str(q) for q in batch["question"]], max_prompt_len)
+    ans = tok.encode_answers([str(a) for a in batch["answer"]])
+    tokens = np.concatenate([ptok, ans], 1)
+    mask = np.concatenate([pmask, np.ones_like(ans, bool)], 1)
+    # Level (a) shows the dot only, (b) + red, (c) + green, (d) + yellow: L_P compares only
+    # the strokes that were drawn.
+    shown = np.array([[True] + [templates.LEVELS.index(str(lv)) >= i for i in (1, 2, 3)]
+                      for lv in batch["level"]])
+    f32 = lambda k: jnp.asarray(np.asarray(batch[k], np.float32))  # noqa: E731
+    prompt = Prompt(contact_px=f32("contact_px"), up_px=f32("up_px"),
+                    forward_px=f32("forward_px"), move_px=f32("move_px"),
+                    valid=jnp.asarray(np.asarray(batch["prompt_valid"], bool) & shown))
+    return TrainBatch(image=jnp.asarray(batch["image"]), tokens=jnp.asarray(tokens),
+                      token_mask=jnp.asarray(mask), answer=jnp.asarray(ans),
+                      contact_cam=jnp.asarray(np.asarray(batch["pose_cam"], np.float32)[:, 0]),
+                      K=f32("K"), prompt=prompt,
+                      valid=jnp.asarray(np.asarray(batch["valid"], bool)))
+
+
+@dataclasses.dataclass(frozen=True)
+class LossWeights:
+    """Weights of the total ``text L_T + proj L_P + ortho L_O`` (paper: 0.4, 0.3, 0.3)."""
+
+    text: float = 0.4
+    proj: float = 0.3
+    ortho: float = 0.3
+
+    @classmethod
+    def from_config(cls, cfg: ModelConfig) -> LossWeights:
+        """The weights a ModelConfig carries (``w_text``, ``w_proj``, ``w_ortho``)."""
+        return cls(text=cfg.w_text, proj=cfg.w_proj, ortho=cfg.w_ortho)
+
+
+def loss_terms(model, batch: TrainBatch, weights: LossWeights
+               ) -> tuple[jax.Array, dict[str, jax.Array]]:
+    """Per-example losses of a teacher-forced forward pass.
+
+    L_T is the cross-entropy of all N answer tokens; L_O and L_P use the expected directions
+    under the bin distributions at the 9 direction slots (``heads.direction_bin_logits``).
+
+    Returns:
+      total ``[B]`` and ``{"total", "text", "proj", "ortho"}`` (each ``[B]``, unreduced).
+    """
+    total, terms, _ = _losses_and_logits(model, batch, weights)
+    return total, terms
+
+
+def _losses_and_logits(model, batch: TrainBatch, weights: LossWeights):
+    al = model(batch.image, batch.tokens, batch.token_mask, batch.prompt_len - 1)
+    al = al[:, :batch.answer.shape[1]]
+    l_t = losses.text_loss(al, batch.answer, jnp.ones(batch.answer.shape, bool))
+    d = losses.expected_direction(heads.direction_bin_logits(al))
+    l_o = losses.orthogonality_loss(d[:, 0], d[:, 1])
+    l_p = losses.projection_loss(d[:, 0], d[:, 1], d[:, 2], batch.contact_cam, batch.K,
+                                 batch.prompt)
+    total, terms = losses.total_loss(l_t, l_p, l_o, w_text=weights.text, w_proj=weights.proj,
+                                     w_ortho=weights.ortho)
+    return total, terms, al
+
+
+def slot_hits(ans_logits: jax.Array, answer: jax.Array) -> jax.Array:
+    """``[B, 11]`` bool: the grammar-constrained argmax at each number slot is the target.
+
+    Under teacher forcing; where every slot of an example hits, greedy constrained decoding
+    (``decode.decode_jump``) reproduces the target answer exactly, since forced tokens are forced.
+
+    Args:
+      ans_logits: ``[B, N, V]`` logits predicting the answer tokens.
+      answer: ``[B, N]`` target ids.
+    """
+    allow = jnp.asarray(decode.allowed_table())
+    slots = jnp.asarray(get_tokenizer().grammar.slot_pos)
+    lg = jnp.where(allow[slots], ans_logits[:, slots], -jnp.inf)
+    return jnp.argmax(lg, -1) == answer[:, slots]
+
+
+def masked_mean(x: jax.Array, valid: jax.Array) -> jax.Array:
+    """Mean of ``x [B]`` over ``valid [B]`` examples (0 when none is valid)."""
+    v = valid.astype(jnp.float32)
+    return jnp.sum(x * v) / jnp.maximum(jnp.sum(v), 1.0)
+
+
+@struct.dataclass
+class TrainState:
+    """What a training step updates, plus the frozen rest of the model.
+
+    Attributes:
+      trainable: params the freeze filter selects (differentiated and updated).
+      frozen: every other leaf (passed through unchanged).
+      opt_state: optimizer state of ``trainable``.
+      step: scalar int32 count of steps taken.
+      graphdef: the model structure (static).
+    """
+
+    trainable: nnx.State
+    frozen: nnx.State
+    opt_state: optax.OptState
+    step: jax.Array
+    graphdef: nnx.GraphDef = struct.field(pytree_node=False)
+
+    def model(self):
+        """The current model (``nnx.merge`` of graphdef, trainable and frozen)."""
+        return nnx.merge(self.graphdef, self.trainable, self.frozen)
+
+
+def make_train_step(model, tx: optax.GradientTransformation, *, weights: LossWeights,
+                    trainable: str) -> tuple[Callable[[TrainState, TrainBatch],
+                                                      tuple[TrainState, dict]], TrainState]:
+    """Splits ``model`` by the freeze filter and builds a jitted training step.
+
+    Args:
+      model: ``VLA`` (its current params are the initial state).
+      tx: optax optimizer (schedules included).
+      weights: loss weights.
+      trainable: regex over param paths (e.g. ``config.TRAIN_ALL``, ``TRAIN_ADAPTERS``);
+        only the params it selects are differentiated and changed.
+
+    Returns:
+      ``(step, state)``: ``step(state, batch) -> (state, terms)`` is jitted (one compile per
+      batch shape); ``terms`` holds the masked batch means (scalars, for logging) of the
+      losses ``total``, ``text``, ``proj``, ``ortho`` and, computed before the update, of
+      ``slot_acc`` (number slots right under teacher forcing) and ``exact`` (examples with
+      every slot right, see ``slot_hits``).
+    """
+    graphdef, tr, fr = split_trainable(model, trainable)
+
+    def loss(tr, fr, batch):
+        _, terms, al = _losses_and_logits(nnx.merge(graphdef, tr, fr), batch, weights)
+        hits = jax.lax.stop_gradient(slot_hits(al, batch.answer))
+        terms = dict(terms, slot_acc=jnp.mean(hits, -1), exact=jnp.all(hits, -1))
+        means = {k: masked_mean(v.astype(jnp.float32), batch.valid) for k, v in terms.items()}
+        return means["total"], means
+
+    @jax.jit
+    def step(state: TrainState, batch: TrainBatch):
+        grads, terms = jax.grad(loss, has_aux=True)(state.trainable, state.frozen, batch)
+        updates, opt_state = tx.update(grads, state.opt_state, state.trainable)
+        return state.replace(trainable=optax.apply_updates(state.trainable, updates),
+                             opt_state=opt_state, step=state.step + 1), terms
+
+    state = TrainState(trainable=tr, frozen=fr, opt_state=tx.init(tr),
+                       step=jnp.zeros((), jnp.int32), graphdef=graphdef)
+    return step, state

@@ -1,0 +1,71 @@
+"""train.step: loader dict -> TrainBatch, stroke masks per level, slot hits, masked means."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from crayon_jax.model.tokenizer import get_tokenizer
+from crayon_jax.prompts import templates
+from crayon_jax.train.step import batch_from_loader, masked_mean, slot_hits
+
+L = 170
+
+
+def _loader_dict(levels, valid):
+    B = len(levels)
+    rng = np.random.default_rng(0)
+    ans = [templates.answer_text((10 + i, 20 + i), *rng.integers(-50, 50, (3, 3)))
+           for i in range(B)]
+    qs = [templates.question_text(lv, (10 + i, 20 + i), [1, 2], [3, 4], [5, 6])
+          for i, lv in enumerate(levels)]
+    return dict(image=np.zeros((B, 336, 336, 3), np.uint8), question=np.array(qs),
+                answer=np.array(ans), level=np.array(levels), valid=np.array(valid),
+                K=np.tile(np.eye(3, dtype=np.float32), (B, 1, 1)),
+                pose_cam=rng.normal(size=(B, 4, 3)).astype(np.float32),
+                contact_px=np.full((B, 2), 50.0, np.float32),
+                up_px=np.ones((B, 2), np.float32), forward_px=np.ones((B, 2), np.float32),
+                move_px=np.ones((B, 2), np.float32), prompt_valid=np.ones((B, 4), bool))
+
+
+def test_batch_from_loader_layout_and_level_masks():
+    d = _loader_dict(["a", "b", "c", "d"], [True, True, True, False])
+    b = batch_from_loader(d, L)
+    tok = get_tokenizer()
+    N = tok.grammar.length
+    assert b.tokens.shape == b.token_mask.shape == (4, L + N) and b.answer.shape == (4, N)
+    assert b.prompt_len == L
+    np.testing.assert_array_equal(b.tokens[:, L:], b.answer)
+    assert tok.decode(b.answer[1]) == d["answer"][1]
+    assert tok.decode(b.tokens[2, :L]) == templates.wrap(d["question"][2])
+    obs = b.observation()
+    assert obs.tokens.shape == (4, L) and bool(obs.token_mask[:, -1].all())
+    # (a) shows the dot only; each later level adds one stroke
+    np.testing.assert_array_equal(b.prompt.valid, np.tril(np.ones((4, 4), bool)))
+    np.testing.assert_array_equal(b.contact_cam, d["pose_cam"][:, 0])
+    np.testing.assert_array_equal(b.valid, [True, True, True, False])
+
+
+def test_slot_hits_only_number_slots_count():
+    d = _loader_dict(["d", "d"], [True, True])
+    b = batch_from_loader(d, L)
+    V = get_tokenizer().vocab_size
+    logits = jax.nn.one_hot(b.answer, V) * 10.0
+    assert bool(slot_hits(logits, b.answer).all())
+    g = get_tokenizer().grammar
+    forced = int(np.flatnonzero(g.slot_kind == 0)[0])
+    # a wrong forced-position argmax does not matter: decoding forces that token
+    bad_forced = logits.at[:, forced].set(jax.nn.one_hot(5, V) * 10.0)
+    assert bool(slot_hits(bad_forced, b.answer).all())
+    # a wrong number at slot 4 of example 1 does, and only there
+    s = int(g.slot_pos[4])
+    other = (b.answer[1, s] + 1) if b.answer[1, s] < get_tokenizer().number_id(49) else (
+        b.answer[1, s] - 1)
+    bad = logits.at[1, s].set(jax.nn.one_hot(other, V) * 10.0)
+    hits = np.asarray(slot_hits(bad, b.answer))
+    assert hits.shape == (2, 11) and hits.sum() == 21 and not hits[1, 4]
+
+
+def test_masked_mean_ignores_padding():
+    x = jnp.array([1.0, 3.0, 100.0])
+    np.testing.assert_allclose(masked_mean(x, jnp.array([True, True, False])), 2.0)
+    np.testing.assert_allclose(masked_mean(x, jnp.zeros(3, bool)), 0.0)
