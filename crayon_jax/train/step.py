@@ -16,7 +16,7 @@ from crayon_jax.model import decode, heads
 from crayon_jax.model.config import ModelConfig
 from crayon_jax.model.freeze import split_trainable
 from crayon_jax.model.tokenizer import get_tokenizer
-from crayon_jax.prompts import templates
+from crayon_jax.prompts import templates  # text source of truth, read by model/ and losses too
 from crayon_jax.types import Observation, Prompt
 
 

@@ -1,0 +1,43 @@
+"""Train a named config on a dataset folder; write a checkpoint-free summary JSON.
+
+  python -m experiments.gen_data --config debug --out runs/data_debug64   # >= 64 samples:
+      # (debug with views_per_job=12 keep_per_view=4; see tests/conftest.py DEBUG_64)
+  python -m experiments.train --config debug --data runs/data_debug64 --out runs/train_debug
+
+The summary (losses per logged step, first/last terms, exact-answer rate of greedy constrained
+decoding on the training samples, timings) is printed and written to ``<out>/summary.json``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+
+def main(argv=None) -> None:
+    p = argparse.ArgumentParser(description="crayon_jax training (no checkpoints yet)")
+    p.add_argument("--config", default="debug", help="named train config (debug)")
+    p.add_argument("--data", required=True, help="dataset folder (data.generate output)")
+    p.add_argument("--out", default=None, help="summary.json folder (default runs/train_<config>)")
+    p.add_argument("--steps", type=int, default=None, help="override steps")
+    p.add_argument("--seed", type=int, default=None, help="override seed")
+    p.add_argument("--level", default=None, help="override prompt level")
+    a = p.parse_args(argv)
+
+    from crayon_jax.train import loop
+    from crayon_jax.train.config import get_config
+
+    over = {k: v for k, v in (("steps", a.steps), ("seed", a.seed), ("level", a.level))
+            if v is not None}
+    cfg = get_config(a.config, **over)
+    out = Path(a.out or f"runs/train_{cfg.name}")
+    summary, _ = loop.run(cfg, a.data, log=lambda r: print(json.dumps(
+        {k: round(v, 4) if isinstance(v, float) else v for k, v in r.items()}), flush=True))
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "summary.json").write_text(json.dumps(summary, indent=1))
+    print(json.dumps({k: v for k, v in summary.items() if k != "history"}, indent=1))
+
+
+if __name__ == "__main__":
+    main()
