@@ -241,8 +241,6 @@ def assemble_shard(prep: Prepared, out: Outcome | None, cfg: DataConfig) -> dict
     arr = {k: np.asarray(v) for k, v in log.items()}
     t = prep.trials
     pick = lambda x: np.asarray(x)[sel]
-    if t is None:
-        sel = np.zeros(0, int)
     views = prep.cand_view[sel].astype(int)
     n = len(sel)
     job, sc = prep.job, prep.scene
@@ -286,21 +284,10 @@ def assemble_shard(prep: Prepared, out: Outcome | None, cfg: DataConfig) -> dict
             view=views.astype(np.int16),
         )
     else:
-        s = constants.IMAGE_SIZE
-        empty = {"rgb": ((0, s, s, 3), np.uint8), "depth": ((0, s, s), np.float32),
-                 "seg": ((0, s, s), np.int16), "target_mask": ((0, s, s), bool),
-                 "K": ((0, 3, 3), np.float32), "world_from_cam": ((0, 4, 4), np.float32),
-                 "pose_world": ((0, 4, 3), np.float32), "pose_cam": ((0, 4, 3), np.float32),
-                 "pixel": ((0, 2), np.int32), "prompt_valid": ((0, 4), bool),
-                 "object_qpos": ((0, MAX_OBJ_Q), np.float32), "task_sign": ((0,), np.int8),
-                 "view": ((0,), np.int16)}
-        for f in ("contact_px", "up_px", "forward_px", "move_px"):
-            empty[f] = ((0, 2), np.float32)
-        for f in ("target_q", "joint_delta"):
-            empty[f] = ((0,), np.float32)
-        arr.update({k: np.zeros(sh, dt) for k, (sh, dt) in empty.items()})
-        arr.update({f"question_{lv}": np.zeros(0, "<U1") for lv in templates.LEVELS},
-                   answer=np.zeros(0, "<U1"))
+        # No sample: every SCHEMA field as an empty array of its shape and dtype.
+        for k, (shape, dtype, _) in SCHEMA.items():
+            dims = [0] + [int(d) for d in shape.strip("[]").split(",")[1:]]
+            arr[k] = np.zeros(dims, "<U1" if dtype == "str" else dtype)
     arr.update(scale=np.full(n, sc.scale, np.float32), object_id=np.full(n, job.object_id),
                category=np.full(n, job.category), joint=np.full(n, job.joint),
                split=np.full(n, job.split), n=np.array(n))
