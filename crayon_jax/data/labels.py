@@ -12,9 +12,7 @@ import dataclasses
 import mujoco
 import numpy as np
 
-from crayon_jax import geometry
 from crayon_jax.sim.scene import Scene
-from crayon_jax.types import Camera
 
 VIEW_REASONS = ("ok", "empty_mask", "no_depth", "not_settled")
 VIEW_REASON_ID = {n: i for i, n in enumerate(VIEW_REASONS)}
@@ -37,11 +35,13 @@ class Candidates:
 
 
 def backproject(depth: np.ndarray, K: np.ndarray, world_from_cam: np.ndarray) -> np.ndarray:
-    """World points ``[H, W, 3]`` of every pixel centre (``geometry.unproject`` on the grid)."""
+    """World points ``[H, W, 3]`` of every pixel centre (same model as ``geometry.unproject``)."""
     h, w = depth.shape
-    centres = np.stack(np.mgrid[:h, :w], -1) + 0.5
-    cam = Camera(K=K, world_from_cam=world_from_cam)
-    return np.asarray(geometry.unproject(centres, depth, cam), np.float64)
+    rr, cc = np.mgrid[:h, :w].astype(np.float64) + 0.5
+    x = (cc - K[0, 2]) / K[0, 0] * depth
+    y = (rr - K[1, 2]) / K[1, 1] * depth
+    pc = np.stack([x, y, depth], -1)
+    return pc @ world_from_cam[:3, :3].T + world_from_cam[:3, 3]
 
 
 def depth_normals(points: np.ndarray, mask: np.ndarray, eye: np.ndarray

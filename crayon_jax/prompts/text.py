@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import numpy as np
 
-from crayon_jax import geometry
 from crayon_jax.prompts import templates
 from crayon_jax.types import Camera, Pose, Prompt
 
@@ -32,8 +31,10 @@ def question_for(prompt: Prompt, level: str, task: str = "pull") -> str:
 
 def camera_directions(pose: Pose, camera: Camera) -> np.ndarray:
     """Unit camera-frame (OpenCV) directions ``[..., 3, 3]``: rows z (up), y (left), M."""
-    cam = np.stack([np.asarray(geometry.dirs_world_to_cam(v, camera))
-                    for v in (pose.up, pose.forward, pose.move_dir)], axis=-2)
+    dirs = np.stack([np.asarray(pose.up), np.asarray(pose.forward), np.asarray(pose.move_dir)],
+                    axis=-2)
+    rot = np.asarray(camera.world_from_cam)[..., :3, :3]
+    cam = np.einsum("...ji,...kj->...ki", rot, dirs)  # R^T v for each of the 3 rows
     return cam / np.maximum(np.linalg.norm(cam, axis=-1, keepdims=True), 1e-12)
 
 
