@@ -27,7 +27,8 @@ class DataConfig:
       settle_steps: steps (4 ms) each sampled object state settles before its image.
       preset: success preset validating the candidates.
       backend: ``auto`` | ``mjx`` | ``native``.
-      workers: jobs run at once (threads: overlaps MJX compiles, renders and rollouts).
+      workers: jobs run at once, each in its own spawned process (native rollouts then get
+        ``cpu_count // workers`` threads each); 1 runs them in this process.
       seed: root seed; job i uses fold_in(seed, i), so shards are reproducible one by one.
       doc: what it is for, how long it takes.
     """

@@ -143,10 +143,12 @@ class Prepared:
     prep_s: float
 
 
-def prepare_job(job: Job, cfg: DataConfig, assets_root=None) -> Prepared:
+def prepare_job(job: Job, cfg: DataConfig, assets_root=None, threads: int | None = None
+                ) -> Prepared:
     """Builds the job's scene, settles V object states, renders V views and samples candidates.
 
-    Deterministic in ``(cfg.seed, job.index)``.
+    Deterministic in ``(cfg.seed, job.index)``; ``threads`` only sets the settle rollout's
+    thread count (default: all cores).
     """
     t0 = time.perf_counter()
     rng = np.random.default_rng([cfg.seed, job.index])
@@ -158,7 +160,7 @@ def prepare_job(job: Job, cfg: DataConfig, assets_root=None) -> Prepared:
     kq, kc = jax.random.split(key)
     q = np.asarray(jax.vmap(lambda k, s: policies.sample_object_qpos(k, scene, s))(
         jax.random.split(kq, V), jnp.asarray(signs)))
-    q, settled = native.settle_object_qpos(scene, q, steps=cfg.settle_steps)
+    q, settled = native.settle_object_qpos(scene, q, steps=cfg.settle_steps, threads=threads)
     cams = jax.vmap(lambda k: geometry.sample_camera(k, scene.scale))(jax.random.split(kc, V))
     K_all, W_all = np.asarray(cams.K, np.float64), np.asarray(cams.world_from_cam, np.float64)
     renderer = SceneRenderer(scene)
@@ -205,14 +207,17 @@ def prepare_job(job: Job, cfg: DataConfig, assets_root=None) -> Prepared:
     return Prepared(job, scene, trials, views, view_reason, cv, pixel, time.perf_counter() - t0)
 
 
-def validate(prep: Prepared, backend: str, preset: str) -> Outcome:
-    """Runs the job's candidate trials on the chosen backend (``mjx`` or ``native``)."""
+def validate(prep: Prepared, backend: str, preset: str, threads: int | None = None) -> Outcome:
+    """Runs the job's candidate trials on the chosen backend (``mjx`` or ``native``).
+
+    ``threads``: native rollout threads (default: all cores); ignored by ``mjx``.
+    """
     proto = sim_config.get_preset(preset)
     if backend == "mjx":
         fn = rollout.make_rollout_fn(prep.scene, proto)
         out = fn.jitted.lower(prep.trials).compile()(prep.trials)
     elif backend == "native":
-        out = native.make_native_rollout_fn(prep.scene, proto)(prep.trials)
+        out = native.make_native_rollout_fn(prep.scene, proto, threads=threads)(prep.trials)
     else:
         raise ValueError(f"unknown backend {backend!r}; use mjx or native")
     return jax.tree_util.tree_map(np.asarray, out)
@@ -407,28 +412,18 @@ def generate(cfg: DataConfig, out_dir: str | Path, assets_root: str | Path | Non
 
     failures: list[dict] = []
 
-    def run_job(job: Job) -> int:
-        try:
-            return _run_job(job)
-        except Exception as e:  # one bad object is skipped with its reason; a rerun retries it
+    def record(job: Job, res: tuple[int, dict]) -> int:
+        n, info = res
+        if "error" in info:
             failures.append(dict(job=job.index, object=job.object_id, joint=job.joint,
-                                 error=f"{type(e).__name__}: {e}"))
-            bar.write(f"job {job.index} {job.object_id}/{job.joint} failed: "
-                      f"{failures[-1]['error']}")
-            return 0
-
-    def _run_job(job: Job) -> int:
-        prep = prepare_job(job, cfg, assets_root)
-        t0 = time.perf_counter()
-        out = validate(prep, backend, cfg.preset) if prep.trials is not None else None
-        sim_s = time.perf_counter() - t0
-        arrays = assemble_shard(prep, out, cfg)
-        write_atomic(shard_path(out_dir, job.index), arrays)
-        n = int(arrays["n"])
-        if log_jobs:
+                                 error=info["error"]))
+            bar.write(f"job {job.index} {job.object_id}/{job.joint} failed: {info['error']}")
+        elif log_jobs:
             bar.write(f"job {job.index} {job.object_id}/{job.joint}: {n} samples of "
-                      f"{len(prep.cand_view)} attempts, prepare {prep.prep_s:.1f} s, "
-                      f"validate {sim_s:.1f} s, t = {time.perf_counter() - t_start:.0f} s")
+                      f"{info['attempts']} attempts, prepare {info['prep_s']:.1f} s, "
+                      f"validate {info['sim_s']:.1f} s, t = {time.perf_counter() - t_start:.0f} s")
+        bar.update(1)
+        bar.set_postfix(samples=total + n)
         return n
 
     reached = lambda: cfg.target_samples and total >= cfg.target_samples
@@ -436,35 +431,67 @@ def generate(cfg: DataConfig, out_dir: str | Path, assets_root: str | Path | Non
         for job in todo:
             if reached():
                 break
-            total += run_job(job)
-            bar.update(1)
-            bar.set_postfix(samples=total)
+            total += record(job, run_job(job, cfg, assets_root, out_dir, backend))
     else:
-        # Jobs run in threads: MJX compiles, native rollouts and EGL renders (one GL context
-        # per job) release the GIL, so a many-core host overlaps them.
-        with concurrent.futures.ThreadPoolExecutor(cfg.workers) as pool:
-            pending: set = set()
+        # Jobs run in worker processes (spawned, so no GPU or GL state is forked): threads were
+        # measured GIL-bound here (MJX tracing, candidate sampling and assembly are Python).
+        # Each worker's native rollouts get cpu_count // workers threads.
+        import multiprocessing
+
+        threads = max(1, (os.cpu_count() or 1) // cfg.workers)
+        with concurrent.futures.ProcessPoolExecutor(
+                cfg.workers, mp_context=multiprocessing.get_context("spawn"),
+                initializer=_init_worker, initargs=(backend,)) as pool:
+            pending: dict = {}
             jobs_iter = iter(todo)
             while True:
                 while len(pending) < cfg.workers and not reached():
                     job = next(jobs_iter, None)
                     if job is None:
                         break
-                    pending.add(pool.submit(run_job, job))
+                    fut = pool.submit(run_job, job, cfg, assets_root, out_dir, backend, threads)
+                    pending[fut] = job
                 if not pending:
                     break
-                fin, pending = concurrent.futures.wait(
+                fin, _ = concurrent.futures.wait(
                     pending, return_when=concurrent.futures.FIRST_COMPLETED)
                 for f in fin:
-                    total += f.result()
-                    bar.update(1)
-                    bar.set_postfix(samples=total)
+                    total += record(pending.pop(f), f.result())
     bar.close()
     summary = summarize(out_dir)
     summary.update(config=cfg.name, backend=backend, device=_device_name(),
                    wall_s_this_run=time.perf_counter() - t_start, failed_jobs=failures)
     _write_json_atomic(out_dir / "summary.json", summary)
     return summary
+
+
+def run_job(job: Job, cfg: DataConfig, assets_root, out_dir: Path, backend: str,
+            threads: int | None = None) -> tuple[int, dict]:
+    """Prepares, validates and writes one job's shard; returns ``(samples, info)``.
+
+    A failing job (bad object, broken mesh) is not raised: ``info["error"]`` names it and a
+    rerun retries it, so one bad object never stops the run.
+    """
+    try:
+        prep = prepare_job(job, cfg, assets_root, threads=threads)
+        t0 = time.perf_counter()
+        out = (validate(prep, backend, cfg.preset, threads=threads)
+               if prep.trials is not None else None)
+        sim_s = time.perf_counter() - t0
+        arrays = assemble_shard(prep, out, cfg)
+        write_atomic(shard_path(out_dir, job.index), arrays)
+    except Exception as e:  # skipped with its reason (see docstring)
+        return 0, dict(error=f"{type(e).__name__}: {e}")
+    return int(arrays["n"]), dict(attempts=len(prep.cand_view), prep_s=prep.prep_s, sim_s=sim_s)
+
+
+def _init_worker(backend: str) -> None:
+    """Worker-process setup, before JAX starts a backend: native workers stay off the GPU
+    (their JAX work is small host math), MJX workers allocate GPU memory on demand."""
+    if backend == "native":
+        jax.config.update("jax_platforms", "cpu")
+    else:
+        os.environ["XLA_PYTHON_CLIENT_PREALLOCATE"] = "false"
 
 
 def _device_name() -> str:

@@ -95,6 +95,19 @@ def test_kill_and_resume_loses_and_duplicates_nothing(debug_dataset, tmp_path):
             np.testing.assert_array_equal(a[k], b[k], err_msg=f"{name}:{k}")
 
 
+def test_worker_processes_write_the_same_shards(debug_dataset, tmp_path):
+    ref, ref_summary = debug_dataset
+    summary = gen.generate(get_config("debug", workers=2), tmp_path, progress=False)
+    assert summary["samples"] == ref_summary["samples"] and not summary["failed_jobs"]
+    shards = sorted(p.name for p in tmp_path.glob("shard_*.npz"))
+    assert shards == sorted(p.name for p in Path(ref).glob("shard_*.npz"))
+    for name in shards:
+        a, b = _shard_arrays(tmp_path / name), _shard_arrays(Path(ref) / name)
+        assert a.keys() == b.keys()
+        for k in a:
+            np.testing.assert_array_equal(a[k], b[k], err_msg=f"{name}:{k}")
+
+
 def test_bad_views_are_logged_and_the_run_goes_on(tmp_path, monkeypatch):
     real = gen.SceneRenderer.render_all
     calls = {"n": 0}
@@ -159,10 +172,10 @@ def test_config_errors(tmp_path):
 def test_a_failing_job_is_skipped_with_its_reason(tmp_path, monkeypatch):
     real = gen.prepare_job
 
-    def broken(job, cfg, assets_root=None):
+    def broken(job, cfg, assets_root=None, **kw):
         if job.index == 0:
             raise ValueError("mesh will not load")
-        return real(job, cfg, assets_root)
+        return real(job, cfg, assets_root, **kw)
 
     monkeypatch.setattr(gen, "prepare_job", broken)
     cfg = get_config("debug", objects=("cabinet",), views_per_job=2, candidates_per_view=4)
