@@ -162,7 +162,7 @@ def draw_hand_style(rgb: np.ndarray, prompt, level: str, rng: np.random.Generato
             continue
         gap = rng.uniform(0, min(4.0, 0.5 * n))
         u = off / n
-        draw_lib._draw_stroke(img, c + gap * u, off - gap * u, jitter(constants.COLORS[name]),
+        draw_lib.draw_stroke(img, c + gap * u, off - gap * u, jitter(constants.COLORS[name]),
                               float(rng.uniform(3.5, 7.0)))
         del i
     return img

@@ -28,7 +28,8 @@ class DataConfig:
       preset: success preset validating the candidates.
       backend: ``auto`` | ``mjx`` | ``native``.
       workers: jobs run at once, each in its own spawned process (native rollouts then get
-        ``cpu_count // workers`` threads each); 1 runs them in this process.
+        ``cpu_count // workers`` threads each); 1 runs them in this process, 0 = one worker per
+        CPU core.
       seed: root seed; job i uses fold_in(seed, i), so shards are reproducible one by one.
       doc: what it is for, how long it takes.
     """
@@ -61,9 +62,11 @@ CONFIGS = {
             "candidates on the native backend; ~1 min on 2 CPU cores."),
     "paper": DataConfig(
         name="paper", views_per_job=64, candidates_per_view=32, keep_per_view=3, rounds=2,
-        target_samples=10_000, workers=12,
-        doc="~10k samples from the seen-category train objects (the paper's size); one GPU, "
-            "MJX validation (BENCHMARKS.md)."),
+        target_samples=10_000, backend="native", workers=0,
+        doc="~10k samples from the seen-category train objects (the paper's size): 11,509 in "
+            "2.4 min on the H100 machine (EGL renders, native validation in one process per "
+            "core). MJX validation (--backend mjx) compiles once per job: 967 samples in "
+            "8 min with 12 threads on an H200 (BENCHMARKS.md)."),
 }
 
 

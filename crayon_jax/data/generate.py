@@ -427,7 +427,8 @@ def generate(cfg: DataConfig, out_dir: str | Path, assets_root: str | Path | Non
         return n
 
     reached = lambda: cfg.target_samples and total >= cfg.target_samples
-    if cfg.workers <= 1:
+    workers = cfg.workers if cfg.workers > 0 else (os.cpu_count() or 1)
+    if workers <= 1:
         for job in todo:
             if reached():
                 break
@@ -438,14 +439,14 @@ def generate(cfg: DataConfig, out_dir: str | Path, assets_root: str | Path | Non
         # Each worker's native rollouts get cpu_count // workers threads.
         import multiprocessing
 
-        threads = max(1, (os.cpu_count() or 1) // cfg.workers)
+        threads = max(1, (os.cpu_count() or 1) // workers)
         with concurrent.futures.ProcessPoolExecutor(
-                cfg.workers, mp_context=multiprocessing.get_context("spawn"),
+                workers, mp_context=multiprocessing.get_context("spawn"),
                 initializer=_init_worker, initargs=(backend,)) as pool:
             pending: dict = {}
             jobs_iter = iter(todo)
             while True:
-                while len(pending) < cfg.workers and not reached():
+                while len(pending) < workers and not reached():
                     job = next(jobs_iter, None)
                     if job is None:
                         break

@@ -42,7 +42,7 @@ def prompt_from_pose(pose: Pose, camera: Camera) -> Prompt:
     return Prompt(contact_px=rc, up_px=up, forward_px=fwd, move_px=mv, valid=valid)
 
 
-def _draw_stroke(img: np.ndarray, start: np.ndarray, offset: np.ndarray, color, width: float
+def draw_stroke(img: np.ndarray, start: np.ndarray, offset: np.ndarray, color, width: float
                  ) -> None:
     """A flat-ended line, like PIL's ``ImageDraw.line``, rasterised exactly.
 
@@ -107,5 +107,5 @@ def draw_prompt(rgb: np.ndarray, prompt: Prompt, level: str = "d") -> np.ndarray
     for i, name in enumerate(("up", "forward", "move"), start=1):
         if name in elements and valid[i]:
             off = np.asarray(getattr(prompt, f"{name}_px"), np.float64)
-            _draw_stroke(img, c, off, constants.COLORS[name], constants.STROKE_WIDTH_PX)
+            draw_stroke(img, c, off, constants.COLORS[name], constants.STROKE_WIDTH_PX)
     return img

@@ -89,7 +89,7 @@ def test_stroke_hidden_under_yellow_is_reported_missing():
 def test_unknown_colour_is_reported_not_used():
     pr = _prompt([100.5, 100.5], [-10.0, 3.0], [4.0, 10.0], [0.0, -10.0])
     img = draw.draw_prompt(GRAY, pr, "b")
-    draw._draw_stroke(img, np.array([100.5, 100.5]), np.array([10.0, 6.0]), (255, 0, 255), 5)
+    draw.draw_stroke(img, np.array([100.5, 100.5]), np.array([10.0, 6.0]), (255, 0, 255), 5)
     e, rep = extract.extract_prompt(img)
     assert np.asarray(e.valid).tolist() == [True, True, False, False]
     assert len(rep.unknown_colors) == 1
