@@ -22,7 +22,8 @@ import pathlib
 import time
 
 # Bump when the measured program changes in a way that makes old numbers incomparable.
-COST_VERSION = 3  # 3: hull normals fixed, shared hull kernels (sim/mjx_hulls.py)
+# 3: hull normals fixed, shared hull kernels (sim/mjx_hulls.py); 4: no mjx.forward before the scan
+COST_VERSION = 4
 
 
 def settings_of(batch: int, device: str, hull_buckets: int) -> dict:

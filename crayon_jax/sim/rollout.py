@@ -187,6 +187,9 @@ class _Carry:
     first_step: jax.Array
     unstable: jax.Array
     settle_vel: jax.Array
+    start_dist: jax.Array
+    link_pos0: jax.Array
+    link_mat0: jax.Array
 
 
 def make_rollout_fn(scene: Scene, protocol: Protocol) -> Callable[[Trial], Outcome]:
@@ -241,12 +244,20 @@ def make_rollout_fn(scene: Scene, protocol: Protocol) -> Callable[[Trial], Outco
         new = (carry.first_body < 0) & jnp.any(active)
         bad = ~jnp.all(jnp.isfinite(d.qpos)) | jnp.any(jnp.abs(d.qvel) > sim.blowup_vel)
         vel = jnp.max(jnp.abs(d.qvel[obj_dadr])) if scene.n_obj_q else jnp.zeros(())
+        # mjx.step runs forward() on the state it was given and integrates afterwards, so the
+        # contacts and link pose it returns at t = 0 are those of the initial state: no second
+        # forward pipeline (a separate mjx.forward doubled the compiled program).
+        first = t == 0
+        dist0 = jnp.min(d._impl.contact.dist) if d._impl.contact.dist.shape[0] else jnp.inf
         return carry.replace(
             data=d,
             first_body=jnp.where(new, body[deepest], carry.first_body),
             first_step=jnp.where(new, t, carry.first_step),
             unstable=carry.unstable | bad,
             settle_vel=jnp.where(t == ta - 1, vel, carry.settle_vel),
+            start_dist=jnp.where(first, dist0, carry.start_dist),
+            link_pos0=jnp.where(first, d.xpos[tb], carry.link_pos0),
+            link_mat0=jnp.where(first, d.xmat[tb], carry.link_mat0),
         ), None
 
     def single(trial: Trial) -> Outcome:
@@ -254,21 +265,20 @@ def make_rollout_fn(scene: Scene, protocol: Protocol) -> Callable[[Trial], Outco
         ctrl = control_sequence(scene, sim, plan)
         d = mjx.make_data(m)
         d = d.replace(qpos=initial_qpos(scene, plan), ctrl=ctrl[0])
-        d = mjx.forward(m, d)
-        start_dist = jnp.min(d._impl.contact.dist) if d._impl.contact.dist.shape[0] else jnp.inf
-        pos0, mat0 = d.xpos[tb], d.xmat[tb]
         carry = _Carry(data=d, eq_data=m.eq_data, first_body=jnp.array(-1, jnp.int32),
                        first_step=jnp.array(-1, jnp.int32), unstable=jnp.array(False),
-                       settle_vel=jnp.zeros(()))
+                       settle_vel=jnp.zeros(()), start_dist=jnp.array(jnp.inf, jnp.float32),
+                       link_pos0=jnp.zeros(3, d.xpos.dtype),
+                       link_mat0=jnp.zeros((3, 3), d.xmat.dtype))
         steps = jnp.arange(sim.total_steps, dtype=jnp.int32)
         carry, _ = jax.lax.scan(step, carry, (steps, ctrl))
         d = carry.data
         meas = Measure(
             q0=plan.object_qpos[_target_index(scene)] if scene.n_obj_q else jnp.zeros(()),
             q_final=d.qpos[scene.target_qadr],
-            link_pos0=pos0, link_mat0=mat0, link_pos=d.xpos[tb], link_mat=d.xmat[tb],
-            first_body=carry.first_body, first_step=carry.first_step,
-            start_dist=start_dist, settle_vel=carry.settle_vel, unstable=carry.unstable,
+            link_pos0=carry.link_pos0, link_mat0=carry.link_mat0, link_pos=d.xpos[tb],
+            link_mat=d.xmat[tb], first_body=carry.first_body, first_step=carry.first_step,
+            start_dist=carry.start_dist, settle_vel=carry.settle_vel, unstable=carry.unstable,
         )
         return score(scene, sim, rule, trial, plan, meas)
 
