@@ -17,6 +17,7 @@ import dataclasses
 import json
 import os
 import time
+from concurrent.futures.process import BrokenProcessPool
 from pathlib import Path
 
 import jax
@@ -369,8 +370,8 @@ def summarize(out_dir: str | Path) -> dict:
 
 
 def generate(cfg: DataConfig, out_dir: str | Path, assets_root: str | Path | None = None,
-             progress: bool = True, max_jobs: int | None = None, log_jobs: bool = False
-             ) -> dict:
+             progress: bool = True, max_jobs: int | None = None, log_jobs: bool = False,
+             job_fn=None) -> dict:
     """Generates (or resumes) a dataset.
 
     Args:
@@ -381,6 +382,8 @@ def generate(cfg: DataConfig, out_dir: str | Path, assets_root: str | Path | Non
       progress: show a progress bar.
       max_jobs: stop after this many jobs in total (finished ones count).
       log_jobs: print one line per finished job (samples, timings).
+      job_fn: the per-job function (default ``run_job``; same signature, module level so worker
+        processes can import it).
 
     Returns:
       The summary (also written to ``summary.json``).
@@ -389,6 +392,7 @@ def generate(cfg: DataConfig, out_dir: str | Path, assets_root: str | Path | Non
 
     from crayon_jax.eval.sweep import resolve_backend
 
+    job_fn = job_fn or run_job
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     cfg_json = json.dumps(dataclasses.asdict(cfg), sort_keys=True)
@@ -432,7 +436,7 @@ def generate(cfg: DataConfig, out_dir: str | Path, assets_root: str | Path | Non
         for job in todo:
             if reached():
                 break
-            total += record(job, run_job(job, cfg, assets_root, out_dir, backend))
+            total += record(job, job_fn(job, cfg, assets_root, out_dir, backend))
     else:
         # Jobs run in worker processes (spawned, so no GPU or GL state is forked): threads were
         # measured GIL-bound here (MJX tracing, candidate sampling and assembly are Python).
@@ -440,24 +444,34 @@ def generate(cfg: DataConfig, out_dir: str | Path, assets_root: str | Path | Non
         import multiprocessing
 
         threads = max(1, (os.cpu_count() or 1) // workers)
-        with concurrent.futures.ProcessPoolExecutor(
-                workers, mp_context=multiprocessing.get_context("spawn"),
-                initializer=_init_worker, initargs=(backend,)) as pool:
-            pending: dict = {}
-            jobs_iter = iter(todo)
-            while True:
-                while len(pending) < workers and not reached():
-                    job = next(jobs_iter, None)
-                    if job is None:
+        jobs_iter = iter(todo)
+        broken = True
+        while broken:  # a worker that dies (a native crash) fails its jobs; a new pool goes on
+            broken = False
+            with concurrent.futures.ProcessPoolExecutor(
+                    workers, mp_context=multiprocessing.get_context("spawn"),
+                    initializer=_init_worker, initargs=(backend,)) as pool:
+                pending: dict = {}
+                while True:
+                    while len(pending) < workers and not reached() and not broken:
+                        job = next(jobs_iter, None)
+                        if job is None:
+                            break
+                        pending[pool.submit(job_fn, job, cfg, assets_root, out_dir, backend,
+                                            threads)] = job
+                    if not pending:
                         break
-                    fut = pool.submit(run_job, job, cfg, assets_root, out_dir, backend, threads)
-                    pending[fut] = job
-                if not pending:
-                    break
-                fin, _ = concurrent.futures.wait(
-                    pending, return_when=concurrent.futures.FIRST_COMPLETED)
-                for f in fin:
-                    total += record(pending.pop(f), f.result())
+                    fin, _ = concurrent.futures.wait(
+                        pending, return_when=concurrent.futures.FIRST_COMPLETED)
+                    for f in fin:
+                        job = pending.pop(f)
+                        try:
+                            res = f.result()
+                        except BrokenProcessPool as e:
+                            broken = True
+                            res = 0, dict(error=f"worker process died ({e}); a rerun retries "
+                                                "the job")
+                        total += record(job, res)
     bar.close()
     summary = summarize(out_dir)
     summary.update(config=cfg.name, backend=backend, device=_device_name(),

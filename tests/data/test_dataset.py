@@ -108,6 +108,29 @@ def test_worker_processes_write_the_same_shards(debug_dataset, tmp_path):
             np.testing.assert_array_equal(a[k], b[k], err_msg=f"{name}:{k}")
 
 
+def _dies_on_job_1(job, cfg, assets_root, out_dir, backend, threads=None):
+    """A job function whose worker process dies (as on a native crash) on job 1."""
+    if job.index == 1:
+        os._exit(3)
+    return gen.run_job(job, cfg, assets_root, out_dir, backend, threads)
+
+
+def test_a_dying_worker_fails_its_jobs_and_a_rerun_completes(debug_dataset, tmp_path):
+    ref, _ = debug_dataset
+    summary = gen.generate(get_config("debug", workers=2), tmp_path, progress=False,
+                           job_fn=_dies_on_job_1)
+    failed = {f["job"]: f["error"] for f in summary["failed_jobs"]}
+    assert "worker process died" in failed[1]
+    assert not gen.shard_path(tmp_path, 1).exists()
+    for i in range(3):  # every job either wrote its shard or is reported failed
+        assert gen.shard_path(tmp_path, i).exists() != (i in failed)
+    gen.generate(get_config("debug", workers=2), tmp_path, progress=False)  # resume
+    for name in sorted(p.name for p in Path(ref).glob("shard_*.npz")):
+        a, b = _shard_arrays(tmp_path / name), _shard_arrays(Path(ref) / name)
+        for k in a:
+            np.testing.assert_array_equal(a[k], b[k], err_msg=f"{name}:{k}")
+
+
 def test_bad_views_are_logged_and_the_run_goes_on(tmp_path, monkeypatch):
     real = gen.SceneRenderer.render_all
     calls = {"n": 0}
