@@ -67,6 +67,17 @@ def _shard_arrays(p):
         return {k: f[k] for k in f.files if k != "meta"}
 
 
+def _assert_same_shards(out, ref):
+    """``out`` holds exactly ``ref``'s shards, with equal arrays."""
+    shards = sorted(p.name for p in Path(out).glob("shard_*.npz"))
+    assert shards == sorted(p.name for p in Path(ref).glob("shard_*.npz"))
+    for name in shards:
+        a, b = _shard_arrays(Path(out) / name), _shard_arrays(Path(ref) / name)
+        assert a.keys() == b.keys()
+        for k in a:
+            np.testing.assert_array_equal(a[k], b[k], err_msg=f"{name}:{k}")
+
+
 def test_kill_and_resume_loses_and_duplicates_nothing(debug_dataset, tmp_path):
     ref, _ = debug_dataset
     out = tmp_path / "resumed"
@@ -85,27 +96,15 @@ def test_kill_and_resume_loses_and_duplicates_nothing(debug_dataset, tmp_path):
     n_before = len(list(out.glob("shard_*.npz")))
     assert n_before < 3, "the generator finished before it could be killed"
     subprocess.run(cmd, cwd=ROOT, env=env, check=True, stdout=subprocess.DEVNULL)
-    shards = sorted(p.name for p in out.glob("shard_*.npz"))
-    assert shards == sorted(p.name for p in Path(ref).glob("shard_*.npz"))
     assert not list(out.glob(".*tmp"))  # no half-written file left behind
-    for name in shards:
-        a, b = _shard_arrays(out / name), _shard_arrays(Path(ref) / name)
-        assert a.keys() == b.keys()
-        for k in a:
-            np.testing.assert_array_equal(a[k], b[k], err_msg=f"{name}:{k}")
+    _assert_same_shards(out, ref)
 
 
 def test_worker_processes_write_the_same_shards(debug_dataset, tmp_path):
     ref, ref_summary = debug_dataset
     summary = gen.generate(get_config("debug", workers=2), tmp_path, progress=False)
     assert summary["samples"] == ref_summary["samples"] and not summary["failed_jobs"]
-    shards = sorted(p.name for p in tmp_path.glob("shard_*.npz"))
-    assert shards == sorted(p.name for p in Path(ref).glob("shard_*.npz"))
-    for name in shards:
-        a, b = _shard_arrays(tmp_path / name), _shard_arrays(Path(ref) / name)
-        assert a.keys() == b.keys()
-        for k in a:
-            np.testing.assert_array_equal(a[k], b[k], err_msg=f"{name}:{k}")
+    _assert_same_shards(tmp_path, ref)
 
 
 def _dies_on_job_1(job, cfg, assets_root, out_dir, backend, threads=None):
@@ -125,10 +124,7 @@ def test_a_dying_worker_fails_its_jobs_and_a_rerun_completes(debug_dataset, tmp_
     for i in range(3):  # every job either wrote its shard or is reported failed
         assert gen.shard_path(tmp_path, i).exists() != (i in failed)
     gen.generate(get_config("debug", workers=2), tmp_path, progress=False)  # resume
-    for name in sorted(p.name for p in Path(ref).glob("shard_*.npz")):
-        a, b = _shard_arrays(tmp_path / name), _shard_arrays(Path(ref) / name)
-        for k in a:
-            np.testing.assert_array_equal(a[k], b[k], err_msg=f"{name}:{k}")
+    _assert_same_shards(tmp_path, ref)
 
 
 def test_bad_views_are_logged_and_the_run_goes_on(tmp_path, monkeypatch):
