@@ -15,18 +15,10 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import pathlib
-import tempfile
 from collections import defaultdict
 
-
-def _save(path: pathlib.Path, data) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent)
-    with os.fdopen(fd, "w") as f:
-        json.dump(data, f, indent=1)
-    os.replace(tmp, path)
+from experiments._env import write_atomic
 
 
 def main(argv=None) -> None:
@@ -71,7 +63,7 @@ def main(argv=None) -> None:
             done[oid] = dict(category=asset.category, joints=rows)
         except Exception as e:  # one bad object is recorded with its reason, not fatal
             done[oid] = dict(category="?", error=f"{type(e).__name__}: {e}")
-        _save(out_path, done)
+        write_atomic(out_path, json.dumps(done, indent=1).encode())
 
     per_cat = defaultdict(lambda: [0, 0, 0])  # joints, any-success (either mode), suction rate
     for rec in done.values():

@@ -16,13 +16,7 @@ import pathlib
 import tempfile
 import time
 
-
-def _atomic_write(path: pathlib.Path, data: bytes) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.name + ".")
-    with os.fdopen(fd, "wb") as f:
-        f.write(data)
-    os.replace(tmp, path)
+from experiments._env import write_atomic
 
 
 def _plot(rows, path: pathlib.Path) -> None:
@@ -66,7 +60,7 @@ def main(argv=None) -> None:
     print(sweep.format_table(res.rows))
     out = pathlib.Path(a.out)
     payload = dict(args=vars(a), seconds=time.time() - t0, rows=res.rows)
-    _atomic_write(out / "results.json", json.dumps(payload, indent=1).encode())
+    write_atomic(out / "results.json", json.dumps(payload, indent=1).encode())
     _plot(res.rows, out / "success.png")
     print(f"wrote {out / 'results.json'} and {out / 'success.png'} in {time.time() - t0:.0f} s")
 

@@ -14,6 +14,8 @@ import argparse
 import json
 from pathlib import Path
 
+from experiments._env import write_atomic
+
 
 def main(argv=None) -> None:
     p = argparse.ArgumentParser(description="crayon_jax training (no checkpoints yet)")
@@ -34,8 +36,7 @@ def main(argv=None) -> None:
     out = Path(a.out or f"runs/train_{cfg.name}")
     summary, _ = loop.run(cfg, a.data, log=lambda r: print(json.dumps(
         {k: round(v, 4) if isinstance(v, float) else v for k, v in r.items()}), flush=True))
-    out.mkdir(parents=True, exist_ok=True)
-    (out / "summary.json").write_text(json.dumps(summary, indent=1))
+    write_atomic(out / "summary.json", json.dumps(summary, indent=1).encode())
     print(json.dumps({k: v for k, v in summary.items() if k != "history"}, indent=1))
 
 
