@@ -3,13 +3,15 @@
 Usage:
   python benchmarks/bench_partnet.py --assets mjcf_assets --ids 7221,40147 --batch 16384
   ... --hull-buckets 3,0 --variant-ids 7221   # also MJX's per-hull kernels (0) on 7221
+  ... --budgets 2:2,0:0                       # pair budgets (link:parent hulls; 0:0 = all)
 
 Per object (first movable joint, finger grasp, strict preset, surface-sampled GT trials):
 MJX compile time and trials/s at ``--batch``; native backend (``mujoco.rollout`` + contact
 sensors, all host cores) trials/s on ``--native-n`` of the same trials; and on those trials the
 agreement of the two engines (same success, same reason, |dq| difference). ``--hull-buckets``
-lists ``SimConfig.hull_buckets`` variants: the first is the headline (and the one compared with
-native); the others are timed too, on ``--variant-ids`` only.
+lists ``SimConfig.hull_buckets`` variants and ``--budgets`` contact-pair budgets
+(``SimConfig.max_link_hulls:max_parent_hulls``): the first of each is the headline (and the one
+compared with native); the others are timed too (MJX only), on ``--variant-ids`` only.
 """
 
 from __future__ import annotations
@@ -30,24 +32,32 @@ from crayon_jax.sim import config, native, objects, policies, rollout
 
 
 def bench_object(assets: str, oid: str, batch: int, native_n: int, repeats: int,
-                 buckets: list[int]) -> dict:
-    """One object: MJX compile/throughput per hull-bucket variant, native throughput, agreement."""
+                 buckets: list[int], budgets: list[tuple[int, int]]) -> dict:
+    """One object: MJX compile/throughput per variant, native throughput, agreement."""
     asset = objects.load_asset(assets, oid)
     joint = asset.joints[0]["name"]
-    sc = objects.object_scene(asset, joint)
-    samples = objects.link_surface_samples(sc)
     base = config.get_preset("strict")
-    trials = policies.batch(objects.surface_trial, jax.random.PRNGKey(int(oid) % 9973), batch,
-                            sc, samples)
-    variants, out = [], None
-    for k in buckets:
-        proto = dataclasses.replace(base, sim=dataclasses.replace(base.sim, hull_buckets=k))
-        fn = rollout.make_rollout_fn(sc, proto)
+    runs = [(buckets[0], budgets[0])] + [(k, budgets[0]) for k in buckets[1:]] + [
+        (buckets[0], b) for b in budgets[1:]]
+    variants, out, head = [], None, None
+    for k, (nl, npar) in runs:
+        sim = dataclasses.replace(base.sim, hull_buckets=k, max_link_hulls=nl,
+                                  max_parent_hulls=npar)
+        proto = dataclasses.replace(base, sim=sim)
+        sc_v = objects.object_scene(asset, joint, sim=sim)
+        if head is None:  # the headline scene: its trials are the ones every variant runs
+            sc, head = sc_v, proto
+            samples = objects.link_surface_samples(sc)
+            trials = policies.batch(objects.surface_trial, jax.random.PRNGKey(int(oid) % 9973),
+                                    batch, sc, samples)
+        fn = rollout.make_rollout_fn(sc_v, proto)
         res, compile_s, run_s = compile_and_time(fn.jitted, trials, repeats)
         out = res if out is None else out
-        variants.append(dict(hull_buckets=k, compile_s=compile_s, run_s=run_s,
-                             mjx_trials_per_s=batch / run_s))
-        print(json.dumps(dict(object=oid, pairs=sc.n_pairs, **variants[-1])), flush=True)
+        variants.append(dict(hull_buckets=k, max_link_hulls=nl, max_parent_hulls=npar,
+                             pairs=sc_v.n_pairs, pair_hulls=sc_v.pair_hulls(),
+                             compile_s=compile_s, run_s=run_s, mjx_trials_per_s=batch / run_s))
+        print(json.dumps(dict(object=oid, **variants[-1])), flush=True)
+    base = head
     n = min(native_n, batch)
     sub = jax.tree_util.tree_map(lambda x: x[:n], trials)
     nat_fn = native.make_native_rollout_fn(sc, base)
@@ -60,7 +70,8 @@ def bench_object(assets: str, oid: str, batch: int, native_n: int, repeats: int,
     head = variants[0]
     row = dict(
         object=oid, category=asset.category, joint=joint, pairs=sc.n_pairs, batch=batch,
-        hull_buckets=head["hull_buckets"], compile_s=head["compile_s"], run_s=head["run_s"],
+        hull_buckets=head["hull_buckets"], max_link_hulls=head["max_link_hulls"],
+        max_parent_hulls=head["max_parent_hulls"], compile_s=head["compile_s"], run_s=head["run_s"],
         mjx_trials_per_s=head["mjx_trials_per_s"], variants=variants,
         native_n=n, native_trials_per_s=n / native_s,
         mjx_success=float(np.mean(mj.success)), native_success=float(np.mean(nat.success)),
@@ -82,6 +93,9 @@ def main():
     p.add_argument("--repeats", type=int, default=2)
     p.add_argument("--hull-buckets", default="3",
                    help="comma list of SimConfig.hull_buckets variants (first = headline)")
+    p.add_argument("--budgets", default="",
+                   help="comma list of link:parent hull budgets (first = headline; default: "
+                        "the preset's)")
     p.add_argument("--variant-ids", default="",
                    help="objects on which the other variants run too (default: all)")
     p.add_argument("--out", default="")
@@ -91,11 +105,16 @@ def main():
                date=datetime.date.today().isoformat(), cpus=os.cpu_count(),
                jax=jax.__version__, mujoco=mujoco.__version__, rows=[])
     buckets = [int(k) for k in a.hull_buckets.split(",")]
+    sim0 = config.get_preset("strict").sim
+    budgets = [tuple(int(x) for x in b.split(":")) for b in a.budgets.split(",") if b] or [
+        (sim0.max_link_hulls, sim0.max_parent_hulls)]
     vids = set(a.variant_ids.split(",")) if a.variant_ids else None
     for oid in a.ids.split(","):
         try:
-            ks = buckets if vids is None or oid in vids else buckets[:1]
-            res["rows"].append(bench_object(a.assets, oid, a.batch, a.native_n, a.repeats, ks))
+            every = vids is None or oid in vids
+            res["rows"].append(bench_object(a.assets, oid, a.batch, a.native_n, a.repeats,
+                                            buckets if every else buckets[:1],
+                                            budgets if every else budgets[:1]))
         except Exception as e:  # one bad object is reported, not fatal
             print(json.dumps(dict(object=oid, error=f"{type(e).__name__}: {e}")), flush=True)
         _summarize(res)

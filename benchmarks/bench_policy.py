@@ -1,6 +1,8 @@
 """Policy throughput: constrained greedy decoding of the whole answer, per preset and batch.
 
-Usage (one GPU): ``python benchmarks/bench_policy.py --configs small,base --out out.jsonl``.
+Usage (one GPU): ``python benchmarks/bench_policy.py --plan "small:8192,1;base:256" --out o.jsonl``.
+A plan item is ``preset[+option...]:batches``; options: ``step`` (stepwise decoder), ``nofold``
+(keep the LoRA matmuls), ``einsum`` / ``xla`` / ``cudnn`` (``ModelConfig.attn_impl``).
 Prints one JSON line per (config, batch): predictions/s, compile seconds, median run seconds,
 XLA memory estimate and the device's peak bytes so far. Random weights: decoding cost does
 not depend on the weights (the answer length is fixed by the grammar).
@@ -9,6 +11,7 @@ not depend on the weights (the answer length is fixed by the grammar).
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import time
 
@@ -18,6 +21,7 @@ import numpy as np
 from flax import nnx
 
 from crayon_jax.model.config import get_config
+from crayon_jax.model.layers import ATTN_IMPLS
 from crayon_jax.model.policy import make_policy_fn
 
 
@@ -27,16 +31,21 @@ def _tile_obs(obs, batch):
         lambda a: jnp.tile(a, (reps,) + (1,) * (a.ndim - 1))[:batch], obs)
 
 
-def bench(name: str, batches, stepwise: bool, repeats: int, deadline: float, out):
+def bench(item: str, batches, repeats: int, deadline: float, out):
+    name, *opts = item.split("+")
     cfg = get_config(name)
+    impl = [o for o in opts if o in ATTN_IMPLS]
+    if impl:
+        cfg = dataclasses.replace(cfg, attn_impl=impl[-1])
+    stepwise = "step" in opts
     model = cfg.create(jax.random.key(0))
     n_params = sum(int(np.prod(v.get_value().shape))
                    for _, v in nnx.to_flat_state(nnx.state(model, nnx.Param)))
-    policy = make_policy_fn(model, cfg, stepwise=stepwise)
+    policy = make_policy_fn(model, cfg, stepwise=stepwise, fold_lora="nofold" not in opts)
     base_obs = cfg.fake_obs(64)
     for b in batches:
         if time.time() > deadline:
-            print(json.dumps({"config": name, "batch": b, "skipped": "time budget"}), flush=True)
+            print(json.dumps({"variant": item, "batch": b, "skipped": "time budget"}), flush=True)
             continue
         obs = jax.block_until_ready(_tile_obs(base_obs, b))
         args = (policy.state, obs)
@@ -56,11 +65,12 @@ def bench(name: str, batches, stepwise: bool, repeats: int, deadline: float, out
                 times.append(time.perf_counter() - t0)
             run_s = float(np.median(times))
         except Exception as e:  # OOM at large batch: record and stop growing
-            print(json.dumps({"config": name, "batch": b, "error": str(e)[:300]}), flush=True)
+            print(json.dumps({"variant": item, "batch": b, "error": str(e)[:300]}), flush=True)
             break
         stats = jax.devices()[0].memory_stats() or {}
         rec = {
-            "config": name, "params_M": round(n_params / 1e6, 2), "batch": b,
+            "config": name, "variant": item, "attn_impl": cfg.attn_impl,
+            "fold_lora": "nofold" not in opts, "params_M": round(n_params / 1e6, 2), "batch": b,
             "decoder": "stepwise" if stepwise else "jump",
             "predictions_per_s": round(b / run_s, 1), "run_s": round(run_s, 5),
             "compile_s": round(compile_s, 2),
@@ -78,7 +88,7 @@ def bench(name: str, batches, stepwise: bool, repeats: int, deadline: float, out
 
 def main():
     p = argparse.ArgumentParser(description=__doc__)
-    p.add_argument("--plan", default="small:1,64,512,2048,8192;small-step:2048;base:1,128,512")
+    p.add_argument("--plan", default="small:1,64,512,2048,8192;small+step:2048;base:1,128,512")
     p.add_argument("--repeats", type=int, default=5)
     p.add_argument("--budget_s", type=float, default=300.0)
     p.add_argument("--out", default="bench_policy.jsonl")
@@ -91,9 +101,7 @@ def main():
     with open(a.out, "w") as out:
         for item in a.plan.split(";"):
             name, bs = item.split(":")
-            stepwise = name.endswith("-step")
-            bench(name.removesuffix("-step"), [int(x) for x in bs.split(",")], stepwise,
-                  a.repeats, deadline, out)
+            bench(name, [int(x) for x in bs.split(",")], a.repeats, deadline, out)
 
 
 if __name__ == "__main__":

@@ -14,6 +14,7 @@ per-category table.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import pathlib
 from collections import defaultdict
@@ -28,6 +29,10 @@ def main(argv=None) -> None:
     p.add_argument("--ids", default="", help="comma-separated subset (default: all ok)")
     p.add_argument("--out", default="runs/gt_partnet")
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--link-hulls", type=int, default=None,
+                   help="contact-pair budget: hulls per target-link body (default: preset's)")
+    p.add_argument("--parent-hulls", type=int, default=None,
+                   help="hulls per parent-link body, palm pairs (default: preset's)")
     a = p.parse_args(argv)
 
     import jax
@@ -41,6 +46,9 @@ def main(argv=None) -> None:
     done = json.loads(out_path.read_text()) if out_path.is_file() else {}
     ids = a.ids.split(",") if a.ids else objects.list_assets(a.assets)
     proto = config.get_preset("strict")
+    budget = {k: v for k, v in (("max_link_hulls", a.link_hulls),
+                                ("max_parent_hulls", a.parent_hulls)) if v is not None}
+    proto = dataclasses.replace(proto, sim=dataclasses.replace(proto.sim, **budget))
     for oid in tqdm(ids, desc="objects"):
         if oid in done:
             continue
@@ -49,7 +57,8 @@ def main(argv=None) -> None:
             asset = objects.load_asset(a.assets, oid)
             for j in asset.joints:
                 for mode in ("suction", "grasp"):
-                    sc = objects.object_scene(asset, j["name"], suction=mode == "suction")
+                    sc = objects.object_scene(asset, j["name"], sim=proto.sim,
+                                              suction=mode == "suction")
                     smp = objects.link_surface_samples(sc, seed=a.seed)
                     key = jax.random.PRNGKey(a.seed + int(oid) % 100003)
                     tr = objects.surface_trials(key, sc, smp, a.trials)

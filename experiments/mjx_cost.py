@@ -23,12 +23,14 @@ import time
 
 # Bump when the measured program changes in a way that makes old numbers incomparable.
 # 3: hull normals fixed, shared hull kernels (sim/mjx_hulls.py); 4: no mjx.forward before the scan
-COST_VERSION = 4
+# 5: contact-pair budget (SimConfig.max_link_hulls / max_parent_hulls, sim/hull_budget.py)
+COST_VERSION = 5
 
 
-def settings_of(batch: int, device: str, hull_buckets: int) -> dict:
+def settings_of(batch: int, device: str, hull_buckets: int, budget: tuple[int, int]) -> dict:
     """The settings an ``mjx_cost`` record is keyed by (resume and summary match on them)."""
-    return dict(version=COST_VERSION, batch=batch, device=device, hull_buckets=hull_buckets)
+    return dict(version=COST_VERSION, batch=batch, device=device, hull_buckets=hull_buckets,
+                hull_budget=list(budget))
 
 
 def summarize(assets: str, settings: dict) -> dict:
@@ -84,7 +86,8 @@ def main(argv=None) -> None:
     proto = dataclasses.replace(base, sim=dataclasses.replace(base.sim, hull_buckets=buckets))
     dev = jax.devices()[0]
     device = dev.device_kind if dev.platform != "cpu" else "cpu"
-    settings = settings_of(a.batch, device, buckets)
+    settings = settings_of(a.batch, device, buckets,
+                           (proto.sim.max_link_hulls, proto.sim.max_parent_hulls))
     rows, t_start = [], time.perf_counter()
     for k, oid in enumerate(ids):
         try:
@@ -92,7 +95,7 @@ def main(argv=None) -> None:
             if a.resume and (asset.record.get("mjx_cost") or {}).get("settings") == settings:
                 continue
             joint = asset.joints[0]["name"]
-            sc = objects.object_scene(asset, joint)
+            sc = objects.object_scene(asset, joint, sim=proto.sim)
             trials = policies.batch(objects.surface_trial, jax.random.PRNGKey(0), a.batch, sc,
                                     objects.link_surface_samples(sc, n=512))
             fn = rollout.make_rollout_fn(sc, proto)

@@ -43,6 +43,9 @@ class ModelConfig:
       adapter_len: learned prompt tokens per adapted layer (0 = none).
       adapter_layers: number of last LM layers with prompt adapters.
       dtype: compute dtype ("float32" or "bfloat16"); params stay float32.
+      attn_impl: attention kernel (``layers.sdpa``): ``einsum`` (portable, float32 scores),
+        ``xla`` or ``cudnn`` (``jax.nn.dot_product_attention``; cudnn = fused flash attention,
+        NVIDIA GPUs and bf16 only). Not part of the param tree: a checkpoint loads under any.
       trainable: regex over param paths selecting what a training step updates.
       w_text, w_proj, w_ortho: loss weights (paper: 0.4 L_T + 0.3 L_P + 0.3 L_O).
     """
@@ -64,12 +67,17 @@ class ModelConfig:
     adapter_len: int = 4
     adapter_layers: int = 2
     dtype: str = "float32"
+    attn_impl: str = "einsum"
     trainable: str = TRAIN_ALL
     w_text: float = 0.4
     w_proj: float = 0.3
     w_ortho: float = 0.3
 
     def __post_init__(self):
+        from crayon_jax.model.layers import ATTN_IMPLS
+
+        if self.attn_impl not in ATTN_IMPLS:
+            raise ValueError(f"unknown attn_impl {self.attn_impl!r} (have {ATTN_IMPLS})")
         if self.image_size % self.patch_size:
             raise ValueError(f"patch_size {self.patch_size} does not divide {self.image_size}")
         for d, h in ((self.vit_dim, self.vit_heads), (self.lm_dim, self.lm_heads)):

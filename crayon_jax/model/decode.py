@@ -54,8 +54,8 @@ def decode_stepwise(model, obs: Observation) -> jax.Array:
     allow = jnp.asarray(allowed_table(tok))
     B, L = obs.tokens.shape
     N = tok.grammar.length
-    state = model.init_state(obs, L + N)
-    logits, state = model.extend(state, obs.tokens, obs.token_mask, 0)
+    state = model.init_state(obs.image, L + N)
+    logits, state = model.extend(state, obs.tokens, obs.token_mask, 0, logits_from=-1)
     ones = jnp.ones((B, 1), bool)
 
     def step(carry, i):
@@ -80,17 +80,18 @@ def decode_jump(model, obs: Observation) -> jax.Array:
     N = g.length
     forced = jnp.broadcast_to(jnp.asarray(np.maximum(g.forced, 0)), (B, N))
     slots = [int(s) for s in g.slot_pos]
-    state = model.init_state(obs, L + N)
+    state = model.init_state(obs.image, L + N)
     chunk = jnp.concatenate([obs.tokens, forced[:, :slots[0]]], axis=1)
     mask = jnp.concatenate([obs.token_mask, jnp.ones((B, slots[0]), bool)], axis=1)
-    logits, state = model.extend(state, chunk, mask, 0)
+    logits, state = model.extend(state, chunk, mask, 0, logits_from=-1)
     ids = forced
     prev = slots[0]
     t = _pick(logits[:, -1], allow[prev])
     ids = ids.at[:, prev].set(t)
     for s in slots[1:]:
         chunk = jnp.concatenate([t[:, None], forced[:, prev + 1:s]], axis=1)
-        logits, state = model.extend(state, chunk, jnp.ones(chunk.shape, bool), L + prev)
+        logits, state = model.extend(state, chunk, jnp.ones(chunk.shape, bool), L + prev,
+                                     logits_from=-1)
         t = _pick(logits[:, -1], allow[s])
         ids = ids.at[:, s].set(t)
         prev = s

@@ -8,23 +8,22 @@ from flax import nnx, struct
 
 from crayon_jax.model.config import ModelConfig
 from crayon_jax.model.layers import DecoderBlock, Dense, RMSNorm, ViT, _normal
-from crayon_jax.types import Observation
 
 
 @struct.dataclass
 class DecodeState:
-    """KV cache of one batch of decodes.
+    """KV cache of one batch of decodes: image tokens in slots ``0..M-1``, text after them.
 
     Attributes:
-      k, v: per LM layer ``[B, S, H, Dh]`` text keys/values by cache slot.
-      mem_kv: per LM layer ``(k, v)`` of the image tokens ``[B, M, H, Dh]``.
-      key_mask: ``[B, S]`` slots holding real tokens (prompt padding stays False).
+      k, v: per LM layer ``[B, M + S, H, Dh]`` keys/values by slot (slot ``M + t`` holds text
+        cache position ``t``).
+      key_mask: ``[B, M + S]`` slots holding real keys (image slots True, prompt padding and
+        unwritten slots False).
       next_pos: ``[B]`` RoPE position of the next token (real tokens so far).
     """
 
     k: tuple
     v: tuple
-    mem_kv: tuple
     key_mask: jax.Array
     next_pos: jax.Array
 
@@ -47,7 +46,8 @@ class VLA(nnx.Module):
         dtype = jnp.dtype(cfg.dtype)
         self.cfg = cfg
         self.vit = ViT(cfg.image_size, cfg.patch_size, cfg.vit_dim, cfg.vit_depth,
-                       cfg.vit_heads, cfg.vit_mlp, cfg.lm_dim, rngs=rngs, dtype=dtype)
+                       cfg.vit_heads, cfg.vit_mlp, cfg.lm_dim, rngs=rngs, dtype=dtype,
+                       attn_impl=cfg.attn_impl)
         self.lm = nnx.Dict(
             embed=nnx.Param(_normal(rngs.params(), (cfg.vocab_size, cfg.lm_dim), 1.0)),
             blocks=nnx.List([
@@ -55,7 +55,7 @@ class VLA(nnx.Module):
                              lora_rank=cfg.lora_rank, lora_alpha=cfg.lora_alpha,
                              adapter_len=cfg.adapter_len
                              if i >= cfg.lm_depth - cfg.adapter_layers else 0,
-                             dtype=dtype)
+                             dtype=dtype, attn_impl=cfg.attn_impl)
                 for i in range(cfg.lm_depth)]),
             norm=RMSNorm(cfg.lm_dim, dtype),
             head=Dense(cfg.lm_dim, cfg.vocab_size, rngs=rngs, dtype=dtype),
@@ -71,13 +71,12 @@ class VLA(nnx.Module):
         """Per-layer image keys/values from image tokens ``[B, M, D]``."""
         return tuple(blk.memory_kv(mem) for blk in self.lm["blocks"])
 
-    def _run(self, tokens, positions, mem_kv, key_mask, caches, start, logits_from=0):
+    def _run(self, tokens, positions, key_mask, kvs, start, logits_from=0):
         x = self.lm["embed"][...][tokens].astype(self.dtype)
         new = []
-        for i, blk in enumerate(self.lm["blocks"]):
-            x, c = blk(x, positions, mem_kv[i], key_mask,
-                       None if caches is None else caches[i], start)
-            new.append(c)
+        for blk, kv in zip(self.lm["blocks"], kvs, strict=True):
+            x, kv = blk(x, positions, key_mask, kv, start)
+            new.append(kv)
         x = x[:, logits_from:]
         logits = self.lm["head"](self.lm["norm"](x)).astype(jnp.float32)
         return logits, new
@@ -98,38 +97,48 @@ class VLA(nnx.Module):
           logits ``[B, T - logits_from, V]`` float32; row ``t`` predicts token
           ``logits_from + t + 1``.
         """
-        mem_kv = self.memory_kv(self.encode_image(image))
-        logits, _ = self._run(tokens, positions_from_mask(token_mask), mem_kv, token_mask,
-                              None, 0, logits_from)
+        state = self.init_state(image, tokens.shape[1])
+        logits, _ = self.extend(state, tokens, token_mask, 0, logits_from)
         return logits
 
     # -- cached decoding -----------------------------------------------------------------------
-    def init_state(self, obs: Observation, cache_len: int) -> DecodeState:
-        """Empty cache of ``cache_len`` slots with the image memory of ``obs`` computed."""
-        B = obs.tokens.shape[0]
+    def init_state(self, image: jax.Array, cache_len: int) -> DecodeState:
+        """A cache of ``cache_len`` text slots after the image keys/values of ``image``.
+
+        Args:
+          image: ``[B, S, S, 3]`` uint8.
+          cache_len: text slots (prompt + answer).
+        """
+        mem = self.encode_image(image)
+        B, M = mem.shape[:2]
         cfg = self.cfg
-        shape = (B, cache_len, cfg.lm_heads, cfg.lm_dim // cfg.lm_heads)
-        zeros = tuple(jnp.zeros(shape, self.dtype) for _ in range(cfg.lm_depth))
-        return DecodeState(k=zeros, v=zeros, mem_kv=self.memory_kv(self.encode_image(obs.image)),
-                           key_mask=jnp.zeros((B, cache_len), bool),
+        pad = jnp.zeros((B, cache_len, cfg.lm_heads, cfg.lm_dim // cfg.lm_heads), self.dtype)
+        kv = [tuple(jnp.concatenate([a.astype(self.dtype), pad], axis=1) for a in layer)
+              for layer in self.memory_kv(mem)]
+        return DecodeState(k=tuple(a for a, _ in kv), v=tuple(b for _, b in kv),
+                           key_mask=jnp.concatenate([jnp.ones((B, M), bool),
+                                                     jnp.zeros((B, cache_len), bool)], axis=1),
                            next_pos=jnp.zeros((B,), jnp.int32))
 
-    def extend(self, state: DecodeState, tokens: jax.Array, mask: jax.Array, start
-               ) -> tuple[jax.Array, DecodeState]:
-        """Feeds a chunk of tokens into the cache at slots ``start .. start + T - 1``.
+    def extend(self, state: DecodeState, tokens: jax.Array, mask: jax.Array, start,
+               logits_from: int = 0) -> tuple[jax.Array, DecodeState]:
+        """Feeds a chunk of tokens into the cache at text slots ``start .. start + T - 1``.
 
         Args:
           state: DecodeState.
           tokens: ``[B, T]`` int32; mask: ``[B, T]`` bool (False = padding, never attended).
-          start: first cache slot (static int or traced scalar).
+          start: first text slot (static int or traced scalar).
+          logits_from: static first chunk position to return logits for (``-1``: the last).
 
         Returns:
-          logits ``[B, T, V]`` float32 and the updated state.
+          logits ``[B, T - logits_from, V]`` float32 (``[B, 1, V]`` for ``-1``) and the
+          updated state.
         """
-        key_mask = jax.lax.dynamic_update_slice_in_dim(state.key_mask, mask, start, axis=1)
+        slot = self.cfg.n_patches + start
+        key_mask = jax.lax.dynamic_update_slice_in_dim(state.key_mask, mask, slot, axis=1)
         pos = positions_from_mask(mask, state.next_pos)
-        logits, caches = self._run(tokens, pos, state.mem_kv, key_mask,
-                                   list(zip(state.k, state.v, strict=True)), start)
+        logits, kvs = self._run(tokens, pos, key_mask, list(zip(state.k, state.v, strict=True)),
+                                slot, logits_from)
         return logits, DecodeState(
-            k=tuple(c[0] for c in caches), v=tuple(c[1] for c in caches), mem_kv=state.mem_kv,
-            key_mask=key_mask, next_pos=state.next_pos + mask.sum(-1).astype(jnp.int32))
+            k=tuple(c[0] for c in kvs), v=tuple(c[1] for c in kvs), key_mask=key_mask,
+            next_pos=state.next_pos + mask.sum(-1).astype(jnp.int32))

@@ -29,6 +29,11 @@ class SimConfig:
       hull_buckets: MJX only: the (primitive, hull) pairs of one geom-type pair run as at most
         this many padded kernels (``sim/mjx_hulls.py``; same contacts; fewer kernels compile
         faster, more waste less padded work); 0 = MJX's own grouping, one kernel per hull.
+      max_link_hulls: contact-pair budget of converted objects (``sim/hull_budget.py``): the
+        target link's hulls (paired with every hand proxy) are merged down to at most this
+        many per body; 0 = all hulls. Default 2 (and 2 below): on 30 shared objects it cut
+        the median pair count from 26 to 8 with no loss of GT success (BENCHMARKS.md).
+      max_parent_hulls: the same for the parent link's hulls (paired with the palm only).
     """
 
     timestep: float = 0.004
@@ -47,6 +52,8 @@ class SimConfig:
     start_penetration_tol: float = 1e-3
     blowup_vel: float = 1e3
     hull_buckets: int = 3
+    max_link_hulls: int = 2
+    max_parent_hulls: int = 2
 
     @property
     def total_steps(self) -> int:

@@ -2,7 +2,8 @@
 
 Reads only the converter's output files (manifest records and ``object.xml``), never the
 ``assets/`` code. The contact-pair budget follows reference/mjx_probe.md: the target link's
-hulls are paired with every hand proxy, the parent link's hulls with the palm only.
+hulls are paired with every hand proxy, the parent link's hulls with the palm only, each merged
+down to ``SimConfig.max_link_hulls`` / ``max_parent_hulls`` hulls (``sim/hull_budget.py``).
 """
 
 from __future__ import annotations
@@ -17,6 +18,8 @@ import mujoco
 import numpy as np
 
 from crayon_jax import geometry
+from crayon_jax.sim.config import SimConfig
+from crayon_jax.sim.hull_budget import merge_link_hulls
 from crayon_jax.sim.policies import (
     _kinematics,
     _random_perp,
@@ -96,6 +99,9 @@ def object_scene(asset: ObjectAsset, joint: str, **kwargs) -> Scene:
     if not link:
         raise ValueError(f"object {asset.object_id}: link {child!r} of joint {joint!r} has no "
                          "collision hulls")
+    sim = kwargs.get("sim") or SimConfig()
+    link = merge_link_hulls(spec, link, sim.max_link_hulls, "linkhull")
+    around = merge_link_hulls(spec, around, sim.max_parent_hulls, "parenthull")
     return build_scene(spec, joint, collision_geoms=link, palm_only_geoms=around,
                        name=f"{asset.object_id}/{joint}@{kwargs.get('scale', 1.0):.2f}",
                        **kwargs)

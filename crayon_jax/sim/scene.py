@@ -128,6 +128,21 @@ class Scene:
         """Number of object joint values in a Trial."""
         return int(self.obj_qadr.shape[0])
 
+    def pair_hulls(self) -> dict[str, int]:
+        """The contact-pair budget per paired object body: ``{body name: geoms paired}``.
+
+        With ``n_pairs`` this is what MJX's per-step collision cost follows (every pair is
+        evaluated every step).
+        """
+        m = self.mj_model
+        out: dict[str, int] = {}
+        obj = {int(b) if self.geom_is_hand[a] else int(a)
+               for a, b in zip(m.pair_geom1, m.pair_geom2, strict=True)}
+        for g in sorted(obj):
+            b = mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_BODY, int(m.geom_bodyid[g]))
+            out[b] = out.get(b, 0) + 1
+        return out
+
     def object_joint_names(self) -> list[str]:
         """Names of the object joints, in Trial.object_qpos order."""
         m = self.mj_model

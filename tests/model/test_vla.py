@@ -11,7 +11,7 @@ from flax import nnx
 from synth import synth_samples
 
 from crayon_jax.model import config as mc
-from crayon_jax.model import decode
+from crayon_jax.model import decode, layers
 from crayon_jax.model.freeze import path_str, trainable_paths
 from crayon_jax.model.policy import make_policy_fn
 from crayon_jax.train.step import LossWeights, batch_from_loader, make_train_step
@@ -149,7 +149,7 @@ def test_cached_extend_matches_teacher_forcing(tiny_model):
     seq = jnp.concatenate([obs.tokens, ans], 1)
     mask = jnp.concatenate([obs.token_mask, jnp.ones(ans.shape, bool)], 1)
     full = tiny_model(obs.image, seq, mask)
-    state = tiny_model.init_state(obs, seq.shape[1])
+    state = tiny_model.init_state(obs.image, seq.shape[1])
     lg1, state = tiny_model.extend(state, obs.tokens, obs.token_mask, 0)
     lg2, state = tiny_model.extend(state, ans[:, :5], jnp.ones((2, 5), bool), L)
     np.testing.assert_allclose(lg1[:, -1], full[:, L - 1], rtol=1e-4, atol=1e-4)
@@ -157,3 +157,56 @@ def test_cached_extend_matches_teacher_forcing(tiny_model):
     # logits_from computes the same rows
     part = tiny_model(obs.image, seq, mask, L - 1)
     np.testing.assert_allclose(part, full[:, L - 1:], rtol=1e-5, atol=1e-5)
+
+
+def test_sdpa_impls_agree_and_mask():
+    key = jax.random.key(3)
+    kq, kk, kv = jax.random.split(key, 3)
+    q = jax.random.normal(kq, (2, 3, 2, 8))
+    k = jax.random.normal(kk, (2, 5, 2, 8))
+    v = jax.random.normal(kv, (2, 5, 2, 8))
+    allowed = jnp.array([[True, True, False, False, False]] * 3)[None].repeat(2, 0)
+    allowed = allowed.at[1, :, 4].set(True)
+    ref = layers.sdpa(q, k, v, allowed, "einsum")
+    np.testing.assert_allclose(layers.sdpa(q, k, v, allowed, "xla"), ref, rtol=1e-5, atol=1e-5)
+    # hand-worked: one visible key -> its value; masked keys never contribute
+    one = jnp.zeros((2, 3, 5), bool).at[:, :, 1].set(True)
+    np.testing.assert_allclose(layers.sdpa(q, k, v, one, "einsum"),
+                               jnp.broadcast_to(v[:, 1:2], q.shape), rtol=1e-6)
+    v_poison = v.at[0, 2:4].set(1e6)
+    np.testing.assert_allclose(layers.sdpa(q, k, v_poison, allowed, "einsum")[0], ref[0],
+                               rtol=1e-6)
+
+
+def test_attn_impl_is_validated_and_loads_across_impls(tiny_model):
+    with pytest.raises(ValueError, match="attn_impl"):
+        dataclasses.replace(TINY, attn_impl="flash")
+    other = dataclasses.replace(TINY, attn_impl="xla").load(nnx.state(tiny_model, nnx.Param))
+    obs = TINY.fake_obs(2)
+    np.testing.assert_allclose(other(obs.image, obs.tokens, obs.token_mask),
+                               tiny_model(obs.image, obs.tokens, obs.token_mask),
+                               rtol=1e-4, atol=1e-4)
+
+
+def test_merge_lora_folds_adapters():
+    from crayon_jax.model.policy import merge_lora
+
+    model = TINY.create(jax.random.key(1))
+    # zero lora_b: the fold is exact
+    obs = TINY.fake_obs(2)
+    merged = merge_lora(model)
+    assert merged.cfg.lora_rank == 0
+    assert not any(p.endswith(("lora_a", "lora_b")) for p in trainable_paths(merged, ".*"))
+    ref = model(obs.image, obs.tokens, obs.token_mask)
+    np.testing.assert_array_equal(merged(obs.image, obs.tokens, obs.token_mask), ref)
+    # non-zero LoRA: same function up to float32 rounding, and the policy answers the same
+    for path, var in nnx.to_flat_state(nnx.state(model, nnx.Param)):
+        if path[-1] == "lora_b":
+            var.set_value(0.05 * jax.random.normal(jax.random.key(len(path)), var.shape))
+    ref0, ref = ref, model(obs.image, obs.tokens, obs.token_mask)
+    assert float(jnp.max(jnp.abs(ref - ref0))) > 1e-3  # the LoRA now changes the output
+    np.testing.assert_allclose(merge_lora(model)(obs.image, obs.tokens, obs.token_mask), ref,
+                               rtol=1e-4, atol=1e-4)
+    a = make_policy_fn(model, fold_lora=False)(obs).answer_tokens
+    b = make_policy_fn(model)(obs).answer_tokens
+    np.testing.assert_array_equal(a, b)

@@ -14,6 +14,8 @@ from mujoco.mjx._src import mesh as mjx_mesh
 from crayon_jax.sim import config, mjx_hulls, objects, policies, rollout
 from crayon_jax.sim import scene as scene_lib
 
+# the converter's hulls as they are (no contact-pair budget merging them)
+ALL_HULLS = dataclasses.replace(config.SimConfig(), max_link_hulls=0, max_parent_hulls=0)
 
 def _hull_ids(m: mujoco.MjModel) -> list[int]:
     return sorted({int(m.geom_dataid[g]) for g in range(m.ngeom)
@@ -25,7 +27,7 @@ def test_face_normals_are_outward_on_7221(ci_converted):
     puts vertices up to > 0.1 m in front of some face (the cause of the missed contacts)."""
     root, _ = ci_converted
     asset = objects.load_asset(root, "7221")
-    sc = objects.object_scene(asset, asset.joints[0]["name"])
+    sc = objects.object_scene(asset, asset.joints[0]["name"], sim=ALL_HULLS)
     m = sc.mj_model
     ids = _hull_ids(m)
     assert len(ids) >= 8
@@ -130,7 +132,7 @@ def test_stack_meshes_pads_without_changing_support(ci_converted):
     """Padding repeats entries: every padded hull has the same support in any direction."""
     root, _ = ci_converted
     asset = objects.load_asset(root, "7221")
-    sc = objects.object_scene(asset, asset.joints[0]["name"])
+    sc = objects.object_scene(asset, asset.joints[0]["name"], sim=ALL_HULLS)
     meshes = [sc.mjx_model._impl.mesh_convex[i] for i in _hull_ids(sc.mj_model)[:5]]
     st = mjx_hulls.stack_meshes(meshes)
     dirs = jax.random.normal(jax.random.PRNGKey(0), (32, 3))
