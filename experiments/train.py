@@ -23,6 +23,7 @@ def main(argv=None) -> None:
     p.add_argument("--data", required=True, help="dataset folder (data.generate output)")
     p.add_argument("--out", default=None, help="summary.json folder (default runs/train_<config>)")
     p.add_argument("--steps", type=int, default=None, help="override steps")
+    p.add_argument("--warmup", type=int, default=None, help="override warmup steps")
     p.add_argument("--seed", type=int, default=None, help="override seed")
     p.add_argument("--level", default=None, help="override prompt level")
     a = p.parse_args(argv)
@@ -30,8 +31,8 @@ def main(argv=None) -> None:
     from crayon_jax.train import loop
     from crayon_jax.train.config import get_config
 
-    over = {k: v for k, v in (("steps", a.steps), ("seed", a.seed), ("level", a.level))
-            if v is not None}
+    over = {k: v for k, v in (("steps", a.steps), ("warmup", a.warmup), ("seed", a.seed),
+                              ("level", a.level)) if v is not None}
     cfg = get_config(a.config, **over)
     out = Path(a.out or f"runs/train_{cfg.name}")
     summary, _ = loop.run(cfg, a.data, log=lambda r: print(json.dumps(

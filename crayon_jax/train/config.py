@@ -44,6 +44,14 @@ class TrainConfig:
     seed: int = 0
     doc: str = ""
 
+    def __post_init__(self):
+        if self.steps < 1 or self.batch_size < 1:
+            raise ValueError(f"train config {self.name!r}: steps ({self.steps}) and batch_size "
+                             f"({self.batch_size}) must be >= 1")
+        if not 0 <= self.warmup < self.steps:
+            raise ValueError(f"train config {self.name!r}: warmup ({self.warmup}) must be in "
+                             f"[0, steps = {self.steps}); lower warmup (--warmup) or raise steps")
+
     def model_config(self) -> mc.ModelConfig:
         """The ModelConfig preset with ``model_overrides`` applied."""
         return dataclasses.replace(mc.get_config(self.model), **dict(self.model_overrides))

@@ -69,3 +69,16 @@ def test_masked_mean_ignores_padding():
     x = jnp.array([1.0, 3.0, 100.0])
     np.testing.assert_allclose(masked_mean(x, jnp.array([True, True, False])), 2.0)
     np.testing.assert_allclose(masked_mean(x, jnp.zeros(3, bool)), 0.0)
+
+
+def test_train_config_rejects_bad_schedule():
+    import pytest
+
+    from crayon_jax.train.config import get_config
+
+    assert get_config("debug", steps=21).warmup == 20
+    with pytest.raises(ValueError, match="warmup"):
+        get_config("debug", steps=10)  # warmup 20 >= steps: would fail inside optax
+    assert get_config("debug", steps=10, warmup=2).steps == 10
+    with pytest.raises(ValueError, match="steps"):
+        get_config("debug", steps=0, warmup=0)
