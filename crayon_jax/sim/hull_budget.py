@@ -140,11 +140,10 @@ def merge_link_hulls(spec: mujoco.MjSpec, geoms: tuple[str, ...], cap: int,
             mesh_name = f"{body}_{tag}{k}"
             spec.add_mesh(name=mesh_name, uservert=pts.astype(np.float32).ravel().tolist(),
                           maxhullvert=MAX_HULL_VERTICES)
-            g = first.parent.add_geom(
+            first.parent.add_geom(
                 name=mesh_name, type=mujoco.mjtGeom.mjGEOM_MESH, meshname=mesh_name,
                 group=first.group, contype=first.contype, conaffinity=first.conaffinity,
                 friction=first.friction, rgba=first.rgba, density=0.0)
-            del g
             out.append(mesh_name)
             for i in group:
                 spec.delete(spec.geom(names[i]))
