@@ -39,28 +39,27 @@ def bench_object(assets: str, oid: str, batch: int, native_n: int, repeats: int,
     base = config.get_preset("strict")
     runs = [(buckets[0], budgets[0])] + [(k, budgets[0]) for k in buckets[1:]] + [
         (buckets[0], b) for b in budgets[1:]]
-    variants, out, head = [], None, None
+    variants = []
     for k, (nl, npar) in runs:
         sim = dataclasses.replace(base.sim, hull_buckets=k, max_link_hulls=nl,
                                   max_parent_hulls=npar)
         proto = dataclasses.replace(base, sim=sim)
         sc_v = objects.object_scene(asset, joint, sim=sim)
-        if head is None:  # the headline scene: its trials are the ones every variant runs
-            sc, head = sc_v, proto
-            samples = objects.link_surface_samples(sc)
+        if not variants:  # the headline: its scene's trials are the ones every variant runs
+            sc, head_proto = sc_v, proto
             trials = policies.batch(objects.surface_trial, jax.random.PRNGKey(int(oid) % 9973),
-                                    batch, sc, samples)
+                                    batch, sc, objects.link_surface_samples(sc))
         fn = rollout.make_rollout_fn(sc_v, proto)
         res, compile_s, run_s = compile_and_time(fn.jitted, trials, repeats)
-        out = res if out is None else out
+        if not variants:
+            out = res
         variants.append(dict(hull_buckets=k, max_link_hulls=nl, max_parent_hulls=npar,
                              pairs=sc_v.n_pairs, pair_hulls=sc_v.pair_hulls(),
                              compile_s=compile_s, run_s=run_s, mjx_trials_per_s=batch / run_s))
         print(json.dumps(dict(object=oid, **variants[-1])), flush=True)
-    base = head
     n = min(native_n, batch)
     sub = jax.tree_util.tree_map(lambda x: x[:n], trials)
-    nat_fn = native.make_native_rollout_fn(sc, base)
+    nat_fn = native.make_native_rollout_fn(sc, head_proto)
     nat_fn(sub)
     t0 = time.perf_counter()
     nat = nat_fn(sub)
