@@ -14,7 +14,7 @@ import argparse
 import json
 from pathlib import Path
 
-from experiments._env import setup_gl
+from experiments._env import enable_compile_cache, setup_gl
 
 
 def main(argv=None) -> None:
@@ -31,6 +31,7 @@ def main(argv=None) -> None:
     p.add_argument("--out", default="runs/actionability")
     a = p.parse_args(argv)
     setup_gl()
+    enable_compile_cache()  # $CRAYON_JAX_COMPILE_CACHE=off disables it
 
     import cv2
     import jax

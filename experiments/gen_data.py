@@ -13,7 +13,7 @@ from __future__ import annotations
 import argparse
 import json
 
-from experiments._env import setup_gl
+from experiments._env import enable_compile_cache, setup_gl
 
 
 def main(argv=None) -> None:
@@ -30,6 +30,7 @@ def main(argv=None) -> None:
     p.add_argument("--log-jobs", action="store_true", help="one line per finished job")
     a = p.parse_args(argv)
     setup_gl()
+    enable_compile_cache()  # $CRAYON_JAX_COMPILE_CACHE=off disables it
 
     from crayon_jax.data.config import get_config
     from crayon_jax.data.generate import generate

@@ -16,7 +16,7 @@ import pathlib
 import tempfile
 import time
 
-from experiments._env import write_atomic
+from experiments._env import enable_compile_cache, write_atomic
 
 
 def _plot(rows, path: pathlib.Path) -> None:
@@ -51,6 +51,7 @@ def main(argv=None) -> None:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--out", default="runs/sweep", help="output folder")
     a = p.parse_args(argv)
+    enable_compile_cache()  # $CRAYON_JAX_COMPILE_CACHE=off disables it
 
     from crayon_jax.eval import sweep
 

@@ -14,7 +14,7 @@ import argparse
 import json
 from pathlib import Path
 
-from experiments._env import write_atomic
+from experiments._env import enable_compile_cache, write_atomic
 
 
 def main(argv=None) -> None:
@@ -27,6 +27,7 @@ def main(argv=None) -> None:
     p.add_argument("--seed", type=int, default=None, help="override seed")
     p.add_argument("--level", default=None, help="override prompt level")
     a = p.parse_args(argv)
+    enable_compile_cache()  # $CRAYON_JAX_COMPILE_CACHE=off disables it
 
     from crayon_jax.train import loop
     from crayon_jax.train.config import get_config

@@ -6,6 +6,8 @@ import sys
 from pathlib import Path
 
 os.environ.setdefault("JAX_PLATFORMS", "cpu")
+# Entry points run as subprocesses turn on the persistent compile cache: keep tests hermetic.
+os.environ.setdefault("CRAYON_JAX_COMPILE_CACHE", "off")
 # Offscreen rendering on a CPU machine goes through EGL (Mesa) where it is installed.
 if "MUJOCO_GL" not in os.environ:
     import ctypes.util
