@@ -2,7 +2,9 @@
 
 Usage (one GPU): ``python benchmarks/bench_policy.py --plan "small:8192,1;base:256" --out o.jsonl``.
 A plan item is ``preset[+option...]:batches``; options: ``step`` (stepwise decoder), ``nofold``
-(keep the LoRA matmuls), ``einsum`` / ``xla`` / ``cudnn`` (``ModelConfig.attn_impl``).
+(keep the LoRA matmuls), ``einsum`` / ``xla`` / ``cudnn`` (``ModelConfig.attn_impl``),
+``level<letters>`` (prompts of those levels only, e.g. ``levela``; default all four mixed),
+``notrim`` (keep the batch's all-padding prompt columns; ``policy.trim_prompt``).
 Prints one JSON line per (config, batch): predictions/s, compile seconds, median run seconds,
 XLA memory estimate and the device's peak bytes so far. Random weights: decoding cost does
 not depend on the weights (the answer length is fixed by the grammar).
@@ -22,13 +24,23 @@ from flax import nnx
 
 from crayon_jax.model.config import get_config
 from crayon_jax.model.layers import ATTN_IMPLS
-from crayon_jax.model.policy import make_policy_fn
+from crayon_jax.model.policy import make_policy_fn, trim_prompt
 
 
 def _tile_obs(obs, batch):
     reps = -(-batch // obs.tokens.shape[0])
     return jax.tree_util.tree_map(
         lambda a: jnp.tile(a, (reps,) + (1,) * (a.ndim - 1))[:batch], obs)
+
+
+def _flops(compiled) -> float:
+    """XLA's FLOP estimate of a compiled program (0 where the backend gives none)."""
+    try:
+        cost = compiled.cost_analysis()
+        cost = cost[0] if isinstance(cost, list | tuple) else cost
+        return float((cost or {}).get("flops", 0.0))
+    except Exception:  # some backends do not implement it
+        return 0.0
 
 
 def bench(item: str, batches, repeats: int, deadline: float, out):
@@ -42,7 +54,11 @@ def bench(item: str, batches, repeats: int, deadline: float, out):
     n_params = sum(int(np.prod(v.get_value().shape))
                    for _, v in nnx.to_flat_state(nnx.state(model, nnx.Param)))
     policy = make_policy_fn(model, cfg, stepwise=stepwise, fold_lora="nofold" not in opts)
-    base_obs = cfg.fake_obs(64)
+    levels = next((o[5:] for o in opts if o.startswith("level")), "abcd")
+    trim = "notrim" not in opts
+    base_obs = cfg.fake_obs(64, levels=levels)
+    if trim:
+        base_obs = trim_prompt(base_obs)
     for b in batches:
         if time.time() > deadline:
             print(json.dumps({"variant": item, "batch": b, "skipped": "time budget"}), flush=True)
@@ -70,7 +86,10 @@ def bench(item: str, batches, repeats: int, deadline: float, out):
         stats = jax.devices()[0].memory_stats() or {}
         rec = {
             "config": name, "variant": item, "attn_impl": cfg.attn_impl,
-            "fold_lora": "nofold" not in opts, "params_M": round(n_params / 1e6, 2), "batch": b,
+            "fold_lora": "nofold" not in opts, "levels": levels, "trim": trim,
+            "prompt_len": int(obs.tokens.shape[1]),
+            "gflop_per_pred": round(_flops(compiled) / b / 1e9, 3),
+            "params_M": round(n_params / 1e6, 2), "batch": b,
             "decoder": "stepwise" if stepwise else "jump",
             "predictions_per_s": round(b / run_s, 1), "run_s": round(run_s, 5),
             "compile_s": round(compile_s, 2),

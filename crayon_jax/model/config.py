@@ -150,14 +150,19 @@ class ModelConfig:
             token_mask=jax.ShapeDtypeStruct((batch, L), jnp.bool_),
         )
 
-    def fake_obs(self, batch: int = 2, key: jax.Array | None = None) -> Observation:
-        """A valid random Observation: random image, real level-(d) prompts with random numbers."""
+    def fake_obs(self, batch: int = 2, key: jax.Array | None = None,
+                 levels: str = "abcd") -> Observation:
+        """A valid random Observation: random image, real prompts with random numbers.
+
+        Row i has prompt level ``levels[i % len(levels)]`` (paper's Input (a)-(d)) and task
+        pull / push alternating.
+        """
         from crayon_jax.prompts import templates
 
         rng = np.random.default_rng(0 if key is None else int(jax.random.randint(key, (), 0,
                                                                                   2**30)))
         qs = [templates.question_text(
-            templates.LEVELS[i % 4], rng.integers(0, templates.PIXEL_MAX + 1, 2),
+            levels[i % len(levels)], rng.integers(0, templates.PIXEL_MAX + 1, 2),
             *rng.integers(templates.BIN_MIN, templates.BIN_MAX + 1, (3, 2)),
             task=("pull", "push")[i % 2]) for i in range(batch)]
         tokens, mask = get_tokenizer().encode_prompts(qs, self.max_prompt_len)

@@ -6,6 +6,7 @@ import dataclasses
 from collections.abc import Callable
 
 import jax
+import numpy as np
 from flax import nnx
 
 from crayon_jax.model import decode
@@ -44,8 +45,37 @@ def merge_lora(model):
     return merged.load(nnx.from_flat_state(list(out.items())))
 
 
+def trim_prompt(obs: Observation, multiple: int = 8) -> Observation:
+    """Drops the leading prompt columns that are padding in every row of the batch.
+
+    Prompts are left-padded (they all end in the last column) and RoPE positions count real
+    tokens only (``vla.positions_from_mask``), so the cut changes no position and no attended
+    key: the answer is the same, at the cost of the prompt the batch really has. The kept
+    length is the batch's longest prompt rounded up to ``multiple`` (at most L), so batches
+    of one prompt level share one compiled program.
+
+    Args:
+      obs: Observation with ``tokens`` / ``token_mask`` ``[B, L]`` (host or device arrays).
+      multiple: the kept length is a multiple of this, or L.
+
+    Returns:
+      ``obs`` with ``tokens`` / ``token_mask`` ``[B, L']``, ``L' <= L``.
+    """
+    mask = np.asarray(obs.token_mask)
+    L = mask.shape[1]
+    longest = int(mask.sum(axis=1).max()) if mask.size else L
+    keep = min(L, max(multiple, -(-longest // multiple) * multiple))
+    if keep == L:
+        return obs
+    if mask[:, : L - keep].any():
+        raise ValueError("trim_prompt: a prompt has real tokens before padding; encode prompts "
+                         "left-padded (tokenizer.encode_prompts)")
+    return obs.replace(tokens=obs.tokens[:, L - keep:], token_mask=obs.token_mask[:, L - keep:])
+
+
 def make_policy_fn(model, cfg: ModelConfig | None = None, *, stepwise: bool = False,
-                   fold_lora: bool = True) -> Callable[[Observation], PosePrediction]:
+                   fold_lora: bool = True, trim: bool = True
+                   ) -> Callable[[Observation], PosePrediction]:
     """Builds the policy: constrained greedy decoding of the whole answer, then parsing.
 
     The model is split once (graphdef + state) and the state is passed to a plain
@@ -57,10 +87,12 @@ def make_policy_fn(model, cfg: ModelConfig | None = None, *, stepwise: bool = Fa
       cfg: its ModelConfig (defaults to ``model.cfg``); kept for the factory signature.
       stepwise: decode one token per step (``decode_stepwise``) instead of jump-forward.
       fold_lora: decode with ``merge_lora(model)`` (no low-rank matmuls at run time).
+      trim: cut the prompt columns that are padding in the whole batch (``trim_prompt``);
+        compiles once per batch shape and kept prompt length.
 
     Returns:
       ``policy(obs) -> PosePrediction``; ``policy.jitted(state, obs)`` and ``policy.state``
-      are exposed for lowering/benchmarks.
+      are exposed for lowering/benchmarks (``jitted`` takes the observation as given, untrimmed).
     """
     del cfg
     graphdef, state = nnx.split(merge_lora(model) if fold_lora else model)
@@ -72,7 +104,7 @@ def make_policy_fn(model, cfg: ModelConfig | None = None, *, stepwise: bool = Fa
         return decode.prediction_from_ids(dec(m, obs))
 
     def policy(obs: Observation) -> PosePrediction:
-        return jitted(state, obs)
+        return jitted(state, trim_prompt(obs) if trim else obs)
 
     policy.jitted = jitted
     policy.state = state

@@ -8,7 +8,7 @@ import pytest
 from crayon_jax.model import config as mc
 from crayon_jax.model import decode
 from crayon_jax.model import tokenizer as tk
-from crayon_jax.model.policy import make_policy_fn
+from crayon_jax.model.policy import make_policy_fn, trim_prompt
 from crayon_jax.prompts import templates
 
 TINY = mc.get_config("tiny")
@@ -77,3 +77,28 @@ def test_prediction_from_ids_hand_worked():
     assert bool(p.ok[0])
     bad = ids.at[0, 0].set(tk.PAD)
     assert not bool(decode.prediction_from_ids(bad).ok[0])
+
+
+def test_trimmed_prompt_same_logits_and_answers():
+    model = TINY.create(jax.random.key(6))
+    obs = TINY.fake_obs(6, levels="a")  # the shortest prompts: most columns are padding
+    short = trim_prompt(obs)
+    L, Ls = obs.tokens.shape[1], short.tokens.shape[1]
+    longest = int(np.asarray(obs.token_mask).sum(1).max())
+    assert longest <= Ls < L and Ls % 8 == 0 and Ls - longest < 8
+    # teacher-forced logits of the answer positions: the cut changes no position or key
+    ans = make_policy_fn(model, trim=False)(obs).answer_tokens
+    full = model(obs.image, jnp.concatenate([obs.tokens, ans], 1),
+                 jnp.concatenate([obs.token_mask, jnp.ones(ans.shape, bool)], 1), L - 1)
+    cut = model(short.image, jnp.concatenate([short.tokens, ans], 1),
+                jnp.concatenate([short.token_mask, jnp.ones(ans.shape, bool)], 1), Ls - 1)
+    np.testing.assert_allclose(np.asarray(cut), np.asarray(full), rtol=1e-4, atol=1e-4)
+    policy = make_policy_fn(model)
+    np.testing.assert_array_equal(policy(obs).answer_tokens, ans)
+    policy(TINY.fake_obs(6, key=jax.random.key(3), levels="a"))
+    assert policy.jitted._cache_size() == 1  # same level, same kept length: one compile
+    mixed = TINY.fake_obs(4)  # level (d) rows keep (nearly) the whole prompt
+    assert trim_prompt(mixed).tokens.shape[1] >= int(np.asarray(mixed.token_mask).sum(1).max())
+    bad = obs.replace(token_mask=obs.token_mask.at[:, 0].set(True))
+    with pytest.raises(ValueError, match="left-padded"):
+        trim_prompt(bad)
