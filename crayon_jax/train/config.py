@@ -24,6 +24,7 @@ class TrainConfig:
         then cosine decay to ``lr * end_lr_frac`` at ``steps``.
       stop_when_exact: stop once two epochs in a row were exact under teacher forcing.
       log_every: steps between logged terms.
+      ckpt_every: steps between checkpoints (when the run has a checkpoint folder).
       seed: model init and sample order.
       doc: command, runtime, result.
     """
@@ -41,13 +42,15 @@ class TrainConfig:
     end_lr_frac: float = 0.05
     stop_when_exact: bool = False
     log_every: int = 10
+    ckpt_every: int = 100
     seed: int = 0
     doc: str = ""
 
     def __post_init__(self):
-        if self.steps < 1 or self.batch_size < 1:
-            raise ValueError(f"train config {self.name!r}: steps ({self.steps}) and batch_size "
-                             f"({self.batch_size}) must be >= 1")
+        if min(self.steps, self.batch_size, self.log_every, self.ckpt_every) < 1:
+            raise ValueError(f"train config {self.name!r}: steps ({self.steps}), batch_size "
+                             f"({self.batch_size}), log_every ({self.log_every}) and "
+                             f"ckpt_every ({self.ckpt_every}) must be >= 1")
         if not 0 <= self.warmup < self.steps:
             raise ValueError(f"train config {self.name!r}: warmup ({self.warmup}) must be in "
                              f"[0, steps = {self.steps}); lower warmup (--warmup) or raise steps")

@@ -1,9 +1,16 @@
-"""Training run: samples from a dataset folder -> steps -> exact-answer rate (no checkpoints)."""
+"""Training run: samples from a dataset folder -> steps -> exact-answer rate.
+
+With a checkpoint folder the run saves its state every ``cfg.ckpt_every`` steps and at the end
+(``train.checkpoint``), and a run started again on the same folder goes on from the last saved
+step: same batches in the same order, same history, same result as one uninterrupted run.
+"""
 
 from __future__ import annotations
 
 import dataclasses
+import hashlib
 import itertools
+import json
 import time
 from pathlib import Path
 
@@ -17,6 +24,7 @@ from crayon_jax.model import decode
 from crayon_jax.model.policy import make_policy_fn
 from crayon_jax.model.tokenizer import get_tokenizer
 from crayon_jax.prompts import templates
+from crayon_jax.train import checkpoint
 from crayon_jax.train.config import TrainConfig
 from crayon_jax.train.step import LossWeights, TrainBatch, batch_from_loader, make_train_step
 
@@ -62,56 +70,110 @@ def exact_answers(model, batches: list[TrainBatch], answers: list[str]
     return texts, np.array([t == a for t, a in zip(texts, answers, strict=True)], bool)
 
 
-def run(cfg: TrainConfig, data_root: str | Path, log=None) -> tuple[dict, object]:
+def make_run_step(cfg: TrainConfig, prompt_len: int):
+    """The jitted step and initial TrainState of ``cfg`` (model from ``cfg.seed``, Adam on the
+    warm-up + cosine schedule, loss weights and freeze filter of the config).
+
+    Args:
+      cfg: TrainConfig; prompt_len: L, the model's ``max_prompt_len``.
+
+    Returns:
+      ``(step, state)`` as ``step.make_train_step`` returns them.
+    """
+    mcfg = dataclasses.replace(cfg.model_config(), max_prompt_len=prompt_len)
+    model = mcfg.create(jax.random.key(cfg.seed))
+    sched = optax.warmup_cosine_decay_schedule(0.0, cfg.lr, cfg.warmup, cfg.steps,
+                                               cfg.lr * cfg.end_lr_frac)
+    return make_train_step(model, optax.adam(sched), trainable=cfg.trainable,
+                           weights=LossWeights.from_config(mcfg))
+
+
+def fingerprint(cfg: TrainConfig, raw: list[dict]) -> str:
+    """Hash of what decides a run's trajectory: the config (all fields) and the samples
+    (question and answer texts, in batch order). A checkpoint is resumed only under the same
+    fingerprint.
+    """
+    qa = [[str(q), str(a)] for b in raw
+          for q, a, v in zip(b["question"], b["answer"], b["valid"], strict=True) if v]
+    blob = json.dumps([dataclasses.asdict(cfg), qa], sort_keys=True, default=str)
+    return hashlib.sha256(blob.encode()).hexdigest()[:16]
+
+
+def run(cfg: TrainConfig, data_root: str | Path, log=None, ckpt_dir: str | Path | None = None
+        ) -> tuple[dict, object]:
     """Trains ``cfg`` on a dataset folder and scores exact answers on the training samples.
 
     Args:
       cfg: TrainConfig.
       data_root: folder written by ``data.generate.generate``.
-      log: optional callable taking one ``{"step", "time_s", terms...}`` dict per logged step.
+      log: optional callable taking one ``{"step", "time_s", terms...}`` dict per logged step
+        (on resume only the steps run now).
+      ckpt_dir: optional folder for ``ckpt.npz``; saved every ``cfg.ckpt_every`` steps and at
+        the end, resumed from when present.
 
     Returns:
       ``(summary, model)``: summary holds ``config``, ``params``, ``samples``, ``steps``,
       ``stopped_early``, ``history`` (logged terms), ``first``/``last`` terms, ``exact_rate``
       (greedy constrained decoding vs ground-truth text), up to 5 ``wrong`` (truth, decoded)
-      pairs, ``distinct_answers``, ``train_s`` (loading included), ``eval_s``.
+      pairs, ``distinct_answers``, ``resumed_from`` (step, 0 for a fresh run), ``train_s``
+      (this process: loading included), ``eval_s``.
+
+    Raises:
+      checkpoint.CheckpointError: ``ckpt_dir`` holds a checkpoint of another config or dataset
+        (delete it or pick another folder).
     """
     t0 = time.perf_counter()
     raw, L = load_samples(data_root, cfg)
-    mcfg = cfg.model_config()
-    mcfg = dataclasses.replace(mcfg, max_prompt_len=L)
-    batches = [batch_from_loader(b, mcfg.max_prompt_len) for b in raw]
-    model = mcfg.create(jax.random.key(cfg.seed))
-    params = sum(int(x.size) for x in jax.tree_util.tree_leaves(nnx.state(model, nnx.Param)))
-    sched = optax.warmup_cosine_decay_schedule(0.0, cfg.lr, cfg.warmup, cfg.steps,
-                                               cfg.lr * cfg.end_lr_frac)
-    step, state = make_train_step(model, optax.adam(sched), trainable=cfg.trainable,
-                                  weights=LossWeights.from_config(mcfg))
-    history, first, streak, terms = [], None, 0, {}
-    for batch in itertools.islice(itertools.cycle(batches), cfg.steps):
+    step, state = make_run_step(cfg, L)
+    batches = [batch_from_loader(b, L) for b in raw]
+    params = sum(int(x.size) for x in jax.tree_util.tree_leaves(
+        nnx.state(state.model(), nnx.Param)))
+    fp = fingerprint(cfg, raw)
+    progress = {"history": [], "first": None, "streak": 0, "last": {}, "done": False}
+    if ckpt_dir is not None and checkpoint.exists(ckpt_dir):
+        state, meta = checkpoint.restore(ckpt_dir, state)
+        if meta.get("fingerprint") != fp:
+            raise checkpoint.CheckpointError(
+                f"{Path(ckpt_dir) / checkpoint.CKPT_NAME}: written by another config or "
+                f"dataset (fingerprint {meta.get('fingerprint')}, this run {fp}); delete it or "
+                "pick another --out")
+        progress = meta["progress"]
+    resumed = int(state.step)
+
+    def save():
+        if ckpt_dir is not None:
+            checkpoint.save(ckpt_dir, state, {"fingerprint": fp, "progress": progress})
+
+    terms = progress["last"]
+    todo = 0 if progress["done"] else cfg.steps - resumed
+    for batch in itertools.islice(itertools.cycle(batches), resumed % len(batches),
+                                  resumed % len(batches) + todo):
         state, terms = step(state, batch)
-        if first is None:
-            first = {k: float(v) for k, v in terms.items()}
+        terms = {k: float(v) for k, v in terms.items()}
+        if progress["first"] is None:
+            progress["first"] = terms
         n = int(state.step)
-        streak = streak + 1 if float(terms["exact"]) == 1.0 else 0
-        done = cfg.stop_when_exact and streak == 2 * len(batches)
-        if n % cfg.log_every == 0 or done or n == cfg.steps:
-            rec = {"step": n, "time_s": round(time.perf_counter() - t0, 2),
-                   **{k: float(v) for k, v in terms.items()}}
-            history.append(rec)
+        progress["streak"] = progress["streak"] + 1 if terms["exact"] == 1.0 else 0
+        progress["done"] = cfg.stop_when_exact and progress["streak"] == 2 * len(batches)
+        progress["last"] = terms
+        if n % cfg.log_every == 0 or progress["done"] or n == cfg.steps:
+            rec = {"step": n, "time_s": round(time.perf_counter() - t0, 2), **terms}
+            progress["history"].append(rec)
             if log is not None:
                 log(rec)
-        if done:
+        if progress["done"] or n == cfg.steps or n % cfg.ckpt_every == 0:
+            save()
+        if progress["done"]:
             break
     t1 = time.perf_counter()
     trained = state.model()
     answers = [str(a) for b in raw for a, v in zip(b["answer"], b["valid"], strict=True) if v]
     texts, hits = exact_answers(trained, batches, answers)
     summary = {
-        "config": cfg.name, "model": mcfg.name, "params": params, "samples": int(hits.size),
+        "config": cfg.name, "model": cfg.model, "params": params, "samples": int(hits.size),
         "level": cfg.level, "steps": int(state.step),
-        "stopped_early": int(state.step) < cfg.steps, "first": first,
-        "last": {k: float(v) for k, v in terms.items()}, "history": history,
+        "stopped_early": int(state.step) < cfg.steps, "first": progress["first"],
+        "last": terms, "history": progress["history"], "resumed_from": resumed,
         "exact_rate": float(hits.mean()),
         "wrong": [[a, t] for a, t, h in zip(answers, texts, hits, strict=True) if not h][:5],
         "distinct_answers": len(set(answers)), "train_s": round(t1 - t0, 2),
