@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import pathlib
 import time
 
@@ -110,6 +111,7 @@ def main(argv=None) -> None:
                         step_s=run_s / (a.batch * proto.sim.total_steps),
                         trial_s=run_s / a.batch, batch=a.batch, device=device,
                         n_pairs=sc.n_pairs, joint=joint, jax=jax.__version__,
+                        xla_flags=os.environ.get("XLA_FLAGS", ""),
                         date=time.strftime("%Y-%m-%d"), settings=settings)
             manifest.update_record(a.assets, oid, mjx_cost=cost)
             rows.append(dict(object=oid, category=asset.category, **cost))
