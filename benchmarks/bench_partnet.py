@@ -2,7 +2,7 @@
 
 Usage:
   python benchmarks/bench_partnet.py --assets mjcf_assets --ids 7221,40147 --batch 16384
-  ... --hull-buckets 3,0 --variant-ids 7221   # also MJX's per-hull kernels (0) on 7221
+  ... --hull-buckets 1,0 --variant-ids 7221   # also MJX's per-hull kernels (0) on 7221
   ... --budgets 2:2,0:0                       # pair budgets (link:parent hulls; 0:0 = all)
 
 Per object (first movable joint, finger grasp, strict preset, surface-sampled GT trials):
@@ -90,7 +90,7 @@ def main():
     p.add_argument("--batch", type=int, default=16384)
     p.add_argument("--native-n", type=int, default=1024)
     p.add_argument("--repeats", type=int, default=2)
-    p.add_argument("--hull-buckets", default="3",
+    p.add_argument("--hull-buckets", default="1",
                    help="comma list of SimConfig.hull_buckets variants (first = headline)")
     p.add_argument("--budgets", default="",
                    help="comma list of link:parent hull budgets (first = headline; default: "

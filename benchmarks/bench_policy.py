@@ -2,7 +2,8 @@
 
 Usage (one GPU): ``python benchmarks/bench_policy.py --plan "small:8192,1;base:256" --out o.jsonl``.
 A plan item is ``preset[+option...]:batches``; options: ``step`` (stepwise decoder), ``nofold``
-(keep the LoRA matmuls), ``einsum`` / ``xla`` / ``cudnn`` (``ModelConfig.attn_impl``),
+(keep the LoRA matmuls), ``einsum`` / ``xla`` / ``cudnn`` (``ModelConfig.attn_impl``; none
+named = the config's, einsum), ``auto`` (the policy's default kernel: cudnn on a GPU),
 ``level<letters>`` (prompts of those levels only, e.g. ``levela``; default all four mixed),
 ``notrim`` (keep the batch's all-padding prompt columns; ``policy.trim_prompt``).
 Prints one JSON line per (config, batch): predictions/s, compile seconds, median run seconds,
@@ -24,7 +25,7 @@ from flax import nnx
 
 from crayon_jax.model.config import get_config
 from crayon_jax.model.layers import ATTN_IMPLS
-from crayon_jax.model.policy import make_policy_fn, trim_prompt
+from crayon_jax.model.policy import inference_attn, make_policy_fn, trim_prompt
 
 
 def _tile_obs(obs, batch):
@@ -53,7 +54,11 @@ def bench(item: str, batches, repeats: int, deadline: float, out):
     model = cfg.create(jax.random.key(0))
     n_params = sum(int(np.prod(v.get_value().shape))
                    for _, v in nnx.to_flat_state(nnx.state(model, nnx.Param)))
-    policy = make_policy_fn(model, cfg, stepwise=stepwise, fold_lora="nofold" not in opts)
+    # The variant's kernel as named (none named = the config's, einsum), or with the option
+    # ``auto`` the policy's default choice (cudnn on a GPU).
+    attn = "auto" if "auto" in opts else None
+    policy = make_policy_fn(model, cfg, stepwise=stepwise, fold_lora="nofold" not in opts,
+                            attn=attn)
     levels = next((o[5:] for o in opts if o.startswith("level")), "abcd")
     trim = "notrim" not in opts
     base_obs = cfg.fake_obs(64, levels=levels)
@@ -85,10 +90,13 @@ def bench(item: str, batches, repeats: int, deadline: float, out):
             break
         stats = jax.devices()[0].memory_stats() or {}
         rec = {
-            "config": name, "variant": item, "attn_impl": cfg.attn_impl,
+            "config": name, "variant": item, "attn_impl": inference_attn(cfg, attn),
             "fold_lora": "nofold" not in opts, "levels": levels, "trim": trim,
             "prompt_len": int(obs.tokens.shape[1]),
-            "gflop_per_pred": round(_flops(compiled) / b / 1e9, 3),
+            # XLA's GPU cost analysis leaves out custom calls (cuDNN, cuBLAS) and was seen
+            # to vary 100x with the batch: the estimate is kept for the CPU only.
+            "gflop_per_pred": (round(_flops(compiled) / b / 1e9, 3)
+                               if jax.default_backend() == "cpu" else None),
             "params_M": round(n_params / 1e6, 2), "batch": b,
             "decoder": "stepwise" if stepwise else "jump",
             "predictions_per_s": round(b / run_s, 1), "run_s": round(run_s, 5),

@@ -73,8 +73,28 @@ def trim_prompt(obs: Observation, multiple: int = 8) -> Observation:
     return obs.replace(tokens=obs.tokens[:, L - keep:], token_mask=obs.token_mask[:, L - keep:])
 
 
+def inference_attn(cfg: ModelConfig, attn: str | None = "auto",
+                   backend: str | None = None) -> str:
+    """The attention kernel the policy decodes with.
+
+    ``auto`` picks cuDNN flash attention (``cudnn``) on a GPU for bfloat16/float16 models (on
+    an H100 it made the ``small`` policy 1.6x faster than ``einsum``, BENCHMARKS.md) and the
+    config's own kernel elsewhere; None keeps the config's; any other value is used as given.
+
+    Args:
+      cfg: the model's ModelConfig; attn: ``auto``, None or a ``layers.ATTN_IMPLS`` name;
+      backend: JAX backend name (default ``jax.default_backend()``).
+    """
+    if attn is None:
+        return cfg.attn_impl
+    if attn != "auto":
+        return attn
+    backend = backend or jax.default_backend()
+    return "cudnn" if backend == "gpu" and cfg.dtype in ("bfloat16", "float16") else cfg.attn_impl
+
+
 def make_policy_fn(model, cfg: ModelConfig | None = None, *, stepwise: bool = False,
-                   fold_lora: bool = True, trim: bool = True
+                   fold_lora: bool = True, trim: bool = True, attn: str | None = "auto"
                    ) -> Callable[[Observation], PosePrediction]:
     """Builds the policy: constrained greedy decoding of the whole answer, then parsing.
 
@@ -89,13 +109,19 @@ def make_policy_fn(model, cfg: ModelConfig | None = None, *, stepwise: bool = Fa
       fold_lora: decode with ``merge_lora(model)`` (no low-rank matmuls at run time).
       trim: cut the prompt columns that are padding in the whole batch (``trim_prompt``);
         compiles once per batch shape and kept prompt length.
+      attn: attention kernel for decoding (``inference_attn``: ``auto`` = cuDNN on a GPU for
+        bf16 models, else the config's); the params are the same under any kernel.
 
     Returns:
       ``policy(obs) -> PosePrediction``; ``policy.jitted(state, obs)`` and ``policy.state``
       are exposed for lowering/benchmarks (``jitted`` takes the observation as given, untrimmed).
     """
     del cfg
-    graphdef, state = nnx.split(merge_lora(model) if fold_lora else model)
+    inf = merge_lora(model) if fold_lora else model
+    impl = inference_attn(inf.cfg, attn)
+    if impl != inf.cfg.attn_impl:
+        inf = dataclasses.replace(inf.cfg, attn_impl=impl).load(nnx.state(inf, nnx.Param))
+    graphdef, state = nnx.split(inf)
     dec = decode.decode_stepwise if stepwise else decode.decode_jump
 
     @jax.jit

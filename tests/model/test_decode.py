@@ -102,3 +102,45 @@ def test_trimmed_prompt_same_logits_and_answers():
     bad = obs.replace(token_mask=obs.token_mask.at[:, 0].set(True))
     with pytest.raises(ValueError, match="left-padded"):
         trim_prompt(bad)
+
+
+def test_inference_attention_choice_and_kernel_swap():
+    from crayon_jax.model.policy import inference_attn
+
+    small = mc.get_config("small")  # bfloat16
+    assert inference_attn(small, "auto", backend="gpu") == "cudnn"
+    assert inference_attn(small, "auto", backend="cpu") == "einsum"
+    assert inference_attn(TINY, "auto", backend="gpu") == "einsum"  # float32: no cuDNN path
+    assert inference_attn(small, None, backend="gpu") == "einsum"
+    assert inference_attn(small, "xla") == "xla"
+    # Swapping the kernel rebuilds the inference model with the same params: same answers.
+    model = TINY.create(jax.random.key(4))
+    obs = TINY.fake_obs(4, key=jax.random.key(5))
+    einsum = make_policy_fn(model, attn=None)(obs).answer_tokens
+    swapped = make_policy_fn(model, attn="xla")
+    np.testing.assert_array_equal(swapped(obs).answer_tokens, einsum)
+    assert model.cfg.attn_impl == "einsum"  # the trained model is left as it was
+
+
+@pytest.mark.gpu
+def test_cudnn_attention_matches_einsum_on_gpu():
+    """On a GPU: the ``small`` model's teacher-forced logits under cuDNN flash attention match
+    the einsum kernel within bf16 rounding (the kernel the policy picks there)."""
+    import dataclasses
+
+    if jax.default_backend() != "gpu":
+        pytest.skip("needs a GPU")
+    cfg = mc.get_config("small")
+    model = cfg.create(jax.random.key(0))
+    from flax import nnx
+
+    fast = dataclasses.replace(cfg, attn_impl="cudnn").load(nnx.state(model, nnx.Param))
+    obs = cfg.fake_obs(16, key=jax.random.key(1))
+    ans = make_policy_fn(model, attn=None)(obs).answer_tokens
+    toks = jnp.concatenate([obs.tokens, ans], 1)
+    mask = jnp.concatenate([obs.token_mask, jnp.ones(ans.shape, bool)], 1)
+    L = obs.tokens.shape[1]
+    ref = np.asarray(model(obs.image, toks, mask, L - 1), np.float32)
+    got = np.asarray(fast(obs.image, toks, mask, L - 1), np.float32)
+    scale = np.abs(ref).max()
+    assert np.abs(got - ref).max() <= 0.05 * scale, np.abs(got - ref).max() / scale

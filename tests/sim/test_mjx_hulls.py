@@ -105,7 +105,7 @@ def test_shared_kernels_rollout_equals_per_hull(ci_converted):
                             objects.link_surface_samples(sc, n=256))
     base = config.get_preset("strict")
     outs = []
-    for k in (0, 3):
+    for k in (0, 1):  # MJX's per-hull kernels vs one shared kernel (the default)
         proto = dataclasses.replace(base, sim=dataclasses.replace(base.sim, hull_buckets=k))
         outs.append(rollout.make_rollout_fn(sc, proto)(trials))
     per_hull, shared = outs
