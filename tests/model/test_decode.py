@@ -142,5 +142,7 @@ def test_cudnn_attention_matches_einsum_on_gpu():
     L = obs.tokens.shape[1]
     ref = np.asarray(model(obs.image, toks, mask, L - 1), np.float32)
     got = np.asarray(fast(obs.image, toks, mask, L - 1), np.float32)
-    scale = np.abs(ref).max()
-    assert np.abs(got - ref).max() <= 0.05 * scale, np.abs(got - ref).max() / scale
+    rel = float(np.abs(got - ref).max() / np.abs(ref).max())
+    same = float(np.mean(np.argmax(got, -1) == np.argmax(ref, -1)))
+    print(f"cudnn vs einsum: max |diff| / max |logit| = {rel:.4f}, same argmax {same:.3f}")
+    assert rel <= 0.05, rel
