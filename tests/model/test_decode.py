@@ -125,7 +125,8 @@ def test_inference_attention_choice_and_kernel_swap():
 @pytest.mark.gpu
 def test_cudnn_attention_matches_einsum_on_gpu():
     """On a GPU: the ``small`` model's teacher-forced logits under cuDNN flash attention match
-    the einsum kernel within bf16 rounding (the kernel the policy picks there)."""
+    the einsum kernel within bf16 rounding (the kernel the policy picks there). Run with
+    ``JAX_PLATFORMS=cuda pytest -m gpu`` (the test set-up defaults JAX to the CPU)."""
     import dataclasses
 
     if jax.default_backend() != "gpu":
