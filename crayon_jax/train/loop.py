@@ -89,13 +89,14 @@ def make_run_step(cfg: TrainConfig, prompt_len: int):
 
 
 def fingerprint(cfg: TrainConfig, raw: list[dict]) -> str:
-    """Hash of what decides a run's trajectory: the config (all fields) and the samples
-    (question and answer texts, in batch order). A checkpoint is resumed only under the same
-    fingerprint.
+    """Hash of what decides a run's trajectory: the config (every field but ``doc`` and
+    ``ckpt_every``) and the samples (question and answer texts, in batch order). A checkpoint
+    is resumed only under the same fingerprint.
     """
     qa = [[str(q), str(a)] for b in raw
           for q, a, v in zip(b["question"], b["answer"], b["valid"], strict=True) if v]
-    blob = json.dumps([dataclasses.asdict(cfg), qa], sort_keys=True, default=str)
+    fields = {k: v for k, v in dataclasses.asdict(cfg).items() if k not in ("doc", "ckpt_every")}
+    blob = json.dumps([fields, qa], sort_keys=True, default=str)
     return hashlib.sha256(blob.encode()).hexdigest()[:16]
 
 

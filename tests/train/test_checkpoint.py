@@ -1,5 +1,7 @@
 """train.checkpoint round trip and errors; loop.run killed mid-run resumes to the same result."""
 
+import dataclasses
+
 import jax
 import numpy as np
 import optax
@@ -13,8 +15,6 @@ from crayon_jax.train.step import LossWeights, make_train_step
 
 
 def _state(name="tiny", seed=0, **over):
-    import dataclasses
-
     model = dataclasses.replace(mc.get_config(name), **over).create(jax.random.key(seed))
     _, st = make_train_step(model, optax.adam(1e-3), trainable=mc.TRAIN_ADAPTERS,
                             weights=LossWeights())
@@ -76,7 +76,9 @@ def test_killed_run_resumes_to_the_uninterrupted_result(debug_dataset, tmp_path)
     _, meta = checkpoint.restore(tmp_path, template)
     assert [r["step"] for r in meta["progress"]["history"]] == [1, 2, 3]
     seen = []
-    got, model = loop.run(cfg, root, ckpt_dir=tmp_path, log=lambda r: seen.append(r["step"]))
+    # (checkpoint frequency is not part of the fingerprint: it may change between runs)
+    got, model = loop.run(dataclasses.replace(cfg, ckpt_every=2), root, ckpt_dir=tmp_path,
+                          log=lambda r: seen.append(r["step"]))
     assert got["resumed_from"] == 3 and seen == [4, 5, 6, 7] and got["steps"] == 7
     drop = lambda h: [{k: v for k, v in r.items() if k != "time_s"} for r in h]  # noqa: E731
     assert drop(got["history"]) == drop(ref["history"])
