@@ -70,6 +70,22 @@ def exists(ckpt_dir: str | Path) -> bool:
     return (Path(ckpt_dir) / CKPT_NAME).is_file()
 
 
+def read_meta(ckpt_dir: str | Path) -> dict:
+    """The meta dict of ``<ckpt_dir>/ckpt.npz`` (no arrays are read).
+
+    Raises:
+      FileNotFoundError: no checkpoint; CheckpointError: unreadable file or meta.
+    """
+    path = Path(ckpt_dir) / CKPT_NAME
+    if not path.is_file():
+        raise FileNotFoundError(f"no checkpoint at {path}")
+    try:
+        with np.load(path) as z:
+            return json.loads(z[_META].tobytes().decode())
+    except Exception as e:  # zipfile/OS errors, a missing entry, bad JSON
+        raise CheckpointError(f"{path}: unreadable checkpoint meta ({e})") from e
+
+
 def restore(ckpt_dir: str | Path, template):
     """Reads ``<ckpt_dir>/ckpt.npz`` into the structure of ``template``.
 

@@ -88,6 +88,25 @@ def make_run_step(cfg: TrainConfig, prompt_len: int):
                            weights=LossWeights.from_config(mcfg))
 
 
+def load_trained(cfg: TrainConfig, ckpt_dir: str | Path):
+    """The model saved in ``<ckpt_dir>/ckpt.npz`` by a run of ``cfg`` (for evaluation).
+
+    The prompt length L comes from the checkpoint's meta, so no dataset is read.
+
+    Raises:
+      FileNotFoundError: no checkpoint; checkpoint.CheckpointError: written for another
+        config or model.
+    """
+    meta = checkpoint.read_meta(ckpt_dir)
+    if meta.get("config") != cfg.name or "prompt_len" not in meta:
+        raise checkpoint.CheckpointError(
+            f"{Path(ckpt_dir) / checkpoint.CKPT_NAME}: written by train config "
+            f"{meta.get('config')!r}, not {cfg.name!r}")
+    _, template = make_run_step(cfg, int(meta["prompt_len"]))
+    state, _ = checkpoint.restore(ckpt_dir, template)
+    return state.model()
+
+
 def fingerprint(cfg: TrainConfig, raw: list[dict]) -> str:
     """Hash of what decides a run's trajectory: the config (every field but ``doc`` and
     ``ckpt_every``) and the samples (question and answer texts, in batch order). A checkpoint
@@ -143,7 +162,8 @@ def run(cfg: TrainConfig, data_root: str | Path, log=None, ckpt_dir: str | Path 
 
     def save():
         if ckpt_dir is not None:
-            checkpoint.save(ckpt_dir, state, {"fingerprint": fp, "progress": progress})
+            checkpoint.save(ckpt_dir, state, {"fingerprint": fp, "progress": progress,
+                                              "config": cfg.name, "prompt_len": L})
 
     terms = progress["last"]
     todo = 0 if progress["done"] else cfg.steps - resumed

@@ -84,6 +84,11 @@ def test_killed_run_resumes_to_the_uninterrupted_result(debug_dataset, tmp_path)
     assert drop(got["history"]) == drop(ref["history"])
     assert got["last"] == ref["last"] and got["exact_rate"] == ref["exact_rate"]
     assert _equal(nnx.state(model, nnx.Param), nnx.state(ref_model, nnx.Param))
+    # The saved model loads without the dataset (L from the checkpoint's meta).
+    loaded = loop.load_trained(cfg, tmp_path)
+    assert _equal(nnx.state(loaded, nnx.Param), nnx.state(ref_model, nnx.Param))
+    with pytest.raises(checkpoint.CheckpointError, match="train config"):
+        loop.load_trained(dataclasses.replace(cfg, name="other"), tmp_path)
     # Finished: running again takes no step and reports the same.
     again, _ = loop.run(cfg, root, ckpt_dir=tmp_path)
     assert again["resumed_from"] == 7 and again["last"] == ref["last"]
