@@ -27,11 +27,18 @@ def test_notebooks_found_and_clean():
 
 @pytest.mark.slow
 @pytest.mark.parametrize("nb", NOTEBOOKS, ids=lambda p: p.stem)
-def test_notebook_runs(nb):
-    if nb.stem.startswith("01") and not (ROOT.parent / "shared" / "partnet_mobility").is_dir():
+def test_notebook_runs(nb, tmp_path):
+    shared = ROOT.parent / "shared"
+    if nb.stem.startswith("01") and not (shared / "partnet_mobility").is_dir():
         pytest.skip("needs ../shared/partnet_mobility")
-    env = dict(os.environ, MPLBACKEND="Agg")
+    # A fresh working folder laid out like a checkout (``runs/`` starts empty, ``../shared``
+    # is the real one), so an earlier run's outputs cannot make the result.
+    work = tmp_path / "repo"
+    work.mkdir()
+    if shared.is_dir():
+        (tmp_path / "shared").symlink_to(shared)
+    env = dict(os.environ, MPLBACKEND="Agg", PYTHONPATH=str(ROOT))
     env.setdefault("MUJOCO_GL", "egl")
-    r = subprocess.run([sys.executable, "-c", _script(nb)], cwd=ROOT, env=env,
+    r = subprocess.run([sys.executable, "-c", _script(nb)], cwd=work, env=env,
                        capture_output=True, text=True, timeout=1200)
     assert r.returncode == 0, f"{nb.name} failed:\n{r.stderr[-3000:]}"
