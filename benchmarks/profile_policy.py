@@ -66,7 +66,9 @@ def main():
     cfg = get_config(a.config)
     if a.attn:
         cfg = dataclasses.replace(cfg, attn_impl=a.attn)
-    policy = make_policy_fn(cfg.create(jax.random.key(0)), cfg)
+    # attn=None: the kernel is the config's (--attn), as recorded below, not the policy's
+    # "auto" choice.
+    policy = make_policy_fn(cfg.create(jax.random.key(0)), cfg, attn=None)
     obs = cfg.fake_obs(64)
     reps = -(-a.batch // 64)
     obs = jax.tree_util.tree_map(lambda x: np.tile(np.asarray(x), (reps,) + (1,) * (x.ndim - 1))
