@@ -65,6 +65,14 @@ def save(ckpt_dir: str | Path, state, meta: dict) -> Path:
     return path
 
 
+def _existing(ckpt_dir: str | Path) -> Path:
+    """``<ckpt_dir>/ckpt.npz``; FileNotFoundError when it is not there."""
+    path = Path(ckpt_dir) / CKPT_NAME
+    if not path.is_file():
+        raise FileNotFoundError(f"no checkpoint at {path}")
+    return path
+
+
 def exists(ckpt_dir: str | Path) -> bool:
     """True when ``<ckpt_dir>/ckpt.npz`` is there."""
     return (Path(ckpt_dir) / CKPT_NAME).is_file()
@@ -76,9 +84,7 @@ def read_meta(ckpt_dir: str | Path) -> dict:
     Raises:
       FileNotFoundError: no checkpoint; CheckpointError: unreadable file or meta.
     """
-    path = Path(ckpt_dir) / CKPT_NAME
-    if not path.is_file():
-        raise FileNotFoundError(f"no checkpoint at {path}")
+    path = _existing(ckpt_dir)
     try:
         with np.load(path) as z:
             return json.loads(z[_META].tobytes().decode())
@@ -102,9 +108,7 @@ def restore(ckpt_dir: str | Path, template):
       CheckpointError: unreadable file, or a leaf whose path, shape or dtype differs from the
         template's (another model or config; delete the folder or pick another ``--out``).
     """
-    path = Path(ckpt_dir) / CKPT_NAME
-    if not path.is_file():
-        raise FileNotFoundError(f"no checkpoint at {path}")
+    path = _existing(ckpt_dir)
     try:
         with np.load(path) as z:
             stored = {k: z[k] for k in z.files}
