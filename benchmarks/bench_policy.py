@@ -19,29 +19,13 @@ import json
 import time
 
 import jax
-import jax.numpy as jnp
 import numpy as np
+from _timing import compile_and_time_args, cost_of, tile_batch
 from flax import nnx
 
 from crayon_jax.model.config import get_config
 from crayon_jax.model.layers import ATTN_IMPLS
 from crayon_jax.model.policy import inference_attn, make_policy_fn, trim_prompt
-
-
-def _tile_obs(obs, batch):
-    reps = -(-batch // obs.tokens.shape[0])
-    return jax.tree_util.tree_map(
-        lambda a: jnp.tile(a, (reps,) + (1,) * (a.ndim - 1))[:batch], obs)
-
-
-def _flops(compiled) -> float:
-    """XLA's FLOP estimate of a compiled program (0 where the backend gives none)."""
-    try:
-        cost = compiled.cost_analysis()
-        cost = cost[0] if isinstance(cost, list | tuple) else cost
-        return float((cost or {}).get("flops", 0.0))
-    except Exception:  # some backends do not implement it
-        return 0.0
 
 
 def bench(item: str, batches, repeats: int, deadline: float, out):
@@ -68,23 +52,11 @@ def bench(item: str, batches, repeats: int, deadline: float, out):
         if time.time() > deadline:
             print(json.dumps({"variant": item, "batch": b, "skipped": "time budget"}), flush=True)
             continue
-        obs = jax.block_until_ready(_tile_obs(base_obs, b))
+        obs = jax.block_until_ready(jax.device_put(tile_batch(base_obs, b)))
         args = (policy.state, obs)
         try:
-            jitted = policy.jitted
-            t0 = time.perf_counter()
-            compiled = jitted.lower(*args).compile()
-            compile_s = time.perf_counter() - t0
+            compiled, out_, compile_s, run_s = compile_and_time_args(policy.jitted, args, repeats)
             mem = compiled.memory_analysis()
-            out_ = compiled(*args)
-            jax.block_until_ready(out_)
-            times = []
-            for _ in range(repeats):
-                t0 = time.perf_counter()
-                out_ = compiled(*args)
-                jax.block_until_ready(out_)
-                times.append(time.perf_counter() - t0)
-            run_s = float(np.median(times))
         except Exception as e:  # OOM at large batch: record and stop growing
             print(json.dumps({"variant": item, "batch": b, "error": str(e)[:300]}), flush=True)
             break
@@ -95,7 +67,7 @@ def bench(item: str, batches, repeats: int, deadline: float, out):
             "prompt_len": int(obs.tokens.shape[1]),
             # XLA's GPU cost analysis leaves out custom calls (cuDNN, cuBLAS) and was seen
             # to vary 100x with the batch: the estimate is kept for the CPU only.
-            "gflop_per_pred": (round(_flops(compiled) / b / 1e9, 3)
+            "gflop_per_pred": (round(cost_of(compiled).get("flops", 0.0) / b / 1e9, 3)
                                if jax.default_backend() == "cpu" else None),
             "params_M": round(n_params / 1e6, 2), "batch": b,
             "decoder": "stepwise" if stepwise else "jump",

@@ -21,7 +21,7 @@ import tempfile
 import time
 
 import jax
-import numpy as np
+from _timing import cost_of, tile_batch
 
 from crayon_jax.model.config import get_config
 from crayon_jax.model.policy import make_policy_fn
@@ -69,16 +69,11 @@ def main():
     # attn=None: the kernel is the config's (--attn), as recorded below, not the policy's
     # "auto" choice.
     policy = make_policy_fn(cfg.create(jax.random.key(0)), cfg, attn=None)
-    obs = cfg.fake_obs(64)
-    reps = -(-a.batch // 64)
-    obs = jax.tree_util.tree_map(lambda x: np.tile(np.asarray(x), (reps,) + (1,) * (x.ndim - 1))
-                                 [:a.batch], obs)
-    obs = jax.device_put(obs)
+    obs = jax.device_put(tile_batch(cfg.fake_obs(64), a.batch))
     compiled = policy.jitted.lower(policy.state, obs).compile()
     with gzip.open(os.path.join(a.out, "policy_hlo.txt.gz"), "wt") as f:
         f.write(compiled.as_text())
-    cost = compiled.cost_analysis()
-    cost = cost[0] if isinstance(cost, list) else cost
+    cost = cost_of(compiled)
     jax.block_until_ready(compiled(policy.state, obs))
     t0 = time.perf_counter()
     jax.block_until_ready(compiled(policy.state, obs))
