@@ -1,4 +1,4 @@
-"""One manipulation trial as a pure function, batched with jit(vmap(lax.scan(mjx.step))).
+"""One manipulation trial as a pure function, batched with jit(lax.scan(vmap(mjx.step))).
 
 A trial (PROTOCOL.md §2) is fully described by an open-loop control sequence for the hand's
 position servos plus, in suction mode, a weld that is switched on at the first finger contact.
@@ -260,7 +260,7 @@ def make_rollout_fn(scene: Scene, protocol: Protocol) -> Callable[[Trial], Outco
             link_mat0=jnp.where(first, d.xmat[tb], carry.link_mat0),
         ), None
 
-    def single(trial: Trial) -> Outcome:
+    def init(trial: Trial):
         plan = make_plan(scene, sim, trial)
         ctrl = control_sequence(scene, sim, plan)
         d = mjx.make_data(m)
@@ -270,8 +270,9 @@ def make_rollout_fn(scene: Scene, protocol: Protocol) -> Callable[[Trial], Outco
                        settle_vel=jnp.zeros(()), start_dist=jnp.array(jnp.inf, jnp.float32),
                        link_pos0=jnp.zeros(3, d.xpos.dtype),
                        link_mat0=jnp.zeros((3, 3), d.xmat.dtype))
-        steps = jnp.arange(sim.total_steps, dtype=jnp.int32)
-        carry, _ = jax.lax.scan(step, carry, (steps, ctrl))
+        return plan, ctrl, carry
+
+    def finish(trial: Trial, plan: Plan, carry: _Carry) -> Outcome:
         d = carry.data
         meas = Measure(
             q0=plan.object_qpos[_target_index(scene)] if scene.n_obj_q else jnp.zeros(()),
@@ -285,12 +286,24 @@ def make_rollout_fn(scene: Scene, protocol: Protocol) -> Callable[[Trial], Outco
     if sim.hull_buckets < 0:
         raise ValueError(f"hull_buckets must be >= 0 (0 = MJX's per-hull kernels), got "
                          f"{sim.hull_buckets}")
+    # The scan runs over a vmapped step (lax.scan(vmap(step))), not vmap(lax.scan(step)):
+    # every leaf of the initial carry is batched by vmap(init), so the step is batched in one
+    # tracing pass. Under vmap(scan), JAX re-batches the body until the carry's batched-ness
+    # settles (three passes for this carry, seen with cProfile): tracing took 3.1 s instead of
+    # 2.1 s on 7221 (CPU). Both forms give bitwise-equal Outcomes (checked on 7221 and 8877).
+    batched_step = jax.vmap(step, in_axes=(0, (None, 0)))
 
-    def traced(trial: Trial) -> Outcome:
+    def scan_step(carry: _Carry, xs):
+        return batched_step(carry, xs)[0], None
+
+    def traced(trials: Trial) -> Outcome:
         with mjx_hulls.shared_hull_kernels(sim.hull_buckets > 0, max(sim.hull_buckets, 1)):
-            return single(trial)
+            plan, ctrl, carry = jax.vmap(init)(trials)
+            steps = jnp.arange(sim.total_steps, dtype=jnp.int32)
+            carry, _ = jax.lax.scan(scan_step, carry, (steps, jnp.swapaxes(ctrl, 0, 1)))
+            return jax.vmap(finish)(trials, plan, carry)
 
-    jitted = jax.jit(jax.vmap(traced))
+    jitted = jax.jit(traced)
 
     def run(trials: Trial) -> Outcome:
         validate_trials(scene, trials)
