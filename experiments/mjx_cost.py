@@ -25,7 +25,8 @@ import time
 # Bump when the measured program changes in a way that makes old numbers incomparable.
 # 3: hull normals fixed, shared hull kernels (sim/mjx_hulls.py); 4: no mjx.forward before the scan
 # 5: contact-pair budget (SimConfig.max_link_hulls / max_parent_hulls, sim/hull_budget.py)
-COST_VERSION = 5
+# 6: the rollout scans a vmapped step (lax.scan(vmap(step))): the step is traced once
+COST_VERSION = 6
 
 
 def settings_of(batch: int, device: str, hull_buckets: int, budget: tuple[int, int]) -> dict:
