@@ -200,9 +200,9 @@ def make_rollout_fn(scene: Scene, protocol: Protocol) -> Callable[[Trial], Outco
       protocol: preset with sim settings and success rule.
 
     Returns:
-      ``rollout(trials) -> Outcome``, jit-compiled (set-up and scoring vmapped per trial, the
-      230-step ``lax.scan`` over a vmapped step): every leaf of ``trials`` has a leading batch
-      axis ``[B, ...]``; compiles once per batch size.
+      ``rollout(trials) -> Outcome``, jit-compiled (set-up and scoring vmapped per trial,
+      ``lax.scan`` over ``sim.total_steps`` of a vmapped step): every leaf of ``trials`` has
+      a leading batch axis ``[B, ...]``; compiles once per batch size.
     """
     sim, rule = protocol.sim, protocol.success
     m = scene.mjx_model
