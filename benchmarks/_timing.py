@@ -38,6 +38,7 @@ def compile_and_time_args(jitted, args: tuple, repeats: int):
         times.append(time.perf_counter() - t0)
     return compiled, out, compile_s, float(np.median(times))
 
+
 def tile_batch(tree, batch: int):
     """Repeats every leaf of ``tree`` (leading axis ``[n, ...]``) to ``[batch, ...]`` (host
     numpy arrays)."""

@@ -292,16 +292,13 @@ def make_rollout_fn(scene: Scene, protocol: Protocol) -> Callable[[Trial], Outco
     # tracing pass. Under vmap(scan), JAX re-batches the body until the carry's batched-ness
     # settles (three passes for this carry, seen with cProfile): tracing took 3.1 s instead of
     # 2.1 s on 7221 (CPU). Both forms give bitwise-equal Outcomes (checked on 7221 and 8877).
-    batched_step = jax.vmap(step, in_axes=(0, (None, 0)))
-
-    def scan_step(carry: _Carry, xs):
-        return batched_step(carry, xs)[0], None
+    batched_step = jax.vmap(step, in_axes=(0, (None, 0)))  # t shared, ctrl per trial
 
     def traced(trials: Trial) -> Outcome:
         with mjx_hulls.shared_hull_kernels(sim.hull_buckets > 0, max(sim.hull_buckets, 1)):
             plan, ctrl, carry = jax.vmap(init)(trials)
             steps = jnp.arange(sim.total_steps, dtype=jnp.int32)
-            carry, _ = jax.lax.scan(scan_step, carry, (steps, jnp.swapaxes(ctrl, 0, 1)))
+            carry, _ = jax.lax.scan(batched_step, carry, (steps, jnp.swapaxes(ctrl, 0, 1)))
             return jax.vmap(finish)(trials, plan, carry)
 
     jitted = jax.jit(traced)
