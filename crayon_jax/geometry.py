@@ -6,7 +6,7 @@ import jax
 import jax.numpy as jnp
 
 from crayon_jax import constants
-from crayon_jax.types import Camera
+from crayon_jax.types import Camera, Pose
 
 _EPS = 1e-9
 
@@ -287,3 +287,36 @@ def mat_to_quat(rot: jax.Array) -> jax.Array:
     q = cands[jnp.argmax(diag)]
     q = q / jnp.linalg.norm(q)
     return q * jnp.sign(jnp.where(q[0] == 0, 1.0, q[0]))
+
+
+def axis_angle_matrix(axis: jax.Array, angle: jax.Array) -> jax.Array:
+    """Rotation matrix about a unit ``axis [..., 3]`` by ``angle [...]`` rad (Rodrigues)."""
+    a = normalize(axis)
+    x, y, z = a[..., 0], a[..., 1], a[..., 2]
+    zero = jnp.zeros_like(x)
+    k = jnp.stack([jnp.stack([zero, -z, y], -1), jnp.stack([z, zero, -x], -1),
+                   jnp.stack([-y, x, zero], -1)], -2)
+    s, c = jnp.sin(angle)[..., None, None], jnp.cos(angle)[..., None, None]
+    return jnp.eye(3) + s * k + (1 - c) * (k @ k)
+
+
+def perturb_pose(key: jax.Array, pose: Pose, distance: float, angle: float) -> Pose:
+    """A pose with its contact moved and its gripper frame tilted by fixed amounts.
+
+    The contact moves ``distance`` along a uniformly random direction; z and y rotate together
+    by ``angle`` about a random axis perpendicular to z (so z tilts by exactly ``angle``); M is
+    kept. Used for the robustness filter of eval trial sets and the sensitivity curve.
+
+    Args:
+      key: PRNG key; pose: unbatched Pose (world frame); distance: metres; angle: radians.
+
+    Returns:
+      the perturbed Pose.
+    """
+    k1, k2 = jax.random.split(key)
+    u = normalize(jax.random.normal(k1, (3,)))
+    z = normalize(pose.up)
+    a = jax.random.normal(k2, (3,))
+    axis = normalize(a - (a @ z) * z)
+    rot = axis_angle_matrix(axis, jnp.asarray(angle, z.dtype))
+    return pose.replace(contact=pose.contact + distance * u, up=rot @ z, forward=rot @ pose.forward)

@@ -3,18 +3,24 @@
   python -m experiments.gen_data --config debug --out runs/data_debug64   # >= 64 samples:
       # (debug with views_per_job=12 keep_per_view=4; see tests/conftest.py DEBUG_64)
   python -m experiments.train --config debug --data runs/data_debug64 --out runs/train_debug
+  python -m experiments.gen_data --config cpu --assets mjcf_assets --out runs/data_cpu
+  python -m experiments.train --config cpu --data runs/data_cpu --out runs/train_cpu
 
-The summary (losses per logged step, first/last terms, exact-answer rate of greedy constrained
-decoding on the training samples, timings) is printed and written to ``<out>/summary.json``.
-The state is saved to ``<out>/ckpt.npz`` every ``ckpt_every`` steps (``--ckpt-every``) and at
-the end; the same command run again goes on from the last checkpoint (``--fresh`` deletes it
-first).
+The summary is printed and written to ``<out>/summary.json``. The state is saved to
+``<out>/ckpt.npz`` every ``ckpt_every`` steps (``--ckpt-every``) and at the end; the same
+command run again goes on from the last checkpoint (``--fresh`` deletes it first).
+
+``stream`` configs (``cpu``) run ``loop.train``: the whole train split streamed from its
+shards, validation accuracy on held-out train-split objects, ``<out>/metrics.jsonl``,
+``<out>/curves.png``, ``<out>/best/ckpt.npz``; Ctrl-C saves a checkpoint first. Others run
+``loop.run`` (``n_samples`` in memory, exact answers on them).
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import shutil
 from pathlib import Path
 
 from experiments._env import enable_compile_cache, write_atomic
@@ -22,16 +28,23 @@ from experiments._env import enable_compile_cache, write_atomic
 
 def main(argv=None) -> None:
     p = argparse.ArgumentParser(description="crayon_jax training (resumes from <out>/ckpt.npz)")
-    p.add_argument("--config", default="debug", help="named train config (debug)")
+    p.add_argument("--config", default="debug", help="named train config (debug, cpu)")
     p.add_argument("--data", required=True, help="dataset folder (data.generate output)")
-    p.add_argument("--out", default=None, help="summary.json folder (default runs/train_<config>)")
+    p.add_argument("--out", default=None, help="run folder (default runs/train_<config>)")
     p.add_argument("--steps", type=int, default=None, help="override steps")
     p.add_argument("--warmup", type=int, default=None, help="override warmup steps")
     p.add_argument("--seed", type=int, default=None, help="override seed")
     p.add_argument("--level", default=None, help="override prompt level")
     p.add_argument("--ckpt-every", type=int, default=None, help="override steps between "
                    "checkpoints")
-    p.add_argument("--fresh", action="store_true", help="delete <out>/ckpt.npz and start over")
+    p.add_argument("--val-every", type=int, default=None, help="override steps between "
+                   "validations (stream configs)")
+    p.add_argument("--max-minutes", type=float, default=None, help="override the wall-time "
+                   "cap (stream configs; 0 = none)")
+    p.add_argument("--init-from", default=None, help="override: checkpoint folder to start "
+                   "from (stage 2)")
+    p.add_argument("--fresh", action="store_true", help="delete <out>'s checkpoints and "
+                   "metrics and start over")
     a = p.parse_args(argv)
     enable_compile_cache()  # $CRAYON_JAX_COMPILE_CACHE=off disables it
 
@@ -39,14 +52,25 @@ def main(argv=None) -> None:
     from crayon_jax.train.config import get_config
 
     over = {k: v for k, v in (("steps", a.steps), ("warmup", a.warmup), ("seed", a.seed),
-                              ("level", a.level), ("ckpt_every", a.ckpt_every))
+                              ("level", a.level), ("ckpt_every", a.ckpt_every),
+                              ("val_every", a.val_every), ("max_minutes", a.max_minutes),
+                              ("init_from", a.init_from))
             if v is not None}
     cfg = get_config(a.config, **over)
     out = Path(a.out or f"runs/train_{cfg.name}")
     if a.fresh:
         (out / checkpoint.CKPT_NAME).unlink(missing_ok=True)
-    summary, _ = loop.run(cfg, a.data, ckpt_dir=out, log=lambda r: print(json.dumps(
-        {k: round(v, 4) if isinstance(v, float) else v for k, v in r.items()}), flush=True))
+        (out / loop.METRICS_NAME).unlink(missing_ok=True)
+        shutil.rmtree(out / loop.BEST_DIR, ignore_errors=True)
+    show = lambda r: print(json.dumps(  # noqa: E731
+        {k: round(v, 4) if isinstance(v, float) else v for k, v in r.items()}), flush=True)
+    if cfg.stream:
+        summary, _ = loop.train(cfg, a.data, out, log=show)
+        from crayon_jax.train.plot import plot_metrics
+
+        plot_metrics(out / loop.METRICS_NAME, out / "curves.png")
+    else:
+        summary, _ = loop.run(cfg, a.data, ckpt_dir=out, log=show)
     write_atomic(out / "summary.json", json.dumps(summary, indent=1).encode())
     print(json.dumps({k: v for k, v in summary.items() if k != "history"}, indent=1))
 

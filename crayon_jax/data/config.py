@@ -1,9 +1,11 @@
-"""Named data-generation configs (``debug`` for CI, ``paper`` ~10k samples)."""
+"""Named data-generation configs (``debug`` for CI, ``paper`` ~10k samples, ``cpu``)."""
 
 from __future__ import annotations
 
 import dataclasses
 import difflib
+
+from crayon_jax.data import splits
 
 
 @dataclasses.dataclass(frozen=True)
@@ -54,6 +56,29 @@ class DataConfig:
     doc: str = ""
 
 
+def interleaved_train_objects(table: dict[str, dict] | None = None) -> tuple[str, ...]:
+    """Every ``train``-split object id, categories interleaved round-robin.
+
+    Within a category objects follow the split file's hash order; then the k-th object of
+    every category (categories sorted by name) comes before any category's (k+1)-th. Jobs are
+    planned in this order (round-major), so a run stopped by ``target_samples`` has given
+    every category its first objects: the per-category quota of the ``cpu`` config (a
+    category with one train object is not starved behind Table's 15).
+
+    Args:
+      table: a split table (default: the committed ``splits_shared.json``).
+    """
+    table = splits.load_splits() if table is None else table
+    by_cat: dict[str, list[str]] = {}
+    for oid in sorted(table, key=splits._order):
+        if table[oid]["split"] == "train":
+            by_cat.setdefault(table[oid]["category"], []).append(str(oid))
+    if not by_cat:
+        return ()
+    return tuple(ids[k] for k in range(max(map(len, by_cat.values())))
+                 for _, ids in sorted(by_cat.items()) if k < len(ids))
+
+
 CONFIGS = {
     "debug": DataConfig(
         name="debug", source="fixtures", objects=("cabinet", "chest"), views_per_job=4,
@@ -67,6 +92,19 @@ CONFIGS = {
             "2.4 min on the H100 machine (EGL renders, native validation in one process per "
             "core). MJX validation (--backend mjx) compiles once per job: 967 samples in "
             "8 min with 12 threads on an H200 (BENCHMARKS.md)."),
+    # The 2-core CPU dataset of the ``cpu`` train config. Explicit objects (every train-split
+    # object, categories interleaved: see interleaved_train_objects) make the job order the
+    # per-category quota; plan_jobs labels each job with its split and the training loader
+    # keeps only split "train" (tests/data/test_val_split.py). 16 views of 16 candidates per
+    # job: one job took 12 s on one core (8.4 s settle + render, 3.6 s native validation).
+    "cpu": DataConfig(
+        name="cpu", objects=interleaved_train_objects(), views_per_job=16,
+        candidates_per_view=16, keep_per_view=3, rounds=2, target_samples=3000,
+        backend="native", workers=2,
+        doc="nice -n 5 python -m experiments.gen_data --config cpu --assets mjcf_assets "
+            "--out runs/data_cpu: ~3,000 samples from the 82 train-split objects on the 2-core "
+            "CPU (measured wall time and counts: RESULTS.md, Training (cpu config)); killed "
+            "early it is still a valid dataset (whole shards only)."),
 }
 
 

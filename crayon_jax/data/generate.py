@@ -123,7 +123,8 @@ def plan_jobs(cfg: DataConfig, assets_root: str | Path | None = None) -> list[Jo
     return jobs
 
 
-def _job_scene(job: Job, cfg: DataConfig, assets_root, scale: float) -> Scene:
+def job_scene(job: Job, assets_root, scale: float) -> Scene:
+    """The scene of a job's (object, joint) at object scale ``scale``."""
     if job.source == "fixtures":
         return fixtures.make_fixture(job.object_id).make_scene(job.joint, scale=scale)
     return objects.object_scene(objects.load_asset(assets_root, job.object_id), job.joint,
@@ -155,7 +156,7 @@ def prepare_job(job: Job, cfg: DataConfig, assets_root=None, threads: int | None
     rng = np.random.default_rng([cfg.seed, job.index])
     key = jax.random.fold_in(jax.random.PRNGKey(cfg.seed), job.index)
     scale = float(rng.uniform(*cfg.scale_range))
-    scene = _job_scene(job, cfg, assets_root, scale)
+    scene = job_scene(job, assets_root, scale)
     V, C = cfg.views_per_job, cfg.candidates_per_view
     signs = np.array([constants.TASK_SIGN[t] for t in rng.choice(cfg.tasks, V)], np.float32)
     kq, kc = jax.random.split(key)

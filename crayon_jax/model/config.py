@@ -182,6 +182,13 @@ CONFIGS: dict[str, ModelConfig] = {
         name="small", patch_size=28, vit_dim=384, vit_depth=6, vit_heads=6, vit_mlp=1536,
         lm_dim=512, lm_depth=6, lm_heads=8, lm_mlp=1536, lora_rank=16, lora_alpha=16.0,
         adapter_len=10, adapter_layers=6, dtype="bfloat16"),
+    # The 2-core CPU policy (train config ``cpu``): 144 image tokens of 28 px, so a 5 px wide
+    # crayon stroke of 10-45 px covers whole patches (``tiny``'s 112 px patches average it
+    # away), a narrow ViT and the ``tiny`` LM. Synthetic 16-sample steps on this CPU, shared
+    # with a converter: tiny 0.52 s, this 0.77 s (20.9 samples/s), 24 px patches 0.84 s,
+    # with a 96-wide 3-layer LM 1.13 s.
+    "cpu": ModelConfig(
+        name="cpu", patch_size=28, vit_dim=64, vit_depth=2, vit_heads=2, vit_mlp=128),
     # ~330M params, 576 image tokens (ViT-B/14 at 336 px, as CLIP-L/14@336 gives 576).
     "base": ModelConfig(
         name="base", patch_size=14, vit_dim=768, vit_depth=12, vit_heads=12, vit_mlp=3072,

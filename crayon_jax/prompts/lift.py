@@ -7,7 +7,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from crayon_jax import constants, geometry
-from crayon_jax.types import Camera, Pose, Prompt
+from crayon_jax.types import Camera, Pose, PosePrediction, Prompt
 
 _EPS = 1e-9
 
@@ -157,6 +157,91 @@ def lift_stroke(contact_cam: jax.Array, offset_px: jax.Array, K: jax.Array,
     return v, disc >= 0
 
 
+def move_in_stroke_plane(p_cam: np.ndarray, move_px, K: np.ndarray,
+                         prior_cam: np.ndarray | None = None) -> np.ndarray:
+    """A 3D moving direction consistent with the yellow stroke's image direction (host).
+
+    The stroke has a fixed length, so it fixes only the plane through the camera centre, P and
+    the stroke end: every M in that plane with a positive component toward the stroke end
+    draws the same stroke. Without a prior the direction perpendicular to the viewing ray is
+    returned (parallel to the image plane at P); with ``prior_cam`` the prior's projection onto
+    the plane is returned when it points toward the stroke end, else the perpendicular one.
+
+    Args:
+      p_cam: contact P ``[3]`` camera frame; move_px: stroke offset (drow, dcol) ``[2]``;
+      K: intrinsics ``[3, 3]``; prior_cam: optional direction ``[3]`` (camera frame).
+
+    Returns:
+      unit M ``[3]`` (camera frame), zero if the stroke is degenerate.
+    """
+    K = np.asarray(K, np.float64)
+    rc = np.asarray(geometry.project_cam(jnp.asarray(p_cam), jnp.asarray(K)), np.float64)
+    end = rc + np.asarray(move_px, np.float64)
+    ray_end = np.array([(end[1] - K[0, 2]) / K[0, 0], (end[0] - K[1, 2]) / K[1, 1], 1.0])
+    toward = ray_end * p_cam[2] - p_cam  # in the plane, toward the stroke end
+    plane_n = np.cross(p_cam, ray_end)
+    nn = np.linalg.norm(plane_n)
+    if nn < _EPS:
+        return np.zeros(3)
+    plane_n /= nn
+    m_cam = np.cross(plane_n, p_cam)
+    m_cam /= max(np.linalg.norm(m_cam), _EPS)
+    if np.dot(m_cam, toward) < 0:
+        m_cam = -m_cam
+    if prior_cam is not None:
+        q = np.asarray(prior_cam, np.float64)
+        q = q - np.dot(q, plane_n) * plane_n
+        if np.linalg.norm(q) > 1e-6 and np.dot(q, toward) > 0:
+            m_cam = q / np.linalg.norm(q)
+    return m_cam
+
+
+def pose_from_prediction(pred: PosePrediction, depth: np.ndarray, object_mask: np.ndarray,
+                         camera: Camera) -> tuple[Pose, np.ndarray]:
+    """A policy's answer + the observed depth -> world Pose, with prediction-stage reasons.
+
+    The contact pixel is lifted with the depth at the pixel containing it (``depth_at``,
+    nearest); the camera-frame z, y and M are rotated to the world frame as answered (no sign
+    rule, no re-orthogonalisation: the rollout's ``gripper_rotation`` does that).
+
+    Args:
+      pred: batched PosePrediction ``[B]`` (host or device arrays).
+      depth: ``[B, H, W]`` metric depth of the observed views.
+      object_mask: ``[B, H, W]`` bool, pixels of the object.
+      camera: batched Camera ``[B]``.
+
+    Returns:
+      (Pose ``[B]`` world frame, numpy leaves, NaN where the answer cannot be lifted;
+      reason ``[B]`` int32: ``constants.REASON_ID`` of ``ok``, ``unparsed`` (answer outside
+      the grammar), ``off_object`` (pixel outside the image or the object mask) or
+      ``no_depth`` (no finite depth at the pixel)).
+    """
+    rc = np.asarray(pred.contact_px, np.float64)
+    ok = np.asarray(pred.ok, bool)
+    b = rc.shape[0]
+    h, w = np.shape(depth)[1:]
+    reason = np.zeros(b, np.int32)
+    z = np.full(b, np.nan)
+    for i in range(b):
+        ri, ci = int(np.floor(rc[i, 0])), int(np.floor(rc[i, 1]))
+        if not ok[i]:
+            reason[i] = constants.REASON_ID["unparsed"]
+        elif not (0 <= ri < h and 0 <= ci < w) or not object_mask[i][ri, ci]:
+            reason[i] = constants.REASON_ID["off_object"]
+        else:
+            z[i], good = depth_at(depth[i], rc[i])
+            if not good:
+                reason[i] = constants.REASON_ID["no_depth"]
+    _, p_w = lift_point(jnp.asarray(rc), jnp.asarray(np.where(reason == 0, z, 1.0)), camera)
+    bad = (reason != 0)[:, None]
+    dirs = [np.asarray(geometry.dirs_cam_to_world(jnp.asarray(getattr(pred, f)), camera),
+                       np.float64) for f in ("up", "forward", "move_dir")]
+    nan = lambda x: np.where(bad, np.nan, x)
+    pose = Pose(contact=nan(np.asarray(p_w, np.float64)), up=nan(dirs[0]),
+                forward=nan(dirs[1]), move_dir=nan(dirs[2]))
+    return pose, reason
+
+
 def pose_from_prompt(prompt: Prompt, depth_map: np.ndarray, camera: Camera,
                      depth_mode: str = "nearest") -> tuple[Pose, np.ndarray, dict]:
     """Lifts a 2D prompt to a 3D pose from observed depth only (no model; demo / oracle path).
@@ -208,14 +293,7 @@ def pose_from_prompt(prompt: Prompt, depth_map: np.ndarray, camera: Camera,
     rot, rvalid, _ = rotation_from_directions(z_cam, y_cam, camera)
     rot = np.asarray(rot)
     if valid[3]:
-        d2 = np.asarray(prompt.move_px, np.float64)
-        end = rc + d2
-        ray_end = np.array([(end[1] - K[0, 2]) / K[0, 0], (end[0] - K[1, 2]) / K[1, 1], 1.0])
-        plane_n = np.cross(p_cam, ray_end)
-        m_cam = np.cross(plane_n, p_cam)
-        m_cam /= max(np.linalg.norm(m_cam), _EPS)
-        if np.dot(m_cam, ray_end * p_cam[2] - p_cam) < 0:
-            m_cam = -m_cam
+        m_cam = move_in_stroke_plane(p_cam, prompt.move_px, K)
     else:
         m_cam = np.zeros(3)
     m_w = np.asarray(geometry.dirs_cam_to_world(jnp.asarray(m_cam), camera))

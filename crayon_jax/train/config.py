@@ -26,6 +26,18 @@ class TrainConfig:
       log_every: steps between logged terms.
       ckpt_every: steps between checkpoints (when the run has a checkpoint folder).
       seed: model init and sample order.
+      stream: train over a whole dataset with ``loop.train`` (streamed shards, validation on
+        held-out train-split objects, ``metrics.jsonl``, best checkpoint); False: ``loop.run``
+        (``n_samples`` in memory, exact-answer rate on them).
+      clip_norm: global gradient-norm clip (0 = none).
+      val_every: steps between validations (``loop.train``; 0 = only at the end).
+      val_samples: validation samples (level ``val_level``) from ``loader.val_objects()``;
+        the same number of training samples is scored alongside, to tell under- from
+        over-fitting.
+      max_minutes: ``loop.train`` stops (and checkpoints) once this much training wall time is
+        spent (0 = no cap); a later run with a higher cap goes on.
+      init_from: checkpoint folder whose model params start this run (stage 2: a stage-1
+        checkpoint; params the filter leaves frozen stay as loaded).
       doc: command, runtime, result.
     """
 
@@ -44,6 +56,13 @@ class TrainConfig:
     log_every: int = 10
     ckpt_every: int = 100
     seed: int = 0
+    stream: bool = False
+    clip_norm: float = 0.0
+    val_every: int = 0
+    val_samples: int = 256
+    val_level: str = "d"
+    max_minutes: float = 0.0
+    init_from: str = ""
     doc: str = ""
 
     def __post_init__(self):
@@ -54,6 +73,17 @@ class TrainConfig:
         if not 0 <= self.warmup < self.steps:
             raise ValueError(f"train config {self.name!r}: warmup ({self.warmup}) must be in "
                              f"[0, steps = {self.steps}); lower warmup (--warmup) or raise steps")
+
+    @classmethod
+    def from_json(cls, d: dict) -> TrainConfig:
+        """The config from ``dataclasses.asdict`` output read back from JSON (lists -> tuples).
+
+        Raises:
+          TypeError: a field this code does not know.
+        """
+        d = dict(d)
+        d["model_overrides"] = tuple(tuple(x) for x in d.get("model_overrides", ()))
+        return cls(**d)
 
     def model_config(self) -> mc.ModelConfig:
         """The ModelConfig preset with ``model_overrides`` applied."""
@@ -72,6 +102,20 @@ CONFIGS = {
             "samples>: the tiny model memorises 64 level-(a) samples, exact_rate 1.0 after "
             "~160-240 steps, ~40-50 s on 2 CPU cores (tests/model/test_overfit.py)."),
 }
+
+
+CONFIGS["cpu"] = TrainConfig(
+    name="cpu", model="cpu", stream=True, level="d", batch_size=16, steps=2000, lr=2e-3,
+    warmup=100, end_lr_frac=0.05, clip_norm=1.0, log_every=25, ckpt_every=250,
+    val_every=250, val_samples=256, val_level="d", max_minutes=30.0,
+    # Stage 1 from scratch, no adapters (as debug). L_T carries the answer; L_P (projection of
+    # the expected directions onto the drawn strokes) and L_O shape the direction bins.
+    model_overrides=(("lora_rank", 0), ("adapter_len", 0), ("w_text", 1.0), ("w_proj", 0.3),
+                     ("w_ortho", 0.1)),
+    doc="nice -n 5 python -m experiments.train --config cpu --data runs/data_cpu --out "
+        "runs/train_cpu: stage 1 of the cpu model on level-(d) prompts of the cpu dataset "
+        "(data config cpu), validated on the held-out train-split objects "
+        "(loader.val_objects). Measured: see RESULTS.md, Training (cpu config).")
 
 
 def get_config(name: str, **overrides) -> TrainConfig:

@@ -11,6 +11,7 @@ import dataclasses
 import hashlib
 import itertools
 import json
+import os
 import time
 from pathlib import Path
 
@@ -20,13 +21,15 @@ import optax
 from flax import nnx
 
 from crayon_jax.data import loader
+from crayon_jax.model import config as mc
 from crayon_jax.model import decode
-from crayon_jax.model.policy import make_policy_fn
+from crayon_jax.model.policy import make_policy_fn, merge_lora, trim_prompt
 from crayon_jax.model.tokenizer import get_tokenizer
 from crayon_jax.prompts import templates
 from crayon_jax.train import checkpoint
 from crayon_jax.train.config import TrainConfig
 from crayon_jax.train.step import LossWeights, TrainBatch, batch_from_loader, make_train_step
+from crayon_jax.types import Observation
 
 
 def load_samples(root: str | Path, cfg: TrainConfig) -> tuple[list[dict], int]:
@@ -70,22 +73,34 @@ def exact_answers(model, batches: list[TrainBatch], answers: list[str]
     return texts, np.array([t == a for t, a in zip(texts, answers, strict=True)], bool)
 
 
-def make_run_step(cfg: TrainConfig, prompt_len: int):
+def schedule(cfg: TrainConfig) -> optax.Schedule:
+    """Warm-up from 0 to ``cfg.lr`` over ``cfg.warmup`` steps, then cosine decay to
+    ``cfg.lr * cfg.end_lr_frac`` at ``cfg.steps``."""
+    return optax.warmup_cosine_decay_schedule(0.0, cfg.lr, cfg.warmup, cfg.steps,
+                                              cfg.lr * cfg.end_lr_frac)
+
+
+def make_run_step(cfg: TrainConfig, prompt_len: int, model=None):
     """The jitted step and initial TrainState of ``cfg`` (model from ``cfg.seed``, Adam on the
-    warm-up + cosine schedule, loss weights and freeze filter of the config).
+    warm-up + cosine schedule, after a global-norm clip when ``cfg.clip_norm`` > 0; loss
+    weights and freeze filter of the config).
 
     Args:
       cfg: TrainConfig; prompt_len: L, the model's ``max_prompt_len``.
+      model: start from this model instead of a fresh one (stage 2); its config must have
+        ``max_prompt_len == prompt_len``.
 
     Returns:
       ``(step, state)`` as ``step.make_train_step`` returns them.
     """
-    mcfg = dataclasses.replace(cfg.model_config(), max_prompt_len=prompt_len)
-    model = mcfg.create(jax.random.key(cfg.seed))
-    sched = optax.warmup_cosine_decay_schedule(0.0, cfg.lr, cfg.warmup, cfg.steps,
-                                               cfg.lr * cfg.end_lr_frac)
-    return make_train_step(model, optax.adam(sched), trainable=cfg.trainable,
-                           weights=LossWeights.from_config(mcfg))
+    if model is None:
+        mcfg = dataclasses.replace(cfg.model_config(), max_prompt_len=prompt_len)
+        model = mcfg.create(jax.random.key(cfg.seed))
+    tx = optax.adam(schedule(cfg))
+    if cfg.clip_norm > 0:
+        tx = optax.chain(optax.clip_by_global_norm(cfg.clip_norm), tx)
+    return make_train_step(model, tx, trainable=cfg.trainable,
+                           weights=LossWeights.from_config(model.cfg))
 
 
 def load_trained(cfg: TrainConfig, ckpt_dir: str | Path):
@@ -200,3 +215,277 @@ def run(cfg: TrainConfig, data_root: str | Path, log=None, ckpt_dir: str | Path 
         "distinct_answers": len(set(answers)), "train_s": round(t1 - t0, 2),
         "eval_s": round(time.perf_counter() - t1, 2)}
     return summary, trained
+
+
+# -- training over a whole dataset (streamed), validated on held-out objects ------------------
+
+CONTACT_TOL_PX = 5.0
+DIR_TOL_DEG = 15.0
+DIRECTIONS = ("up", "forward", "move")  # gripper z, gripper y, moving direction
+METRICS_NAME = "metrics.jsonl"
+BEST_DIR = "best"
+
+
+def _angle_deg(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """``[B]`` angle between ``[B, 3]`` vectors (any norm), degrees."""
+    na = np.linalg.norm(a, axis=-1) * np.linalg.norm(b, axis=-1)
+    return np.degrees(np.arccos(np.clip(np.sum(a * b, -1) / np.maximum(na, 1e-12), -1, 1)))
+
+
+def answer_errors(pred, batch: loader.Batch) -> dict[str, np.ndarray]:
+    """Per-example errors of decoded answers against the batch's ground truth.
+
+    Args:
+      pred: PosePrediction of the batch (``contact_px [B, 2]``, ``up``/``forward``/
+        ``move_dir [B, 3]``, camera frame).
+      batch: the loader Batch (``contact_px`` and ``pose_cam`` rows 1-3 are the truth).
+
+    Returns:
+      ``{"contact_px": [B] pixel distance, "up"/"forward"/"move": [B] degrees}``.
+    """
+    gt = np.asarray(batch.pose_cam, np.float64)
+    out = {"contact_px": np.linalg.norm(np.asarray(pred.contact_px, np.float64)
+                                        - np.asarray(batch.contact_px, np.float64), axis=-1)}
+    for i, (name, field) in enumerate(zip(DIRECTIONS, ("up", "forward", "move_dir"),
+                                          strict=True)):
+        out[name] = _angle_deg(np.asarray(getattr(pred, field), np.float64), gt[:, i + 1])
+    return out
+
+
+def accuracy(errors: dict[str, np.ndarray]) -> dict[str, float]:
+    """Answer accuracy from ``answer_errors`` (concatenated over valid examples).
+
+    Returns:
+      ``contact_acc`` (share within ``CONTACT_TOL_PX``), ``<dir>_acc`` (within
+      ``DIR_TOL_DEG``) for up/forward/move, ``all_acc`` (every one of the four at once),
+      ``<name>_med`` median errors, and ``n``.
+    """
+    ok = {"contact": errors["contact_px"] <= CONTACT_TOL_PX}
+    ok.update({d: errors[d] <= DIR_TOL_DEG for d in DIRECTIONS})
+    out = {f"{k}_acc": float(v.mean()) for k, v in ok.items()}
+    out["all_acc"] = float(np.all(np.stack(list(ok.values())), 0).mean())
+    out.update({f"{k}_med": float(np.median(v)) for k, v in errors.items()})
+    out["n"] = int(errors["contact_px"].size)
+    return out
+
+
+def make_scorer(model):
+    """``score(model, batches) -> accuracy dict``, decoding with the eval policy.
+
+    The policy (``make_policy_fn``: LoRA folded, constrained greedy jump decoding, prompt
+    trimmed) is compiled once from ``model``'s structure; later calls pass the new params as
+    an argument, so periodic validation does not recompile.
+    """
+    policy = make_policy_fn(model)
+
+    def score(model, batches: list[loader.Batch]) -> dict[str, float]:
+        state = nnx.split(merge_lora(model))[1]
+        tok = get_tokenizer()
+        L = model.cfg.max_prompt_len
+        errs = []
+        for b in batches:
+            ptok, pmask = tok.encode_prompts([str(q) for q in b.question], L)
+            obs = trim_prompt(Observation(image=jax.numpy.asarray(b.image),
+                                          tokens=jax.numpy.asarray(ptok),
+                                          token_mask=jax.numpy.asarray(pmask)))
+            pred = jax.tree_util.tree_map(np.asarray, policy.jitted(state, obs))
+            e = answer_errors(pred, b)
+            errs.append({k: v[np.asarray(b.valid)] for k, v in e.items()})
+        return accuracy({k: np.concatenate([e[k] for e in errs]) for k in errs[0]})
+
+    return score
+
+
+def load_checkpoint_model(ckpt_dir: str | Path):
+    """The VLA saved in ``<ckpt_dir>/ckpt.npz`` by ``train``, rebuilt from that file alone.
+
+    The checkpoint's meta holds the full train config, the model config (overrides and
+    prompt length applied) and the data it was trained on (``read_meta(ckpt_dir)["data"]``),
+    so neither a config name nor the dataset is needed. Works for the last (``<out>``) and the
+    best (``<out>/best``) checkpoint.
+
+    Returns:
+      the ``VLA`` (nnx module; ``make_policy_fn(model)`` gives the eval policy).
+
+    Raises:
+      FileNotFoundError: no ``ckpt.npz`` in ``ckpt_dir``.
+      checkpoint.CheckpointError: a file without a model config (written by ``run``: use
+        ``load_trained(cfg, dir)``), or arrays of another model.
+    """
+    path = Path(ckpt_dir) / checkpoint.CKPT_NAME
+    meta = checkpoint.read_meta(ckpt_dir)
+    if "model_config" not in meta or "train_config" not in meta:
+        raise checkpoint.CheckpointError(
+            f"{path}: no model config in its meta (written by loop.run for train config "
+            f"{meta.get('config')!r}); load it with loop.load_trained(cfg, dir)")
+    try:
+        mcfg = mc.ModelConfig(**meta["model_config"])
+        tcfg = TrainConfig.from_json(meta["train_config"])
+    except (TypeError, ValueError) as e:
+        raise checkpoint.CheckpointError(f"{path}: model/train config in its meta does not "
+                                         f"fit this code ({e})") from e
+    _, template = make_run_step(dataclasses.replace(tcfg, init_from=""),
+                                mcfg.max_prompt_len, model=mcfg.create(jax.random.key(0)))
+    state, _ = checkpoint.restore(ckpt_dir, template)
+    return state.model()
+
+
+def _stream_fingerprint(cfg: TrainConfig, stream: loader.ShardStream, val: tuple) -> str:
+    skip = ("doc", "ckpt_every", "val_every", "max_minutes", "log_every")
+    fields = {k: v for k, v in dataclasses.asdict(cfg).items() if k not in skip}
+    shards = [[p.name, n] for p, n in zip(stream.ds.shards, stream.ds.counts, strict=True)]
+    blob = json.dumps([fields, shards, list(val)], sort_keys=True, default=str)
+    return hashlib.sha256(blob.encode()).hexdigest()[:16]
+
+
+def _write_jsonl(path: Path, records: list[dict]) -> None:
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_text("".join(json.dumps(r) + "\n" for r in records))
+    os.replace(tmp, path)
+
+
+def train(cfg: TrainConfig, data_root: str | Path, out_dir: str | Path, log=None,
+          val_ids: tuple[str, ...] | None = None) -> tuple[dict, object]:
+    """Trains ``cfg`` over a dataset folder, validating on held-out train-split objects.
+
+    Training samples: split ``train`` minus ``loader.val_objects()``, streamed shard by shard
+    (``loader.ShardStream``, prefetched in a thread), batches in a seeded order that a
+    resumed run reproduces. Every ``cfg.val_every`` steps and at the end the eval policy
+    (``make_policy_fn``) decodes ``cfg.val_samples`` validation samples and as many training
+    samples at level ``cfg.val_level`` and scores them (``accuracy``: contact within 5 px,
+    each direction within 15 deg).
+
+    Files under ``out_dir``: ``ckpt.npz`` (last; every ``cfg.ckpt_every`` steps, at the end,
+    on Ctrl-C and at the ``max_minutes`` cap), ``best/ckpt.npz`` (highest validation
+    ``all_acc``), ``metrics.jsonl`` (one record per logged step: losses, lr, time; with
+    ``val_*`` / ``trainacc_*`` fields at validations). The same call on the same folder goes
+    on from ``ckpt.npz``: same batches, same result as one uninterrupted run; a checkpoint of
+    another config or dataset is refused.
+
+    Args:
+      cfg: TrainConfig (``stream=True`` configs); data_root: ``data.generate`` output.
+      out_dir: run folder (created).
+      log: optional callable taking each metrics record.
+      val_ids: validation object ids (default ``loader.val_objects()``: held-out objects
+        of the committed split file's train split).
+
+    Returns:
+      ``(summary, model)``; the summary (also what ``experiments/train.py`` writes) holds
+      the config, data (root, data config, samples, objects, val objects, levels), steps,
+      train wall time, first/last terms, final ``val`` and ``train_acc`` accuracy, best
+      validation and whether the run was interrupted or hit the time cap.
+    """
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    val_ids = tuple(loader.val_objects() if val_ids is None else val_ids)
+    stream = loader.ShardStream(data_root, cfg.batch_size, level=cfg.level, split="train",
+                                exclude=val_ids, seed=cfg.seed)
+    val_stream = loader.ShardStream(data_root, cfg.batch_size, level=cfg.val_level,
+                                    split="train", include=val_ids, seed=cfg.seed,
+                                    drop_remainder=False)
+    tr_eval = loader.ShardStream(data_root, cfg.batch_size, level=cfg.val_level,
+                                 split="train", exclude=val_ids, seed=cfg.seed + 1,
+                                 drop_remainder=False)
+    L = get_tokenizer().max_prompt_len()
+    init = load_checkpoint_model(cfg.init_from) if cfg.init_from else None
+    if init is not None:
+        want = dataclasses.replace(cfg.model_config(), max_prompt_len=L)
+        init = want.load(nnx.state(init, nnx.Param), missing_ok=mc.TRAIN_ADAPTERS,
+                         key=jax.random.key(cfg.seed))
+    step, state = make_run_step(cfg, L, model=init)
+    mcfg = state.model().cfg
+    fp = _stream_fingerprint(cfg, stream, val_ids)
+    data_cfg_path = Path(data_root) / "config.json"
+    data_info = {
+        "root": str(data_root),
+        "data_config": json.loads(data_cfg_path.read_text()).get("name")
+        if data_cfg_path.is_file() else None,
+        "train_samples": len(stream), "train_objects": len(stream.objects),
+        "val_samples_available": len(val_stream), "val_objects": list(val_stream.objects),
+        "level": cfg.level, "val_level": cfg.val_level, "shards": len(stream.ds.shards)}
+    progress = {"history": [], "first": None, "last": {}, "train_s": 0.0, "best": None,
+                "val": None, "train_acc": None}
+    if checkpoint.exists(out):
+        state, meta = checkpoint.restore(out, state)
+        if meta.get("fingerprint") != fp:
+            raise checkpoint.CheckpointError(
+                f"{out / checkpoint.CKPT_NAME}: written by another config or dataset "
+                f"(fingerprint {meta.get('fingerprint')}, this run {fp}); delete it or pick "
+                "another --out")
+        progress = meta["progress"]
+    resumed = int(state.step)
+    metrics_path = out / METRICS_NAME
+    _write_jsonl(metrics_path, progress["history"])  # drop records after the checkpoint
+
+    def meta():
+        return {"fingerprint": fp, "progress": progress, "config": cfg.name, "prompt_len": L,
+                "train_config": dataclasses.asdict(cfg),
+                "model_config": dataclasses.asdict(mcfg), "data": data_info}
+
+    val_batches = val_stream.take(cfg.val_samples)
+    tr_batches = tr_eval.take(cfg.val_samples)
+    score = make_scorer(state.model())
+    sched = schedule(cfg)
+    t0 = time.perf_counter()
+    spent = lambda: progress["train_s"] + time.perf_counter() - t0  # noqa: E731
+    stopped = None
+    terms = progress["last"]
+
+    def validate(n: int, rec: dict) -> None:
+        model = state.model()
+        v, a = score(model, val_batches), score(model, tr_batches)
+        rec.update({f"val_{k}": x for k, x in v.items()})
+        rec.update({f"trainacc_{k}": x for k, x in a.items()})
+        progress["val"], progress["train_acc"] = v, a
+        best = progress["best"]
+        if best is None or v["all_acc"] > best["all_acc"]:
+            progress["best"] = {"step": n, **v}
+            checkpoint.save(out / BEST_DIR, state, meta())
+
+    batches = loader.prefetch(((b, batch_from_loader(b, L)) for b in
+                               stream.batches(start=resumed, stop=cfg.steps)), size=3)
+    try:
+        for _, tb in batches:
+            state, terms = step(state, tb)
+            n = int(state.step)
+            last = n == cfg.steps
+            over = cfg.max_minutes > 0 and spent() >= 60 * cfg.max_minutes
+            if n % cfg.log_every == 0 or last or over or (cfg.val_every
+                                                          and n % cfg.val_every == 0):
+                terms = {k: float(v) for k, v in terms.items()}
+                if progress["first"] is None:
+                    progress["first"] = terms
+                progress["last"] = terms
+                rec = {"step": n, "epoch": round(n / stream.batches_per_epoch, 3),
+                       "lr": float(sched(n)), "time_s": round(spent(), 2), **terms}
+                if (cfg.val_every and n % cfg.val_every == 0) or last or over:
+                    validate(n, rec)
+                progress["history"].append(rec)
+                with open(metrics_path, "a") as f:
+                    f.write(json.dumps(rec) + "\n")
+                if log is not None:
+                    log(rec)
+            if last or over or n % cfg.ckpt_every == 0:
+                progress["train_s"], t0 = spent(), time.perf_counter()
+                checkpoint.save(out, state, meta())
+            if over and not last:
+                stopped = "max_minutes"
+                break
+    except KeyboardInterrupt:
+        stopped = "interrupted"
+        progress["train_s"], t0 = spent(), time.perf_counter()
+        checkpoint.save(out, state, meta())
+    finally:
+        batches.close()
+    summary = {
+        "config": cfg.name, "model": cfg.model, "model_config": dataclasses.asdict(mcfg),
+        "params": sum(int(x.size) for x in jax.tree_util.tree_leaves(
+            nnx.state(state.model(), nnx.Param))),
+        "data": data_info, "steps": int(state.step), "target_steps": cfg.steps,
+        "resumed_from": resumed, "stopped": stopped,
+        "epochs": round(int(state.step) / stream.batches_per_epoch, 3),
+        "train_s": round(progress["train_s"], 2), "first": progress["first"], "last": terms,
+        "val": progress["val"], "train_acc": progress["train_acc"], "best": progress["best"],
+        "checkpoint": str(out / checkpoint.CKPT_NAME),
+        "best_checkpoint": str(out / BEST_DIR / checkpoint.CKPT_NAME)}
+    return summary, state.model()

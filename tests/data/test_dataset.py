@@ -202,3 +202,85 @@ def test_a_failing_job_is_skipped_with_its_reason(tmp_path, monkeypatch):
     assert [f["job"] for f in summary["failed_jobs"]] == [0]
     assert "mesh will not load" in summary["failed_jobs"][0]["error"]
     assert not gen.shard_path(tmp_path, 0).exists() and gen.shard_path(tmp_path, 1).exists()
+
+
+def _relabel(src, dst, shard: int, **job):
+    """A copy of dataset ``src`` whose shard ``shard`` says another job (object id, split)."""
+    import json
+    import shutil
+
+    shutil.copytree(src, dst)
+    p = Path(dst) / f"shard_{shard:05d}.npz"
+    with np.load(p) as f:
+        arrays = {k: f[k] for k in f.files}
+    meta = json.loads(str(arrays["meta"]))
+    meta["job"].update(job)
+    arrays["meta"] = np.array(json.dumps(meta))
+    n = int(arrays["n"])
+    for k in ("object_id", "split"):
+        if k in job:
+            arrays[k] = np.full(n, job[k])
+    gen.write_atomic(p, arrays)
+    return Path(dst)
+
+
+def test_shard_stream_batch_types_shapes_and_exact_restart(debug_dataset):
+    out, summary = debug_dataset
+    st = loader.ShardStream(out, 4, level="mixed", split="train", seed=3)
+    assert len(st) == summary["samples"] and st.batches_per_epoch == len(st) // 4
+    b = next(st.batches())
+    assert isinstance(b, loader.Batch) and len(b) == 4
+    shapes = {"image": ((4, 336, 336, 3), np.uint8), "K": ((4, 3, 3), np.float32),
+              "pose_cam": ((4, 4, 3), np.float32), "pixel": ((4, 2), np.int32),
+              "contact_px": ((4, 2), np.float32), "up_px": ((4, 2), np.float32),
+              "prompt_valid": ((4, 4), np.bool_), "valid": ((4,), np.bool_),
+              "index": ((4, 2), np.int64)}
+    for k, (shape, dtype) in shapes.items():
+        assert b[k].shape == shape and b[k].dtype == dtype, k
+    for k in ("question", "answer", "level", "object_id", "category"):
+        assert b[k].shape == (4,) and b[k].dtype.kind == "U", k
+    for q, lv in zip(b.question, b.level, strict=True):
+        assert ("yellow" in q) == (lv == "d")
+    # Epoch e's order depends on (seed, e) only; batch i the same whether reached or started at.
+    full = list(st.batches(stop=2 * st.batches_per_epoch + 1))
+    again = list(st.batches(start=st.batches_per_epoch + 1, stop=2 * st.batches_per_epoch + 1))
+    for x, y in zip(full[st.batches_per_epoch + 1:], again, strict=True):
+        for k in ("image", "question", "index", "level"):
+            np.testing.assert_array_equal(x[k], y[k])
+    one = np.concatenate([x.index for x in full[:st.batches_per_epoch]])
+    assert len({tuple(r) for r in one}) == len(one)  # no sample twice within an epoch
+    assert not np.array_equal(full[0].index, full[st.batches_per_epoch].index)
+    # A prefetched stream yields the same batches in the same order.
+    pre = list(loader.prefetch(st.batches(stop=3), size=2))
+    for x, y in zip(pre, full[:3], strict=True):
+        np.testing.assert_array_equal(x.image, y.image)
+
+
+def test_shard_stream_keeps_val_and_test_objects_apart(debug_dataset, tmp_path):
+    out, _ = debug_dataset
+    ds = _relabel(out, tmp_path / "d", 1, object_id="cabinet_test", split="test_seen")
+    every = loader.ShardStream(ds, 1, split=None, shuffle=False)
+    tr = loader.ShardStream(ds, 1, split="train", exclude=("chest",), shuffle=False)
+    val = loader.ShardStream(ds, 1, split="train", include=("chest",), shuffle=False,
+                             drop_remainder=False)
+    assert tr.objects == ("cabinet",) and val.objects == ("chest",)
+    assert set(every.objects) == {"cabinet", "cabinet_test", "chest"}
+    seen = {str(b.object_id[0]) for b in tr.epoch_batches()}
+    seen_val = {str(b.object_id[0]) for b in val.epoch_batches()}
+    assert seen == {"cabinet"} and seen_val == {"chest"}
+    with pytest.raises(ValueError, match="no sample selected"):
+        loader.ShardStream(ds, 1, split="train", include=("cabinet_test",))
+    # A partial last batch is padded and marked invalid.
+    vb = val.take(len(val) + 0)
+    assert sum(int(b.valid.sum()) for b in vb) == len(val)
+
+
+def test_corrupt_shard_and_prefetch_errors_name_the_cause(debug_dataset, tmp_path):
+    import shutil
+
+    out, _ = debug_dataset
+    shutil.copytree(out, tmp_path / "d")
+    st = loader.ShardStream(tmp_path / "d", 2, shuffle=False)
+    (tmp_path / "d" / "shard_00000.npz").write_bytes(b"truncated")
+    with pytest.raises(ValueError, match=r"shard_00000\.npz: unreadable shard"):
+        next(loader.prefetch(st.batches()))

@@ -1,0 +1,297 @@
+"""Closed-loop evaluation: render -> prompt -> policy -> lift -> rollout -> Outcome, per group.
+
+For each stored scene group of a trial set (``eval/trialset.py``) the scene is built once, its
+views are rendered once (nominal lights), the GT prompt is drawn at each level with its question
+text (the same drawing and text as training), every policy answers, and all answers of the
+group run in one fixed-size batched rollout per preset (MJX or native), so each structure
+compiles once. Prediction-stage failures keep their reason code (``unparsed``, ``off_object``,
+``no_depth``) and count as failures; no trial is dropped. Each (policy, level, group) is written
+atomically to ``records/<policy>/<level>/group_*.npz``, so a killed sweep reruns only what is
+missing.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import re
+import time
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from crayon_jax import constants
+from crayon_jax.data import generate
+from crayon_jax.eval import policies as pol
+from crayon_jax.eval.sweep import pad_trials
+from crayon_jax.eval.trialset import Group
+from crayon_jax.prompts import draw, text
+from crayon_jax.sim import config as sim_config
+from crayon_jax.types import Camera, Pose, Trial, tree_index
+
+RECORD_FIELDS = ("success_<preset>", "reason_<preset>", "joint_delta_<preset>", "pred_reason",
+                 "pred_pose [N,4,3]", "gt_pose [N,4,3]", "pred_px [N,2]", "gt_px [N,2]",
+                 "contact_err_px", "contact_err_mm", "z_err_deg", "y_err_deg", "m_err_deg")
+
+
+def slug(spec: str) -> str:
+    """A folder name for a policy spec (``vla:runs/x`` -> ``vla_runs_x``)."""
+    return re.sub(r"[^A-Za-z0-9_.-]+", "_", spec).strip("_")
+
+
+def record_path(out_dir: Path, spec: str, level: str, index: int) -> Path:
+    """Where the records of (policy, level, group) live."""
+    return Path(out_dir) / "records" / slug(spec) / level / f"group_{index:05d}.npz"
+
+
+def object_mask(seg: np.ndarray) -> np.ndarray:
+    """Object pixels of a segmentation render (hand hidden): any body but the world (id 0)."""
+    return seg > 0
+
+
+def _scene_of(group: Group, assets_root):
+    job = generate.Job(group.index, group.source, group.object_id, group.category, group.joint,
+                       group.split)
+    return generate.job_scene(job, assets_root, group.scale)
+
+
+def render_group(scene, group: Group) -> dict:
+    """Renders every view of a group (nominal lights): rgb, depth, object mask (host)."""
+    from crayon_jax.sim.render import SceneRenderer
+
+    r = SceneRenderer(scene)
+    out = {"rgb": [], "depth": [], "mask": []}
+    try:
+        for i in range(group.n):
+            cam = Camera(K=np.asarray(group.trials.camera.K[i]),
+                         world_from_cam=np.asarray(group.trials.camera.world_from_cam[i]))
+            rgb, depth, seg = r.render_all(np.asarray(group.trials.object_qpos[i]), cam)
+            out["rgb"].append(rgb)
+            out["depth"].append(depth)
+            out["mask"].append(object_mask(seg))
+    finally:
+        r.close()
+    return {k: np.stack(v) for k, v in out.items()}
+
+
+def make_view(group: Group, renders: dict, level: str) -> pol.EvalView:
+    """The policy's view of a group at a prompt level: GT crayons drawn, questions written."""
+    t = group.trials
+    cam = Camera(K=jnp.asarray(t.camera.K), world_from_cam=jnp.asarray(t.camera.world_from_cam))
+    gt = jax.tree_util.tree_map(jnp.asarray, t.pose)
+    prompt = jax.tree_util.tree_map(np.asarray, draw.prompt_from_pose(gt, cam))
+    images, questions = [], []
+    for i in range(group.n):
+        pr = tree_index(prompt, i)
+        lv = "d" if level == "-" else level
+        images.append(draw.draw_prompt(renders["rgb"][i], pr, lv))
+        task = "pull" if float(t.task_sign[i]) > 0 else "push"
+        questions.append(text.question_for(pr, lv, task))
+    return pol.EvalView(rgb=renders["rgb"], depth=renders["depth"], object_mask=renders["mask"],
+                        camera=jax.tree_util.tree_map(np.asarray, cam), level=level,
+                        image=np.stack(images), question=questions,
+                        task_sign=np.asarray(t.task_sign), gt=jax.tree_util.tree_map(
+                            np.asarray, t.pose), prompt=prompt)
+
+
+def _angle_deg(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    na, nb = np.linalg.norm(a, axis=-1), np.linalg.norm(b, axis=-1)
+    c = np.sum(a * b, -1) / np.maximum(na * nb, 1e-12)
+    return np.degrees(np.arccos(np.clip(c, -1, 1)))
+
+
+def _stack_pose(p: Pose) -> np.ndarray:
+    return np.stack([np.asarray(getattr(p, f), np.float64)
+                     for f in ("contact", "up", "forward", "move_dir")], 1)
+
+
+def run_rollouts(scene, trials: Trial, presets: tuple[str, ...], backend: str,
+                 batch_size: int) -> dict[str, object]:
+    """Runs ``trials [N]`` under each preset in fixed batches; returns preset -> Outcome."""
+    from crayon_jax.sim import native, rollout
+
+    n = trials.task_sign.shape[0]
+    outs = {}
+    for preset in presets:
+        proto = sim_config.get_preset(preset)
+        fn = (rollout.make_rollout_fn(scene, proto) if backend == "mjx"
+              else native.make_native_rollout_fn(scene, proto))
+        parts = []
+        for s in range(0, n, batch_size):
+            chunk = jax.tree_util.tree_map(lambda x, s=s: jnp.asarray(x[s:s + batch_size]),
+                                           trials)
+            k = chunk.task_sign.shape[0]
+            out = fn(pad_trials(chunk, batch_size))
+            parts.append(jax.tree_util.tree_map(lambda x, k=k: np.asarray(x)[:k], out))
+        outs[preset] = jax.tree_util.tree_map(lambda *xs: np.concatenate(xs), *parts)
+    return outs
+
+
+def _safe_pose(ans: pol.Answer) -> Pose:
+    """NaN answers become a finite dummy pose (the rollout parks non-finite poses anyway; the
+    prediction-stage reason overrides the outcome)."""
+    return jax.tree_util.tree_map(lambda x: np.nan_to_num(np.asarray(x, np.float32), nan=0.0),
+                                  ans.pose)
+
+
+def evaluate_group(group: Group, policies: dict[str, pol.Policy], levels: tuple[str, ...],
+                   presets: tuple[str, ...], out_dir: Path, assets_root=None,
+                   backend: str = "native", batch_size: int = 64, seed: int = 0,
+                   backend_name: str | None = None) -> dict:
+    """Evaluates every (policy, level) of one group that has no record yet; writes records.
+
+    Args:
+      group: the stored scene group; policies: spec -> Policy; levels: prompt levels;
+      presets: scoring presets (each a rollout); out_dir: sweep folder; assets_root: converted
+      objects; backend: ``mjx`` | ``native``; batch_size: rollout batch; seed: policy PRNG.
+
+    Returns:
+      timings and counts: ``{"rendered": bool, "runs": k, "render_s", "policy_s", "sim_s"}``.
+    """
+    todo = []
+    for spec in policies:
+        name = spec.split(":")[0]
+        for lv in (("-",) if name in pol.LEVEL_FREE else levels):
+            if not record_path(out_dir, spec, lv, group.index).is_file():
+                todo.append((spec, lv))
+    info = dict(rendered=False, runs=len(todo), render_s=0.0, policy_s=0.0, sim_s=0.0)
+    if not todo or group.n == 0:
+        for spec, lv in todo:  # an empty group still gets (empty) records
+            _write_records(out_dir, spec, lv, group, None, None, presets, backend_name or backend)
+        return info
+    t0 = time.perf_counter()
+    scene = _scene_of(group, assets_root)
+    renders = render_group(scene, group)
+    info.update(rendered=True, render_s=time.perf_counter() - t0)
+    views = {}
+    answers = []
+    key = jax.random.fold_in(jax.random.PRNGKey(seed), group.index)
+    t1 = time.perf_counter()
+    for j, (spec, lv) in enumerate(todo):
+        if lv not in views:
+            views[lv] = make_view(group, renders, lv)
+        answers.append(policies[spec](views[lv], jax.random.fold_in(key, j)))
+    info["policy_s"] = time.perf_counter() - t1
+    t = group.trials
+    k = len(todo)
+    rep = lambda x: np.concatenate([np.asarray(x)] * k)
+    poses = [_safe_pose(a) for a in answers]
+    trials = Trial(object_qpos=rep(t.object_qpos),
+                   pose=jax.tree_util.tree_map(lambda *xs: np.concatenate(xs), *poses),
+                   task_sign=rep(t.task_sign),
+                   camera=Camera(K=rep(t.camera.K), world_from_cam=rep(t.camera.world_from_cam)),
+                   valid=np.ones(k * group.n, bool))
+    t2 = time.perf_counter()
+    outs = run_rollouts(scene, trials, presets, backend, batch_size)
+    info["sim_s"] = time.perf_counter() - t2
+    n = group.n
+    for j, (spec, lv) in enumerate(todo):
+        sl = slice(j * n, (j + 1) * n)
+        part = {p: jax.tree_util.tree_map(lambda x, sl=sl: x[sl], o) for p, o in outs.items()}
+        _write_records(out_dir, spec, lv, group, answers[j], part, presets,
+                       backend_name or backend, views.get(lv))
+    return info
+
+
+def _write_records(out_dir, spec, lv, group: Group, ans, outs, presets, backend, view=None):
+    n = group.n if ans is not None else 0
+    rec = dict(n=np.array(n), object_id=np.array(group.object_id), category=np.array(
+        group.category), split=np.array(group.split), joint=np.array(group.joint),
+        policy=np.array(spec), level=np.array(lv), backend=np.array(backend),
+        view=np.asarray(group.view)[:n].astype(np.int16), presets=np.array(list(presets)))
+    if ans is None:
+        for p in presets:
+            rec[f"success_{p}"] = np.zeros(0, bool)
+            rec[f"reason_{p}"] = np.zeros(0, np.int8)
+            rec[f"joint_delta_{p}"] = np.zeros(0, np.float32)
+        for f in ("pred_reason", "contact_err_px", "contact_err_mm", "z_err_deg", "y_err_deg",
+                  "m_err_deg"):
+            rec[f] = np.zeros(0, np.float32)
+        rec.update(pred_pose=np.zeros((0, 4, 3), np.float32), gt_pose=np.zeros((0, 4, 3),
+                   np.float32), pred_px=np.zeros((0, 2), np.float32),
+                   gt_px=np.zeros((0, 2), np.float32))
+    else:
+        bad = ans.reason != 0
+        for p in presets:
+            o = outs[p]
+            rec[f"success_{p}"] = np.asarray(o.success, bool) & ~bad
+            rec[f"reason_{p}"] = np.where(bad, ans.reason, np.asarray(o.reason)).astype(np.int8)
+            rec[f"joint_delta_{p}"] = np.asarray(o.joint_delta, np.float32)
+        gt = _stack_pose(group.trials.pose)
+        pred = _stack_pose(ans.pose)
+        gt_px = np.asarray(view.prompt.contact_px, np.float64) if view is not None else (
+            np.full((n, 2), np.nan))
+        rec.update(pred_reason=ans.reason.astype(np.int8), pred_pose=pred.astype(np.float32),
+                   gt_pose=gt.astype(np.float32), pred_px=ans.contact_px.astype(np.float32),
+                   gt_px=gt_px.astype(np.float32),
+                   contact_err_px=np.linalg.norm(ans.contact_px - gt_px, axis=-1).astype(
+                       np.float32),
+                   contact_err_mm=(1e3 * np.linalg.norm(pred[:, 0] - gt[:, 0], axis=-1)).astype(
+                       np.float32),
+                   z_err_deg=_angle_deg(pred[:, 1], gt[:, 1]).astype(np.float32),
+                   y_err_deg=_angle_deg(pred[:, 2], gt[:, 2]).astype(np.float32),
+                   m_err_deg=_angle_deg(pred[:, 3], gt[:, 3]).astype(np.float32))
+    path = record_path(out_dir, spec, lv, group.index)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    generate.write_atomic(path, rec)
+
+
+@dataclasses.dataclass(frozen=True)
+class SweepStats:
+    """Totals of one ``run`` call (this process only)."""
+
+    groups: int
+    groups_run: int
+    trials_run: int
+    wall_s: float
+    render_s: float
+    policy_s: float
+    sim_s: float
+
+
+def run(groups: list[Group], policies: dict[str, pol.Policy], *, levels: tuple[str, ...],
+        presets: tuple[str, ...], out_dir: str | Path, assets_root=None, backend: str = "native",
+        batch_size: int = 64, seed: int = 0, progress: bool = True,
+        backend_name: str | None = None) -> SweepStats:
+    """Evaluates policies on every group (resumable; see module doc).
+
+    Args:
+      groups: the trial set's groups; policies: spec -> Policy; levels: prompt levels;
+      presets: scoring presets; out_dir: sweep folder; assets_root: converted objects;
+      backend: ``mjx`` | ``native``; batch_size: rollout batch; seed: policy PRNG seed;
+      progress: a bar; backend_name: what records say ran the trials (default ``backend``).
+    """
+    from tqdm import tqdm
+
+    out_dir = Path(out_dir)
+    t0 = time.perf_counter()
+    tot = dict(render_s=0.0, policy_s=0.0, sim_s=0.0)
+    run_groups = trials = 0
+    bar = tqdm(groups, desc="eval", unit="scene", disable=not progress)
+    for g in bar:
+        info = evaluate_group(g, policies, levels, presets, out_dir, assets_root, backend,
+                              batch_size, seed, backend_name)
+        if info["rendered"]:
+            run_groups += 1
+            trials += info["runs"] * g.n * len(presets)
+            for k in tot:
+                tot[k] += info[k]
+        bar.set_postfix(trials=trials)
+    return SweepStats(groups=len(groups), groups_run=run_groups, trials_run=trials,
+                      wall_s=time.perf_counter() - t0, **tot)
+
+
+def load_records(out_dir: str | Path) -> list[dict]:
+    """Every record file of a sweep folder, as dicts of arrays."""
+    recs = []
+    for p in sorted(Path(out_dir).glob("records/*/*/group_*.npz")):
+        with np.load(p) as f:
+            recs.append({k: f[k] for k in f.files})
+    return recs
+
+
+def reason_names(codes: np.ndarray) -> list[str]:
+    """Reason names of integer codes."""
+    return [constants.REASONS[int(c)] for c in codes]
+

@@ -1,0 +1,220 @@
+"""Evaluation policies on one interface: observed view -> world contact pose + reason code.
+
+Every policy maps an ``EvalView`` (renders, drawn prompt, question text, camera) to an
+``Answer`` (world Pose, prediction-stage reason per trial). ``make_policy`` resolves a spec:
+
+- ``oracle``: the ground-truth pose itself (replay; ignores the image).
+- ``geometric``: no learning. The prompt is read back from the pixels (``extract_prompt``) and
+  lifted with the observed depth (``lift.pose_from_prompt``). Rules where the level lacks a
+  direction: no red stroke (level a) -> z = -observed normal; no green stroke -> y any
+  direction perpendicular to z; no yellow stroke (levels a-c) -> M = -z for pull, +z for push
+  (move straight out of / into the surface). With a yellow stroke, M is the direction in the
+  stroke's plane closest to that same prior (``lift.move_in_stroke_plane``).
+- ``random``: a uniformly random object pixel lifted with depth, uniformly random z, y, M.
+- ``vla:<checkpoint dir>``: a trained VLA (greedy constrained decoding of
+  ``model.policy.make_policy_fn``), its answer lifted by ``lift.pose_from_prediction``. The
+  model itself is loaded by the caller (``experiments/``), so ``eval/`` never imports
+  ``train/``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import difflib
+from collections.abc import Callable
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from crayon_jax import constants, geometry
+from crayon_jax.prompts import extract, lift
+from crayon_jax.types import Camera, Observation, Pose, Prompt, tree_index
+
+POLICY_NAMES = ("oracle", "geometric", "random", "vla:<checkpoint dir>")
+
+
+@dataclasses.dataclass(frozen=True)
+class EvalView:
+    """What a policy may observe for N trials of one scene group (host numpy).
+
+    Attributes:
+      rgb: ``[N, H, W, 3]`` uint8 render (no prompt); depth: ``[N, H, W]`` metric depth;
+      object_mask: ``[N, H, W]`` bool pixels of the object; camera: Camera ``[N]``.
+      level: prompt level; image: ``[N, H, W, 3]`` render with the level's crayons drawn;
+      question: N question strings (the level's text, as in training).
+      task_sign: ``[N]`` +1 pull / -1 push (in the question text too).
+      gt: ground-truth Pose ``[N]`` (world; only ``oracle`` reads it).
+      prompt: the GT Prompt ``[N]`` the crayons were drawn from (for error records only).
+    """
+
+    rgb: np.ndarray
+    depth: np.ndarray
+    object_mask: np.ndarray
+    camera: Camera
+    level: str
+    image: np.ndarray
+    question: list[str]
+    task_sign: np.ndarray
+    gt: Pose
+    prompt: Prompt
+
+    @property
+    def n(self) -> int:
+        """Trials in the view batch."""
+        return int(self.task_sign.shape[0])
+
+
+@dataclasses.dataclass(frozen=True)
+class Answer:
+    """A policy's answers for N trials (host numpy).
+
+    Attributes:
+      pose: world Pose ``[N]`` (NaN where nothing could be lifted).
+      reason: ``[N]`` int32 prediction-stage reason (``constants.REASON_ID``; 0 = ok).
+      contact_px: ``[N, 2]`` answered contact (row, col), NaN if none.
+    """
+
+    pose: Pose
+    reason: np.ndarray
+    contact_px: np.ndarray
+
+
+Policy = Callable[[EvalView, jax.Array], Answer]
+
+
+def oracle(view: EvalView, key: jax.Array) -> Answer:
+    """Replays the ground-truth pose."""
+    del key
+    gt = jax.tree_util.tree_map(lambda x: np.asarray(x, np.float64), view.gt)
+    return Answer(pose=gt, reason=np.zeros(view.n, np.int32),
+                  contact_px=np.asarray(view.prompt.contact_px, np.float64))
+
+
+def geometric(view: EvalView, key: jax.Array) -> Answer:
+    """Extracts the drawn prompt from the pixels and lifts it with depth (rules in module doc)."""
+    del key
+    n = view.n
+    fields = {f: np.full((n, 3), np.nan) for f in ("contact", "up", "forward", "move_dir")}
+    reason = np.zeros(n, np.int32)
+    contact_px = np.full((n, 2), np.nan)
+    for i in range(n):
+        try:
+            pr, _ = extract.extract_prompt(view.image[i])
+        except extract.PromptExtractionError:
+            reason[i] = constants.REASON_ID["unparsed"]
+            continue
+        pr = jax.tree_util.tree_map(np.asarray, pr)
+        contact_px[i] = pr.contact_px
+        ri, ci = (int(np.floor(v)) for v in pr.contact_px)
+        h, w = view.depth.shape[1:]
+        if not (0 <= ri < h and 0 <= ci < w) or not view.object_mask[i][ri, ci]:
+            reason[i] = constants.REASON_ID["off_object"]
+            continue
+        cam = tree_index(view.camera, i)
+        pose, valid, info = lift.pose_from_prompt(pr, view.depth[i], cam)
+        if not valid[0]:
+            reason[i] = constants.REASON_ID["no_depth"]
+            continue
+        z_cam = np.asarray(geometry.dirs_world_to_cam(jnp.asarray(pose.up), cam), np.float64)
+        prior = -float(view.task_sign[i]) * z_cam
+        if pr.valid[3]:
+            m_cam = lift.move_in_stroke_plane(info["point_cam"], pr.move_px, cam.K, prior)
+        else:
+            m_cam = prior
+        m_w = np.asarray(geometry.dirs_cam_to_world(jnp.asarray(m_cam), cam), np.float64)
+        for f, v in (("contact", pose.contact), ("up", pose.up), ("forward", pose.forward),
+                     ("move_dir", m_w)):
+            fields[f][i] = np.asarray(v, np.float64)
+    return Answer(pose=Pose(**fields), reason=reason, contact_px=contact_px)
+
+
+def random_policy(view: EvalView, key: jax.Array) -> Answer:
+    """A random object pixel lifted with depth; random z, y ⟂ z and M (uniform on the sphere)."""
+    n = view.n
+    rng = np.random.default_rng(np.asarray(jax.random.key_data(key)).ravel().tolist())
+    rc = np.full((n, 2), np.nan)
+    depth = np.ones(n)
+    reason = np.zeros(n, np.int32)
+    for i in range(n):
+        pix = np.argwhere(view.object_mask[i] & np.isfinite(view.depth[i]))
+        if not len(pix):
+            reason[i] = constants.REASON_ID["off_object"]
+            continue
+        r, c = pix[rng.integers(len(pix))]
+        rc[i] = (r + 0.5, c + 0.5)
+        depth[i] = view.depth[i][r, c]
+    _, p_w = lift.lift_point(jnp.asarray(np.nan_to_num(rc)), jnp.asarray(depth), view.camera)
+    unit = lambda v: v / np.linalg.norm(v, axis=1, keepdims=True)
+    z = unit(rng.normal(size=(n, 3)))
+    y = rng.normal(size=(n, 3))
+    y = unit(y - np.sum(y * z, 1, keepdims=True) * z)
+    m = unit(rng.normal(size=(n, 3)))
+    bad = (reason != 0)[:, None]
+    nan = lambda x: np.where(bad, np.nan, x)
+    return Answer(pose=Pose(contact=nan(np.asarray(p_w, np.float64)), up=nan(z), forward=nan(y),
+                            move_dir=nan(m)), reason=reason, contact_px=rc)
+
+
+def make_vla_policy(model, batch_size: int = 64) -> Policy:
+    """A policy answering with a trained VLA (greedy constrained decoding).
+
+    The jitted decoder is built once (``make_policy_fn``); questions are tokenised with the
+    model's prompt length and each group is padded to a multiple of ``batch_size`` rows, so a
+    sweep compiles once per (batch shape, kept prompt length).
+
+    Args:
+      model: a ``VLA``; batch_size: rows per policy call.
+    """
+    from crayon_jax.model.policy import make_policy_fn
+    from crayon_jax.model.tokenizer import get_tokenizer
+
+    fn = make_policy_fn(model)
+    L = model.cfg.max_prompt_len
+    tok = get_tokenizer()
+
+    def policy(view: EvalView, key: jax.Array) -> Answer:
+        del key
+        n = view.n
+        tokens, mask = tok.encode_prompts(view.question, L)
+        preds = []
+        for s in range(0, n, batch_size):
+            idx = np.arange(s, min(n, s + batch_size))
+            pad = np.concatenate([idx, np.full(batch_size - len(idx), idx[-1])])
+            obs = Observation(image=jnp.asarray(view.image[pad]), tokens=jnp.asarray(tokens[pad]),
+                              token_mask=jnp.asarray(mask[pad]))
+            out = jax.tree_util.tree_map(np.asarray, fn(obs))
+            k = len(idx)
+            preds.append(jax.tree_util.tree_map(lambda x, k=k: x[:k], out))
+        pred = jax.tree_util.tree_map(lambda *xs: np.concatenate(xs), *preds)
+        pose, reason = lift.pose_from_prediction(pred, view.depth, view.object_mask, view.camera)
+        return Answer(pose=pose, reason=reason, contact_px=np.asarray(pred.contact_px, np.float64))
+
+    return policy
+
+
+LEVEL_FREE = ("oracle", "random")  # policies that ignore the drawn prompt
+
+
+def make_policy(spec: str, load_model: Callable[[str], object] | None = None,
+                batch_size: int = 64) -> Policy:
+    """Resolves a policy spec (module doc).
+
+    Args:
+      spec: ``oracle`` | ``geometric`` | ``random`` | ``vla:<checkpoint dir>``.
+      load_model: ``dir -> VLA`` used for ``vla:`` specs (supplied by the CLI).
+      batch_size: VLA rows per call.
+
+    Raises:
+      ValueError: unknown spec (with a did-you-mean), or ``vla:`` without a loader.
+    """
+    fixed = {"oracle": oracle, "geometric": geometric, "random": random_policy}
+    if spec in fixed:
+        return fixed[spec]
+    if spec.startswith("vla:"):
+        if load_model is None:
+            raise ValueError(f"policy {spec!r} needs a model loader (use the crayon-eval CLI)")
+        return make_vla_policy(load_model(spec[4:]), batch_size)
+    close = difflib.get_close_matches(spec, list(fixed) + ["vla:"], n=1)
+    hint = f"; did you mean {close[0]!r}?" if close else ""
+    raise ValueError(f"unknown policy {spec!r}{hint} known: {', '.join(POLICY_NAMES)}")

@@ -1,0 +1,202 @@
+"""Sweep records -> the paper's Table 1 layout (rows = policies; seen / unseen categories)."""
+
+from __future__ import annotations
+
+import csv
+import io
+import json
+from pathlib import Path
+
+import numpy as np
+
+from crayon_jax.constants import REASONS
+from crayon_jax.eval.metrics import wilson_interval
+
+# The paper's Table 1 averages (its category columns are icons, not names, so only the AVG
+# columns carry over): success rate over seen / unseen categories, finger and suction grippers.
+PAPER_ROWS = {
+    "paper: Ours(f)": (0.74, 0.72),
+    "paper: Ours(s)": (0.80, 0.79),
+    "paper: ManipLLM (s)": (0.51, 0.47),
+}
+SPLIT_OF_COLUMN = {"test_seen": "seen", "test_unseen": "unseen", "train": "train"}
+
+
+def _cell(k: int, n: int) -> dict:
+    lo, hi = wilson_interval(k, n)
+    return dict(successes=k, n=n, rate=(k / n if n else float("nan")), ci95=[lo, hi])
+
+
+def table_rows(records: list[dict], preset: str) -> list[dict]:
+    """One row per (policy, level): per-category cells, pooled and category-mean per split.
+
+    Pooled = trial-weighted over the split's trials (as the paper); ``mean`` = unweighted mean
+    of the split's category rates. Cells carry successes, n, rate and the Wilson 95% interval.
+    The reference preset drops trials that could not run (PROTOCOL.md §3) from ``n``.
+
+    Args:
+      records: ``harness.load_records`` output; preset: which preset's outcomes.
+    """
+    drop = ("unparsed", "off_object", "no_depth", "unstable", "not_settled")
+    drop_ids = [REASONS.index(r) for r in drop]
+    rows: dict[tuple[str, str], dict] = {}
+    for r in records:
+        key = (str(r["policy"]), str(r["level"]))
+        if f"success_{preset}" not in r:
+            continue
+        row = rows.setdefault(key, dict(policy=key[0], level=key[1], preset=preset, cats={},
+                                        reasons={}, backend=set()))
+        succ = r[f"success_{preset}"].astype(bool)
+        reason = r[f"reason_{preset}"]
+        keep = ~np.isin(reason, drop_ids) if preset == "reference" else np.ones_like(succ)
+        cat = (SPLIT_OF_COLUMN.get(str(r["split"]), str(r["split"])), str(r["category"]))
+        k, n = row["cats"].get(cat, (0, 0))
+        row["cats"][cat] = (k + int(succ[keep].sum()), n + int(keep.sum()))
+        for c in reason:
+            row["reasons"][REASONS[int(c)]] = row["reasons"].get(REASONS[int(c)], 0) + 1
+        row["backend"].add(str(r["backend"]))
+    out = []
+    for (_, _), row in sorted(rows.items()):
+        res = dict(policy=row["policy"], level=row["level"], preset=preset,
+                   backend=",".join(sorted(row["backend"])), reasons=row["reasons"],
+                   categories={f"{s}/{c}": _cell(*kn)
+                               for (s, c), kn in sorted(row["cats"].items())})
+        for s in ("seen", "unseen"):
+            cells = [kn for (ss, _), kn in row["cats"].items() if ss == s]
+            k, n = sum(c[0] for c in cells), sum(c[1] for c in cells)
+            res[f"{s}_pooled"] = _cell(k, n)
+            rates = [c[0] / c[1] for c in cells if c[1]]
+            res[f"{s}_mean"] = float(np.mean(rates)) if rates else float("nan")
+        out.append(res)
+    return out
+
+
+def _fmt(x: float) -> str:
+    return "–" if x != x else f"{x:.2f}"
+
+
+def markdown_table(rows: list[dict], paper: bool = True) -> str:
+    """Table 1 layout in Markdown: seen categories, seen pooled/mean, unseen ones, unseen
+    pooled/mean; cells are ``rate (n)``; pooled cells add the Wilson 95% interval."""
+    cats = sorted({c for r in rows for c in r["categories"]})
+    seen = [c for c in cats if c.startswith("seen/")]
+    unseen = [c for c in cats if c.startswith("unseen/")]
+    head = (["policy", "level"] + [c.split("/", 1)[1] for c in seen] + ["**seen pooled**",
+            "seen mean"] + [c.split("/", 1)[1] for c in unseen] + ["**unseen pooled**",
+                                                                   "unseen mean"])
+    lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    for r in rows:
+        cell = lambda c, r=r: (f"{_fmt(r['categories'][c]['rate'])} ({r['categories'][c]['n']})"
+                               if c in r["categories"] else "")
+        pooled = lambda s, r=r: (f"**{_fmt(r[s]['rate'])}** [{r[s]['ci95'][0]:.2f}, "
+                                 f"{r[s]['ci95'][1]:.2f}] ({r[s]['n']})")
+        vals = ([r["policy"], r["level"]] + [cell(c) for c in seen]
+                + [pooled("seen_pooled"), _fmt(r["seen_mean"])] + [cell(c) for c in unseen]
+                + [pooled("unseen_pooled"), _fmt(r["unseen_mean"])])
+        lines.append("| " + " | ".join(vals) + " |")
+    if paper:
+        for name, (s, u) in PAPER_ROWS.items():
+            vals = [name, "d"] + [""] * len(seen) + [f"{s:.2f}", ""] + [""] * len(unseen) + [
+                f"{u:.2f}", ""]
+            lines.append("| " + " | ".join(vals) + " |")
+    return "\n".join(lines)
+
+
+def reasons_table(rows: list[dict]) -> str:
+    """Reason-code counts per row, Markdown."""
+    names = [r for r in REASONS if any(r in row["reasons"] for row in rows)]
+    lines = ["| policy | level | " + " | ".join(names) + " |", "|" + "---|" * (len(names) + 2)]
+    for row in rows:
+        lines.append(f"| {row['policy']} | {row['level']} | "
+                     + " | ".join(str(row["reasons"].get(n, 0)) for n in names) + " |")
+    return "\n".join(lines)
+
+
+def text_table(rows: list[dict]) -> str:
+    """A compact plain-text summary for the terminal."""
+    lines = [f"{'policy':32s} {'lvl':3s} {'seen':>6s} {'n':>5s} {'unseen':>7s} {'n':>5s}"]
+    for r in rows:
+        s, u = r["seen_pooled"], r["unseen_pooled"]
+        lines.append(f"{r['policy'][:32]:32s} {r['level']:3s} {_fmt(s['rate']):>6s} "
+                     f"{s['n']:5d} {_fmt(u['rate']):>7s} {u['n']:5d}")
+    return "\n".join(lines)
+
+
+def write_csv(rows: list[dict], path: Path) -> None:
+    """One line per (policy, level, column) with successes, n, rate and interval."""
+    buf = io.StringIO()
+    w = csv.writer(buf)
+    w.writerow(["policy", "level", "preset", "column", "successes", "n", "rate", "ci_low",
+                "ci_high"])
+    for r in rows:
+        cols = dict(r["categories"], seen_pooled=r["seen_pooled"],
+                    unseen_pooled=r["unseen_pooled"])
+        for name, c in cols.items():
+            w.writerow([r["policy"], r["level"], r["preset"], name, c["successes"], c["n"],
+                        f"{c['rate']:.4f}", f"{c['ci95'][0]:.4f}", f"{c['ci95'][1]:.4f}"])
+    Path(path).write_text(buf.getvalue())
+
+
+def write_json(rows: list[dict], path: Path) -> None:
+    """All rows as JSON."""
+    Path(path).write_text(json.dumps(rows, indent=1) + "\n")
+
+
+def plot_categories(rows: list[dict], path: Path, title: str = "") -> None:
+    """Per-category bar plot (one bar group per category, one bar per policy row)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    cats = sorted({c for r in rows for c in r["categories"]})
+    fig, ax = plt.subplots(figsize=(max(6, 0.6 * len(cats) * max(1, len(rows)) / 2), 4))
+    w = 0.8 / max(1, len(rows))
+    for i, r in enumerate(rows):
+        vals = [r["categories"].get(c, {}).get("rate", np.nan) for c in cats]
+        ax.bar(np.arange(len(cats)) + i * w, vals, w, label=f"{r['policy']} ({r['level']})")
+    ax.set_xticks(np.arange(len(cats)) + 0.4 - w / 2, [c.replace("/", "\n") for c in cats],
+                  fontsize=7, rotation=60)
+    ax.set_ylim(0, 1)
+    ax.set_ylabel("success rate")
+    ax.set_title(title)
+    ax.legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
+def plot_error_success(records: list[dict], preset: str, path: Path) -> None:
+    """Success against approach-angle and contact error, one panel each (answered trials)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, 2, figsize=(9, 3.5))
+    by = {}
+    for r in records:
+        if f"success_{preset}" not in r or not len(r["z_err_deg"]):
+            continue
+        b = by.setdefault(str(r["policy"]), {"z": [], "c": [], "s": []})
+        b["z"].append(r["z_err_deg"])
+        b["c"].append(r["contact_err_mm"])
+        b["s"].append(r[f"success_{preset}"])
+    for name, b in by.items():
+        z, c, s = (np.concatenate(b[k]) for k in ("z", "c", "s"))
+        for ax, e, edges in ((axes[0], z, [0, 1, 2, 3, 5, 8, 12, 20, 45, 180]),
+                             (axes[1], c, [0, 1, 2, 3, 5, 10, 20, 50, 1e4])):
+            idx = np.digitize(np.nan_to_num(e, nan=1e9), edges[1:-1])
+            rates = [s[idx == i].mean() if (idx == i).any() else np.nan
+                     for i in range(len(edges) - 1)]
+            ax.plot(range(len(rates)), rates, "o-", label=name)
+            ax.set_xticks(range(len(rates)), [f"<{x:g}" for x in edges[1:]], fontsize=7)
+    axes[0].set_xlabel("approach (z) error, deg")
+    axes[1].set_xlabel("contact error, mm")
+    for ax in axes:
+        ax.set_ylim(0, 1)
+        ax.set_ylabel(f"success ({preset})")
+    axes[0].legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)

@@ -1,0 +1,401 @@
+"""Eval trial sets: per (object, joint) scene, views with a validated, perturbation-robust GT pose.
+
+A trial set is built once and reused unchanged by every policy, so the rows of a table are
+compared on the same trials. One *group* is one scene job of the data generator
+(``data.generate.prepare_job``: scale, settled object states, protocol cameras, GT candidates
+on the target link's visible mask). Its candidates are validated with the config's preset; per
+view, up to ``robust_candidates`` successful candidates are then re-run ``n_perturb`` times
+with the contact moved ``perturb_mm`` and the approach tilted ``perturb_deg`` at random
+(``geometry.perturb_pose``), and the candidate with the highest robust fraction is kept if it
+reaches ``min_robust``. A view without such a candidate gives no trial (its reason is logged).
+
+Scenes, cameras and poses are stored (``group_{i:05d}.npz``, written atomically, skipped on
+restart); renders are recomputed at evaluation with nominal lights (``SceneRenderer``, no
+jitter), so the files stay small.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import difflib
+import json
+import os
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from crayon_jax import geometry
+from crayon_jax.data import generate
+from crayon_jax.data.config import DataConfig
+from crayon_jax.sim import config as sim_config
+from crayon_jax.types import Camera, Outcome, Pose, Trial
+
+TRIALSET_VERSION = 1
+EVAL_SPLITS = ("test_seen", "test_unseen")
+
+
+@dataclasses.dataclass(frozen=True)
+class TrialSetConfig:
+    """How an eval trial set is drawn (PROTOCOL.md §1 scenes, §4 GT poses).
+
+    Attributes:
+      name: config name.
+      source: ``fixtures`` or ``partnet`` (converted objects under an assets root).
+      objects: fixture names or object ids; empty = every converted object of ``splits``.
+      splits: which splits' objects (``test_seen``, ``test_unseen``, or ``train``).
+      views_per_scene: views (settled state + camera + task) per (object, joint) scene; each
+        view gives at most one trial.
+      candidates_per_view: GT candidates sampled per view on the target link's visible mask.
+      rounds: scene jobs per (object, joint), each with its own scale (a new compile).
+      tasks, scale_range, approach_noise, settle_steps: as ``data.config.DataConfig``.
+      preset: the preset that validates GT candidates (``collection``: strict, |dq| > 0.1).
+      robust_preset: the preset the perturbed copies are scored with.
+      robust_candidates: successful candidates per view tested under perturbation.
+      n_perturb: perturbed copies per tested candidate.
+      perturb_mm, perturb_deg: contact moved this far (random direction) and approach (with
+        the finger axis) tilted this much (random axis) in each copy.
+      min_robust: a candidate is kept only if at least this fraction of its copies succeed.
+      backend: ``auto`` | ``mjx`` | ``native``.
+      seed: root seed (group i draws from ``(seed, i)``).
+      doc: what it is for, command, runtime.
+    """
+
+    name: str
+    source: str = "partnet"
+    objects: tuple[str, ...] = ()
+    splits: tuple[str, ...] = EVAL_SPLITS
+    views_per_scene: int = 16
+    candidates_per_view: int = 16
+    rounds: int = 1
+    tasks: tuple[str, ...] = ("pull", "push")
+    scale_range: tuple[float, float] = (0.7, 1.2)
+    approach_noise: float = 0.05
+    settle_steps: int = 500
+    preset: str = "collection"
+    robust_preset: str = "strict"
+    robust_candidates: int = 3
+    n_perturb: int = 8
+    perturb_mm: float = 3.0
+    perturb_deg: float = 3.0
+    min_robust: float = 0.75
+    backend: str = "auto"
+    seed: int = 1234
+    doc: str = ""
+
+    def data_config(self, split: str) -> DataConfig:
+        """The data-generator config whose scene jobs this trial set reuses."""
+        return DataConfig(
+            name=f"trialset_{self.name}", source=self.source, objects=self.objects, split=split,
+            views_per_job=self.views_per_scene, candidates_per_view=self.candidates_per_view,
+            keep_per_view=1, rounds=self.rounds, tasks=self.tasks,
+            scale_range=self.scale_range, approach_noise=self.approach_noise,
+            settle_steps=self.settle_steps, preset=self.preset, backend=self.backend,
+            workers=1, seed=self.seed)
+
+
+CONFIGS = {
+    "debug": TrialSetConfig(
+        name="debug", source="fixtures", objects=("cabinet", "chest"), splits=("test_seen",),
+        views_per_scene=4, candidates_per_view=8, robust_candidates=2, n_perturb=4,
+        backend="native",
+        doc="CI: the fixture cabinet (drawer, door) and chest (lid), 3 groups x 4 views; "
+            "~30 s on 2 CPU cores."),
+    "quick": TrialSetConfig(
+        name="quick", views_per_scene=8, candidates_per_view=12, robust_candidates=2,
+        n_perturb=6, backend="native",
+        doc="README main job: a handful of shared objects (--ids) from both test splits, "
+            "8 views per joint."),
+    "shared": TrialSetConfig(
+        name="shared", views_per_scene=16, candidates_per_view=16,
+        doc="Every converted shared object of test_seen + test_unseen, 16 views per joint."),
+}
+
+
+def get_config(name: str, **overrides) -> TrialSetConfig:
+    """A named trial-set config, optionally with fields replaced.
+
+    Raises:
+      KeyError: unknown name (with a did-you-mean suggestion).
+    """
+    if name not in CONFIGS:
+        close = difflib.get_close_matches(name, CONFIGS, n=1)
+        hint = f"; did you mean {close[0]!r}?" if close else ""
+        raise KeyError(f"unknown trial-set config {name!r}{hint} known: {sorted(CONFIGS)}")
+    return dataclasses.replace(CONFIGS[name], **overrides)
+
+
+def plan_groups(cfg: TrialSetConfig, assets_root=None) -> list[generate.Job]:
+    """The scene jobs of every requested split, renumbered 0..n-1 in split order.
+
+    Raises:
+      ValueError: no object of any requested split (or a bad source / assets root).
+    """
+    jobs, errors = [], []
+    for split in cfg.splits:
+        try:
+            part = generate.plan_jobs(cfg.data_config(split), assets_root)
+        except ValueError as e:
+            errors.append(str(e))
+            continue
+        if cfg.source == "partnet" and cfg.objects:  # explicit ids: plan_jobs keeps all splits
+            part = [j for j in part if j.split == split]
+        jobs += part
+    missing = sorted(set(cfg.objects) - {j.object_id for j in jobs})
+    if missing:
+        raise ValueError(f"trial set {cfg.name!r}: object(s) {missing} are not converted objects "
+                         f"of split(s) {list(cfg.splits)} (see crayon_jax/data/splits_shared.json"
+                         "); pick ids of those splits or pass --split")
+    if not jobs:
+        raise ValueError(f"trial set {cfg.name!r}: no scene to evaluate; " + "; ".join(errors))
+    return [dataclasses.replace(j, index=i) for i, j in enumerate(jobs)]
+
+
+def group_path(root: Path, index: int) -> Path:
+    """Path of group ``index``'s file."""
+    return Path(root) / f"group_{index:05d}.npz"
+
+
+def _run(prep_scene, trials: Trial, backend: str, preset: str) -> Outcome:
+    from crayon_jax.sim import native, rollout
+
+    proto = sim_config.get_preset(preset)
+    if backend == "mjx":
+        out = rollout.make_rollout_fn(prep_scene, proto)(trials)
+    else:
+        out = native.make_native_rollout_fn(prep_scene, proto)(trials)
+    return jax.tree_util.tree_map(np.asarray, out)
+
+
+def robust_fractions(scene, base: Trial, key: jax.Array, n_perturb: int, mm: float, deg: float,
+                     backend: str, preset: str) -> np.ndarray:
+    """Fraction of ``n_perturb`` perturbed copies of each trial that succeed.
+
+    Args:
+      scene: the scene; base: trials ``[N]``; key: PRNG key; n_perturb: copies per trial;
+      mm, deg: perturbation sizes; backend: ``mjx`` or ``native``; preset: scoring preset.
+
+    Returns:
+      ``[N]`` float fractions.
+    """
+    n = base.task_sign.shape[0]
+    rep = jax.tree_util.tree_map(lambda x: jnp.repeat(x, n_perturb, axis=0), base)
+    pose = jax.vmap(lambda k, p: geometry.perturb_pose(k, p, mm * 1e-3, np.radians(deg)))(
+        jax.random.split(key, n * n_perturb), rep.pose)
+    out = _run(scene, rep.replace(pose=pose), backend, preset)
+    return out.success.reshape(n, n_perturb).mean(axis=1)
+
+
+def build_group(job: generate.Job, cfg: TrialSetConfig, assets_root, backend: str) -> dict:
+    """Renders, validates and robustness-checks one scene job; returns the group's arrays.
+
+    Keys (V' kept views): ``object_qpos [V', n_obj_q]``, ``K [V', 3, 3]``,
+    ``world_from_cam [V', 4, 4]``, ``pose_world [V', 4, 3]`` (rows P, z, y, M),
+    ``task_sign [V']``, ``robust_frac [V']``, ``view [V']``, ``view_status [V]`` (str: ``ok``,
+    a view reason, ``no_gt_success`` or ``not_robust``), ``scale``, ``meta`` (json).
+    """
+    dcfg = cfg.data_config(job.split)
+    prep = generate.prepare_job(job, dcfg, assets_root)
+    V = dcfg.views_per_job
+    from crayon_jax.data import labels
+
+    status = np.array([labels.VIEW_REASONS[int(r)] for r in prep.view_reason], dtype="<U16")
+    kept_rows: list[int] = []
+    fracs: list[float] = []
+    if prep.trials is not None:
+        out = _run(prep.scene, prep.trials, backend, cfg.preset)
+        n_att = len(prep.cand_view)
+        ok = np.asarray(out.success)[:n_att] & np.asarray(prep.trials.valid)[:n_att]
+        tested = []
+        for v in range(V):
+            rows = np.nonzero((prep.cand_view == v) & ok)[0][: cfg.robust_candidates]
+            if status[v] == "ok" and not len(rows):
+                status[v] = "no_gt_success"
+            tested += [(v, int(r)) for r in rows]
+        if tested:
+            idx = np.array([r for _, r in tested])
+            base = jax.tree_util.tree_map(lambda x: jnp.asarray(np.asarray(x)[idx]), prep.trials)
+            key = jax.random.fold_in(jax.random.PRNGKey(cfg.seed + 1), job.index)
+            frac = robust_fractions(prep.scene, base, key, cfg.n_perturb, cfg.perturb_mm,
+                                    cfg.perturb_deg, backend, cfg.robust_preset)
+            for v in sorted({v for v, _ in tested}):
+                mine = [(f, r) for (vv, r), f in zip(tested, frac, strict=True) if vv == v]
+                best_f, best_r = max(mine, key=lambda t: t[0])  # first best on ties
+                if best_f >= cfg.min_robust:
+                    kept_rows.append(best_r)
+                    fracs.append(float(best_f))
+                else:
+                    status[v] = "not_robust"
+    t = prep.trials
+    sel = np.array(kept_rows, int)
+    pick = (lambda x: np.asarray(x)[sel]) if len(sel) else None
+    n_q = prep.scene.n_obj_q
+    if len(sel):
+        pose = np.stack([pick(getattr(t.pose, f)) for f in ("contact", "up", "forward",
+                                                          "move_dir")], 1)
+        arrays = dict(object_qpos=pick(t.object_qpos).astype(np.float32),
+                      K=pick(t.camera.K).astype(np.float32),
+                      world_from_cam=pick(t.camera.world_from_cam).astype(np.float32),
+                      pose_world=pose.astype(np.float32),
+                      task_sign=pick(t.task_sign).astype(np.float32),
+                      view=prep.cand_view[sel].astype(np.int16))
+    else:
+        arrays = dict(object_qpos=np.zeros((0, n_q), np.float32), K=np.zeros((0, 3, 3), np.float32),
+                      world_from_cam=np.zeros((0, 4, 4), np.float32),
+                      pose_world=np.zeros((0, 4, 3), np.float32),
+                      task_sign=np.zeros(0, np.float32), view=np.zeros(0, np.int16))
+    arrays.update(robust_frac=np.array(fracs, np.float32), view_status=status,
+                  scale=np.array(prep.scene.scale, np.float32), n=np.array(len(sel)),
+                  meta=np.array(json.dumps(dict(job=dataclasses.asdict(job),
+                                                scale=prep.scene.scale,
+                                                n_pairs=prep.scene.n_pairs,
+                                                version=TRIALSET_VERSION))))
+    return arrays
+
+
+def _config_json(cfg: TrialSetConfig) -> dict:
+    d = dataclasses.asdict(cfg)
+    d.pop("doc")
+    return json.loads(json.dumps(d, sort_keys=True))
+
+
+def build(cfg: TrialSetConfig, out_dir: str | Path, assets_root=None, progress: bool = True
+          ) -> dict:
+    """Builds (or resumes) a trial set: one ``group_*.npz`` per scene job.
+
+    A group that fails (a bad object) is logged in ``summary.json`` with its error and retried
+    by a rerun; it never stops the others.
+
+    Args:
+      cfg: the trial-set config; out_dir: folder (created; holds ``config.json``, the groups,
+        ``summary.json``); assets_root: converted objects (``partnet``); progress: a bar.
+
+    Returns:
+      the summary (trials per split and category, view statuses, failed groups).
+
+    Raises:
+      ValueError: ``out_dir`` holds a trial set of another config.
+    """
+    from tqdm import tqdm
+
+    from crayon_jax.eval.sweep import resolve_backend
+
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    want = dict(version=TRIALSET_VERSION, config=_config_json(cfg))
+    cfg_path = out_dir / "config.json"
+    if cfg_path.is_file() and json.loads(cfg_path.read_text()) != want:
+        raise ValueError(f"{out_dir} holds a trial set of another config ({cfg_path}); use a new "
+                         "--out folder or the same config to resume")
+    _write_json(cfg_path, want)
+    backend = resolve_backend(cfg.backend)
+    jobs = plan_groups(cfg, assets_root)
+    failures = []
+    bar = tqdm(jobs, desc=f"trial set {cfg.name}", unit="scene", disable=not progress)
+    for job in bar:
+        path = group_path(out_dir, job.index)
+        if path.is_file():
+            continue
+        try:
+            arrays = build_group(job, cfg, assets_root, backend)
+        except Exception as e:  # one bad object is skipped with its reason (module doc)
+            failures.append(dict(group=job.index, object=job.object_id, joint=job.joint,
+                                 error=f"{type(e).__name__}: {e}"))
+            bar.write(f"group {job.index} {job.object_id}/{job.joint} failed: {e}")
+            continue
+        generate.write_atomic(path, arrays)
+        bar.set_postfix(trials=int(arrays["n"]))
+    summary = summarize(out_dir)
+    summary.update(config=cfg.name, backend=backend, failed_groups=failures,
+                   planned_groups=len(jobs))
+    _write_json(out_dir / "summary.json", summary)
+    return summary
+
+
+def _write_json(path: Path, obj) -> None:
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+    tmp.write_text(json.dumps(obj, indent=1) + "\n")
+    os.replace(tmp, path)
+
+
+@dataclasses.dataclass(frozen=True)
+class Group:
+    """One stored scene group (host numpy).
+
+    Attributes:
+      index: group index; object_id, category, joint, split, source: the scene; scale: s.
+      trials: Trial ``[N]`` (valid all True); robust_frac ``[N]``; view ``[N]``.
+    """
+
+    index: int
+    object_id: str
+    category: str
+    joint: str
+    split: str
+    source: str
+    scale: float
+    trials: Trial
+    robust_frac: np.ndarray
+    view: np.ndarray
+
+    @property
+    def n(self) -> int:
+        """Trials in the group."""
+        return int(self.robust_frac.shape[0])
+
+
+def load_group(path: Path) -> Group:
+    """Reads one ``group_*.npz`` back as a Group."""
+    with np.load(path) as f:
+        meta = json.loads(str(f["meta"]))
+        job = meta["job"]
+        pw = f["pose_world"]
+        n = int(f["n"])
+        trials = Trial(
+            object_qpos=f["object_qpos"],
+            pose=Pose(contact=pw[:, 0], up=pw[:, 1], forward=pw[:, 2], move_dir=pw[:, 3]),
+            task_sign=f["task_sign"],
+            camera=Camera(K=f["K"], world_from_cam=f["world_from_cam"]),
+            valid=np.ones(n, bool))
+        return Group(index=int(job["index"]), object_id=job["object_id"],
+                     category=job["category"], joint=job["joint"], split=job["split"],
+                     source=job["source"], scale=float(f["scale"]), trials=trials,
+                     robust_frac=f["robust_frac"], view=f["view"])
+
+
+def load(root: str | Path) -> list[Group]:
+    """Every group of a trial-set folder, in index order.
+
+    Raises:
+      FileNotFoundError: not a trial set (no ``config.json``) or no groups yet.
+    """
+    root = Path(root)
+    if not (root / "config.json").is_file():
+        raise FileNotFoundError(f"{root} is not a trial set (no config.json); build one with "
+                                "crayon-eval --trialset ... or experiments.eval")
+    paths = sorted(root.glob("group_*.npz"))
+    if not paths:
+        raise FileNotFoundError(f"trial set {root} has no groups yet; rerun its build")
+    return [load_group(p) for p in paths]
+
+
+def summarize(root: str | Path) -> dict:
+    """Trials per split and category, and view statuses, over the stored groups."""
+    per_split: dict[str, int] = {}
+    per_cat: dict[str, dict] = {}
+    status: dict[str, int] = {}
+    robust = []
+    for p in sorted(Path(root).glob("group_*.npz")):
+        g = load_group(p)
+        with np.load(p) as f:
+            for s in f["view_status"]:
+                status[str(s)] = status.get(str(s), 0) + 1
+        per_split[g.split] = per_split.get(g.split, 0) + g.n
+        c = per_cat.setdefault(g.category, dict(split=g.split, trials=0, scenes=0))
+        c["trials"] += g.n
+        c["scenes"] += 1
+        robust += list(g.robust_frac)
+    return dict(trials=int(sum(per_split.values())), per_split=per_split, per_category=per_cat,
+                view_status=status,
+                robust_frac_mean=float(np.mean(robust)) if robust else float("nan"))

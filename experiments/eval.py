@@ -1,0 +1,189 @@
+"""Closed-loop evaluation of prompt-following policies: the paper's Table 1 in one command.
+
+  crayon-eval --policy oracle,geometric,random --split seen,unseen --level d --out runs/eval
+  crayon-eval --policy oracle,vla:runs/train_cpu --ids 7221,10040 --trialset quick
+  crayon-eval --trialset debug --policy oracle,geometric,random    # fixtures, no assets needed
+
+Builds (or reuses) the eval trial set (``--trialset``, stored in ``--trialset-dir``, default
+``runs/trialset_<name>``), then evaluates every policy at every level on it under each preset,
+resumable per scene group, and writes into ``--out``: ``table_<preset>.md`` (Table 1 layout with
+trial counts and Wilson 95% intervals, the paper's averages beside ours), ``rows_<preset>.json``
+and ``.csv``, ``reasons_<preset>.md``, ``categories_<preset>.png``, ``error_vs_success.png``,
+``summary.json`` (timings, trial counts, device) and the per-trial records under ``records/``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import hashlib
+import json
+import os
+import sys
+import time
+from pathlib import Path
+
+from experiments._env import enable_compile_cache, setup_gl, write_atomic
+
+SPLIT_ALIASES = {"seen": "test_seen", "unseen": "test_unseen", "test_seen": "test_seen",
+                 "test_unseen": "test_unseen", "train": "train"}
+LEVELS = ("a", "b", "c", "d")
+
+
+def _list(s: str) -> list[str]:
+    return [x for x in s.replace(",", " ").split() if x]
+
+
+def _fail(msg: str) -> None:
+    print(f"crayon-eval: error: {msg}", file=sys.stderr)
+    raise SystemExit(2)
+
+
+def load_vla(ckpt_dir: str):
+    """The trained VLA in a checkpoint folder (written by ``experiments.train``)."""
+    from crayon_jax.train import checkpoint, loop
+
+    if not Path(ckpt_dir).is_dir():
+        _fail(f"policy vla:{ckpt_dir}: no such checkpoint folder; train one with "
+              "python -m experiments.train (or pass an existing folder)")
+    try:
+        return loop.load_checkpoint_model(ckpt_dir)
+    except (FileNotFoundError, checkpoint.CheckpointError, ValueError, KeyError) as e:
+        _fail(f"policy vla:{ckpt_dir}: {e}")
+
+
+def _check_writable(out: Path) -> None:
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+        probe = out / f".write_probe_{os.getpid()}"
+        probe.write_bytes(b"")
+        probe.unlink()
+    except OSError as e:
+        _fail(f"--out {out} is not writable ({e.strerror}); pick another folder")
+
+
+def parse_args(argv=None) -> argparse.Namespace:
+    from crayon_jax.eval import trialset
+    from crayon_jax.sim import config as sim_config
+
+    p = argparse.ArgumentParser(
+        prog="crayon-eval", description="Closed-loop evaluation (Table 1 layout).",
+        formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    p.add_argument("--policy", default="oracle,geometric,random",
+                   help="comma list of oracle | geometric | random | vla:<checkpoint dir>")
+    p.add_argument("--trialset", default="shared", choices=sorted(trialset.CONFIGS),
+                   help="named trial-set config")
+    p.add_argument("--trialset-dir", default=None,
+                   help="trial-set folder (default runs/trialset_<name>[_<ids hash>])")
+    p.add_argument("--split", default="seen,unseen", help="comma list of seen | unseen | train")
+    p.add_argument("--ids", default="", help="object ids (comma or space separated); default "
+                   "every converted object of the splits")
+    p.add_argument("--views", type=int, default=None, help="override views per scene")
+    p.add_argument("--assets", default="mjcf_assets", help="converted objects (crayon-convert)")
+    p.add_argument("--level", default="d", help="comma list of prompt levels a | b | c | d")
+    p.add_argument("--preset", default="strict,reference",
+                   help=f"comma list of scoring presets {sorted(sim_config.PRESETS)}")
+    p.add_argument("--backend", default="auto", choices=("auto", "mjx", "native"))
+    p.add_argument("--batch", type=int, default=64, help="rollout and policy batch size")
+    p.add_argument("--seed", type=int, default=0, help="policy PRNG seed")
+    p.add_argument("--out", default="runs/eval", help="sweep output folder")
+    p.add_argument("--no-progress", action="store_true", help="no progress bars")
+    return p.parse_args(argv)
+
+
+def main(argv=None) -> None:
+    setup_gl()  # before anything imports mujoco
+    a = parse_args(argv)
+    enable_compile_cache()
+    from crayon_jax.eval import harness, report, trialset
+    from crayon_jax.eval import policies as pol
+    from crayon_jax.eval.sweep import resolve_backend
+    from crayon_jax.sim import config as sim_config
+
+    specs = _list(a.policy)
+    levels = tuple(_list(a.level))
+    presets = tuple(_list(a.preset))
+    bad_lv = [lv for lv in levels if lv not in LEVELS]
+    if bad_lv or not levels:
+        _fail(f"--level {a.level!r}: use a comma list of {', '.join(LEVELS)}")
+    for ps in presets:
+        try:
+            sim_config.get_preset(ps)
+        except KeyError as e:
+            _fail(f"--preset: {e.args[0]}")
+    splits = []
+    for s in _list(a.split):
+        if s not in SPLIT_ALIASES:
+            _fail(f"--split {s!r}: use seen, unseen or train")
+        splits.append(SPLIT_ALIASES[s])
+    ids = tuple(_list(a.ids))
+    over = dict(splits=tuple(splits))
+    if ids:
+        over["objects"] = ids
+    if a.views:
+        over["views_per_scene"] = a.views
+    cfg = trialset.get_config(a.trialset, **over)
+    if cfg.source == "fixtures":
+        cfg = trialset.get_config(a.trialset, **{k: v for k, v in over.items()
+                                                 if k == "views_per_scene"})
+    elif not Path(a.assets).is_dir():
+        _fail(f"--assets {a.assets}: no such folder; convert objects first "
+              "(crayon-convert ../shared/partnet_mobility --out mjcf_assets)")
+    for spec in specs:  # fail fast on names, before any compute
+        if not spec.startswith("vla:"):
+            try:
+                pol.make_policy(spec)
+            except ValueError as e:
+                _fail(f"--policy: {e}")
+    out = Path(a.out)
+    _check_writable(out)
+    tag = "_" + hashlib.sha1(",".join(ids + tuple(splits)).encode()).hexdigest()[:8] if (
+        ids or cfg.source == "partnet") else ""
+    ts_dir = Path(a.trialset_dir or f"runs/trialset_{cfg.name}{tag}")
+    _check_writable(ts_dir)
+    policies = {}
+    for spec in specs:
+        policies[spec] = pol.make_policy(spec, load_model=load_vla, batch_size=a.batch)
+    t0 = time.perf_counter()
+    try:
+        ts_summary = trialset.build(cfg, ts_dir, a.assets if cfg.source == "partnet" else None,
+                                    progress=not a.no_progress)
+    except ValueError as e:
+        _fail(str(e))
+    t_ts = time.perf_counter() - t0
+    groups = trialset.load(ts_dir)
+    backend = resolve_backend(a.backend)
+    stats = harness.run(groups, policies, levels=levels, presets=presets, out_dir=out,
+                        assets_root=a.assets, backend=backend, batch_size=a.batch, seed=a.seed,
+                        progress=not a.no_progress)
+    recs = [r for r in harness.load_records(out) if str(r["policy"]) in policies
+            and (str(r["level"]) in levels or str(r["level"]) == "-")]
+    import jax
+
+    dev = jax.devices()[0]
+    device = dev.device_kind if dev.platform != "cpu" else f"cpu-{os.cpu_count()}core"
+    for ps in presets:
+        rows = report.table_rows(recs, ps)
+        md = (f"Preset `{ps}`, backend {backend}, trial set `{cfg.name}` ({ts_dir}), "
+              f"{ts_summary['trials']} trials per (policy, level).\n\n"
+              + report.markdown_table(rows) + "\n")
+        write_atomic(out / f"table_{ps}.md", md.encode())
+        write_atomic(out / f"reasons_{ps}.md", (report.reasons_table(rows) + "\n").encode())
+        report.write_json(rows, out / f"rows_{ps}.json")
+        report.write_csv(rows, out / f"rows_{ps}.csv")
+        report.plot_categories(rows, out / f"categories_{ps}.png", title=f"{ps} preset")
+        print(f"\n== {ps} preset ==")
+        print(report.text_table(rows))
+    report.plot_error_success(recs, presets[0], out / "error_vs_success.png")
+    summary = dict(args=vars(a), device=device, backend=backend, trialset=str(ts_dir),
+                   trialset_summary=ts_summary, trialset_s=round(t_ts, 2),
+                   sweep=stats.__dict__, trials_per_s=(stats.trials_run / stats.wall_s
+                                                       if stats.trials_run else None))
+    write_atomic(out / "summary.json", json.dumps(summary, indent=1, default=str).encode())
+    print(f"\nwrote {out}/table_*.md, rows_*.json/csv, plots and records; "
+          f"{stats.trials_run} trials run in {stats.wall_s:.0f} s "
+          f"(render {stats.render_s:.0f} s, policy {stats.policy_s:.0f} s, "
+          f"sim {stats.sim_s:.0f} s); trial set {t_ts:.0f} s")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,191 @@
+"""Closed-loop eval harness on the fixture trial set (native backend, CPU)."""
+
+import subprocess
+import sys
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from crayon_jax import constants, geometry
+from crayon_jax.eval import harness, report, trialset
+from crayon_jax.eval import policies as pol
+from crayon_jax.types import Pose
+
+ROOT = Path(__file__).resolve().parents[2]
+
+
+@pytest.fixture(scope="module")
+def debug_set(tmp_path_factory):
+    import os
+
+    if os.environ.get("MUJOCO_GL") not in ("egl", "osmesa"):
+        pytest.skip("the trial set renders: needs libEGL (.ci/setup installs it)")
+    out = tmp_path_factory.mktemp("ts_debug")
+    summary = trialset.build(trialset.get_config("debug"), out, progress=False)
+    return out, summary
+
+
+POLICIES = ("oracle", "geometric", "random")
+
+
+@pytest.fixture(scope="module")
+def swept(debug_set, tmp_path_factory):
+    root, _ = debug_set
+    out = tmp_path_factory.mktemp("sweep")
+    groups = trialset.load(root)
+    pols = {p: pol.make_policy(p) for p in POLICIES}
+    harness.run(groups, pols, levels=("d",), presets=("strict",), out_dir=out, progress=False)
+    return groups, pols, out
+
+
+def test_trialset_is_deterministic_and_resumable(debug_set, tmp_path):
+    root, summary = debug_set
+    assert summary["trials"] >= 6 and not summary["failed_groups"]
+    # Every view gets a status; kept views are the "ok" ones.
+    assert summary["view_status"].get("ok", 0) == summary["trials"]
+    cfg = trialset.get_config("debug")
+    # A rebuild of one group from scratch gives the same stored poses.
+    job = trialset.plan_groups(cfg)[0]
+    again = trialset.build_group(job, cfg, None, "native")
+    with np.load(trialset.group_path(root, 0)) as f:
+        np.testing.assert_array_equal(again["pose_world"], f["pose_world"])
+        np.testing.assert_array_equal(again["object_qpos"], f["object_qpos"])
+    # Another config in the same folder is refused.
+    with pytest.raises(ValueError, match="another config"):
+        trialset.build(trialset.get_config("debug", n_perturb=3), root, progress=False)
+
+
+def test_every_trial_gets_one_outcome_and_oracle_beats_random(swept):
+    groups, _, out = swept
+    recs = harness.load_records(out)
+    n_trials = sum(g.n for g in groups)
+    by_policy = {}
+    for r in recs:
+        by_policy.setdefault(str(r["policy"]), []).append(r)
+    assert set(by_policy) == set(POLICIES)
+    for rs in by_policy.values():
+        assert len(rs) == len(groups)  # one record per group
+        assert sum(len(r["success_strict"]) for r in rs) == n_trials
+        for r in rs:  # one reason per trial, success iff reason ok
+            np.testing.assert_array_equal(r["success_strict"], r["reason_strict"] == 0)
+    rows = {r["policy"]: r for r in report.table_rows(recs, "strict")}
+    # per-category counts add up to the trials requested
+    for r in rows.values():
+        assert sum(c["n"] for c in r["categories"].values()) == n_trials
+    assert rows["oracle"]["seen_pooled"]["rate"] >= 0.95
+    assert rows["random"]["seen_pooled"]["rate"] <= 0.15
+    # The oracle's records show zero pose error; geometric's are small but not zero.
+    orc = np.concatenate([r["contact_err_mm"] for r in by_policy["oracle"]])
+    geo = np.concatenate([r["z_err_deg"] for r in by_policy["geometric"]
+                          if len(r["z_err_deg"])])
+    assert np.nanmax(orc) < 1e-3
+    assert 0 < np.nanmedian(geo) < 10
+
+
+def test_rerun_identical_and_killed_sweep_resumes(swept, tmp_path):
+    groups, pols, out = swept
+    before = {str(p.relative_to(out)): np.load(p)["reason_strict"]
+              for p in out.glob("records/*/*/*.npz")}
+    # Kill: a sweep whose geometric policy dies on the second group.
+    calls = {"n": 0}
+
+    def dying(view, key):
+        calls["n"] += 1
+        if calls["n"] == 2:
+            raise KeyboardInterrupt
+        return pol.geometric(view, key)
+
+    out2 = tmp_path / "sweep2"
+    with pytest.raises(KeyboardInterrupt):
+        harness.run(groups, {"oracle": pols["oracle"], "geometric": dying}, levels=("d",),
+                    presets=("strict",), out_dir=out2, progress=False)
+    done = sorted(out2.glob("records/*/*/*.npz"))
+    assert 0 < len(done) < 2 * len(groups)
+    stats = harness.run(groups, {"oracle": pols["oracle"], "geometric": pols["geometric"]},
+                        levels=("d",), presets=("strict",), out_dir=out2, progress=False)
+    assert stats.groups_run == len(groups) - 1  # only what was missing
+    after = {str(p.relative_to(out2)): np.load(p)["reason_strict"]
+             for p in out2.glob("records/*/*/*.npz")}
+    assert set(after) == {k for k in before if "random" not in k}
+    for k, v in after.items():
+        np.testing.assert_array_equal(v, before[k])
+
+
+def test_pose_from_prediction_reasons_and_lift():
+    # A 4x4 depth map at 2 m, object on the left half; camera at the origin looking along +z.
+    from crayon_jax.prompts import lift
+    from crayon_jax.types import Camera, PosePrediction
+
+    K = np.array([[100.0, 0, 2], [0, 100.0, 2], [0, 0, 1]], np.float32)
+    cam = Camera(K=np.stack([K] * 4), world_from_cam=np.stack([np.eye(4, dtype=np.float32)] * 4),
+                 height=4, width=4)
+    depth = np.full((4, 4, 4), 2.0, np.float32)
+    depth[3, 1, 1] = np.inf
+    mask = np.zeros((4, 4, 4), bool)
+    mask[:, :, :2] = True
+    z = np.tile([0, 0, 1.0], (4, 1)).astype(np.float32)
+    pred = PosePrediction(contact_px=np.array([[1.5, 1.5], [1.5, 1.5], [1.5, 3.5], [1.5, 1.5]],
+                                              np.float32),
+                          up=z, forward=np.tile([0, 1.0, 0], (4, 1)), move_dir=-z,
+                          ok=np.array([True, False, True, True]),
+                          answer_tokens=np.zeros((4, 1), np.int32),
+                          bins=np.zeros((4, 9), np.int32))
+    pose, reason = lift.pose_from_prediction(pred, depth, mask, cam)
+    assert [constants.REASONS[r] for r in reason] == ["ok", "unparsed", "off_object", "no_depth"]
+    # pixel centre (1.5, 1.5) is 0.5 px left/up of the principal point (2, 2): x = y = -0.5 / 100
+    # * 2 m = -0.01 m, at z = 2 m.
+    np.testing.assert_allclose(pose.contact[0], [-0.01, -0.01, 2.0], atol=1e-6)
+    assert np.isnan(pose.contact[1:]).all()
+
+
+def test_perturb_pose_moves_and_tilts_by_the_stated_amounts():
+    p = Pose(contact=jnp.zeros(3), up=jnp.array([0.0, 0, 1]), forward=jnp.array([0.0, 1, 0]),
+             move_dir=jnp.array([1.0, 0, 0]))
+    keys = jax.random.split(jax.random.PRNGKey(0), 64)
+    q = jax.vmap(lambda k: geometry.perturb_pose(k, p, 0.003, np.radians(3.0)))(keys)
+    np.testing.assert_allclose(np.linalg.norm(q.contact, axis=1), 0.003, rtol=1e-5)
+    np.testing.assert_allclose(np.degrees(np.arccos(np.clip(q.up[:, 2], -1, 1))), 3.0, atol=1e-3)
+    np.testing.assert_allclose(np.sum(q.up * q.forward, 1), 0.0, atol=1e-6)  # still a frame
+    np.testing.assert_array_equal(q.move_dir, np.tile([1.0, 0, 0], (64, 1)))
+
+
+def test_move_in_stroke_plane_uses_the_prior_only_when_consistent():
+    from crayon_jax.prompts import lift
+
+    K = np.array([[500.0, 0, 168], [0, 500.0, 168], [0, 0, 1]])
+    p = np.array([0.0, 0.0, 5.0])  # on the optical axis
+    # a stroke toward +col: the plane holds x and z; the prior (1, 0, 1) lies in it
+    m = lift.move_in_stroke_plane(p, np.array([0.0, 10.0]), K, np.array([1.0, 0, 1]))
+    np.testing.assert_allclose(m, np.array([1, 0, 1]) / np.sqrt(2), atol=1e-9)
+    # a prior pointing away from the stroke end is ignored: M parallel to the image plane
+    m = lift.move_in_stroke_plane(p, np.array([0.0, 10.0]), K, np.array([-1.0, 0, 1]))
+    np.testing.assert_allclose(m, [1, 0, 0], atol=1e-9)
+
+
+def test_unknown_names_and_writable_out_fail_cleanly(tmp_path):
+    with pytest.raises(ValueError, match="did you mean 'oracle'"):
+        pol.make_policy("oracel")
+
+    def cli(*args):
+        return subprocess.run([sys.executable, "-m", "experiments.eval", *args], cwd=ROOT,
+                              capture_output=True, text=True, timeout=120)
+
+    r = cli("--trialset", "debug", "--policy", "orcle", "--out", str(tmp_path / "o"))
+    assert r.returncode == 2 and "did you mean 'oracle'" in r.stderr
+    assert "Traceback" not in r.stderr
+    r = cli("--split", "unsen", "--out", str(tmp_path / "o"))
+    assert r.returncode == 2 and "--split 'unsen'" in r.stderr
+    r = cli("--level", "e", "--out", str(tmp_path / "o"))
+    assert r.returncode == 2 and "--level" in r.stderr
+    r = cli("--assets", str(tmp_path / "none"), "--out", str(tmp_path / "o"))
+    assert r.returncode == 2 and "no such folder" in r.stderr
+    r = cli("--trialset", "debug", "--policy", f"vla:{tmp_path / 'nockpt'}",
+            "--out", str(tmp_path / "o"))
+    assert r.returncode == 2 and "no such checkpoint folder" in r.stderr
+    blocker = tmp_path / "a_file"
+    blocker.write_text("")
+    r = cli("--trialset", "debug", "--out", str(blocker / "x"))  # (a file, not a folder)
+    assert r.returncode == 2 and "not writable" in r.stderr
