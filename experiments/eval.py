@@ -80,10 +80,13 @@ def parse_args(argv=None) -> argparse.Namespace:
     p.add_argument("--views", type=int, default=None, help="override views per scene")
     p.add_argument("--assets", default="mjcf_assets", help="converted objects (crayon-convert)")
     p.add_argument("--level", default="d", help="comma list of prompt levels a | b | c | d")
-    p.add_argument("--preset", default="strict,reference",
+    p.add_argument("--preset", default="strict_clear,strict,reference",
                    help=f"comma list of scoring presets {sorted(sim_config.PRESETS)}")
     p.add_argument("--backend", default="auto", choices=("auto", "mjx", "native"))
     p.add_argument("--batch", type=int, default=64, help="rollout and policy batch size")
+    p.add_argument("--compile-workers", type=int, default=-1,
+                   help="threads building and compiling the next scenes ahead (-1: 6 for mjx, "
+                   "0 for native)")
     p.add_argument("--seed", type=int, default=0, help="policy PRNG seed")
     p.add_argument("--out", default="runs/eval", help="sweep output folder")
     p.add_argument("--no-progress", action="store_true", help="no progress bars")
@@ -154,7 +157,9 @@ def main(argv=None) -> None:
     backend = resolve_backend(a.backend)
     stats = harness.run(groups, policies, levels=levels, presets=presets, out_dir=out,
                         assets_root=a.assets, backend=backend, batch_size=a.batch, seed=a.seed,
-                        progress=not a.no_progress)
+                        progress=not a.no_progress,
+                        compile_workers=(a.compile_workers if a.compile_workers >= 0
+                                         else 6 if backend == "mjx" else 0))
     recs = [r for r in harness.load_records(out) if str(r["policy"]) in policies
             and (str(r["level"]) in levels or str(r["level"]) == "-")]
     import jax
@@ -182,7 +187,8 @@ def main(argv=None) -> None:
     print(f"\nwrote {out}/table_*.md, rows_*.json/csv, plots and records; "
           f"{stats.trials_run} trials run in {stats.wall_s:.0f} s "
           f"(render {stats.render_s:.0f} s, policy {stats.policy_s:.0f} s, "
-          f"sim {stats.sim_s:.0f} s); trial set {t_ts:.0f} s")
+          f"sim {stats.sim_s:.0f} s, waiting for compiles {stats.wait_s:.0f} s); "
+          f"trial set {t_ts:.0f} s")
 
 
 if __name__ == "__main__":

@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import dataclasses
 import re
+import threading
 import time
 from pathlib import Path
 
@@ -106,17 +107,66 @@ def _stack_pose(p: Pose) -> np.ndarray:
                      for f in ("contact", "up", "forward", "move_dir")], 1)
 
 
-def run_rollouts(scene, trials: Trial, presets: tuple[str, ...], backend: str,
-                 batch_size: int) -> dict[str, object]:
-    """Runs ``trials [N]`` under each preset in fixed batches; returns preset -> Outcome."""
+_TRACE_LOCK = threading.Lock()
+
+
+@dataclasses.dataclass
+class Programs:
+    """A group's scene and one batched rollout per preset, built (and, for MJX, compiled AOT
+    for the fixed batch) before the group is evaluated: ``build_programs`` runs in worker
+    threads ahead of the group loop, so XLA compiles of later scenes overlap the current one.
+
+    Attributes:
+      scene: the group's Scene; fns: preset -> ``rollout(trials [batch]) -> Outcome``;
+      compile_s: wall time spent building and compiling (in its worker thread).
+    """
+
+    scene: object
+    fns: dict
+    compile_s: float
+
+
+def build_programs(group: Group, presets: tuple[str, ...], backend: str, batch_size: int,
+                   assets_root=None) -> Programs:
+    """Builds the group's scene and rollout functions (MJX: lowered and compiled for a batch of
+    ``batch_size`` trials; native: the host rollout, nothing to compile)."""
     from crayon_jax.sim import native, rollout
 
-    n = trials.task_sign.shape[0]
-    outs = {}
+    t0 = time.perf_counter()
+    scene = _scene_of(group, assets_root)
+    fns = {}
     for preset in presets:
         proto = sim_config.get_preset(preset)
-        fn = (rollout.make_rollout_fn(scene, proto) if backend == "mjx"
-              else native.make_native_rollout_fn(scene, proto))
+        if backend == "mjx":
+            fn = rollout.make_rollout_fn(scene, proto)
+            spec = jax.tree_util.tree_map(
+                lambda x: jax.ShapeDtypeStruct((batch_size, *np.shape(x)[1:]), jnp.asarray(
+                    x).dtype), _pad_host(group.trials, batch_size))
+            with _TRACE_LOCK:  # tracing patches MJX's collision module-wide (mjx_hulls)
+                lowered = fn.jitted.lower(spec)
+            compiled = lowered.compile()  # XLA compiles of several groups run in parallel
+
+            def call(trials, compiled=compiled):
+                rollout.validate_trials(scene, trials)
+                return compiled(trials)
+
+            fns[preset] = call
+        else:
+            fns[preset] = native.make_native_rollout_fn(scene, proto)
+    return Programs(scene=scene, fns=fns, compile_s=time.perf_counter() - t0)
+
+
+def _pad_host(trials: Trial, size: int) -> Trial:
+    """The first ``size`` trials, padded by repeating the first (shapes only matter)."""
+    idx = np.arange(size) % max(1, np.shape(trials.task_sign)[0])
+    return jax.tree_util.tree_map(lambda x: np.asarray(x)[idx], trials)
+
+
+def run_rollouts(programs: Programs, trials: Trial, batch_size: int) -> dict[str, object]:
+    """Runs ``trials [N]`` under each preset in fixed batches; returns preset -> Outcome."""
+    n = trials.task_sign.shape[0]
+    outs = {}
+    for preset, fn in programs.fns.items():
         parts = []
         for s in range(0, n, batch_size):
             chunk = jax.tree_util.tree_map(lambda x, s=s: jnp.asarray(x[s:s + batch_size]),
@@ -138,31 +188,35 @@ def _safe_pose(ans: pol.Answer) -> Pose:
 def evaluate_group(group: Group, policies: dict[str, pol.Policy], levels: tuple[str, ...],
                    presets: tuple[str, ...], out_dir: Path, assets_root=None,
                    backend: str = "native", batch_size: int = 64, seed: int = 0,
-                   backend_name: str | None = None) -> dict:
+                   backend_name: str | None = None, programs: Programs | None = None) -> dict:
     """Evaluates every (policy, level) of one group that has no record yet; writes records.
 
     Args:
       group: the stored scene group; policies: spec -> Policy; levels: prompt levels;
       presets: scoring presets (each a rollout); out_dir: sweep folder; assets_root: converted
-      objects; backend: ``mjx`` | ``native``; batch_size: rollout batch; seed: policy PRNG.
+      objects; backend: ``mjx`` | ``native``; batch_size: rollout batch; seed: policy PRNG;
+      programs: the group's prebuilt ``Programs`` (built here when None).
 
     Returns:
-      timings and counts: ``{"rendered": bool, "runs": k, "render_s", "policy_s", "sim_s"}``.
+      timings and counts: ``{"rendered": bool, "runs": k, "render_s", "policy_s", "sim_s",
+      "compile_s"}`` (compile_s: building the scene and programs, in whichever thread).
     """
     todo = []
     for spec in policies:
-        name = spec.split(":")[0]
-        for lv in (("-",) if name in pol.LEVEL_FREE else levels):
+        for lv in (("-",) if pol.is_level_free(spec) else levels):
             if not record_path(out_dir, spec, lv, group.index).is_file():
                 todo.append((spec, lv))
-    info = dict(rendered=False, runs=len(todo), render_s=0.0, policy_s=0.0, sim_s=0.0)
+    info = dict(rendered=False, runs=len(todo), render_s=0.0, policy_s=0.0, sim_s=0.0,
+                compile_s=0.0)
     if not todo or group.n == 0:
         for spec, lv in todo:  # an empty group still gets (empty) records
             _write_records(out_dir, spec, lv, group, None, None, presets, backend_name or backend)
         return info
+    if programs is None:
+        programs = build_programs(group, presets, backend, batch_size, assets_root)
+    info["compile_s"] = programs.compile_s
     t0 = time.perf_counter()
-    scene = _scene_of(group, assets_root)
-    renders = render_group(scene, group)
+    renders = render_group(programs.scene, group)
     info.update(rendered=True, render_s=time.perf_counter() - t0)
     views = {}
     answers = []
@@ -183,7 +237,7 @@ def evaluate_group(group: Group, policies: dict[str, pol.Policy], levels: tuple[
                    camera=Camera(K=rep(t.camera.K), world_from_cam=rep(t.camera.world_from_cam)),
                    valid=np.ones(k * group.n, bool))
     t2 = time.perf_counter()
-    outs = run_rollouts(scene, trials, presets, backend, batch_size)
+    outs = run_rollouts(programs, trials, batch_size)
     info["sim_s"] = time.perf_counter() - t2
     n = group.n
     for j, (spec, lv) in enumerate(todo):
@@ -239,7 +293,15 @@ def _write_records(out_dir, spec, lv, group: Group, ans, outs, presets, backend,
 
 @dataclasses.dataclass(frozen=True)
 class SweepStats:
-    """Totals of one ``run`` call (this process only)."""
+    """Totals of one ``run`` call (this process only).
+
+    Attributes:
+      groups: groups given; groups_run: groups that had work; trials_run: trial outcomes
+      produced (policies x levels x views x presets); wall_s: wall time of the call;
+      render_s, policy_s, sim_s: main-thread time rendering, answering, simulating;
+      compile_s: scene + program build time summed over groups (worker threads, overlapping);
+      wait_s: main-thread time spent waiting for a group's programs.
+    """
 
     groups: int
     groups_run: int
@@ -248,38 +310,74 @@ class SweepStats:
     render_s: float
     policy_s: float
     sim_s: float
+    compile_s: float
+    wait_s: float
+
+
+def _needs_work(g: Group, policies, levels, out_dir) -> bool:
+    return any(not record_path(out_dir, spec, lv, g.index).is_file()
+               for spec in policies
+               for lv in (("-",) if pol.is_level_free(spec) else levels))
 
 
 def run(groups: list[Group], policies: dict[str, pol.Policy], *, levels: tuple[str, ...],
         presets: tuple[str, ...], out_dir: str | Path, assets_root=None, backend: str = "native",
         batch_size: int = 64, seed: int = 0, progress: bool = True,
-        backend_name: str | None = None) -> SweepStats:
+        backend_name: str | None = None, compile_workers: int = 0) -> SweepStats:
     """Evaluates policies on every group (resumable; see module doc).
 
     Args:
       groups: the trial set's groups; policies: spec -> Policy; levels: prompt levels;
       presets: scoring presets; out_dir: sweep folder; assets_root: converted objects;
       backend: ``mjx`` | ``native``; batch_size: rollout batch; seed: policy PRNG seed;
-      progress: a bar; backend_name: what records say ran the trials (default ``backend``).
+      progress: a bar; backend_name: what records say ran the trials (default ``backend``);
+      compile_workers: threads building the next groups' scenes and (MJX) compiling their
+        rollouts ahead of the group loop (0: in the loop, one group at a time).
     """
+    import concurrent.futures
+
     from tqdm import tqdm
 
     out_dir = Path(out_dir)
     t0 = time.perf_counter()
-    tot = dict(render_s=0.0, policy_s=0.0, sim_s=0.0)
+    tot = dict(render_s=0.0, policy_s=0.0, sim_s=0.0, compile_s=0.0)
+    wait_s = 0.0
     run_groups = trials = 0
-    bar = tqdm(groups, desc="eval", unit="scene", disable=not progress)
-    for g in bar:
-        info = evaluate_group(g, policies, levels, presets, out_dir, assets_root, backend,
-                              batch_size, seed, backend_name)
-        if info["rendered"]:
+    work = [g for g in groups if g.n and _needs_work(g, policies, levels, out_dir)]
+    idle = [g for g in groups if g not in work]
+    for g in idle:  # empty groups still get (empty) records; finished ones are skipped
+        evaluate_group(g, policies, levels, presets, out_dir, assets_root, backend, batch_size,
+                       seed, backend_name)
+    bar = tqdm(total=len(work), desc=f"eval ({backend})", unit="scene", disable=not progress)
+    pool = (concurrent.futures.ThreadPoolExecutor(compile_workers) if compile_workers
+            else None)
+    try:
+        ahead = {}
+        build = lambda g: build_programs(g, presets, backend, batch_size, assets_root)
+        for i, g in enumerate(work):
+            if pool is not None:
+                for h in work[i:i + 2 * compile_workers]:  # keep a window of builds queued
+                    if h.index not in ahead:
+                        ahead[h.index] = pool.submit(build, h)
+                tw = time.perf_counter()
+                programs = ahead.pop(g.index).result()
+                wait_s += time.perf_counter() - tw
+            else:
+                programs = None
+            info = evaluate_group(g, policies, levels, presets, out_dir, assets_root, backend,
+                                  batch_size, seed, backend_name, programs)
             run_groups += 1
             trials += info["runs"] * g.n * len(presets)
             for k in tot:
                 tot[k] += info[k]
-        bar.set_postfix(trials=trials)
+            bar.update(1)
+            bar.set_postfix(trials=trials)
+    finally:
+        if pool is not None:
+            pool.shutdown(wait=False, cancel_futures=True)
+        bar.close()
     return SweepStats(groups=len(groups), groups_run=run_groups, trials_run=trials,
-                      wall_s=time.perf_counter() - t0, **tot)
+                      wall_s=time.perf_counter() - t0, wait_s=wait_s, **tot)
 
 
 def load_records(out_dir: str | Path) -> list[dict]:

@@ -4,6 +4,8 @@ Every policy maps an ``EvalView`` (renders, drawn prompt, question text, camera)
 ``Answer`` (world Pose, prediction-stage reason per trial). ``make_policy`` resolves a spec:
 
 - ``oracle``: the ground-truth pose itself (replay; ignores the image).
+- ``oracle~D``: the ground-truth pose with its contact moved D mm and its approach tilted D
+  degrees at random (``geometry.perturb_pose``): the sensitivity curve of the protocol.
 - ``geometric``: no learning. The prompt is read back from the pixels (``extract_prompt``) and
   lifted with the observed depth (``lift.pose_from_prompt``). Rules where the level lacks a
   direction: no red stroke (level a) -> z = -observed normal; no green stroke -> y any
@@ -31,7 +33,7 @@ from crayon_jax import constants, geometry
 from crayon_jax.prompts import extract, lift
 from crayon_jax.types import Camera, Observation, Pose, Prompt, tree_index
 
-POLICY_NAMES = ("oracle", "geometric", "random", "vla:<checkpoint dir>")
+POLICY_NAMES = ("oracle", "oracle~<mm = deg>", "geometric", "random", "vla:<checkpoint dir>")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -89,6 +91,20 @@ def oracle(view: EvalView, key: jax.Array) -> Answer:
     gt = jax.tree_util.tree_map(lambda x: np.asarray(x, np.float64), view.gt)
     return Answer(pose=gt, reason=np.zeros(view.n, np.int32),
                   contact_px=np.asarray(view.prompt.contact_px, np.float64))
+
+
+def perturbed_oracle(d: float) -> Policy:
+    """The oracle with every pose perturbed by ``d`` mm and ``d`` degrees (module doc)."""
+
+    def policy(view: EvalView, key: jax.Array) -> Answer:
+        gt = jax.tree_util.tree_map(jnp.asarray, view.gt)
+        pose = jax.vmap(lambda k, p: geometry.perturb_pose(k, p, d * 1e-3, np.radians(d)))(
+            jax.random.split(key, view.n), gt)
+        return Answer(pose=jax.tree_util.tree_map(lambda x: np.asarray(x, np.float64), pose),
+                      reason=np.zeros(view.n, np.int32),
+                      contact_px=np.asarray(view.prompt.contact_px, np.float64))
+
+    return policy
 
 
 def geometric(view: EvalView, key: jax.Array) -> Answer:
@@ -196,6 +212,11 @@ def make_vla_policy(model, batch_size: int = 64) -> Policy:
 LEVEL_FREE = ("oracle", "random")  # policies that ignore the drawn prompt
 
 
+def is_level_free(spec: str) -> bool:
+    """True for policies that ignore the drawn prompt (evaluated once, level ``-``)."""
+    return spec.split(":")[0].split("~")[0] in LEVEL_FREE
+
+
 def make_policy(spec: str, load_model: Callable[[str], object] | None = None,
                 batch_size: int = 64) -> Policy:
     """Resolves a policy spec (module doc).
@@ -211,6 +232,13 @@ def make_policy(spec: str, load_model: Callable[[str], object] | None = None,
     fixed = {"oracle": oracle, "geometric": geometric, "random": random_policy}
     if spec in fixed:
         return fixed[spec]
+    if spec.startswith("oracle~"):
+        try:
+            d = float(spec[7:])
+        except ValueError:
+            raise ValueError(f"policy {spec!r}: write oracle~D with D in mm (= degrees), e.g. "
+                             "oracle~3") from None
+        return perturbed_oracle(d)
     if spec.startswith("vla:"):
         if load_model is None:
             raise ValueError(f"policy {spec!r} needs a model loader (use the crayon-eval CLI)")

@@ -50,8 +50,10 @@ class TrialSetConfig:
       candidates_per_view: GT candidates sampled per view on the target link's visible mask.
       rounds: scene jobs per (object, joint), each with its own scale (a new compile).
       tasks, scale_range, approach_noise, settle_steps: as ``data.config.DataConfig``.
-      preset: the preset that validates GT candidates (``collection``: strict, |dq| > 0.1).
-      robust_preset: the preset the perturbed copies are scored with.
+      preset: the preset that validates GT candidates (``collection_clear``: strict with
+        |dq| > 0.1, hand started with its fingertips 8 cm off P; ``sim/config.py`` gives the
+        measurement behind the standoff).
+      robust_preset: the preset the perturbed copies are scored with (the eval headline).
       robust_candidates: successful candidates per view tested under perturbation.
       n_perturb: perturbed copies per tested candidate.
       perturb_mm, perturb_deg: contact moved this far (random direction) and approach (with
@@ -73,8 +75,8 @@ class TrialSetConfig:
     scale_range: tuple[float, float] = (0.7, 1.2)
     approach_noise: float = 0.05
     settle_steps: int = 500
-    preset: str = "collection"
-    robust_preset: str = "strict"
+    preset: str = "collection_clear"
+    robust_preset: str = "strict_clear"
     robust_candidates: int = 3
     n_perturb: int = 8
     perturb_mm: float = 3.0

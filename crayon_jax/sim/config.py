@@ -19,6 +19,11 @@ class SimConfig:
       iterations, ls_iterations: constraint solver iterations (low for MJX speed).
       settle_steps, approach_steps, grasp_steps, move_steps, hold_steps: phase lengths.
       pre_contact: hand starts at P - pre_contact * z (m, unscaled by object scale).
+      pre_clearance: if set, the hand starts with its fingertips this far from P instead:
+        at P - (tip_offset + pre_clearance) * z, tip_offset read from the hand model (m).
+        At the default 0.15 the open fingertips are only ~2.4 cm from P (tip offset 0.126 m
+        at hand scale 1.2), so a handle or a merged hull next to P puts most GT poses in
+        start collision (measured: ``strict_clear`` below).
       move_distance: the move is move_distance * s along M (s = object scale).
       suction_press: in suction mode the fingertips aim this far past P (m) to make contact.
       move_mode: ``direction`` (move along M) or ``nearest_negative_axis`` (the released
@@ -48,6 +53,7 @@ class SimConfig:
     move_steps: int = 120
     hold_steps: int = 20
     pre_contact: float = 0.15
+    pre_clearance: float | None = None
     move_distance: float = 0.15
     suction_press: float = 0.006
     move_mode: str = "direction"
@@ -107,6 +113,15 @@ PRESETS = {
                       abort_on_start_collision=False, drop_invalid=True),
     ),
     "collection": Protocol("collection", SimConfig(), SuccessConfig(min_delta=0.1)),
+    # The same rules with a standoff that clears the object (fingertips 8 cm from P at t=0).
+    # On 896 GT candidates of 6 shared test objects (Dishwasher, 2 Microwaves, a cabinet's two
+    # doors, Laptop, KitchenPot) the collection rule kept 13% at the default start (473 start
+    # collisions, most of them open fingertips against the target link's hull beside P) and
+    # 25-26% with the hand 0.20-0.25 m off (106-129 start collisions), BENCHMARKS.md
+    # "Pre-contact standoff". The move, grasp and scoring are unchanged.
+    "strict_clear": Protocol("strict_clear", SimConfig(pre_clearance=0.08), SuccessConfig()),
+    "collection_clear": Protocol("collection_clear", SimConfig(pre_clearance=0.08),
+                                 SuccessConfig(min_delta=0.1)),
 }
 
 

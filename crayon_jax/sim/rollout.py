@@ -86,7 +86,8 @@ def make_plan(scene: Scene, sim: SimConfig, trial: Trial) -> Plan:
         rot=rot,
         euler=hand_lib.euler_from_rot(rot),
         contact=contact,
-        pre=contact - sim.pre_contact * z,
+        pre=contact - (sim.pre_contact if sim.pre_clearance is None
+                       else scene.tip_offset + sim.pre_clearance) * z,
         grasp=contact - depth * z,
         move=sim.move_distance * scene.scale * move_dir,
         move_dir=move_dir,

@@ -37,7 +37,7 @@ def swept(debug_set, tmp_path_factory):
     out = tmp_path_factory.mktemp("sweep")
     groups = trialset.load(root)
     pols = {p: pol.make_policy(p) for p in POLICIES}
-    harness.run(groups, pols, levels=("d",), presets=("strict",), out_dir=out, progress=False)
+    harness.run(groups, pols, levels=("d",), presets=("strict_clear",), out_dir=out, progress=False)
     return groups, pols, out
 
 
@@ -68,10 +68,10 @@ def test_every_trial_gets_one_outcome_and_oracle_beats_random(swept):
     assert set(by_policy) == set(POLICIES)
     for rs in by_policy.values():
         assert len(rs) == len(groups)  # one record per group
-        assert sum(len(r["success_strict"]) for r in rs) == n_trials
+        assert sum(len(r["success_strict_clear"]) for r in rs) == n_trials
         for r in rs:  # one reason per trial, success iff reason ok
-            np.testing.assert_array_equal(r["success_strict"], r["reason_strict"] == 0)
-    rows = {r["policy"]: r for r in report.table_rows(recs, "strict")}
+            np.testing.assert_array_equal(r["success_strict_clear"], r["reason_strict_clear"] == 0)
+    rows = {r["policy"]: r for r in report.table_rows(recs, "strict_clear")}
     # per-category counts add up to the trials requested
     for r in rows.values():
         assert sum(c["n"] for c in r["categories"].values()) == n_trials
@@ -87,7 +87,7 @@ def test_every_trial_gets_one_outcome_and_oracle_beats_random(swept):
 
 def test_rerun_identical_and_killed_sweep_resumes(swept, tmp_path):
     groups, pols, out = swept
-    before = {str(p.relative_to(out)): np.load(p)["reason_strict"]
+    before = {str(p.relative_to(out)): np.load(p)["reason_strict_clear"]
               for p in out.glob("records/*/*/*.npz")}
     # Kill: a sweep whose geometric policy dies on the second group.
     calls = {"n": 0}
@@ -101,13 +101,13 @@ def test_rerun_identical_and_killed_sweep_resumes(swept, tmp_path):
     out2 = tmp_path / "sweep2"
     with pytest.raises(KeyboardInterrupt):
         harness.run(groups, {"oracle": pols["oracle"], "geometric": dying}, levels=("d",),
-                    presets=("strict",), out_dir=out2, progress=False)
+                    presets=("strict_clear",), out_dir=out2, progress=False)
     done = sorted(out2.glob("records/*/*/*.npz"))
     assert 0 < len(done) < 2 * len(groups)
     stats = harness.run(groups, {"oracle": pols["oracle"], "geometric": pols["geometric"]},
-                        levels=("d",), presets=("strict",), out_dir=out2, progress=False)
+                        levels=("d",), presets=("strict_clear",), out_dir=out2, progress=False)
     assert stats.groups_run == len(groups) - 1  # only what was missing
-    after = {str(p.relative_to(out2)): np.load(p)["reason_strict"]
+    after = {str(p.relative_to(out2)): np.load(p)["reason_strict_clear"]
              for p in out2.glob("records/*/*/*.npz")}
     assert set(after) == {k for k in before if "random" not in k}
     for k, v in after.items():

@@ -143,3 +143,21 @@ def test_native_rollout_path_equals_step_loop(grasp_scenes, gt_results):
     with pytest.raises(ValueError, match="suction needs mode='step'"):
         sc = fixtures.make_fixture("cabinet").make_scene("drawer_slide", suction=True)
         native.make_native_rollout_fn(sc, proto, mode="rollout")
+
+
+def test_pre_clearance_starts_fingertips_at_the_stated_distance():
+    from crayon_jax.sim.rollout import make_plan
+
+    sc = fixtures.make_fixture("cabinet").make_scene("drawer_slide")
+    trial = policies.gt_trial(jax.random.PRNGKey(0), sc, fixtures.make_fixture("cabinet").handles[
+        "drawer_slide"], 1.0)
+    z = np.asarray(trial.pose.up) / np.linalg.norm(trial.pose.up)
+    p = np.asarray(trial.pose.contact)
+    proto = config.get_preset("strict_clear").sim
+    plan = make_plan(sc, proto, trial)
+    # hand origin -> fingertips is tip_offset along z, so the tips start 0.08 m before P
+    np.testing.assert_allclose(np.asarray(plan.pre) + sc.tip_offset * z, p - 0.08 * z,
+                               atol=1e-5)
+    default = make_plan(sc, config.get_preset("strict").sim, trial)
+    np.testing.assert_allclose(np.asarray(default.pre), p - 0.15 * z, atol=1e-5)
+    assert 0.1 < sc.tip_offset < 0.15  # Panda hand at scale 1.2 (~0.126 m)
