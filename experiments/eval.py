@@ -77,6 +77,8 @@ def parse_args(argv=None) -> argparse.Namespace:
     p.add_argument("--split", default="seen,unseen", help="comma list of seen | unseen | train")
     p.add_argument("--ids", default="", help="object ids (comma or space separated); default "
                    "every converted object of the splits")
+    p.add_argument("--only-ids", default="", help="evaluate only these objects' groups of the "
+                   "trial set (the set itself is unchanged)")
     p.add_argument("--views", type=int, default=None, help="override views per scene")
     p.add_argument("--assets", default="mjcf_assets", help="converted objects (crayon-convert)")
     p.add_argument("--level", default="d", help="comma list of prompt levels a | b | c | d")
@@ -154,14 +156,21 @@ def main(argv=None) -> None:
         _fail(str(e))
     t_ts = time.perf_counter() - t0
     groups = trialset.load(ts_dir)
+    only = set(_list(a.only_ids))
+    if only:
+        missing = only - {g.object_id for g in groups}
+        if missing:
+            _fail(f"--only-ids: {sorted(missing)} not in trial set {ts_dir}")
+        groups = [g for g in groups if g.object_id in only]
     backend = resolve_backend(a.backend)
     stats = harness.run(groups, policies, levels=levels, presets=presets, out_dir=out,
                         assets_root=a.assets, backend=backend, batch_size=a.batch, seed=a.seed,
                         progress=not a.no_progress,
                         compile_workers=(a.compile_workers if a.compile_workers >= 0
                                          else 6 if backend == "mjx" else 0))
-    recs = [r for r in harness.load_records(out) if str(r["policy"]) in policies
-            and (str(r["level"]) in levels or str(r["level"]) == "-")]
+    # The tables cover every record of the sweep folder: calls that add policies or levels to
+    # the same --out (on the same trial set) extend one table.
+    recs = harness.load_records(out)
     import jax
 
     dev = jax.devices()[0]
@@ -169,7 +178,7 @@ def main(argv=None) -> None:
     for ps in presets:
         rows = report.table_rows(recs, ps)
         md = (f"Preset `{ps}`, backend {backend}, trial set `{cfg.name}` ({ts_dir}), "
-              f"{ts_summary['trials']} trials per (policy, level).\n\n"
+              f"{ts_summary['trials']} trials per (policy, level), device {device}.\n\n"
               + report.markdown_table(rows) + "\n")
         write_atomic(out / f"table_{ps}.md", md.encode())
         write_atomic(out / f"reasons_{ps}.md", (report.reasons_table(rows) + "\n").encode())

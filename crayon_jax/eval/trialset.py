@@ -270,7 +270,8 @@ def build(cfg: TrialSetConfig, out_dir: str | Path, assets_root=None, progress: 
     by a rerun; it never stops the others.
 
     Args:
-      cfg: the trial-set config; out_dir: folder (created; holds ``config.json``, the groups,
+      cfg: the trial-set config; out_dir: folder (created; holds ``config.json``,
+        ``plan.json`` (the scene jobs, fixed at the first build), the groups and
         ``summary.json``); assets_root: converted objects (``partnet``); progress: a bar.
 
     Returns:
@@ -292,7 +293,14 @@ def build(cfg: TrialSetConfig, out_dir: str | Path, assets_root=None, progress: 
                          "--out folder or the same config to resume")
     _write_json(cfg_path, want)
     backend = resolve_backend(cfg.backend)
-    jobs = plan_groups(cfg, assets_root)
+    # The plan is fixed at the first build (plan.json): objects converted later do not shift
+    # group indices, so a resumed or reused trial set is the same set.
+    plan_path = out_dir / "plan.json"
+    if plan_path.is_file():
+        jobs = [generate.Job(**j) for j in json.loads(plan_path.read_text())]
+    else:
+        jobs = plan_groups(cfg, assets_root)
+        _write_json(plan_path, [dataclasses.asdict(j) for j in jobs])
     failures = []
     bar = tqdm(jobs, desc=f"trial set {cfg.name}", unit="scene", disable=not progress)
     for job in bar:
