@@ -61,6 +61,37 @@ def _check_writable(out: Path) -> None:
         _fail(f"--out {out} is not writable ({e.strerror}); pick another folder")
 
 
+def _media(groups, recs, out: Path, assets, preset: str) -> None:
+    """grid.png (sample answers with outcomes) and rollout_<policy>.png frame strips of one
+    trial per policy (its first success, else its first failure)."""
+    import cv2
+    import numpy as np
+
+    from crayon_jax.eval import harness
+    from crayon_jax.types import Pose
+
+    harness.sample_grid(groups, out, out / "grid.png", assets)
+    by_key = {(g.object_id, g.joint): g for g in groups}
+    done = set()
+    for r in recs:
+        name = f"{harness.slug(str(r['policy']))}_{r['level']}"
+        succ = r.get(f"success_{preset}")
+        if name in done or succ is None or not len(succ):
+            continue
+        ok = (r["pred_reason"] == 0) & np.all(np.isfinite(r["pred_pose"][:, 0]), axis=1)
+        if not ok.any():
+            continue
+        i = int(np.argmax(succ & ok)) if (succ & ok).any() else int(np.argmax(ok))
+        g = by_key.get((str(r["object_id"]), str(r["joint"])))
+        if g is None:
+            continue
+        p = r["pred_pose"][i]
+        pose = Pose(contact=p[0], up=p[1], forward=p[2], move_dir=p[3])
+        strip = harness.trial_frames(g, i, pose, preset, assets)
+        cv2.imwrite(str(out / f"rollout_{name}.png"), cv2.cvtColor(strip, cv2.COLOR_RGB2BGR))
+        done.add(name)
+
+
 def parse_args(argv=None) -> argparse.Namespace:
     from crayon_jax.eval import trialset
     from crayon_jax.sim import config as sim_config
@@ -92,6 +123,8 @@ def parse_args(argv=None) -> argparse.Namespace:
     p.add_argument("--seed", type=int, default=0, help="policy PRNG seed")
     p.add_argument("--out", default="runs/eval", help="sweep output folder")
     p.add_argument("--no-progress", action="store_true", help="no progress bars")
+    p.add_argument("--no-media", action="store_true",
+                   help="skip the image grid and rollout frame strips")
     return p.parse_args(argv)
 
 
@@ -188,6 +221,8 @@ def main(argv=None) -> None:
         print(f"\n== {ps} preset ==")
         print(report.text_table(rows))
     report.plot_error_success(recs, presets[0], out / "error_vs_success.png")
+    if not a.no_media:
+        _media(groups, recs, out, a.assets, presets[0])
     summary = dict(args=vars(a), device=device, backend=backend, trialset=str(ts_dir),
                    trialset_summary=ts_summary, trialset_s=round(t_ts, 2),
                    sweep=stats.__dict__, trials_per_s=(stats.trials_run / stats.wall_s

@@ -22,7 +22,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from crayon_jax import constants
+from crayon_jax import constants, geometry
 from crayon_jax.data import generate
 from crayon_jax.eval import policies as pol
 from crayon_jax.eval.sweep import pad_trials
@@ -393,3 +393,102 @@ def reason_names(codes: np.ndarray) -> list[str]:
     """Reason names of integer codes."""
     return [constants.REASONS[int(c)] for c in codes]
 
+
+
+def sample_grid(groups: list[Group], out_dir: str | Path, path: str | Path, assets_root=None,
+                max_groups: int = 4, views: int = 2) -> int:
+    """An image grid of sample trials: for a few groups, each policy's answer drawn on the
+    prompted image with its outcome (``report.draw_answer``); one row per (group, view).
+
+    Args:
+      groups: the trial set's groups; out_dir: the sweep folder (records); path: PNG to write;
+      assets_root: converted objects; max_groups: groups sampled (spread over the list);
+      views: views per group.
+
+    Returns:
+      the number of tiles drawn.
+    """
+    from crayon_jax.eval import report
+
+    recs = {}
+    for r in load_records(out_dir):
+        recs.setdefault(str(r["object_id"]) + "/" + str(r["joint"]), []).append(r)
+    have = [g for g in groups if g.n and f"{g.object_id}/{g.joint}" in recs]
+    pick = [have[i] for i in np.linspace(0, len(have) - 1, min(max_groups, len(have))).astype(int)
+            ] if have else []
+    tiles = []
+    cols = 1
+    for g in pick:
+        rs = sorted(recs[f"{g.object_id}/{g.joint}"], key=lambda r: (str(r["policy"]),
+                                                                     str(r["level"])))
+        rs = [r for r in rs if len(r["pred_px"])]
+        cols = max(cols, len(rs))
+        scene = _scene_of(g, assets_root)
+        renders = render_group(scene, g)
+        cache = {}
+        for v in range(min(views, g.n)):
+            for r in rs:
+                lv = str(r["level"])
+                if lv not in cache:
+                    cache[lv] = make_view(g, renders, lv)
+                view = cache[lv]
+                preset = str(r["presets"][0])
+                ok = bool(r[f"success_{preset}"][v])
+                z = r["pred_pose"][v, 1]
+                cam = tree_index(view.camera, v)
+                tip = np.asarray(geometry.project(jnp.asarray(
+                    r["pred_pose"][v, 0] - 0.13 * z), cam)[0], np.float64) if np.all(
+                    np.isfinite(z)) else np.full(2, np.nan)
+                reason = constants.REASONS[int(r[f"reason_{preset}"][v])]
+                label = f"{r['policy']} {lv} {reason}"
+                tiles.append(report.draw_answer(view.image[v], r["pred_px"][v], tip, ok, label))
+    report.save_grid(tiles, Path(path), cols=cols)
+    return len(tiles)
+
+
+def trial_frames(group: Group, index: int, pose: Pose, preset: str, assets_root=None,
+                 every: int = 23, crop: int = 224) -> np.ndarray:
+    """A frame strip of one trial replayed on native MuJoCo with the hand shown.
+
+    Args:
+      group: the trial's group; index: trial (view) within it; pose: the pose to execute
+      (world, unbatched); preset: protocol preset; assets_root: converted objects; every:
+      steps between frames; crop: centre crop of each frame (px).
+
+    Returns:
+      ``[crop, n_frames * crop, 3]`` uint8, left to right in time.
+    """
+    import mujoco
+
+    from crayon_jax.sim import rollout
+    from crayon_jax.sim.render import SceneRenderer
+
+    scene = _scene_of(group, assets_root)
+    proto = sim_config.get_preset(preset)
+    t = tree_index(group.trials, index)
+    trial = Trial(object_qpos=jnp.asarray(t.object_qpos), pose=jax.tree_util.tree_map(
+        lambda x: jnp.asarray(x, jnp.float32), pose), task_sign=jnp.asarray(t.task_sign),
+        camera=Camera(K=jnp.asarray(t.camera.K), world_from_cam=jnp.asarray(
+            t.camera.world_from_cam)), valid=jnp.asarray(True))
+    plan = rollout.make_plan(scene, proto.sim, trial)
+    ctrl = np.asarray(rollout.control_sequence(scene, proto.sim, plan), np.float64)
+    m = scene.mj_model
+    d = mujoco.MjData(m)
+    d.qpos[:] = np.asarray(rollout.initial_qpos(scene, plan))
+    mujoco.mj_forward(m, d)
+    cam = Camera(K=np.asarray(t.camera.K), world_from_cam=np.asarray(t.camera.world_from_cam))
+    r = SceneRenderer(scene)
+    frames = []
+    h = r.renderer.height
+    r0 = (h - crop) // 2
+    try:
+        for step in range(proto.sim.total_steps + 1):
+            if step % every == 0 or step == proto.sim.total_steps:
+                rgb, _ = r.render(d.qpos.copy(), cam, hide_hand=False)
+                frames.append(rgb[r0:r0 + crop, r0:r0 + crop])
+            if step < proto.sim.total_steps:
+                d.ctrl[:] = ctrl[step]
+                mujoco.mj_step(m, d)
+    finally:
+        r.close()
+    return np.concatenate(frames, 1)

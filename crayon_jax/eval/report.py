@@ -200,3 +200,49 @@ def plot_error_success(records: list[dict], preset: str, path: Path) -> None:
     fig.tight_layout()
     fig.savefig(path, dpi=120)
     plt.close(fig)
+
+
+def draw_answer(image: np.ndarray, pred_px, pred_z_px, success: bool, label: str,
+                crop: int = 224) -> np.ndarray:
+    """A sample for the image grid: the prompted image, centre-cropped to ``crop`` px (the
+    camera looks at the object's origin), with the answered contact (white ring) and the
+    answered approach (white line toward the projection of P - 0.13 z, like the red crayon)
+    drawn on it, a green (success) or red frame and a caption.
+
+    Args:
+      image: ``[H, W, 3]`` uint8 with the prompt drawn; pred_px: answered contact (row, col)
+      or NaN; pred_z_px: end of the answered -z stroke (row, col) or NaN; success: outcome;
+      label: caption; crop: output size.
+
+    Returns:
+      ``[crop, crop, 3]`` uint8.
+    """
+    import cv2
+
+    h, w = image.shape[:2]
+    r0, c0 = (h - crop) // 2, (w - crop) // 2
+    img = np.ascontiguousarray(image[r0:r0 + crop, c0:c0 + crop].copy())
+    if np.all(np.isfinite(pred_px)):
+        c = (int(pred_px[1]) - c0, int(pred_px[0]) - r0)
+        cv2.circle(img, c, 6, (255, 255, 255), 1)
+        if np.all(np.isfinite(pred_z_px)):
+            cv2.line(img, c, (int(pred_z_px[1]) - c0, int(pred_z_px[0]) - r0), (255, 255, 255),
+                     1)
+    colour = (0, 200, 0) if success else (220, 0, 0)
+    cv2.rectangle(img, (0, 0), (crop - 1, crop - 1), colour, 4)
+    for thick, col in ((3, (0, 0, 0)), (1, (255, 255, 255))):
+        cv2.putText(img, label[:34], (6, crop - 8), cv2.FONT_HERSHEY_SIMPLEX, 0.4, col, thick)
+    return img
+
+
+def save_grid(images: list[np.ndarray], path: Path, cols: int = 4) -> None:
+    """Tiles equally sized RGB images into one PNG (rows of ``cols``)."""
+    import cv2
+
+    if not images:
+        return
+    tiles = list(images)
+    while len(tiles) % cols:
+        tiles.append(np.zeros_like(tiles[0]))
+    rows = [np.concatenate(tiles[i:i + cols], 1) for i in range(0, len(tiles), cols)]
+    cv2.imwrite(str(path), cv2.cvtColor(np.concatenate(rows, 0), cv2.COLOR_RGB2BGR))

@@ -44,6 +44,7 @@ def swept(debug_set, tmp_path_factory):
 def test_trialset_is_deterministic_and_resumable(debug_set, tmp_path):
     root, summary = debug_set
     assert summary["trials"] >= 6 and not summary["failed_groups"]
+    assert (root / "plan.json").is_file()  # the plan is fixed at the first build
     # Every view gets a status; kept views are the "ok" ones.
     assert summary["view_status"].get("ok", 0) == summary["trials"]
     cfg = trialset.get_config("debug")
@@ -189,3 +190,15 @@ def test_unknown_names_and_writable_out_fail_cleanly(tmp_path):
     blocker.write_text("")
     r = cli("--trialset", "debug", "--out", str(blocker / "x"))  # (a file, not a folder)
     assert r.returncode == 2 and "not writable" in r.stderr
+
+
+def test_media_grid_and_frame_strip(swept, tmp_path):
+    groups, _, out = swept
+    n = harness.sample_grid(groups, out, tmp_path / "grid.png", max_groups=2, views=1)
+    assert n == 2 * len(POLICIES)  # one row per (group, view), one tile per policy
+    assert (tmp_path / "grid.png").stat().st_size > 1000
+    g = groups[0]
+    strip = harness.trial_frames(g, 0, jax.tree_util.tree_map(lambda x: x[0], g.trials.pose),
+                                 "strict_clear", every=115, crop=64)
+    assert strip.shape == (64, 3 * 64, 3)  # t = 0, 115, 230
+    assert np.abs(strip[:, :64].astype(int) - strip[:, -64:]).sum() > 0  # something moved
