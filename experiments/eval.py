@@ -111,6 +111,8 @@ def parse_args(argv=None) -> argparse.Namespace:
     p.add_argument("--only-ids", default="", help="evaluate only these objects' groups of the "
                    "trial set (the set itself is unchanged)")
     p.add_argument("--views", type=int, default=None, help="override views per scene")
+    p.add_argument("--trialset-workers", type=int, default=1,
+                   help="processes building trial-set groups at once (native backend)")
     p.add_argument("--assets", default="mjcf_assets", help="converted objects (crayon-convert)")
     p.add_argument("--level", default="d", help="comma list of prompt levels a | b | c | d")
     p.add_argument("--preset", default="strict_clear,strict,reference",
@@ -184,7 +186,7 @@ def main(argv=None) -> None:
     t0 = time.perf_counter()
     try:
         ts_summary = trialset.build(cfg, ts_dir, a.assets if cfg.source == "partnet" else None,
-                                    progress=not a.no_progress)
+                                    progress=not a.no_progress, workers=a.trialset_workers)
     except ValueError as e:
         _fail(str(e))
     t_ts = time.perf_counter() - t0

@@ -159,24 +159,26 @@ def group_path(root: Path, index: int) -> Path:
     return Path(root) / f"group_{index:05d}.npz"
 
 
-def _run(prep_scene, trials: Trial, backend: str, preset: str) -> Outcome:
+def _run(prep_scene, trials: Trial, backend: str, preset: str, threads: int | None = None
+         ) -> Outcome:
     from crayon_jax.sim import native, rollout
 
     proto = sim_config.get_preset(preset)
     if backend == "mjx":
         out = rollout.make_rollout_fn(prep_scene, proto)(trials)
     else:
-        out = native.make_native_rollout_fn(prep_scene, proto)(trials)
+        out = native.make_native_rollout_fn(prep_scene, proto, threads=threads)(trials)
     return jax.tree_util.tree_map(np.asarray, out)
 
 
 def robust_fractions(scene, base: Trial, key: jax.Array, n_perturb: int, mm: float, deg: float,
-                     backend: str, preset: str) -> np.ndarray:
+                     backend: str, preset: str, threads: int | None = None) -> np.ndarray:
     """Fraction of ``n_perturb`` perturbed copies of each trial that succeed.
 
     Args:
       scene: the scene; base: trials ``[N]``; key: PRNG key; n_perturb: copies per trial;
-      mm, deg: perturbation sizes; backend: ``mjx`` or ``native``; preset: scoring preset.
+      mm, deg: perturbation sizes; backend: ``mjx`` or ``native``; preset: scoring preset;
+      threads: native rollout threads (default all cores).
 
     Returns:
       ``[N]`` float fractions.
@@ -185,11 +187,12 @@ def robust_fractions(scene, base: Trial, key: jax.Array, n_perturb: int, mm: flo
     rep = jax.tree_util.tree_map(lambda x: jnp.repeat(x, n_perturb, axis=0), base)
     pose = jax.vmap(lambda k, p: geometry.perturb_pose(k, p, mm * 1e-3, np.radians(deg)))(
         jax.random.split(key, n * n_perturb), rep.pose)
-    out = _run(scene, rep.replace(pose=pose), backend, preset)
+    out = _run(scene, rep.replace(pose=pose), backend, preset, threads)
     return out.success.reshape(n, n_perturb).mean(axis=1)
 
 
-def build_group(job: generate.Job, cfg: TrialSetConfig, assets_root, backend: str) -> dict:
+def build_group(job: generate.Job, cfg: TrialSetConfig, assets_root, backend: str,
+                threads: int | None = None) -> dict:
     """Renders, validates and robustness-checks one scene job; returns the group's arrays.
 
     Keys (V' kept views): ``object_qpos [V', n_obj_q]``, ``K [V', 3, 3]``,
@@ -198,7 +201,7 @@ def build_group(job: generate.Job, cfg: TrialSetConfig, assets_root, backend: st
     a view reason, ``no_gt_success`` or ``not_robust``), ``scale``, ``meta`` (json).
     """
     dcfg = cfg.data_config(job.split)
-    prep = generate.prepare_job(job, dcfg, assets_root)
+    prep = generate.prepare_job(job, dcfg, assets_root, threads=threads)
     V = dcfg.views_per_job
     from crayon_jax.data import labels
 
@@ -206,7 +209,7 @@ def build_group(job: generate.Job, cfg: TrialSetConfig, assets_root, backend: st
     kept_rows: list[int] = []
     fracs: list[float] = []
     if prep.trials is not None:
-        out = _run(prep.scene, prep.trials, backend, cfg.preset)
+        out = _run(prep.scene, prep.trials, backend, cfg.preset, threads)
         n_att = len(prep.cand_view)
         ok = np.asarray(out.success)[:n_att] & np.asarray(prep.trials.valid)[:n_att]
         tested = []
@@ -220,7 +223,7 @@ def build_group(job: generate.Job, cfg: TrialSetConfig, assets_root, backend: st
             base = jax.tree_util.tree_map(lambda x: jnp.asarray(np.asarray(x)[idx]), prep.trials)
             key = jax.random.fold_in(jax.random.PRNGKey(cfg.seed + 1), job.index)
             frac = robust_fractions(prep.scene, base, key, cfg.n_perturb, cfg.perturb_mm,
-                                    cfg.perturb_deg, backend, cfg.robust_preset)
+                                    cfg.perturb_deg, backend, cfg.robust_preset, threads)
             for v in sorted({v for v, _ in tested}):
                 mine = [(f, r) for (vv, r), f in zip(tested, frac, strict=True) if vv == v]
                 best_f, best_r = max(mine, key=lambda t: t[0])  # first best on ties
@@ -262,8 +265,26 @@ def _config_json(cfg: TrialSetConfig) -> dict:
     return json.loads(json.dumps(d, sort_keys=True))
 
 
-def build(cfg: TrialSetConfig, out_dir: str | Path, assets_root=None, progress: bool = True
-          ) -> dict:
+def _build_and_write(job: generate.Job, cfg: TrialSetConfig, assets_root, backend: str,
+                     path: Path, threads: int | None = None) -> tuple[int, str | None]:
+    """Builds and writes one group; returns (trials, error or None). Module level: runs in
+    worker processes too."""
+    try:
+        arrays = build_group(job, cfg, assets_root, backend, threads)
+    except Exception as e:  # one bad object is skipped with its reason (module doc)
+        return 0, f"{type(e).__name__}: {e}"
+    generate.write_atomic(path, arrays)
+    return int(arrays["n"]), None
+
+
+def _init_worker() -> None:
+    import jax as _jax
+
+    _jax.config.update("jax_platforms", "cpu")  # native validation; host math only
+
+
+def build(cfg: TrialSetConfig, out_dir: str | Path, assets_root=None, progress: bool = True,
+          workers: int = 1) -> dict:
     """Builds (or resumes) a trial set: one ``group_*.npz`` per scene job.
 
     A group that fails (a bad object) is logged in ``summary.json`` with its error and retried
@@ -272,7 +293,8 @@ def build(cfg: TrialSetConfig, out_dir: str | Path, assets_root=None, progress: 
     Args:
       cfg: the trial-set config; out_dir: folder (created; holds ``config.json``,
         ``plan.json`` (the scene jobs, fixed at the first build), the groups and
-        ``summary.json``); assets_root: converted objects (``partnet``); progress: a bar.
+        ``summary.json``); assets_root: converted objects (``partnet``); progress: a bar;
+      workers: groups built at once in spawned processes (native backend only; 1 = here).
 
     Returns:
       the summary (trials per split and category, view statuses, failed groups).
@@ -302,20 +324,40 @@ def build(cfg: TrialSetConfig, out_dir: str | Path, assets_root=None, progress: 
         jobs = plan_groups(cfg, assets_root)
         _write_json(plan_path, [dataclasses.asdict(j) for j in jobs])
     failures = []
-    bar = tqdm(jobs, desc=f"trial set {cfg.name}", unit="scene", disable=not progress)
-    for job in bar:
-        path = group_path(out_dir, job.index)
-        if path.is_file():
-            continue
-        try:
-            arrays = build_group(job, cfg, assets_root, backend)
-        except Exception as e:  # one bad object is skipped with its reason (module doc)
+    todo = [j for j in jobs if not group_path(out_dir, j.index).is_file()]
+    bar = tqdm(total=len(jobs), initial=len(jobs) - len(todo), desc=f"trial set {cfg.name}",
+               unit="scene", disable=not progress)
+
+    def record(job, res):
+        n, err = res
+        if err is not None:
             failures.append(dict(group=job.index, object=job.object_id, joint=job.joint,
-                                 error=f"{type(e).__name__}: {e}"))
-            bar.write(f"group {job.index} {job.object_id}/{job.joint} failed: {e}")
-            continue
-        generate.write_atomic(path, arrays)
-        bar.set_postfix(trials=int(arrays["n"]))
+                                 error=err))
+            bar.write(f"group {job.index} {job.object_id}/{job.joint} failed: {err}")
+        bar.update(1)
+        bar.set_postfix(trials=n)
+
+    if workers <= 1 or backend != "native" or len(todo) <= 1:
+        for job in todo:
+            record(job, _build_and_write(job, cfg, assets_root, backend,
+                                         group_path(out_dir, job.index)))
+    else:
+        import concurrent.futures
+        import multiprocessing
+
+        with concurrent.futures.ProcessPoolExecutor(
+                workers, mp_context=multiprocessing.get_context("spawn"),
+                initializer=_init_worker) as pool:
+            threads = max(1, (os.cpu_count() or 1) // workers)
+            futs = {pool.submit(_build_and_write, job, cfg, assets_root, backend,
+                                group_path(out_dir, job.index), threads): job for job in todo}
+            for f in concurrent.futures.as_completed(futs):
+                try:
+                    res = f.result()
+                except Exception as e:  # a worker that died (native crash)
+                    res = 0, f"worker process died: {e}; a rerun retries the group"
+                record(futs[f], res)
+    bar.close()
     summary = summarize(out_dir)
     summary.update(config=cfg.name, backend=backend, failed_groups=failures,
                    planned_groups=len(jobs))
