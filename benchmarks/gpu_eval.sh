@@ -7,7 +7,7 @@
 #   .stage/cache/panda_hand/    the Panda hand meshes (no network there)
 #   .stage/trialset_shared/     the eval trial set built on the CPU (crayon-eval builds it)
 #   .stage/ckpt/                optional: a VLA checkpoint folder to evaluate (vla:.stage/ckpt)
-# Usage: bash benchmarks/gpu_eval.sh STEP   with STEP = setup | gputest | sweep | native
+# Usage: bash benchmarks/gpu_eval.sh STEP   with STEP = setup | gputest | trialset | sweep | native
 set -uo pipefail
 STEP=${1:?step}
 if [ ! -f /tmp/.crayon_setup_done ]; then
@@ -29,6 +29,15 @@ VLA=""
 case "$STEP" in
   setup) ls /tmp/assets/mjcf_assets | head -3; ls /tmp/assets/mjcf_assets | wc -l ;;
   gputest) python3 -m pytest -m gpu -q -p no:cacheprovider tests 2>&1 | tail -15 ;;
+  trialset)
+    # Builds .stage/trialset_shared (native validation, one process per 1-2 cores) and brings
+    # it back as a tarball; no policy is evaluated (--policy oracle on zero levels is not
+    # possible, so the oracle runs once, cheaply, to check the set).
+    python3 -m experiments.eval --trialset shared --trialset-dir .stage/trialset_shared \
+      --assets /tmp/assets/mjcf_assets --split seen,unseen --policy oracle --level d \
+      --preset strict_clear --backend native --trialset-workers 14 --out /tmp/eval_ts \
+      --no-progress --no-media 2>&1 | grep -v -i "warp\|face_norm\|RuntimeWarning" | tee "$OUT/trialset.log"
+    tar cJf "$OUT/trialset_shared.tar.xz" .stage/trialset_shared ;;
   sweep)
     python3 -m experiments.eval --trialset shared --trialset-dir .stage/trialset_shared \
       --assets /tmp/assets/mjcf_assets --split seen,unseen \

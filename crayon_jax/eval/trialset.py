@@ -59,7 +59,8 @@ class TrialSetConfig:
       perturb_mm, perturb_deg: contact moved this far (random direction) and approach (with
         the finger axis) tilted this much (random axis) in each copy.
       min_robust: a candidate is kept only if at least this fraction of its copies succeed.
-      backend: ``auto`` | ``mjx`` | ``native``.
+      backend: ``native`` (default: validation is a few hundred trials per scene, cheap on
+        host cores and built in parallel processes) | ``mjx`` | ``auto``.
       seed: root seed (group i draws from ``(seed, i)``).
       doc: what it is for, command, runtime.
     """
@@ -82,7 +83,7 @@ class TrialSetConfig:
     perturb_mm: float = 3.0
     perturb_deg: float = 3.0
     min_robust: float = 0.75
-    backend: str = "auto"
+    backend: str = "native"
     seed: int = 1234
     doc: str = ""
 

@@ -36,6 +36,8 @@ class TrainConfig:
         over-fitting.
       max_minutes: ``loop.train`` stops (and checkpoints) once this much training wall time is
         spent (0 = no cap); a later run with a higher cap goes on.
+      number_init: start the number tokens' embeddings and head columns from sinusoidal
+        features of their values (``loop.init_number_tokens``).
       init_from: checkpoint folder whose model params start this run (stage 2: a stage-1
         checkpoint; params the filter leaves frozen stay as loaded).
       doc: command, runtime, result.
@@ -62,6 +64,7 @@ class TrainConfig:
     val_samples: int = 256
     val_level: str = "d"
     max_minutes: float = 0.0
+    number_init: bool = False
     init_from: str = ""
     doc: str = ""
 

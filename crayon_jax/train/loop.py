@@ -23,13 +23,22 @@ from flax import nnx
 from crayon_jax.data import loader
 from crayon_jax.model import config as mc
 from crayon_jax.model import decode
-from crayon_jax.model.policy import make_policy_fn, merge_lora, trim_prompt
+from crayon_jax.model.policy import make_policy_fn
 from crayon_jax.model.tokenizer import get_tokenizer
 from crayon_jax.prompts import templates
 from crayon_jax.train import checkpoint
+from crayon_jax.train.answers import (  # noqa: F401  (re-exported: loop.accuracy etc.)
+    CONTACT_TOL_PX,
+    DIR_TOL_DEG,
+    DIRECTIONS,
+    accuracy,
+    answer_errors,
+    init_number_tokens,
+    make_scorer,
+    number_features,
+)
 from crayon_jax.train.config import TrainConfig
 from crayon_jax.train.step import LossWeights, TrainBatch, batch_from_loader, make_train_step
-from crayon_jax.types import Observation
 
 
 def load_samples(root: str | Path, cfg: TrainConfig) -> tuple[list[dict], int]:
@@ -96,6 +105,8 @@ def make_run_step(cfg: TrainConfig, prompt_len: int, model=None):
     if model is None:
         mcfg = dataclasses.replace(cfg.model_config(), max_prompt_len=prompt_len)
         model = mcfg.create(jax.random.key(cfg.seed))
+        if cfg.number_init:
+            init_number_tokens(model)
     tx = optax.adam(schedule(cfg))
     if cfg.clip_norm > 0:
         tx = optax.chain(optax.clip_by_global_norm(cfg.clip_norm), tx)
@@ -219,81 +230,8 @@ def run(cfg: TrainConfig, data_root: str | Path, log=None, ckpt_dir: str | Path 
 
 # -- training over a whole dataset (streamed), validated on held-out objects ------------------
 
-CONTACT_TOL_PX = 5.0
-DIR_TOL_DEG = 15.0
-DIRECTIONS = ("up", "forward", "move")  # gripper z, gripper y, moving direction
 METRICS_NAME = "metrics.jsonl"
 BEST_DIR = "best"
-
-
-def _angle_deg(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """``[B]`` angle between ``[B, 3]`` vectors (any norm), degrees."""
-    na = np.linalg.norm(a, axis=-1) * np.linalg.norm(b, axis=-1)
-    return np.degrees(np.arccos(np.clip(np.sum(a * b, -1) / np.maximum(na, 1e-12), -1, 1)))
-
-
-def answer_errors(pred, batch: loader.Batch) -> dict[str, np.ndarray]:
-    """Per-example errors of decoded answers against the batch's ground truth.
-
-    Args:
-      pred: PosePrediction of the batch (``contact_px [B, 2]``, ``up``/``forward``/
-        ``move_dir [B, 3]``, camera frame).
-      batch: the loader Batch (``contact_px`` and ``pose_cam`` rows 1-3 are the truth).
-
-    Returns:
-      ``{"contact_px": [B] pixel distance, "up"/"forward"/"move": [B] degrees}``.
-    """
-    gt = np.asarray(batch.pose_cam, np.float64)
-    out = {"contact_px": np.linalg.norm(np.asarray(pred.contact_px, np.float64)
-                                        - np.asarray(batch.contact_px, np.float64), axis=-1)}
-    for i, (name, field) in enumerate(zip(DIRECTIONS, ("up", "forward", "move_dir"),
-                                          strict=True)):
-        out[name] = _angle_deg(np.asarray(getattr(pred, field), np.float64), gt[:, i + 1])
-    return out
-
-
-def accuracy(errors: dict[str, np.ndarray]) -> dict[str, float]:
-    """Answer accuracy from ``answer_errors`` (concatenated over valid examples).
-
-    Returns:
-      ``contact_acc`` (share within ``CONTACT_TOL_PX``), ``<dir>_acc`` (within
-      ``DIR_TOL_DEG``) for up/forward/move, ``all_acc`` (every one of the four at once),
-      ``<name>_med`` median errors, and ``n``.
-    """
-    ok = {"contact": errors["contact_px"] <= CONTACT_TOL_PX}
-    ok.update({d: errors[d] <= DIR_TOL_DEG for d in DIRECTIONS})
-    out = {f"{k}_acc": float(v.mean()) for k, v in ok.items()}
-    out["all_acc"] = float(np.all(np.stack(list(ok.values())), 0).mean())
-    out.update({f"{k}_med": float(np.median(v)) for k, v in errors.items()})
-    out["n"] = int(errors["contact_px"].size)
-    return out
-
-
-def make_scorer(model):
-    """``score(model, batches) -> accuracy dict``, decoding with the eval policy.
-
-    The policy (``make_policy_fn``: LoRA folded, constrained greedy jump decoding, prompt
-    trimmed) is compiled once from ``model``'s structure; later calls pass the new params as
-    an argument, so periodic validation does not recompile.
-    """
-    policy = make_policy_fn(model)
-
-    def score(model, batches: list[loader.Batch]) -> dict[str, float]:
-        state = nnx.split(merge_lora(model))[1]
-        tok = get_tokenizer()
-        L = model.cfg.max_prompt_len
-        errs = []
-        for b in batches:
-            ptok, pmask = tok.encode_prompts([str(q) for q in b.question], L)
-            obs = trim_prompt(Observation(image=jax.numpy.asarray(b.image),
-                                          tokens=jax.numpy.asarray(ptok),
-                                          token_mask=jax.numpy.asarray(pmask)))
-            pred = jax.tree_util.tree_map(np.asarray, policy.jitted(state, obs))
-            e = answer_errors(pred, b)
-            errs.append({k: v[np.asarray(b.valid)] for k, v in e.items()})
-        return accuracy({k: np.concatenate([e[k] for e in errs]) for k in errs[0]})
-
-    return score
 
 
 def load_checkpoint_model(ckpt_dir: str | Path):
