@@ -49,12 +49,12 @@ case "$STEP" in
     IDS=${IDS:?ids}
     python3 -m experiments.eval --trialset shared --trialset-dir .stage/trialset_shared \
       --assets /tmp/assets/mjcf_assets --split seen,unseen \
-      --policy "oracle,geometric,random$VLA" --level d --preset strict_clear \
+      --policy "oracle,oracle~2,random$VLA" --level d --preset strict_clear \
       --backend native --batch 256 --out /tmp/eval_native --no-progress --only-ids "$IDS" 2>&1 \
       | grep -v -i "warp\|face_norm\|RuntimeWarning" | tee "$OUT/sweep_native.log"
     python3 -m experiments.eval --trialset shared --trialset-dir .stage/trialset_shared \
       --assets /tmp/assets/mjcf_assets --split seen,unseen \
-      --policy "oracle,geometric,random$VLA" --level d --preset strict_clear \
+      --policy "oracle,oracle~2,random$VLA" --level d --preset strict_clear \
       --backend mjx --batch 256 --compile-workers 6 --out /tmp/eval_mjx6 --no-progress \
       --only-ids "$IDS" 2>&1 | grep -v -i "warp\|face_norm\|RuntimeWarning" | tee "$OUT/sweep_mjx6.log"
     cp /tmp/eval_native/summary.json "$OUT/native_summary.json"; cp /tmp/eval_mjx6/summary.json "$OUT/mjx6_summary.json" ;;
