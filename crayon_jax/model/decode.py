@@ -120,3 +120,39 @@ def answer_texts(ids) -> list[str]:
     """Host-side answer strings of ids ``[B, N]`` (EOS dropped)."""
     tok = tk.get_tokenizer()
     return [tok.decode(row) for row in np.asarray(ids)]
+
+
+def answer_log_likelihood(model, obs: Observation, answers: jax.Array) -> jax.Array:
+    """Teacher-forced log-likelihood of K candidate answers per observation (the policy as a
+    scorer).
+
+    The image and prompt are encoded once per observation (one prefill into the KV cache);
+    the cache is repeated K times and every candidate's answer is fed as one chunk. The score
+    is the sum over the 11 number slots of the log-probability under the grammar (each slot's
+    softmax runs over the numbers allowed there; forced tokens have probability 1), so it is
+    the log-probability that constrained sampling produces exactly that answer.
+
+    Args:
+      model: ``VLA``.
+      obs: Observation ``[B]`` (left-padded prompts ``[B, L]``).
+      answers: candidate answer ids ``[B, K, N]`` (grammar-shaped: ``tokenizer.answer_ids``
+        of answer texts, EOS last).
+
+    Returns:
+      ``[B, K]`` float32 log-likelihoods.
+    """
+    tok = tk.get_tokenizer()
+    g = tok.grammar
+    allow = jnp.asarray(allowed_table(tok))
+    B, L = obs.tokens.shape
+    K, N = answers.shape[1], answers.shape[2]
+    state = model.init_state(obs.image, L + N)
+    first, state = model.extend(state, obs.tokens, obs.token_mask, 0, logits_from=-1)
+    rep = jax.tree_util.tree_map(lambda x: jnp.repeat(x, K, axis=0), state)
+    ans = answers.reshape(B * K, N)
+    rest, _ = model.extend(rep, ans[:, :-1], jnp.ones((B * K, N - 1), bool), L)
+    logits = jnp.concatenate([jnp.repeat(first, K, axis=0), rest], axis=1)  # [B K, N, V]
+    logp = jax.nn.log_softmax(jnp.where(allow[None], logits, -jnp.inf), axis=-1)
+    picked = jnp.take_along_axis(logp, ans[..., None], axis=-1)[..., 0]
+    slots = jnp.asarray(g.slot_pos)
+    return picked[:, slots].sum(-1).reshape(B, K)

@@ -147,3 +147,32 @@ def test_cudnn_attention_matches_einsum_on_gpu():
     same = float(np.mean(np.argmax(got, -1) == np.argmax(ref, -1)))
     print(f"cudnn vs einsum: max |diff| / max |logit| = {rel:.4f}, same argmax {same:.3f}")
     assert rel <= 0.05, rel
+
+
+def test_answer_log_likelihood_matches_the_teacher_forced_forward():
+    """The cached scorer equals log-softmax over each slot's allowed numbers of the plain
+    (training) forward pass, summed over the 11 slots; K candidates score independently."""
+    tok = tk.get_tokenizer()
+    model = TINY.create(jax.random.key(7))
+    obs = TINY.fake_obs(2, key=jax.random.key(3))
+    greedy = np.asarray(make_policy_fn(model, trim=False)(obs).answer_tokens)  # [2, N]
+    other = greedy.copy()
+    g = tok.grammar
+    lo, hi = tok.number_range(int(g.slot_kind[g.slot_pos[3]]))
+    other[:, g.slot_pos[3]] = np.where(greedy[:, g.slot_pos[3]] < hi, greedy[:, g.slot_pos[3]] + 1,
+                                       lo)
+    cands = np.stack([greedy, other], 1)  # [B=2, K=2, N]
+    got = np.asarray(jax.jit(decode.answer_log_likelihood)(model, obs, jnp.asarray(cands)))
+    allow = decode.allowed_table(tok)
+    L = obs.tokens.shape[1]
+    for k in range(2):
+        tokens = jnp.concatenate([obs.tokens, jnp.asarray(cands[:, k])], 1)
+        mask = jnp.concatenate([obs.token_mask, jnp.ones(cands[:, k].shape, bool)], 1)
+        logits = np.asarray(model(obs.image, tokens, mask, L - 1))[:, :g.length]
+        logits = np.where(allow[None], logits, -np.inf)
+        logp = logits - np.log(np.exp(logits - logits.max(-1, keepdims=True)).sum(
+            -1, keepdims=True)) - logits.max(-1, keepdims=True)
+        ref = np.take_along_axis(logp, cands[:, k][..., None], -1)[..., 0][:, g.slot_pos]
+        np.testing.assert_allclose(got[:, k], ref.sum(-1), rtol=1e-4, atol=1e-4)
+    assert np.all(got <= 0)
+    assert np.all(got[:, 0] != got[:, 1])  # the changed slot changes the score
