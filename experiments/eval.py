@@ -125,6 +125,9 @@ def parse_args(argv=None) -> argparse.Namespace:
     p.add_argument("--seed", type=int, default=0, help="policy PRNG seed")
     p.add_argument("--out", default="runs/eval", help="sweep output folder")
     p.add_argument("--no-progress", action="store_true", help="no progress bars")
+    p.add_argument("--score-with", default="",
+                   help="vla:<checkpoint dir>: score every simulated answer of the sweep with "
+                   "this VLA's log-likelihood and report its AUC for success per category")
     p.add_argument("--no-media", action="store_true",
                    help="skip the image grid and rollout frame strips")
     return p.parse_args(argv)
@@ -225,6 +228,21 @@ def main(argv=None) -> None:
     report.plot_error_success(recs, presets[0], out / "error_vs_success.png")
     if not a.no_media:
         _media(groups, recs, out, a.assets, presets[0])
+    if a.score_with:
+        if not a.score_with.startswith("vla:"):
+            _fail(f"--score-with {a.score_with!r}: use vla:<checkpoint dir>")
+        scorer = pol.make_vla_scorer(load_vla(a.score_with[4:]))
+        srows = harness.score_candidates(groups, out, scorer, level=levels[-1],
+                                         preset=presets[0], assets_root=a.assets)
+        table = report.auc_rows(srows)
+        write_atomic(out / f"scores_{presets[0]}.json", json.dumps(
+            dict(scorer=a.score_with, level=levels[-1], preset=presets[0], auc=table,
+                 candidates=srows), indent=1).encode())
+        lines = ["| column | candidates | successes | AUC |", "|---|---|---|---|"]
+        lines += [f"| {r['column']} | {r['n']} | {r['successes']} | {r['auc']:.3f} |"
+                  for r in table]
+        write_atomic(out / f"scores_{presets[0]}.md", ("\n".join(lines) + "\n").encode())
+        print("\n" + "\n".join(lines))
     summary = dict(args=vars(a), device=device, backend=backend, trialset=str(ts_dir),
                    trialset_summary=ts_summary, trialset_s=round(t_ts, 2),
                    sweep=stats.__dict__, trials_per_s=(stats.trials_run / stats.wall_s

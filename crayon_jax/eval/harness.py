@@ -492,3 +492,67 @@ def trial_frames(group: Group, index: int, pose: Pose, preset: str, assets_root=
     finally:
         r.close()
     return np.concatenate(frames, 1)
+
+
+def score_candidates(groups: list[Group], out_dir: str | Path, scorer, *, level: str = "d",
+                     preset: str = "strict_clear", assets_root=None) -> list[dict]:
+    """The policy as a scorer: a VLA's log-likelihood of every simulated answer of a sweep.
+
+    For each trial, the poses that the sweep's policies answered (``records/``; unliftable
+    answers skipped) are written as answer texts for the trial's camera (as training writes
+    them), and ``scorer(obs [B], answers [B, K, N]) -> [B, K]`` scores them on the trial's
+    observation at ``level``. Each scored candidate keeps its simulated outcome, so how well
+    the score ranks success can be measured (``report.auc_rows``).
+
+    Args:
+      groups: the trial set's groups; out_dir: the sweep folder; scorer: e.g.
+      ``policies.make_vla_scorer(model)``; level: prompt level of the scored observation;
+      preset: whose outcomes; assets_root: converted objects.
+
+    Returns:
+      one dict per scored candidate: ``category, split, object_id, policy, level, view,
+      loglik, success``.
+    """
+    from crayon_jax.model.tokenizer import TokenizeError, get_tokenizer
+
+    tok = get_tokenizer()
+    by_key: dict[str, list[dict]] = {}
+    for r in load_records(out_dir):
+        if f"success_{preset}" in r and len(r["pred_pose"]):
+            by_key.setdefault(f"{r['object_id']}/{r['joint']}", []).append(r)
+    rows = []
+    for g in groups:
+        recs = by_key.get(f"{g.object_id}/{g.joint}", [])
+        if not recs or not g.n:
+            continue
+        view = make_view(g, render_group(_scene_of(g, assets_root), g), level)
+        cands: list[list[tuple]] = [[] for _ in range(g.n)]
+        for r in recs:
+            for v in range(min(g.n, len(r["pred_pose"]))):
+                p = r["pred_pose"][v]
+                if not np.all(np.isfinite(p)):
+                    continue
+                cam = tree_index(view.camera, v)
+                pose = Pose(contact=jnp.asarray(p[0]), up=jnp.asarray(p[1]),
+                            forward=jnp.asarray(p[2]), move_dir=jnp.asarray(p[3]))
+                pr = jax.tree_util.tree_map(np.asarray, draw.prompt_from_pose(pose, cam))
+                try:
+                    ids = tok.answer_ids(text.answer_for(pr, pose, cam))
+                except (TokenizeError, ValueError):
+                    continue  # a pixel outside the image cannot be written as an answer
+                cands[v].append((ids, str(r["policy"]), str(r["level"]),
+                                 bool(r[f"success_{preset}"][v])))
+        k = max(len(c) for c in cands)
+        if not k:
+            continue
+        ans = np.zeros((g.n, k, tok.grammar.length), np.int32)
+        for v, c in enumerate(cands):
+            for j in range(k):
+                ans[v, j] = c[min(j, len(c) - 1)][0] if c else ans[v, j]
+        scores = scorer(view, ans)
+        for v, c in enumerate(cands):
+            for j, (_, spec, lv, ok) in enumerate(c):
+                rows.append(dict(category=g.category, split=g.split, object_id=g.object_id,
+                                 policy=spec, level=lv, view=v, loglik=float(scores[v, j]),
+                                 success=ok))
+    return rows

@@ -246,3 +246,35 @@ def make_policy(spec: str, load_model: Callable[[str], object] | None = None,
     close = difflib.get_close_matches(spec, list(fixed) + ["vla:"], n=1)
     hint = f"; did you mean {close[0]!r}?" if close else ""
     raise ValueError(f"unknown policy {spec!r}{hint} known: {', '.join(POLICY_NAMES)}")
+
+
+def make_vla_scorer(model, batch_size: int = 16) -> Callable[[EvalView, np.ndarray], np.ndarray]:
+    """``scorer(view, answers [N, K, A]) -> [N, K]``: log-likelihoods of candidate answers
+    under a VLA (``decode.answer_log_likelihood``, jitted once per (batch, K, prompt length)),
+    on the view's prompted images and questions."""
+    from flax import nnx
+
+    from crayon_jax.model import decode
+    from crayon_jax.model.tokenizer import get_tokenizer
+
+    graphdef, state = nnx.split(model)
+
+    @jax.jit
+    def score(state, obs, answers):
+        return decode.answer_log_likelihood(nnx.merge(graphdef, state), obs, answers)
+
+    L = model.cfg.max_prompt_len
+    tok = get_tokenizer()
+
+    def scorer(view: EvalView, answers: np.ndarray) -> np.ndarray:
+        tokens, mask = tok.encode_prompts(view.question, L)
+        out = []
+        for s in range(0, view.n, batch_size):
+            idx = np.arange(s, min(view.n, s + batch_size))
+            pad = np.concatenate([idx, np.full(batch_size - len(idx), idx[-1])])
+            obs = Observation(image=jnp.asarray(view.image[pad]), tokens=jnp.asarray(tokens[pad]),
+                              token_mask=jnp.asarray(mask[pad]))
+            out.append(np.asarray(score(state, obs, jnp.asarray(answers[pad])))[:len(idx)])
+        return np.concatenate(out)
+
+    return scorer

@@ -246,3 +246,31 @@ def save_grid(images: list[np.ndarray], path: Path, cols: int = 4) -> None:
         tiles.append(np.zeros_like(tiles[0]))
     rows = [np.concatenate(tiles[i:i + cols], 1) for i in range(0, len(tiles), cols)]
     cv2.imwrite(str(path), cv2.cvtColor(np.concatenate(rows, 0), cv2.COLOR_RGB2BGR))
+
+
+def auc(scores: np.ndarray, labels: np.ndarray) -> float:
+    """Area under the ROC curve of ``scores`` for binary ``labels`` (Mann-Whitney, ties
+    counted half); NaN without both classes."""
+    s = np.asarray(scores, np.float64)
+    y = np.asarray(labels, bool)
+    pos, neg = s[y], s[~y]
+    if not len(pos) or not len(neg):
+        return float("nan")
+    greater = (pos[:, None] > neg[None]).sum() + 0.5 * (pos[:, None] == neg[None]).sum()
+    return float(greater / (len(pos) * len(neg)))
+
+
+def auc_rows(rows: list[dict]) -> list[dict]:
+    """AUC of the VLA's log-likelihood for simulated success, per category and pooled per
+    split: ``[{"column", "n", "successes", "auc"}]``."""
+    groups: dict[str, list[dict]] = {}
+    for r in rows:
+        groups.setdefault(f"{SPLIT_OF_COLUMN.get(r['split'], r['split'])}/{r['category']}",
+                          []).append(r)
+        groups.setdefault(f"{SPLIT_OF_COLUMN.get(r['split'], r['split'])} pooled", []).append(r)
+    out = []
+    for col, rs in sorted(groups.items()):
+        y = np.array([r["success"] for r in rs])
+        out.append(dict(column=col, n=len(rs), successes=int(y.sum()),
+                        auc=auc(np.array([r["loglik"] for r in rs]), y)))
+    return out

@@ -202,3 +202,26 @@ def test_media_grid_and_frame_strip(swept, tmp_path):
                                  "strict_clear", every=115, crop=64)
     assert strip.shape == (64, 3 * 64, 3)  # t = 0, 115, 230
     assert np.abs(strip[:, :64].astype(int) - strip[:, -64:]).sum() > 0  # something moved
+
+
+def test_auc_hand_worked():
+    # positives {0.35, 0.8} vs negatives {0.1, 0.4}: 3 of 4 pairs ranked right
+    assert report.auc(np.array([0.1, 0.4, 0.35, 0.8]), np.array([0, 0, 1, 1])) == 0.75
+    assert report.auc(np.array([1.0, 1.0]), np.array([1, 0])) == 0.5  # a tie counts half
+    assert np.isnan(report.auc(np.array([1.0, 2.0]), np.array([1, 1])))
+
+
+def test_vla_scores_every_liftable_answer(swept):
+    from crayon_jax.model import config as mc
+
+    groups, _, out = swept
+    model = mc.get_config("tiny").create(jax.random.key(0))
+    rows = harness.score_candidates(groups, out, pol.make_vla_scorer(model, batch_size=4),
+                                    preset="strict_clear")
+    recs = harness.load_records(out)
+    finite = sum(int(np.all(np.isfinite(r["pred_pose"]), axis=(1, 2)).sum()) for r in recs)
+    assert 0 < len(rows) <= finite
+    assert {r["policy"] for r in rows} >= {"oracle", "geometric"}
+    assert all(np.isfinite(r["loglik"]) and r["loglik"] <= 0 for r in rows)
+    table = report.auc_rows(rows)
+    assert sum(t["n"] for t in table if t["column"].endswith("pooled")) == len(rows)
