@@ -5,7 +5,7 @@
 #   .gl/    EGL/GL loader .debs (device README)
 #   .stage/assets_test.tar.xz   converted test objects (mjcf_assets/<id>/ of both test splits)
 #   .stage/cache/panda_hand/    the Panda hand meshes (no network there)
-#   .stage/trialset_shared/     the eval trial set built on the CPU (crayon-eval builds it)
+#   .trialset_shared/     the eval trial set built on the CPU (crayon-eval builds it)
 #   .stage/ckpt/                optional: a VLA checkpoint folder to evaluate (vla:.stage/ckpt)
 # Usage: bash benchmarks/gpu_eval.sh STEP   with STEP = setup | gputest | trialset | sweep | native
 set -uo pipefail
@@ -30,32 +30,32 @@ case "$STEP" in
   setup) ls /tmp/assets/mjcf_assets | head -3; ls /tmp/assets/mjcf_assets | wc -l ;;
   gputest) python3 -m pytest -m gpu -q -p no:cacheprovider tests 2>&1 | tail -15 ;;
   trialset)
-    # Builds .stage/trialset_shared (native validation, one process per 1-2 cores) and brings
+    # Builds .trialset_shared (native validation, one process per 1-2 cores) and brings
     # it back as a tarball; no policy is evaluated (--policy oracle on zero levels is not
     # possible, so the oracle runs once, cheaply, to check the set).
-    python3 -m experiments.eval --trialset shared --trialset-dir .stage/trialset_shared \
+    python3 -m experiments.eval --trialset shared --trialset-dir .trialset_shared \
       --assets /tmp/assets/mjcf_assets --split seen,unseen --policy oracle --level d \
       --preset strict_clear --backend native --trialset-workers 14 --out /tmp/eval_ts \
       --no-progress --no-media 2>&1 | grep -v -i "warp\|face_norm\|RuntimeWarning" | tee "$OUT/trialset.log"
-    tar cJf "$OUT/trialset_shared.tar.xz" .stage/trialset_shared ;;
+    tar cJf "$OUT/trialset_shared.tar.xz" .trialset_shared ;;
   sweep)
-    python3 -m experiments.eval --trialset shared --trialset-dir .stage/trialset_shared \
+    python3 -m experiments.eval --trialset shared --trialset-dir .trialset_shared \
       --assets /tmp/assets/mjcf_assets --split seen,unseen \
       --policy "oracle,oracle~1,oracle~2,oracle~3,oracle~5,geometric,random$VLA" \
       --level a,b,c,d --preset strict_clear,strict,reference --backend mjx --batch 256 \
-      --compile-workers 6 --out /tmp/eval_mjx --no-progress 2>&1 | grep -v -i "warp\|face_norm\|RuntimeWarning" | tee "$OUT/sweep_mjx.log"
+      --compile-workers 6 --trialset-workers 14 --out /tmp/eval_mjx --no-progress 2>&1 | grep -v -i "warp\|face_norm\|RuntimeWarning" | tee "$OUT/sweep_mjx.log"
     (cd /tmp/eval_mjx && tar cJf "$OUT/eval_mjx.tar.xz" --exclude='records' . && tar cJf "$OUT/eval_mjx_records.tar.xz" records) ;;
   native)
     IDS=${IDS:?ids}
-    python3 -m experiments.eval --trialset shared --trialset-dir .stage/trialset_shared \
+    python3 -m experiments.eval --trialset shared --trialset-dir .trialset_shared \
       --assets /tmp/assets/mjcf_assets --split seen,unseen \
       --policy "oracle,oracle~2,random$VLA" --level d --preset strict_clear \
-      --backend native --batch 256 --out /tmp/eval_native --no-progress --only-ids "$IDS" 2>&1 \
+      --backend native --batch 256 --trialset-workers 14 --out /tmp/eval_native --no-progress --only-ids "$IDS" 2>&1 \
       | grep -v -i "warp\|face_norm\|RuntimeWarning" | tee "$OUT/sweep_native.log"
-    python3 -m experiments.eval --trialset shared --trialset-dir .stage/trialset_shared \
+    python3 -m experiments.eval --trialset shared --trialset-dir .trialset_shared \
       --assets /tmp/assets/mjcf_assets --split seen,unseen \
       --policy "oracle,oracle~2,random$VLA" --level d --preset strict_clear \
-      --backend mjx --batch 256 --compile-workers 6 --out /tmp/eval_mjx6 --no-progress \
+      --backend mjx --batch 256 --compile-workers 6 --trialset-workers 14 --out /tmp/eval_mjx6 --no-progress \
       --only-ids "$IDS" 2>&1 | grep -v -i "warp\|face_norm\|RuntimeWarning" | tee "$OUT/sweep_mjx6.log"
     cp /tmp/eval_native/summary.json "$OUT/native_summary.json"; cp /tmp/eval_mjx6/summary.json "$OUT/mjx6_summary.json" ;;
 esac
