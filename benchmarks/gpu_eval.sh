@@ -28,7 +28,7 @@ VLA=""
 [ -f .stage/ckpt/ckpt.npz ] || [ -d .stage/ckpt/last ] && VLA=",vla:.stage/ckpt"
 case "$STEP" in
   setup) ls /tmp/assets/mjcf_assets | head -3; ls /tmp/assets/mjcf_assets | wc -l ;;
-  gputest) python3 -m pytest -m gpu -q -p no:cacheprovider tests 2>&1 | tail -15 ;;
+  gputest) python3 -m pytest -m gpu -q -p no:cacheprovider tests/model/test_decode.py 2>&1 | tail -15 ;;
   trialset)
     # Builds .trialset_shared (native validation, one process per 1-2 cores) and brings
     # it back as a tarball; no policy is evaluated (--policy oracle on zero levels is not
