@@ -100,7 +100,9 @@ def parse_args(argv=None) -> argparse.Namespace:
         prog="crayon-eval", description="Closed-loop evaluation (Table 1 layout).",
         formatter_class=argparse.ArgumentDefaultsHelpFormatter)
     p.add_argument("--policy", default="oracle,geometric,random",
-                   help="comma list of oracle | geometric | random | vla:<checkpoint dir>")
+                   help="comma list of oracle | oracle~D | geometric | random | "
+                   "vla:<checkpoint dir>; NAME@LEVELS (e.g. geometric@d) runs that policy at "
+                   "those levels only")
     p.add_argument("--trialset", default="shared", choices=sorted(trialset.CONFIGS),
                    help="named trial-set config")
     p.add_argument("--trialset-dir", default=None,
@@ -142,7 +144,14 @@ def main(argv=None) -> None:
     from crayon_jax.eval.sweep import resolve_backend
     from crayon_jax.sim import config as sim_config
 
-    specs = _list(a.policy)
+    specs, policy_levels = [], {}
+    for item in _list(a.policy):
+        name, _, lv = item.partition("@")
+        specs.append(name)
+        if lv:
+            if any(c not in LEVELS for c in lv):
+                _fail(f"--policy {item!r}: levels after @ are letters of {''.join(LEVELS)}")
+            policy_levels[name] = tuple(lv)
     levels = tuple(_list(a.level))
     presets = tuple(_list(a.preset))
     bad_lv = [lv for lv in levels if lv not in LEVELS]
@@ -203,7 +212,7 @@ def main(argv=None) -> None:
     backend = resolve_backend(a.backend)
     stats = harness.run(groups, policies, levels=levels, presets=presets, out_dir=out,
                         assets_root=a.assets, backend=backend, batch_size=a.batch, seed=a.seed,
-                        progress=not a.no_progress,
+                        progress=not a.no_progress, policy_levels=policy_levels,
                         compile_workers=(a.compile_workers if a.compile_workers >= 0
                                          else 6 if backend == "mjx" else 0))
     # The tables cover every record of the sweep folder: calls that add policies or levels to

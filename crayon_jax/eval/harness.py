@@ -96,6 +96,15 @@ def make_view(group: Group, renders: dict, level: str) -> pol.EvalView:
                             np.asarray, t.pose), prompt=prompt)
 
 
+def levels_of(spec: str, levels: tuple[str, ...], policy_levels: dict | None = None
+              ) -> tuple[str, ...]:
+    """Prompt levels a policy runs at: ``-`` for prompt-free policies, else its own entry of
+    ``policy_levels`` or the sweep's ``levels``."""
+    if pol.is_level_free(spec):
+        return ("-",)
+    return tuple((policy_levels or {}).get(spec, levels))
+
+
 def _angle_deg(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     na, nb = np.linalg.norm(a, axis=-1), np.linalg.norm(b, axis=-1)
     c = np.sum(a * b, -1) / np.maximum(na * nb, 1e-12)
@@ -188,14 +197,16 @@ def _safe_pose(ans: pol.Answer) -> Pose:
 def evaluate_group(group: Group, policies: dict[str, pol.Policy], levels: tuple[str, ...],
                    presets: tuple[str, ...], out_dir: Path, assets_root=None,
                    backend: str = "native", batch_size: int = 64, seed: int = 0,
-                   backend_name: str | None = None, programs: Programs | None = None) -> dict:
+                   backend_name: str | None = None, programs: Programs | None = None,
+                   policy_levels: dict | None = None) -> dict:
     """Evaluates every (policy, level) of one group that has no record yet; writes records.
 
     Args:
       group: the stored scene group; policies: spec -> Policy; levels: prompt levels;
       presets: scoring presets (each a rollout); out_dir: sweep folder; assets_root: converted
       objects; backend: ``mjx`` | ``native``; batch_size: rollout batch; seed: policy PRNG;
-      programs: the group's prebuilt ``Programs`` (built here when None).
+      programs: the group's prebuilt ``Programs`` (built here when None);
+      policy_levels: spec -> levels for policies that run at fewer levels than ``levels``.
 
     Returns:
       timings and counts: ``{"rendered": bool, "runs": k, "render_s", "policy_s", "sim_s",
@@ -203,7 +214,7 @@ def evaluate_group(group: Group, policies: dict[str, pol.Policy], levels: tuple[
     """
     todo = []
     for spec in policies:
-        for lv in (("-",) if pol.is_level_free(spec) else levels):
+        for lv in levels_of(spec, levels, policy_levels):
             if not record_path(out_dir, spec, lv, group.index).is_file():
                 todo.append((spec, lv))
     info = dict(rendered=False, runs=len(todo), render_s=0.0, policy_s=0.0, sim_s=0.0,
@@ -314,16 +325,17 @@ class SweepStats:
     wait_s: float
 
 
-def _needs_work(g: Group, policies, levels, out_dir) -> bool:
+def _needs_work(g: Group, policies, levels, out_dir, policy_levels=None) -> bool:
     return any(not record_path(out_dir, spec, lv, g.index).is_file()
                for spec in policies
-               for lv in (("-",) if pol.is_level_free(spec) else levels))
+               for lv in levels_of(spec, levels, policy_levels))
 
 
 def run(groups: list[Group], policies: dict[str, pol.Policy], *, levels: tuple[str, ...],
         presets: tuple[str, ...], out_dir: str | Path, assets_root=None, backend: str = "native",
         batch_size: int = 64, seed: int = 0, progress: bool = True,
-        backend_name: str | None = None, compile_workers: int = 0) -> SweepStats:
+        backend_name: str | None = None, compile_workers: int = 0,
+        policy_levels: dict | None = None) -> SweepStats:
     """Evaluates policies on every group (resumable; see module doc).
 
     Args:
@@ -332,7 +344,8 @@ def run(groups: list[Group], policies: dict[str, pol.Policy], *, levels: tuple[s
       backend: ``mjx`` | ``native``; batch_size: rollout batch; seed: policy PRNG seed;
       progress: a bar; backend_name: what records say ran the trials (default ``backend``);
       compile_workers: threads building the next groups' scenes and (MJX) compiling their
-        rollouts ahead of the group loop (0: in the loop, one group at a time).
+        rollouts ahead of the group loop (0: in the loop, one group at a time);
+      policy_levels: spec -> levels for policies that run at fewer levels than ``levels``.
     """
     import concurrent.futures
 
@@ -343,11 +356,11 @@ def run(groups: list[Group], policies: dict[str, pol.Policy], *, levels: tuple[s
     tot = dict(render_s=0.0, policy_s=0.0, sim_s=0.0, compile_s=0.0)
     wait_s = 0.0
     run_groups = trials = 0
-    work = [g for g in groups if g.n and _needs_work(g, policies, levels, out_dir)]
+    work = [g for g in groups if g.n and _needs_work(g, policies, levels, out_dir, policy_levels)]
     idle = [g for g in groups if g not in work]
     for g in idle:  # empty groups still get (empty) records; finished ones are skipped
         evaluate_group(g, policies, levels, presets, out_dir, assets_root, backend, batch_size,
-                       seed, backend_name)
+                       seed, backend_name, policy_levels=policy_levels)
     bar = tqdm(total=len(work), desc=f"eval ({backend})", unit="scene", disable=not progress)
     pool = (concurrent.futures.ThreadPoolExecutor(compile_workers) if compile_workers
             else None)
@@ -365,7 +378,7 @@ def run(groups: list[Group], policies: dict[str, pol.Policy], *, levels: tuple[s
             else:
                 programs = None
             info = evaluate_group(g, policies, levels, presets, out_dir, assets_root, backend,
-                                  batch_size, seed, backend_name, programs)
+                                  batch_size, seed, backend_name, programs, policy_levels)
             run_groups += 1
             trials += info["runs"] * g.n * len(presets)
             for k in tot:
