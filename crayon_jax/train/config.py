@@ -108,17 +108,47 @@ CONFIGS = {
 
 
 CONFIGS["cpu"] = TrainConfig(
-    name="cpu", model="cpu", stream=True, level="d", batch_size=16, steps=2000, lr=2e-3,
-    warmup=100, end_lr_frac=0.05, clip_norm=1.0, log_every=25, ckpt_every=250,
-    val_every=250, val_samples=256, val_level="d", max_minutes=30.0,
+    name="cpu", model="cpu", stream=True, level="d", batch_size=16, steps=2000, lr=1e-2,
+    warmup=100, end_lr_frac=0.05, clip_norm=1.0, log_every=25, ckpt_every=200,
+    val_every=400, val_samples=256, val_level="d", max_minutes=29.0, number_init=True,
     # Stage 1 from scratch, no adapters (as debug). L_T carries the answer; L_P (projection of
-    # the expected directions onto the drawn strokes) and L_O shape the direction bins.
+    # the expected directions onto the drawn strokes) and L_O shape the direction bins. On
+    # synthetic level-(d) samples (tests/model/synth.py, tiny LM, 800 steps of 16) lr 1e-2
+    # with number_init reached 35 % / 39 % of z / y within 15 deg where lr 2e-3 had learnt
+    # nothing after 400 steps (text loss 0.67 vs 0.75).
     model_overrides=(("lora_rank", 0), ("adapter_len", 0), ("w_text", 1.0), ("w_proj", 0.3),
                      ("w_ortho", 0.1)),
     doc="nice -n 5 python -m experiments.train --config cpu --data runs/data_cpu --out "
         "runs/train_cpu: stage 1 of the cpu model on level-(d) prompts of the cpu dataset "
         "(data config cpu), validated on the held-out train-split objects "
         "(loader.val_objects). Measured: see RESULTS.md, Training (cpu config).")
+
+
+def _cpu_variant(name: str, doc: str, **over) -> TrainConfig:
+    mo = dict(CONFIGS["cpu"].model_overrides)
+    mo.update(over.pop("model_overrides", {}))
+    return dataclasses.replace(CONFIGS["cpu"], name=name, model_overrides=tuple(mo.items()),
+                               doc=doc, **over)
+
+
+# Stage 2 (the paper's method): adapters (LoRA r=4 on the LM projections, 4 zero-gated prompt
+# tokens in both LM layers) and the LM head trained on the frozen stage-1 base, paper loss
+# weights. Not run yet on the CPU (its 30 minutes went to stage 1).
+CONFIGS["cpu_adapt"] = _cpu_variant(
+    "cpu_adapt", trainable=mc.TRAIN_ADAPTERS, init_from="runs/train_cpu", steps=300, lr=2e-3,
+    warmup=20, number_init=False,
+    model_overrides={"lora_rank": 4, "adapter_len": 4, "w_text": 0.4, "w_proj": 0.3,
+                     "w_ortho": 0.3},
+    doc="nice -n 5 python -m experiments.train --config cpu_adapt --data runs/data_cpu --out "
+        "runs/train_cpu_adapt (after cpu): stage 2 on the cpu base. Not run yet.")
+# Loss ablations of stage 1 (paper Table 4 style): L_T only, L_T + L_O, all three (= cpu).
+for _name, _mo in (("lt", {"w_proj": 0.0, "w_ortho": 0.0}), ("lt_lo", {"w_proj": 0.0}),
+                   ("lt_lo_lp", {})):
+    CONFIGS[_name] = _cpu_variant(
+        _name, model_overrides=_mo,
+        doc=f"nice -n 5 python -m experiments.train --config {_name} --data runs/data_cpu "
+            f"--out runs/train_{_name}: loss ablation of cpu ({_mo or 'all losses'}). Not run "
+            "yet.")
 
 
 def get_config(name: str, **overrides) -> TrainConfig:
