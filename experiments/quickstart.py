@@ -27,9 +27,9 @@ from pathlib import Path
 
 from experiments._env import enable_compile_cache, setup_gl
 
-# Seen test objects (Microwave, StorageFurniture) and an unseen one whose joints have
+# Seen test objects (Microwave, StorageFurniture) and unseen ones (Box, TrashCan) whose joints have
 # validated, robust GT poses under the finger gripper; the train objects give the VLA's data.
-QUICK_IDS = ("7236", "45146", "7263")
+QUICK_IDS = ("7236", "45146", "100141", "102155")
 TRAIN_IDS = ("7221", "7128", "40147")
 
 
