@@ -95,9 +95,10 @@ def _train_vla(a, train_ids: list[str], out: Path) -> None:
     print(f"[2/4] VLA data from {train_ids} ...", flush=True)
     summary = generate(dcfg, out / "vla_data", a.assets, progress=False)
     print(f"      {summary['samples']} samples", flush=True)
-    tcfg = train_config("cpu", max_minutes=a.train_minutes, val_every=10_000)
+    tcfg = train_config("cpu", max_minutes=a.train_minutes, val_every=0, val_samples=64)
     print(f"      training the cpu model for at most {a.train_minutes} min ...", flush=True)
-    res, _ = loop.train(tcfg, out / "vla_data", out / "vla", val_ids=())
+    # the last train object is held out for the validation accuracy the run logs
+    res, _ = loop.train(tcfg, out / "vla_data", out / "vla", val_ids=(train_ids[-1],))
     print(f"      {res.get('steps')} steps", flush=True)
 
 
