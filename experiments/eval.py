@@ -51,14 +51,22 @@ def load_vla(ckpt_dir: str):
         _fail(f"policy vla:{ckpt_dir}: {e}")
 
 
-def _check_writable(out: Path) -> None:
+def _check_writable(out: Path, create: bool = True, flag: str = "--out") -> None:
+    """Fails (exit 2) unless ``out`` can be written; ``create=False`` probes its nearest
+    existing ancestor instead of creating it."""
     try:
-        out.mkdir(parents=True, exist_ok=True)
-        probe = out / f".write_probe_{os.getpid()}"
+        if create:
+            out.mkdir(parents=True, exist_ok=True)
+            where = out
+        else:
+            where = next(p for p in (out, *out.parents) if p.exists())
+            if not where.is_dir():
+                raise NotADirectoryError(20, "Not a directory")
+        probe = where / f".write_probe_{os.getpid()}"
         probe.write_bytes(b"")
         probe.unlink()
     except OSError as e:
-        _fail(f"--out {out} is not writable ({e.strerror}); pick another folder")
+        _fail(f"{flag} {out} is not writable ({e.strerror}); pick another folder")
 
 
 def _media(groups, recs, out: Path, assets, preset: str) -> None:
@@ -191,7 +199,7 @@ def main(argv=None) -> None:
     tag = "_" + hashlib.sha1(",".join(ids + tuple(splits)).encode()).hexdigest()[:8] if (
         ids or cfg.source == "partnet") else ""
     ts_dir = Path(a.trialset_dir or f"runs/trialset_{cfg.name}{tag}")
-    _check_writable(ts_dir)
+    _check_writable(ts_dir, create=False, flag="--trialset-dir")
     policies = {}
     for spec in specs:
         policies[spec] = pol.make_policy(spec, load_model=load_vla, batch_size=a.batch)

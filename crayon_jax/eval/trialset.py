@@ -308,22 +308,23 @@ def build(cfg: TrialSetConfig, out_dir: str | Path, assets_root=None, progress: 
     from crayon_jax.eval.sweep import resolve_backend
 
     out_dir = Path(out_dir)
-    out_dir.mkdir(parents=True, exist_ok=True)
     want = dict(version=TRIALSET_VERSION, config=_config_json(cfg))
     cfg_path = out_dir / "config.json"
     if cfg_path.is_file() and json.loads(cfg_path.read_text()) != want:
         raise ValueError(f"{out_dir} holds a trial set of another config ({cfg_path}); use a new "
                          "--out folder or the same config to resume")
-    _write_json(cfg_path, want)
     backend = resolve_backend(cfg.backend)
     # The plan is fixed at the first build (plan.json): objects converted later do not shift
-    # group indices, so a resumed or reused trial set is the same set.
+    # group indices, so a resumed or reused trial set is the same set. Nothing is written
+    # before the plan stands (a bad id leaves no folder behind).
     plan_path = out_dir / "plan.json"
     if plan_path.is_file():
         jobs = [generate.Job(**j) for j in json.loads(plan_path.read_text())]
     else:
         jobs = plan_groups(cfg, assets_root)
+        out_dir.mkdir(parents=True, exist_ok=True)
         _write_json(plan_path, [dataclasses.asdict(j) for j in jobs])
+    _write_json(cfg_path, want)
     failures = []
     todo = [j for j in jobs if not group_path(out_dir, j.index).is_file()]
     bar = tqdm(total=len(jobs), initial=len(jobs) - len(todo), desc=f"trial set {cfg.name}",
