@@ -21,6 +21,7 @@ from __future__ import annotations
 import argparse
 import json
 import shutil
+import signal
 from pathlib import Path
 
 from experiments._env import enable_compile_cache, write_atomic
@@ -46,6 +47,10 @@ def main(argv=None) -> None:
     p.add_argument("--fresh", action="store_true", help="delete <out>'s checkpoints and "
                    "metrics and start over")
     a = p.parse_args(argv)
+    # Ctrl-C, and SIGTERM / SIGINT sent to a background run (where the shell starts it with
+    # SIGINT ignored), raise KeyboardInterrupt: loop.train saves a checkpoint and returns.
+    signal.signal(signal.SIGINT, signal.default_int_handler)
+    signal.signal(signal.SIGTERM, signal.default_int_handler)
     enable_compile_cache()  # $CRAYON_JAX_COMPILE_CACHE=off disables it
 
     from crayon_jax.train import checkpoint, loop

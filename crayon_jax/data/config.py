@@ -102,9 +102,10 @@ CONFIGS = {
         candidates_per_view=16, keep_per_view=3, rounds=2, target_samples=3000,
         backend="native", workers=2,
         doc="nice -n 5 python -m experiments.gen_data --config cpu --assets mjcf_assets "
-            "--out runs/data_cpu: ~3,000 samples from the 82 train-split objects on the 2-core "
-            "CPU (measured wall time and counts: RESULTS.md, Training (cpu config)); killed "
-            "early it is still a valid dataset (whole shards only)."),
+            "--out runs/data_cpu: 3,058 samples in 148 jobs (33,776 attempts) from the 82 "
+            "train-split objects, 17.0 min on the 2-core CPU (2026-12-17); CoffeeMachine 0, "
+            "Stapler 3, Toilet 5 samples (yield < 1 %), Faucet 618. Killed early it is still "
+            "a valid dataset (whole shards only)."),
 }
 
 

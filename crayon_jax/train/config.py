@@ -36,6 +36,7 @@ class TrainConfig:
         over-fitting.
       max_minutes: ``loop.train`` stops (and checkpoints) once this much training wall time is
         spent (0 = no cap); a later run with a higher cap goes on.
+      text_slots_only: L_T over the 11 number slots only (``step.LossWeights.slots_only``).
       number_init: start the number tokens' embeddings and head columns from sinusoidal
         features of their values (``loop.init_number_tokens``).
       init_from: checkpoint folder whose model params start this run (stage 2: a stage-1
@@ -65,6 +66,7 @@ class TrainConfig:
     val_level: str = "d"
     max_minutes: float = 0.0
     number_init: bool = False
+    text_slots_only: bool = False
     init_from: str = ""
     doc: str = ""
 
@@ -108,20 +110,25 @@ CONFIGS = {
 
 
 CONFIGS["cpu"] = TrainConfig(
-    name="cpu", model="cpu", stream=True, level="d", batch_size=16, steps=2000, lr=1e-2,
+    name="cpu", model="cpu", stream=True, level="d", batch_size=16, steps=2000, lr=5e-3,
     warmup=100, end_lr_frac=0.05, clip_norm=1.0, log_every=25, ckpt_every=200,
     val_every=400, val_samples=256, val_level="d", max_minutes=29.0, number_init=True,
-    # Stage 1 from scratch, no adapters (as debug). L_T carries the answer; L_P (projection of
-    # the expected directions onto the drawn strokes) and L_O shape the direction bins. On
-    # synthetic level-(d) samples (tests/model/synth.py, tiny LM, 800 steps of 16) lr 1e-2
-    # with number_init reached 35 % / 39 % of z / y within 15 deg where lr 2e-3 had learnt
-    # nothing after 400 steps (text loss 0.67 vs 0.75).
+    text_slots_only=True,
+    # Stage 1 from scratch, no adapters (as debug). L_T (over the number slots) carries the
+    # answer; L_P (projection of the expected directions onto the drawn strokes) and L_O shape
+    # the direction bins. A first run at lr 1e-2 with L_T over all 68 answer tokens
+    # (runs/train_cpu_try1) stalled: L_T 0.74-0.79 from step 125 to 475, val accuracy 0 at
+    # step 400; hence slots only and lr 5e-3.
     model_overrides=(("lora_rank", 0), ("adapter_len", 0), ("w_text", 1.0), ("w_proj", 0.3),
                      ("w_ortho", 0.1)),
     doc="nice -n 5 python -m experiments.train --config cpu --data runs/data_cpu --out "
-        "runs/train_cpu: stage 1 of the cpu model on level-(d) prompts of the cpu dataset "
-        "(data config cpu), validated on the held-out train-split objects "
-        "(loader.val_objects). Measured: see RESULTS.md, Training (cpu config).")
+        "runs/train_cpu: stage 1 of the cpu model (428k params) on level-(d) prompts of the "
+        "cpu dataset (2,634 samples of 72 train objects), validated on the 10 held-out "
+        "train-split objects (loader.val_objects, 256 samples). Measured 2026-12-17 on "
+        "cpu-2core: 19.7 min wall (2,000 steps, 12.2 epochs; another job shared the CPU for "
+        "7 min); final L_T (slots) 2.34, L_P 0.005, L_O 0.04; validation contact within 5 px "
+        "7.8 %, z / y / moving within 15 deg 69.9 / 41.8 / 72.3 %, all four 3.9 % (training "
+        "samples: 8.6, 66.8, 46.9, 57.4, 1.6 %). RESULTS.md, Training (cpu config).")
 
 
 def _cpu_variant(name: str, doc: str, **over) -> TrainConfig:

@@ -110,8 +110,9 @@ def make_run_step(cfg: TrainConfig, prompt_len: int, model=None):
     tx = optax.adam(schedule(cfg))
     if cfg.clip_norm > 0:
         tx = optax.chain(optax.clip_by_global_norm(cfg.clip_norm), tx)
-    return make_train_step(model, tx, trainable=cfg.trainable,
-                           weights=LossWeights.from_config(model.cfg))
+    weights = dataclasses.replace(LossWeights.from_config(model.cfg),
+                                  slots_only=cfg.text_slots_only)
+    return make_train_step(model, tx, trainable=cfg.trainable, weights=weights)
 
 
 def load_trained(cfg: TrainConfig, ckpt_dir: str | Path):

@@ -93,11 +93,17 @@ def batch_from_loader(batch: Mapping, max_prompt_len: int) -> TrainBatch:
 
 @dataclasses.dataclass(frozen=True)
 class LossWeights:
-    """Weights of the total ``text L_T + proj L_P + ortho L_O`` (paper: 0.4, 0.3, 0.3)."""
+    """Weights of the total ``text L_T + proj L_P + ortho L_O`` (paper: 0.4, 0.3, 0.3).
+
+    ``slots_only``: L_T averages over the 11 number slots only instead of all N answer tokens.
+    Constrained decoding forces the other N - 11 = 57 tokens, so their cross-entropy teaches
+    the policy nothing, and averaged in it leaves the contact pixel 2/68 of L_T.
+    """
 
     text: float = 0.4
     proj: float = 0.3
     ortho: float = 0.3
+    slots_only: bool = False
 
     @classmethod
     def from_config(cls, cfg: ModelConfig) -> LossWeights:
@@ -122,7 +128,13 @@ def loss_terms(model, batch: TrainBatch, weights: LossWeights
 def _losses_and_logits(model, batch: TrainBatch, weights: LossWeights):
     al = model(batch.image, batch.tokens, batch.token_mask, batch.prompt_len - 1)
     al = al[:, :batch.answer.shape[1]]
-    l_t = losses.text_loss(al, batch.answer, jnp.ones(batch.answer.shape, bool))
+    if weights.slots_only:
+        slot = np.zeros(batch.answer.shape[1], bool)
+        slot[get_tokenizer().grammar.slot_pos] = True
+        tmask = jnp.broadcast_to(jnp.asarray(slot), batch.answer.shape)
+    else:
+        tmask = jnp.ones(batch.answer.shape, bool)
+    l_t = losses.text_loss(al, batch.answer, tmask)
     d = losses.expected_direction(heads.direction_bin_logits(al))
     l_o = losses.orthogonality_loss(d[:, 0], d[:, 1])
     l_p = losses.projection_loss(d[:, 0], d[:, 1], d[:, 2], batch.contact_cam, batch.K,

@@ -82,3 +82,39 @@ def test_train_config_rejects_bad_schedule():
     assert get_config("debug", steps=10, warmup=2).steps == 10
     with pytest.raises(ValueError, match="steps"):
         get_config("debug", steps=0, warmup=0)
+
+
+def test_slots_only_text_loss_averages_the_number_slots():
+    import dataclasses as dc
+
+    from crayon_jax.model import config as mc
+    from crayon_jax.train.step import LossWeights, _losses_and_logits
+
+    d = _loader_dict(["d", "c"], [True, True])
+    b = batch_from_loader(d, L)
+    model = dc.replace(mc.get_config("tiny"), max_prompt_len=L).create(jax.random.key(0))
+    _, all_t, al = _losses_and_logits(model, b, LossWeights())
+    _, slot_t, _ = _losses_and_logits(model, b, LossWeights(slots_only=True))
+    g = get_tokenizer().grammar
+    ce = -jnp.take_along_axis(jax.nn.log_softmax(al, -1), b.answer[..., None], -1)[..., 0]
+    np.testing.assert_allclose(slot_t["text"], ce[:, g.slot_pos].mean(-1), rtol=1e-5)
+    np.testing.assert_allclose(all_t["text"], ce.mean(-1), rtol=1e-5)
+
+
+def test_number_features_are_smooth_and_set_in_the_model():
+    import dataclasses as dc
+
+    from crayon_jax.model import config as mc
+    from crayon_jax.train.answers import init_number_tokens, number_features
+
+    f = number_features(np.arange(-50, 336), 64)
+    assert f.shape == (386, 64)
+    np.testing.assert_allclose(np.mean(f * f, -1), 1.0, rtol=1e-5)
+    near, far = f[60] @ f[61], f[60] @ f[260]  # values 10 vs 11, 10 vs 210
+    assert near > far
+    model = dc.replace(mc.get_config("tiny"), lora_rank=0, adapter_len=0).create(
+        jax.random.key(0))
+    init_number_tokens(model)
+    tok = get_tokenizer()
+    np.testing.assert_allclose(model.lm["embed"].get_value()[tok.number_id(7)],
+                               number_features(np.array([7]), 64)[0], rtol=1e-6)
