@@ -140,14 +140,16 @@ def _cpu_variant(name: str, doc: str, **over) -> TrainConfig:
 
 # Stage 2 (the paper's method): adapters (LoRA r=4 on the LM projections, 4 zero-gated prompt
 # tokens in both LM layers) and the LM head trained on the frozen stage-1 base, paper loss
-# weights. Not run yet on the CPU (its 30 minutes went to stage 1).
+# weights.
 CONFIGS["cpu_adapt"] = _cpu_variant(
     "cpu_adapt", trainable=mc.TRAIN_ADAPTERS, init_from="runs/train_cpu", steps=300, lr=2e-3,
     warmup=20, number_init=False,
     model_overrides={"lora_rank": 4, "adapter_len": 4, "w_text": 0.4, "w_proj": 0.3,
                      "w_ortho": 0.3},
     doc="nice -n 5 python -m experiments.train --config cpu_adapt --data runs/data_cpu --out "
-        "runs/train_cpu_adapt (after cpu): stage 2 on the cpu base. Not run yet.")
+        "runs/train_cpu_adapt (after cpu): stage 2 on the cpu base, 300 steps in 2.7 min on "
+        "cpu-2core (2026-12-17); validation contact 8.6 %, z / y / moving 69.9 / 40.6 / "
+        "72.3 %, all four 3.1 %: no better than stage 1 (RESULTS.md).")
 # Loss ablations of stage 1 (paper Table 4 style): L_T only, L_T + L_O, all three (= cpu).
 for _name, _mo in (("lt", {"w_proj": 0.0, "w_ortho": 0.0}), ("lt_lo", {"w_proj": 0.0}),
                    ("lt_lo_lp", {})):
