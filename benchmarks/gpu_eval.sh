@@ -42,7 +42,7 @@ case "$STEP" in
     python3 -m experiments.eval --trialset shared --trialset-dir .trialset_shared \
       --assets /tmp/assets/mjcf_assets --split seen,unseen \
       --policy "oracle,oracle~1,oracle~2,oracle~3,oracle~5,geometric@d,random$VLA" \
-      --level a,b,c,d --preset strict_clear,strict,reference --backend mjx --batch 256 \
+      --level a,b,c,d --preset strict_clear --backend mjx --batch 256 \
       --compile-workers 6 --trialset-workers 14 --out /tmp/eval_mjx --no-progress 2>&1 | grep -v -i "warp\|face_norm\|RuntimeWarning" | tee "$OUT/sweep_mjx.log"
     (cd /tmp/eval_mjx && tar cJf "$OUT/eval_mjx.tar.xz" --exclude='records' . && tar cJf "$OUT/eval_mjx_records.tar.xz" records) ;;
   native)
