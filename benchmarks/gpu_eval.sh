@@ -7,7 +7,8 @@
 #   .stage/cache/panda_hand/    the Panda hand meshes (no network there)
 #   .trialset_shared/     the eval trial set built on the CPU (crayon-eval builds it)
 #   .stage/ckpt/                optional: a VLA checkpoint folder to evaluate (vla:.stage/ckpt)
-# Usage: bash benchmarks/gpu_eval.sh STEP   with STEP = setup | gputest | trialset | sweep | native
+# Usage: bash benchmarks/gpu_eval.sh STEP   with STEP = setup | gputest | trialset | sweep |
+#        sweep_small (oracle, geometric, random, VLA at level d only) | native
 set -uo pipefail
 STEP=${1:?step}
 if [ ! -f /tmp/.crayon_setup_done ]; then
@@ -45,6 +46,14 @@ case "$STEP" in
       --level a,b,c,d --preset strict_clear --backend mjx --batch 256 \
       --compile-workers 6 --trialset-workers 14 --out /tmp/eval_mjx --no-progress 2>&1 | grep -v -i "warp\|face_norm\|RuntimeWarning" | tee "$OUT/sweep_mjx.log"
     (cd /tmp/eval_mjx && tar cJf "$OUT/eval_mjx.tar.xz" --exclude='records' . && tar cJf "$OUT/eval_mjx_records.tar.xz" records) ;;
+  sweep_small)
+    python3 -m experiments.eval --trialset shared --trialset-dir .trialset_shared \
+      --assets /tmp/assets/mjcf_assets --split seen,unseen \
+      --policy "oracle,geometric,random$VLA" --level d --preset strict_clear --backend mjx \
+      --batch 256 --compile-workers 8 --out /tmp/eval_mjx_small --no-progress --no-media 2>&1 \
+      | grep -v -i "warp\|face_norm\|RuntimeWarning" | tee "$OUT/sweep_small.log"
+    cp /tmp/eval_mjx_small/summary.json "$OUT/small_summary.json"
+    cp /tmp/eval_mjx_small/table_strict_clear.md "$OUT/small_table.md" ;;
   native)
     IDS=${IDS:?ids}
     python3 -m experiments.eval --trialset shared --trialset-dir .trialset_shared \
