@@ -134,6 +134,25 @@ def load_trained(cfg: TrainConfig, ckpt_dir: str | Path):
     return state.model()
 
 
+def _resume(ckpt_dir, state, fp: str, progress: dict) -> tuple[object, dict]:
+    """The state and progress saved in ``ckpt_dir`` when it holds a checkpoint, else the
+    given ones.
+
+    Raises:
+      checkpoint.CheckpointError: the checkpoint was written under another fingerprint
+        (another config or dataset).
+    """
+    if not checkpoint.exists(ckpt_dir):
+        return state, progress
+    state, meta = checkpoint.restore(ckpt_dir, state)
+    if meta.get("fingerprint") != fp:
+        raise checkpoint.CheckpointError(
+            f"{Path(ckpt_dir) / checkpoint.CKPT_NAME}: written by another config or dataset "
+            f"(fingerprint {meta.get('fingerprint')}, this run {fp}); delete it or pick "
+            "another --out")
+    return state, meta["progress"]
+
+
 def fingerprint(cfg: TrainConfig, raw: list[dict]) -> str:
     """Hash of what decides a run's trajectory: the config (every field but ``doc`` and
     ``ckpt_every``) and the samples (question and answer texts, in batch order). A checkpoint
@@ -177,14 +196,8 @@ def run(cfg: TrainConfig, data_root: str | Path, log=None, ckpt_dir: str | Path 
         nnx.state(state.model(), nnx.Param)))
     fp = fingerprint(cfg, raw)
     progress = {"history": [], "first": None, "streak": 0, "last": {}, "done": False}
-    if ckpt_dir is not None and checkpoint.exists(ckpt_dir):
-        state, meta = checkpoint.restore(ckpt_dir, state)
-        if meta.get("fingerprint") != fp:
-            raise checkpoint.CheckpointError(
-                f"{Path(ckpt_dir) / checkpoint.CKPT_NAME}: written by another config or "
-                f"dataset (fingerprint {meta.get('fingerprint')}, this run {fp}); delete it or "
-                "pick another --out")
-        progress = meta["progress"]
+    if ckpt_dir is not None:
+        state, progress = _resume(ckpt_dir, state, fp, progress)
     resumed = int(state.step)
 
     def save():
@@ -344,14 +357,7 @@ def train(cfg: TrainConfig, data_root: str | Path, out_dir: str | Path, log=None
         "level": cfg.level, "val_level": cfg.val_level, "shards": len(stream.ds.shards)}
     progress = {"history": [], "first": None, "last": {}, "train_s": 0.0, "best": None,
                 "val": None, "train_acc": None}
-    if checkpoint.exists(out):
-        state, meta = checkpoint.restore(out, state)
-        if meta.get("fingerprint") != fp:
-            raise checkpoint.CheckpointError(
-                f"{out / checkpoint.CKPT_NAME}: written by another config or dataset "
-                f"(fingerprint {meta.get('fingerprint')}, this run {fp}); delete it or pick "
-                "another --out")
-        progress = meta["progress"]
+    state, progress = _resume(out, state, fp, progress)
     resumed = int(state.step)
     metrics_path = out / METRICS_NAME
     _write_jsonl(metrics_path, progress["history"])  # drop records after the checkpoint
