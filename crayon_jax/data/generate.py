@@ -326,7 +326,8 @@ def write_atomic(path: Path, arrays: dict) -> None:
     os.replace(tmp, path)
 
 
-def _write_json_atomic(path: Path, obj) -> None:
+def write_json_atomic(path: Path, obj) -> None:
+    """Writes ``obj`` as indented JSON via a temp file in the same folder and an atomic rename."""
     tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
     tmp.write_text(json.dumps(obj, indent=1) + "\n")
     os.replace(tmp, path)
@@ -401,8 +402,8 @@ def generate(cfg: DataConfig, out_dir: str | Path, assets_root: str | Path | Non
     if cfg_path.is_file() and json.loads(cfg_path.read_text()) != json.loads(cfg_json):
         raise ValueError(f"{out_dir} holds a dataset of another config ({cfg_path}); use a new "
                          "folder or the same config to resume")
-    _write_json_atomic(cfg_path, json.loads(cfg_json))
-    _write_json_atomic(out_dir / "schema.json", dict(version=SCHEMA_VERSION, samples=SCHEMA,
+    write_json_atomic(cfg_path, json.loads(cfg_json))
+    write_json_atomic(out_dir / "schema.json", dict(version=SCHEMA_VERSION, samples=SCHEMA,
                                                      log=LOG_FIELDS))
     backend = resolve_backend(cfg.backend)
     jobs = plan_jobs(cfg, assets_root)[:max_jobs]
@@ -477,7 +478,7 @@ def generate(cfg: DataConfig, out_dir: str | Path, assets_root: str | Path | Non
     summary = summarize(out_dir)
     summary.update(config=cfg.name, backend=backend, device=_device_name(),
                    wall_s_this_run=time.perf_counter() - t_start, failed_jobs=failures)
-    _write_json_atomic(out_dir / "summary.json", summary)
+    write_json_atomic(out_dir / "summary.json", summary)
     return summary
 
 

@@ -323,8 +323,8 @@ def build(cfg: TrialSetConfig, out_dir: str | Path, assets_root=None, progress: 
     else:
         jobs = plan_groups(cfg, assets_root)
         out_dir.mkdir(parents=True, exist_ok=True)
-        _write_json(plan_path, [dataclasses.asdict(j) for j in jobs])
-    _write_json(cfg_path, want)
+        generate.write_json_atomic(plan_path, [dataclasses.asdict(j) for j in jobs])
+    generate.write_json_atomic(cfg_path, want)
     failures = []
     todo = [j for j in jobs if not group_path(out_dir, j.index).is_file()]
     bar = tqdm(total=len(jobs), initial=len(jobs) - len(todo), desc=f"trial set {cfg.name}",
@@ -363,14 +363,8 @@ def build(cfg: TrialSetConfig, out_dir: str | Path, assets_root=None, progress: 
     summary = summarize(out_dir)
     summary.update(config=cfg.name, backend=backend, failed_groups=failures,
                    planned_groups=len(jobs))
-    _write_json(out_dir / "summary.json", summary)
+    generate.write_json_atomic(out_dir / "summary.json", summary)
     return summary
-
-
-def _write_json(path: Path, obj) -> None:
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-    tmp.write_text(json.dumps(obj, indent=1) + "\n")
-    os.replace(tmp, path)
 
 
 @dataclasses.dataclass(frozen=True)
