@@ -9,10 +9,12 @@ import threading
 from collections.abc import Iterator
 from pathlib import Path
 
+import jax
 import numpy as np
 from flax import struct
 
 from crayon_jax.data import splits
+from crayon_jax.data.augment import Augment, augment
 from crayon_jax.data.generate import SCHEMA, SCHEMA_VERSION
 from crayon_jax.prompts import draw, templates
 from crayon_jax.types import Prompt
@@ -193,14 +195,18 @@ class Batch:
     """One fixed-shape host batch of B samples (numpy arrays; what ``train.step`` reads).
 
     Attributes:
-      image: ``[B, 336, 336, 3]`` uint8, the render with the level's crayons drawn.
-      question: ``[B]`` str, the level's question; answer: ``[B]`` str, ground truth.
+      image: ``[B, 336, 336, 3]`` uint8, the render with the level's crayons drawn (the
+        clean render under ``visual_prompt=False``; the perturbed strokes where prompt noise
+        applied).
+      question: ``[B]`` str, the level's question (augmented: noisy 2D numbers, or the masked
+        answer); answer: ``[B]`` str, ground truth.
       level: ``[B]`` str, prompt level of each sample ("a".."d").
       valid: ``[B]`` bool, False for padding (a last partial batch repeats its first sample).
       K: ``[B, 3, 3]`` float32 intrinsics.
       pose_cam: ``[B, 4, 3]`` float32, camera frame rows contact P, z, y, M.
       pixel: ``[B, 2]`` int32 contact pixel (row, col).
-      contact_px, up_px, forward_px, move_px: ``[B, 2]`` float32 prompt (``types.Prompt``).
+      contact_px, up_px, forward_px, move_px: ``[B, 2]`` float32 prompt (``types.Prompt``),
+        always the clean one (L_P's target), whatever noise was drawn.
       prompt_valid: ``[B, 4]`` bool.
       object_id, category: ``[B]`` str.
       index: ``[B, 2]`` int64 (shard, row) of each sample in the dataset.
@@ -241,9 +247,10 @@ class ShardStream:
     The sample order of epoch ``e`` is a pure function of ``(seed, e)``: shards are permuted,
     then samples shuffled within windows of ``window`` shards, so each shard is read once per
     epoch and at most ``window`` shards are held decompressed. Global batch ``i`` (epoch
-    ``i // batches_per_epoch``) and its prompt levels (``mixed``: drawn from
-    ``(seed, i)``) depend on nothing else, so ``batches(start=i)`` resumes a run exactly
-    without reading the batches before it.
+    ``i // batches_per_epoch``), its prompt levels (``mixed``: drawn from ``(seed, i)``)
+    and its augmentation (another generator seeded by ``(seed, i)``) depend on nothing
+    else, so ``batches(start=i)`` resumes a run exactly without reading the batches before
+    it.
 
     Args:
       root: dataset folder; batch_size: B.
@@ -254,6 +261,10 @@ class ShardStream:
       shuffle: shuffle per epoch (False: shard then row order); seed: its seed.
       drop_remainder: every batch full (training); else a last partial batch is padded.
       window: shards shuffled together.
+      augment: ``data.augment.Augment`` applied to ``batches`` / ``batch`` (training); never to
+        the fixed evaluation sets of ``take`` / ``epoch_batches``. None or off: no change.
+      visual_prompt: draw the crayons (False: the clean render, the paper's "w/o visual
+        prompt"; the question text is unchanged).
 
     Raises:
       FileNotFoundError / ValueError: as ``Dataset``; ValueError when no sample is selected.
@@ -261,12 +272,15 @@ class ShardStream:
 
     def __init__(self, root: str | Path, batch_size: int, *, level: str = "d",
                  split: str | None = "train", include=None, exclude=(), shuffle: bool = True,
-                 seed: int = 0, drop_remainder: bool = True, window: int = 8):
+                 seed: int = 0, drop_remainder: bool = True, window: int = 8,
+                 augment: Augment | None = None, visual_prompt: bool = True):
         if level not in (*templates.LEVELS, "mixed"):
             raise ValueError(f"unknown prompt level {level!r}; use a, b, c, d or mixed")
         self.ds = Dataset(root)
         self.batch_size, self.level, self.shuffle = batch_size, level, shuffle
         self.seed, self.drop_remainder, self.window = seed, drop_remainder, window
+        self.augment = augment if augment is not None and augment.on else None
+        self.visual_prompt = visual_prompt
         ids = self._object_ids()
         keep = np.ones(len(ids), bool)
         if split is not None:
@@ -318,9 +332,9 @@ class ShardStream:
                 self._cache.pop(next(iter(self._cache)))
             try:
                 with np.load(self.ds.shards[s]) as f:
-                    self._cache[s] = {k: f[k] for k in (*_STREAM_FIELDS, "question_a",
-                                                        "question_b", "question_c",
-                                                        "question_d")}
+                    self._cache[s] = {k: f[k] for k in (*_STREAM_FIELDS, "task_sign",
+                                                        "question_a", "question_b",
+                                                        "question_c", "question_d")}
             except Exception as e:  # a truncated or corrupt shard: name it
                 raise ValueError(f"{self.ds.shards[s]}: unreadable shard ({e}); delete it and "
                                  "rerun experiments/gen_data.py to regenerate it") from e
@@ -330,7 +344,8 @@ class ShardStream:
         """Global batch ``i`` (epoch ``i // batches_per_epoch``)."""
         epoch, j = divmod(int(i), self.batches_per_epoch)
         chunk = self.order(epoch)[j * self.batch_size:(j + 1) * self.batch_size]
-        return self._make(chunk, np.random.default_rng([self.seed, 1_000_003, int(i)]))
+        return self._make(chunk, np.random.default_rng([self.seed, 1_000_003, int(i)]),
+                          self._aug_rng(int(i)))
 
     def batches(self, start: int = 0, stop: int | None = None):
         """Yields ``Batch`` ``start, start + 1, ...`` (endless when ``stop`` is None)."""
@@ -341,7 +356,8 @@ class ShardStream:
             if epoch != order_epoch:
                 order_epoch, order = epoch, self.order(epoch)
             chunk = order[j * self.batch_size:(j + 1) * self.batch_size]
-            yield self._make(chunk, np.random.default_rng([self.seed, 1_000_003, i]))
+            yield self._make(chunk, np.random.default_rng([self.seed, 1_000_003, i]),
+                             self._aug_rng(i))
             i += 1
 
     def take(self, n: int) -> list[Batch]:
@@ -360,23 +376,40 @@ class ShardStream:
             chunk = order[j * self.batch_size:(j + 1) * self.batch_size]
             yield self._make(chunk, np.random.default_rng([self.seed, 1_000_003, j]))
 
-    def _make(self, chunk: np.ndarray, rng) -> Batch:
+    def _aug_rng(self, i: int) -> np.random.Generator | None:
+        # Its own stream: the level draws (and so every batch without augmentation) are the
+        # same as before augmentation existed.
+        return None if self.augment is None else np.random.default_rng(
+            [self.seed, 2_000_003, i])
+
+    def _make(self, chunk: np.ndarray, rng, aug_rng=None) -> Batch:
         n_real = len(chunk)
         if n_real < self.batch_size:
             chunk = np.concatenate([chunk, np.repeat(chunk[:1], self.batch_size - n_real, 0)])
-        cols = {k: [] for k in _STREAM_FIELDS}
-        images, questions, levels = [], [], []
+        samples, levels = [], []
         for s, r in chunk:
             sh = self._rows(int(s))
-            sample = {k: sh[k][r] for k in sh}
-            lv = str(rng.choice(templates.LEVELS)) if self.level == "mixed" else self.level
-            images.append(draw.draw_prompt(sample["rgb"], prompt_of(sample), lv))
-            questions.append(str(sample[f"question_{lv}"]))
-            levels.append(lv)
-            for k in _STREAM_FIELDS:
-                cols[k].append(sample[k])
-        c = {k: np.stack(v) for k, v in cols.items()}
-        return Batch(image=np.stack(images), question=np.array(questions),
+            samples.append({k: sh[k][r] for k in sh})
+            levels.append(str(rng.choice(templates.LEVELS)) if self.level == "mixed"
+                          else self.level)
+        c = {k: np.stack([smp[k] for smp in samples]) for k in (*_STREAM_FIELDS, "task_sign")}
+        questions = np.array([str(smp[f"question_{lv}"])
+                              for smp, lv in zip(samples, levels, strict=True)])
+        drawn = prompt_of({k: c[k] for k in ("contact_px", "up_px", "forward_px", "move_px",
+                                               "prompt_valid")})
+        if aug_rng is not None:
+            tasks = np.where(c["task_sign"] > 0, "pull", "push")
+            drawn, questions = augment(aug_rng, self.augment, drawn, questions, c["answer"],
+                                       np.array(levels), tasks)
+        if self.visual_prompt:
+            images = np.stack([
+                draw.draw_prompt(smp["rgb"],
+                                 jax.tree_util.tree_map(lambda x, i=i: np.asarray(x)[i], drawn),
+                                 lv)
+                for i, (smp, lv) in enumerate(zip(samples, levels, strict=True))])
+        else:
+            images = c["rgb"]
+        return Batch(image=images, question=questions,
                      answer=c["answer"], level=np.array(levels),
                      valid=np.arange(len(chunk)) < n_real, K=c["K"].astype(np.float32),
                      pose_cam=c["pose_cam"].astype(np.float32), pixel=c["pixel"],

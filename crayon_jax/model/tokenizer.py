@@ -10,7 +10,8 @@ argmax over a contiguous id range.
 Text is pre-split losslessly by one regex into: integers (``-?\\d+``), words with an optional
 leading space (`` ?[A-Za-z]+``), a punctuation mark with an optional trailing space, and single
 whitespace characters. The word/punctuation vocabulary is every piece of
-``templates.template_texts()``, so all template texts encode; anything else raises
+``templates.template_texts()`` (plus ``templates.MASK``, one token after the integers), so all
+template texts and masked answers encode; anything else raises
 ``TokenizeError`` (no silent ``<unk>``), and ``decode(encode(s)) == s`` exactly.
 """
 
@@ -30,7 +31,7 @@ NUM_MIN = templates.BIN_MIN  # -50
 NUM_MAX = templates.PIXEL_MAX  # 335
 N_NUMBERS = NUM_MAX - NUM_MIN + 1  # 386
 
-_PIECE_RE = re.compile(r"-?\d+| ?[A-Za-z]+|[^\sA-Za-z0-9] ?|\s")
+_PIECE_RE = re.compile(re.escape(templates.MASK) + r"|-?\d+| ?[A-Za-z]+|[^\sA-Za-z0-9] ?|\s")
 _INT_RE = re.compile(r"-?\d+")
 
 # Slot kinds of the answer grammar.
@@ -72,7 +73,8 @@ class Tokenizer:
     """Encodes/decodes the project's question and answer texts (see module docstring).
 
     Ids: ``0..2`` specials, then word/punctuation pieces (sorted), then the integers
-    ``NUM_MIN..NUM_MAX`` in order. ``vocab_size`` is rounded up to a multiple of 64 (unused
+    ``NUM_MIN..NUM_MAX`` in order, then ``templates.MASK`` (``mask_id``, masked-answer
+    questions only). ``vocab_size`` is rounded up to a multiple of 64 (unused
     ids never appear in encodings).
     """
 
@@ -82,11 +84,15 @@ class Tokenizer:
             words.update(p for p in split_pieces(text) if not _INT_RE.fullmatch(p))
         self.words = tuple(sorted(words))
         self.num_offset = len(SPECIALS) + len(self.words)
-        self.n_used = self.num_offset + N_NUMBERS
+        self.num_end = self.num_offset + N_NUMBERS  # one past the last number id
+        # The mask token comes after the numbers, so adding it moved no earlier id (models
+        # trained before it exist) and kept vocab_size (451 -> 452 used of 512).
+        self.mask_id = self.num_end
+        self.n_used = self.num_end + 1
         self.vocab_size = -(-self.n_used // 64) * 64
         self._word_id = {w: len(SPECIALS) + i for i, w in enumerate(self.words)}
         self._id_piece = list(SPECIALS) + list(self.words) + [
-            str(n) for n in range(NUM_MIN, NUM_MAX + 1)]
+            str(n) for n in range(NUM_MIN, NUM_MAX + 1)] + [templates.MASK]
         self.grammar = self._build_grammar()
 
     # -- numbers -------------------------------------------------------------------------------
@@ -113,7 +119,9 @@ class Tokenizer:
             raise TokenizeError(f"pre-tokenisation is not lossless for {text[:80]!r}")
         out = []
         for p in pieces:
-            if _INT_RE.fullmatch(p):
+            if p == templates.MASK:
+                out.append(self.mask_id)
+            elif _INT_RE.fullmatch(p):
                 out.append(self.number_id(int(p)))
             elif p in self._word_id:
                 out.append(self._word_id[p])

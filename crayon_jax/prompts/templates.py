@@ -56,6 +56,7 @@ _SPEC = {
 ANSWER_TEMPLATE = ("The contact point is at {contact}, the gripper z-axis 3D direction is {up}, "
                    "the gripper y-axis 3D direction is {left}, and the moving 3D direction is "
                    "{move}.")
+MASK = "<mask>"  # a masked answer number (``masked_answer``): one token of its own
 WRAPPER = ("Below is an instruction that describes a task. Write a response that appropriately "
            "completes the request.\n\n### Instruction:\n{q}\n\n### Response:")
 
@@ -149,6 +150,39 @@ def answer_text(contact_rc, up3, left3, move3) -> str:
     """The ground-truth answer: contact pixel and binned camera-frame 3D directions ``[3]``."""
     return ANSWER_TEMPLATE.format(contact=_fmt_contact(contact_rc), up=_fmt_bins(up3, 3),
                                   left=_fmt_bins(left3, 3), move=_fmt_bins(move3, 3))
+
+
+def masked_answer(answer: str, slots) -> str:
+    """The answer text with the numbers at ``slots`` replaced by ``MASK``.
+
+    The released code's masked-answer question (``reference/released_code.md`` §2, ``--mlm``):
+    the binned ground-truth answer, some of its numbers masked, asked in place of the hint
+    question; the target stays the full answer.
+
+    Args:
+      answer: an ``answer_text`` string.
+      slots: indices into its 11 numbers (0, 1 contact row/col; 2-4 z, 5-7 y, 8-10 moving
+        direction); repeats allowed.
+
+    Returns:
+      the text, e.g. slots (1, 4): "The contact point is at (12, <mask>), the gripper z-axis 3D
+      direction is [3, -4, <mask>], ...".
+
+    Raises:
+      AnswerParseError: ``answer`` is not an answer text; IndexError: a slot outside 0..10.
+    """
+    m = _ANSWER_RE.fullmatch(answer)
+    if m is None:
+        raise AnswerParseError(f"answer does not match the template: {answer[:120]!r}")
+    slots = sorted({int(s) for s in slots})
+    if slots and not 0 <= slots[0] <= slots[-1] < 11:
+        raise IndexError(f"answer number slots {slots} outside 0..10")
+    out, end = [], 0
+    for s in slots:
+        a, b = m.span(s + 1)
+        out += [answer[end:a], MASK]
+        end = b
+    return "".join(out) + answer[end:]
 
 
 def wrap(question: str) -> str:

@@ -108,8 +108,8 @@ def init_number_tokens(model) -> None:
     """
     tok = get_tokenizer()
     values = np.arange(tok.number_value(tok.num_offset),
-                       tok.number_value(tok.n_used))
-    ids = np.arange(tok.num_offset, tok.n_used)
+                       tok.number_value(tok.num_end))
+    ids = np.arange(tok.num_offset, tok.num_end)
     D = model.cfg.lm_dim
     f = number_features(values, D)
     emb = model.lm["embed"]

@@ -5,6 +5,7 @@ from __future__ import annotations
 import dataclasses
 import difflib
 
+from crayon_jax.data.loader import Augment
 from crayon_jax.model import config as mc
 
 
@@ -41,6 +42,16 @@ class TrainConfig:
         features of their values (``loop.init_number_tokens``).
       init_from: checkpoint folder whose model params start this run (stage 2: a stage-1
         checkpoint; params the filter leaves frozen stay as loaded).
+      mask_answer_frac: share of training samples asked their own answer with 1-3 numbers
+        masked instead of the hint question (released code: 0.25; ``data.augment``).
+      prompt_noise_frac: share of training samples whose drawn strokes and question numbers
+        are perturbed by ``prompts.noise.perturb_prompt`` with relative magnitude
+        ``prompt_noise_low``-``prompt_noise_high`` in mode ``prompt_noise_mode``. Both
+        augmentations apply to the training stream only (``loop.train``), never to validation.
+      visual_prompt: draw the crayons on the image (False: the clean render everywhere,
+        training and validation, the paper's "w/o visual prompt"; the question is unchanged).
+        Saved with the checkpoint (``meta["train_config"]["visual_prompt"]``), so an evaluator
+        feeds such a model clean images (``loop.trained_with_visual_prompt``).
       doc: command, runtime, result.
     """
 
@@ -68,6 +79,12 @@ class TrainConfig:
     number_init: bool = False
     text_slots_only: bool = False
     init_from: str = ""
+    mask_answer_frac: float = 0.0
+    prompt_noise_frac: float = 0.0
+    prompt_noise_low: float = 0.1
+    prompt_noise_high: float = 0.4
+    prompt_noise_mode: str = "perp"
+    visual_prompt: bool = True
     doc: str = ""
 
     def __post_init__(self):
@@ -78,6 +95,13 @@ class TrainConfig:
         if not 0 <= self.warmup < self.steps:
             raise ValueError(f"train config {self.name!r}: warmup ({self.warmup}) must be in "
                              f"[0, steps = {self.steps}); lower warmup (--warmup) or raise steps")
+        self.augment()  # validates the augmentation fields
+
+    def augment(self) -> Augment:
+        """The training stream's augmentation (``data.augment.Augment``)."""
+        return Augment(mask_answer_frac=self.mask_answer_frac, noise_frac=self.prompt_noise_frac,
+                       noise_low=self.prompt_noise_low, noise_high=self.prompt_noise_high,
+                       noise_mode=self.prompt_noise_mode)
 
     @classmethod
     def from_json(cls, d: dict) -> TrainConfig:
@@ -158,6 +182,18 @@ for _name, _mo in (("lt", {"w_proj": 0.0, "w_ortho": 0.0}), ("lt_lo", {"w_proj":
         doc=f"nice -n 5 python -m experiments.train --config {_name} --data runs/data_cpu "
             f"--out runs/train_{_name}: loss ablation of cpu ({_mo or 'all losses'}). Not run "
             "yet.")
+
+
+# Stage 1 with the released code's augmentation: 25 % masked-answer questions
+# (released_code.md §2) and prompt noise on 25 % of samples at the paper's tolerance-study
+# strength (10-40 %, perp: strokes turn by 5.7-21.8 deg; the share is our choice).
+AUGMENT = dict(mask_answer_frac=0.25, prompt_noise_frac=0.25, prompt_noise_low=0.1,
+               prompt_noise_high=0.4, prompt_noise_mode="perp")
+CONFIGS["cpu_aug"] = _cpu_variant(
+    "cpu_aug", **AUGMENT,
+    doc="nice -n 5 python -m experiments.train --config cpu_aug --data runs/data_cpu --out "
+        "runs/train_cpu_aug: cpu with masked answers (25 %) and prompt noise (25 % of "
+        "samples, 10-40 %). Expected about cpu's 20 min on cpu-2core. Not run yet.")
 
 
 def get_config(name: str, **overrides) -> TrainConfig:

@@ -153,6 +153,18 @@ def _resume(ckpt_dir, state, fp: str, progress: dict) -> tuple[object, dict]:
     return state, meta["progress"]
 
 
+# Fields added after checkpoints existed: hashed only when set off their default, so a run
+# saved before a field existed still resumes (its trajectory did not depend on it).
+_LATER_FIELDS = ("mask_answer_frac", "prompt_noise_frac", "prompt_noise_low",
+                 "prompt_noise_high", "prompt_noise_mode", "visual_prompt")
+
+
+def _fingerprint_fields(cfg: TrainConfig, skip: tuple[str, ...]) -> dict:
+    defaults = {f.name: f.default for f in dataclasses.fields(TrainConfig)}
+    return {k: v for k, v in dataclasses.asdict(cfg).items() if k not in skip
+            and not (k in _LATER_FIELDS and v == defaults[k])}
+
+
 def fingerprint(cfg: TrainConfig, raw: list[dict]) -> str:
     """Hash of what decides a run's trajectory: the config (every field but ``doc`` and
     ``ckpt_every``) and the samples (question and answer texts, in batch order). A checkpoint
@@ -160,7 +172,7 @@ def fingerprint(cfg: TrainConfig, raw: list[dict]) -> str:
     """
     qa = [[str(q), str(a)] for b in raw
           for q, a, v in zip(b["question"], b["answer"], b["valid"], strict=True) if v]
-    fields = {k: v for k, v in dataclasses.asdict(cfg).items() if k not in ("doc", "ckpt_every")}
+    fields = _fingerprint_fields(cfg, ("doc", "ckpt_every"))
     blob = json.dumps([fields, qa], sort_keys=True, default=str)
     return hashlib.sha256(blob.encode()).hexdigest()[:16]
 
@@ -188,6 +200,9 @@ def run(cfg: TrainConfig, data_root: str | Path, log=None, ckpt_dir: str | Path 
       checkpoint.CheckpointError: ``ckpt_dir`` holds a checkpoint of another config or dataset
         (delete it or pick another folder).
     """
+    if cfg.augment().on or not cfg.visual_prompt:
+        raise ValueError(f"train config {cfg.name!r}: augmentation and visual_prompt=False "
+                         "need the streamed run (stream=True, loop.train)")
     t0 = time.perf_counter()
     raw, L = load_samples(data_root, cfg)
     step, state = make_run_step(cfg, L)
@@ -282,9 +297,22 @@ def load_checkpoint_model(ckpt_dir: str | Path):
     return state.model()
 
 
+def trained_with_visual_prompt(ckpt_dir: str | Path) -> bool:
+    """Whether the model in ``<ckpt_dir>/ckpt.npz`` was trained on images with the crayons
+    drawn (``TrainConfig.visual_prompt``, saved as ``meta["train_config"]["visual_prompt"]``);
+    True for checkpoints written before the field existed. An evaluator feeds a model with
+    False the clean render (the question text as usual).
+
+    Raises:
+      FileNotFoundError: no checkpoint.
+    """
+    return bool(checkpoint.read_meta(ckpt_dir).get("train_config", {}).get("visual_prompt",
+                                                                            True))
+
+
 def _stream_fingerprint(cfg: TrainConfig, stream: loader.ShardStream, val: tuple) -> str:
-    skip = ("doc", "ckpt_every", "val_every", "max_minutes", "log_every")
-    fields = {k: v for k, v in dataclasses.asdict(cfg).items() if k not in skip}
+    fields = _fingerprint_fields(cfg, ("doc", "ckpt_every", "val_every", "max_minutes",
+                                       "log_every"))
     shards = [[p.name, n] for p, n in zip(stream.ds.shards, stream.ds.counts, strict=True)]
     blob = json.dumps([fields, shards, list(val)], sort_keys=True, default=str)
     return hashlib.sha256(blob.encode()).hexdigest()[:16]
@@ -331,13 +359,14 @@ def train(cfg: TrainConfig, data_root: str | Path, out_dir: str | Path, log=None
     out.mkdir(parents=True, exist_ok=True)
     val_ids = tuple(loader.val_objects() if val_ids is None else val_ids)
     stream = loader.ShardStream(data_root, cfg.batch_size, level=cfg.level, split="train",
-                                exclude=val_ids, seed=cfg.seed)
+                                exclude=val_ids, seed=cfg.seed, augment=cfg.augment(),
+                                visual_prompt=cfg.visual_prompt)
     val_stream = loader.ShardStream(data_root, cfg.batch_size, level=cfg.val_level,
                                     split="train", include=val_ids, seed=cfg.seed,
-                                    drop_remainder=False)
+                                    drop_remainder=False, visual_prompt=cfg.visual_prompt)
     tr_eval = loader.ShardStream(data_root, cfg.batch_size, level=cfg.val_level,
                                  split="train", exclude=val_ids, seed=cfg.seed + 1,
-                                 drop_remainder=False)
+                                 drop_remainder=False, visual_prompt=cfg.visual_prompt)
     L = get_tokenizer().max_prompt_len()
     init = load_checkpoint_model(cfg.init_from) if cfg.init_from else None
     if init is not None:
