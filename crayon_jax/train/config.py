@@ -196,6 +196,18 @@ CONFIGS["cpu_aug"] = _cpu_variant(
         "samples, 10-40 %). Expected about cpu's 20 min on cpu-2core. Not run yet.")
 
 
+# The paper's "w/o visual prompt" ablation: cpu on the clean renders. The shards store the
+# render without crayons ("rgb") and the loader draws the level's prompt per batch, so
+# nothing is regenerated: visual_prompt=False skips the drawing (training and validation).
+CONFIGS["no_prompt"] = _cpu_variant(
+    "no_prompt", visual_prompt=False,
+    doc="nice -n 5 python -m experiments.train --config no_prompt --data runs/data_cpu --out "
+        "runs/train_no_prompt: cpu without the visual prompt (clean images, the same level-(d) "
+        "questions with their numbers). Expected about cpu's 20 min on cpu-2core. The "
+        "checkpoint's meta records train_config.visual_prompt = false "
+        "(loop.trained_with_visual_prompt), so evaluate it on clean images. Not run yet.")
+
+
 def get_config(name: str, **overrides) -> TrainConfig:
     """A named config, optionally with fields replaced (did-you-mean on typos).
 

@@ -351,7 +351,8 @@ def train(cfg: TrainConfig, data_root: str | Path, out_dir: str | Path, log=None
 
     Returns:
       ``(summary, model)``; the summary (also what ``experiments/train.py`` writes) holds
-      the config, data (root, data config, samples, objects, val objects, levels), steps,
+      the config (``visual_prompt`` and ``augment`` spelled out), data (root, data config,
+      samples, objects, val objects, levels), steps,
       train wall time, first/last terms, final ``val`` and ``train_acc`` accuracy, best
       validation and whether the run was interrupted or hit the time cap.
     """
@@ -453,6 +454,7 @@ def train(cfg: TrainConfig, data_root: str | Path, out_dir: str | Path, log=None
         batches.close()
     summary = {
         "config": cfg.name, "model": cfg.model, "model_config": dataclasses.asdict(mcfg),
+        "visual_prompt": cfg.visual_prompt, "augment": dataclasses.asdict(cfg.augment()),
         "params": sum(int(x.size) for x in jax.tree_util.tree_leaves(
             nnx.state(state.model(), nnx.Param))),
         "data": data_info, "steps": int(state.step), "target_steps": cfg.steps,

@@ -101,3 +101,37 @@ def test_load_checkpoint_model_errors_name_the_file(tmp_path):
     checkpoint.save(tmp_path, {"w": np.zeros(2)}, {"config": "debug", "prompt_len": 8})
     with pytest.raises(checkpoint.CheckpointError, match=r"ckpt\.npz: no model config"):
         loop.load_checkpoint_model(tmp_path)
+
+
+def test_no_prompt_run_records_it_in_the_checkpoint(debug_dataset, tmp_path):
+    root, _ = debug_dataset
+    cfg = dataclasses.replace(get_config("no_prompt"), model="tiny", steps=2, warmup=1,
+                              batch_size=4, log_every=1, val_every=0, val_samples=4,
+                              max_minutes=0.0)
+    assert not cfg.visual_prompt
+    summary, _ = loop.train(cfg, root, tmp_path / "np", val_ids=VAL)
+    assert summary["visual_prompt"] is False and summary["steps"] == 2
+    for d in (tmp_path / "np", tmp_path / "np" / loop.BEST_DIR):
+        assert checkpoint.read_meta(d)["train_config"]["visual_prompt"] is False
+        assert loop.trained_with_visual_prompt(d) is False
+    # A checkpoint written before the field existed (no key) counts as drawn prompts.
+    checkpoint.save(tmp_path / "old", {"w": np.zeros(2)}, {"train_config": {"name": "cpu"}})
+    assert loop.trained_with_visual_prompt(tmp_path / "old") is True
+
+
+@pytest.mark.slow
+def test_augmented_run_resumes_exactly(debug_dataset, tmp_path):
+    root, _ = debug_dataset
+    cfg = _cfg(steps=4, ckpt_every=2, mask_answer_frac=0.5, prompt_noise_frac=0.5)
+    ref, ref_model = loop.train(cfg, root, tmp_path / "ref", val_ids=VAL)
+
+    def kill_at_3(rec):
+        if rec["step"] == 3:
+            raise _Killed
+
+    with pytest.raises(_Killed):
+        loop.train(cfg, root, tmp_path / "run", val_ids=VAL, log=kill_at_3)
+    got, model = loop.train(cfg, root, tmp_path / "run", val_ids=VAL)
+    assert got["resumed_from"] == 2 and got["last"] == ref["last"]
+    assert _equal(_params(model), _params(ref_model))
+    assert ref["augment"]["mask_answer_frac"] == 0.5
