@@ -5,12 +5,13 @@
 #   .gl/    EGL/GL loader .debs (device README)
 #   .stage/assets_test.tar.xz   converted test objects (mjcf_assets/<id>/ of both test splits)
 #   .stage/cache/panda_hand/    the Panda hand meshes (no network there)
-#   .trialset_shared/     the eval trial set built on the CPU (crayon-eval builds it)
+#   .trialset_$TSET/      the eval trial set built on the CPU (TSET=shared by default)
 #   .stage/ckpt/                optional: a VLA checkpoint folder to evaluate (vla:.stage/ckpt)
 # Usage: bash benchmarks/gpu_eval.sh STEP   with STEP = setup | gputest | trialset | sweep |
-#        sweep_small (oracle, geometric, random, VLA at level d only) | native
+#        sweep_small (oracle, geometric, random, VLA at level d only) | partnet | native
 set -uo pipefail
 STEP=${1:?step}
+TSET=${TSET:-shared}   # trial-set config (its folder: .trialset_$TSET)
 if [ ! -f /tmp/.crayon_setup_done ]; then
   for f in .gl/*.deb; do dpkg -x "$f" /; done; ldconfig
   python3 -m pip install -q --no-index --no-deps --no-compile --no-cache-dir --upgrade \
@@ -34,34 +35,39 @@ case "$STEP" in
     # Builds .trialset_shared (native validation, one process per 1-2 cores) and brings
     # it back as a tarball; no policy is evaluated (--policy oracle on zero levels is not
     # possible, so the oracle runs once, cheaply, to check the set).
-    python3 -m experiments.eval --trialset shared --trialset-dir .trialset_shared \
+    python3 -m experiments.eval --trialset "$TSET" --trialset-dir ".trialset_$TSET" \
       --assets /tmp/assets/mjcf_assets --split seen,unseen --policy oracle --level d \
       --preset strict_clear --backend native --trialset-workers 14 --out /tmp/eval_ts \
       --no-progress --no-media 2>&1 | grep -v -i "warp\|face_norm\|RuntimeWarning" | tee "$OUT/trialset.log"
-    tar cJf "$OUT/trialset_shared.tar.xz" .trialset_shared ;;
+    tar cJf "$OUT/trialset_$TSET.tar.xz" ".trialset_$TSET" ;;
   sweep)
-    python3 -m experiments.eval --trialset shared --trialset-dir .trialset_shared \
+    python3 -m experiments.eval --trialset "$TSET" --trialset-dir ".trialset_$TSET" \
       --assets /tmp/assets/mjcf_assets --split seen,unseen \
-      --policy "oracle,oracle~1,oracle~2,oracle~3,oracle~5,geometric@d,random$VLA" \
-      --level a,b,c,d --preset strict_clear --backend mjx --batch 256 \
+      --policy "oracle,oracle~1,oracle~2,oracle~3,oracle~5,geometric,random$VLA" \
+      --level a,b,c,d --preset strict_clear --backend mjx --batch ${BATCH:-512} \
       --compile-workers 6 --trialset-workers 14 --out /tmp/eval_mjx --no-progress 2>&1 | grep -v -i "warp\|face_norm\|RuntimeWarning" | tee "$OUT/sweep_mjx.log"
     (cd /tmp/eval_mjx && tar cJf "$OUT/eval_mjx.tar.xz" --exclude='records' . && tar cJf "$OUT/eval_mjx_records.tar.xz" records) ;;
   sweep_small)
-    python3 -m experiments.eval --trialset shared --trialset-dir .trialset_shared \
+    python3 -m experiments.eval --trialset "$TSET" --trialset-dir ".trialset_$TSET" \
       --assets /tmp/assets/mjcf_assets --split seen,unseen \
       --policy "oracle,geometric,random$VLA" --level d --preset strict_clear --backend mjx \
       --batch 256 --compile-workers 8 --out /tmp/eval_mjx_small --no-progress --no-media 2>&1 \
       | grep -v -i "warp\|face_norm\|RuntimeWarning" | tee "$OUT/sweep_small.log"
     cp /tmp/eval_mjx_small/summary.json "$OUT/small_summary.json"
     cp /tmp/eval_mjx_small/table_strict_clear.md "$OUT/small_table.md" ;;
+  partnet)  # MJX vs native MuJoCo throughput per object (partnet_speedup_vs_mujoco)
+    IDS=${IDS:?ids}
+    (cd benchmarks && python3 bench_partnet.py --assets /tmp/assets/mjcf_assets --ids "$IDS" \
+      --batch "${BATCH:-16384}" --native-n 1024 --repeats 1 --out "$OUT/bench_partnet.json" 2>&1 \
+      | grep -v -i "warp\|face_norm\|RuntimeWarning" | tee "$OUT/bench_partnet.log") ;;
   native)
     IDS=${IDS:?ids}
-    python3 -m experiments.eval --trialset shared --trialset-dir .trialset_shared \
+    python3 -m experiments.eval --trialset "$TSET" --trialset-dir ".trialset_$TSET" \
       --assets /tmp/assets/mjcf_assets --split seen,unseen \
       --policy "oracle,oracle~2,random$VLA" --level d --preset strict_clear \
       --backend native --batch 256 --trialset-workers 14 --out /tmp/eval_native --no-progress --only-ids "$IDS" 2>&1 \
       | grep -v -i "warp\|face_norm\|RuntimeWarning" | tee "$OUT/sweep_native.log"
-    python3 -m experiments.eval --trialset shared --trialset-dir .trialset_shared \
+    python3 -m experiments.eval --trialset "$TSET" --trialset-dir ".trialset_$TSET" \
       --assets /tmp/assets/mjcf_assets --split seen,unseen \
       --policy "oracle,oracle~2,random$VLA" --level d --preset strict_clear \
       --backend mjx --batch 256 --compile-workers 6 --trialset-workers 14 --out /tmp/eval_mjx6 --no-progress \

@@ -113,6 +113,11 @@ CONFIGS = {
     "shared": TrialSetConfig(
         name="shared", views_per_scene=16, candidates_per_view=16,
         doc="Every converted shared object of test_seen + test_unseen, 16 views per joint."),
+    "large": TrialSetConfig(
+        name="large", views_per_scene=48, candidates_per_view=16, seed=4321,
+        doc="The GPU sweep's set: every converted shared object of test_seen + test_unseen, "
+            "48 views per joint (3x `shared`, other seeds); ~40 min on 2 CPU cores with "
+            "--trialset-workers 2, a few minutes with 14."),
 }
 
 

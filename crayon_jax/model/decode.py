@@ -73,6 +73,26 @@ def decode_jump(model, obs: Observation) -> jax.Array:
 
     Same contract and output as ``decode_stepwise``.
     """
+    return decode_scored(model, obs)[0]
+
+
+def decode_scored(model, obs: Observation, key: jax.Array | None = None,
+                  temperature: float = 1.0) -> tuple[jax.Array, jax.Array]:
+    """Jump-forward constrained decoding, greedy or sampled, with the answer's score.
+
+    With ``key`` None each number slot takes the most likely allowed number (``decode_jump``);
+    with a key it draws from ``softmax(logits / temperature)`` over the allowed numbers
+    (constrained ancestral sampling). Forced tokens are fed as chunks (11 model calls).
+
+    Args:
+      model: ``VLA``.
+      obs: Observation with left-padded prompts ``tokens [B, L]``.
+      key: PRNG key for sampling, or None (greedy); temperature: sampling temperature (> 0).
+
+    Returns:
+      ``(ids [B, N] int32, loglik [B] float32)``: the answers and their log-likelihood at
+      temperature 1 (what ``answer_log_likelihood`` computes for the same ids).
+    """
     tok = tk.get_tokenizer()
     g = tok.grammar
     allow = jnp.asarray(allowed_table(tok))
@@ -80,22 +100,36 @@ def decode_jump(model, obs: Observation) -> jax.Array:
     N = g.length
     forced = jnp.broadcast_to(jnp.asarray(np.maximum(g.forced, 0)), (B, N))
     slots = [int(s) for s in g.slot_pos]
+    loglik = jnp.zeros((B,), jnp.float32)
+
+    def pick(logits, s):
+        masked = jnp.where(allow[s], logits.astype(jnp.float32), -jnp.inf)
+        if key is None:
+            t = jnp.argmax(masked, axis=-1).astype(jnp.int32)
+        else:
+            t = jax.random.categorical(jax.random.fold_in(key, s), masked / temperature,
+                                       axis=-1).astype(jnp.int32)
+        lp = jnp.take_along_axis(jax.nn.log_softmax(masked, axis=-1), t[:, None], axis=-1)
+        return t, lp[:, 0]
+
     state = model.init_state(obs.image, L + N)
     chunk = jnp.concatenate([obs.tokens, forced[:, :slots[0]]], axis=1)
     mask = jnp.concatenate([obs.token_mask, jnp.ones((B, slots[0]), bool)], axis=1)
     logits, state = model.extend(state, chunk, mask, 0, logits_from=-1)
     ids = forced
     prev = slots[0]
-    t = _pick(logits[:, -1], allow[prev])
+    t, lp = pick(logits[:, -1], prev)
+    loglik = loglik + lp
     ids = ids.at[:, prev].set(t)
     for s in slots[1:]:
         chunk = jnp.concatenate([t[:, None], forced[:, prev + 1:s]], axis=1)
         logits, state = model.extend(state, chunk, jnp.ones(chunk.shape, bool), L + prev,
                                      logits_from=-1)
-        t = _pick(logits[:, -1], allow[s])
+        t, lp = pick(logits[:, -1], s)
+        loglik = loglik + lp
         ids = ids.at[:, s].set(t)
         prev = s
-    return ids
+    return ids, loglik
 
 
 def prediction_from_ids(ids: jax.Array) -> PosePrediction:

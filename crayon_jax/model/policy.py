@@ -6,6 +6,7 @@ import dataclasses
 from collections.abc import Callable
 
 import jax
+import jax.numpy as jnp
 import numpy as np
 from flax import nnx
 
@@ -117,11 +118,7 @@ def make_policy_fn(model, cfg: ModelConfig | None = None, *, stepwise: bool = Fa
       are exposed for lowering/benchmarks (``jitted`` takes the observation as given, untrimmed).
     """
     del cfg
-    inf = merge_lora(model) if fold_lora else model
-    impl = inference_attn(inf.cfg, attn)
-    if impl != inf.cfg.attn_impl:
-        inf = dataclasses.replace(inf.cfg, attn_impl=impl).load(nnx.state(inf, nnx.Param))
-    graphdef, state = nnx.split(inf)
+    graphdef, state = _inference_split(model, fold_lora, attn)
     dec = decode.decode_stepwise if stepwise else decode.decode_jump
 
     @jax.jit
@@ -134,4 +131,56 @@ def make_policy_fn(model, cfg: ModelConfig | None = None, *, stepwise: bool = Fa
 
     policy.jitted = jitted
     policy.state = state
+    return policy
+
+
+def _inference_split(model, fold_lora: bool, attn: str | None):
+    """(graphdef, state) of the model as it decodes: LoRA folded, inference attention."""
+    inf = merge_lora(model) if fold_lora else model
+    impl = inference_attn(inf.cfg, attn)
+    if impl != inf.cfg.attn_impl:
+        inf = dataclasses.replace(inf.cfg, attn_impl=impl).load(nnx.state(inf, nnx.Param))
+    return nnx.split(inf)
+
+
+def make_best_of_n_fn(model, n: int, temperature: float = 1.0, *, fold_lora: bool = True,
+                      trim: bool = True, attn: str | None = "auto"
+                      ) -> Callable[[Observation, jax.Array], tuple[PosePrediction, jax.Array]]:
+    """Builds a best-of-N policy: the greedy answer plus ``n - 1`` constrained samples per
+    observation, keeping the one the model itself scores highest (its log-likelihood).
+
+    Candidate 0 is always the greedy answer, so the kept answer never scores below greedy
+    decoding's; with ``n = 1`` it is greedy decoding. Samples are drawn at ``temperature``
+    (``decode.decode_scored``), scored at temperature 1. Compiles once per batch shape (and
+    kept prompt length), like ``make_policy_fn``.
+
+    Args:
+      model: ``VLA``; n: candidates per observation (>= 1); temperature: sampling temperature;
+      fold_lora, trim, attn: as ``make_policy_fn``.
+
+    Returns:
+      ``policy(obs [B], key) -> (PosePrediction [B] of the kept answers, loglik [B, n])``.
+    """
+    if n < 1:
+        raise ValueError(f"best-of-N needs n >= 1, got {n}")
+    graphdef, state = _inference_split(model, fold_lora, attn)
+
+    @jax.jit
+    def jitted(state, obs: Observation, key: jax.Array):
+        m = nnx.merge(graphdef, state)
+        B = obs.tokens.shape[0]
+        ids0, ll0 = decode.decode_scored(m, obs)
+        if n == 1:
+            return decode.prediction_from_ids(ids0), ll0[:, None]
+        rep = jax.tree_util.tree_map(lambda x: jnp.repeat(x, n - 1, axis=0), obs)
+        ids_s, ll_s = decode.decode_scored(m, rep, key, temperature)
+        ids = jnp.concatenate([ids0[:, None], ids_s.reshape(B, n - 1, -1)], axis=1)
+        ll = jnp.concatenate([ll0[:, None], ll_s.reshape(B, n - 1)], axis=1)
+        best = jnp.argmax(ll, axis=1)
+        kept = jnp.take_along_axis(ids, best[:, None, None], axis=1)[:, 0]
+        return decode.prediction_from_ids(kept), ll
+
+    def policy(obs: Observation, key: jax.Array):
+        return jitted(state, trim_prompt(obs) if trim else obs, key)
+
     return policy

@@ -176,3 +176,40 @@ def test_answer_log_likelihood_matches_the_teacher_forced_forward():
         np.testing.assert_allclose(got[:, k], ref.sum(-1), rtol=1e-4, atol=1e-4)
     assert np.all(got <= 0)
     assert np.all(got[:, 0] != got[:, 1])  # the changed slot changes the score
+
+
+def test_sampled_answers_parse_and_score_as_the_teacher_forced_scorer():
+    """Constrained samples obey the grammar, their running score equals
+    ``answer_log_likelihood`` of the same ids, a key repeats its sample, and a near-zero
+    temperature gives the greedy answer."""
+    model = TINY.create(jax.random.key(11))
+    obs = TINY.fake_obs(4, key=jax.random.key(2))
+    ids, ll = jax.jit(decode.decode_scored)(model, obs, jax.random.key(0), 1.0)
+    pred = decode.prediction_from_ids(ids)
+    assert np.all(pred.ok)
+    _parse_all(pred)
+    ref = np.asarray(decode.answer_log_likelihood(model, obs, ids[:, None]))[:, 0]
+    np.testing.assert_allclose(np.asarray(ll), ref, rtol=1e-4, atol=1e-4)
+    again, _ = decode.decode_scored(model, obs, jax.random.key(0), 1.0)
+    np.testing.assert_array_equal(ids, again)
+    other, _ = decode.decode_scored(model, obs, jax.random.key(1), 1.0)
+    assert np.any(np.asarray(other) != np.asarray(ids))  # random weights: ~flat slots
+    cold, _ = decode.decode_scored(model, obs, jax.random.key(1), 1e-4)
+    np.testing.assert_array_equal(cold, decode.decode_jump(model, obs))
+
+
+def test_best_of_n_keeps_the_highest_scored_candidate():
+    from crayon_jax.model.policy import make_best_of_n_fn
+
+    model = TINY.create(jax.random.key(12))
+    obs = TINY.fake_obs(3, key=jax.random.key(4))
+    greedy = make_policy_fn(model)(obs)
+    one, ll1 = make_best_of_n_fn(model, 1)(obs, jax.random.key(0))
+    np.testing.assert_array_equal(one.answer_tokens, greedy.answer_tokens)
+    best, ll = make_best_of_n_fn(model, 6, temperature=1.5)(obs, jax.random.key(0))
+    ll = np.asarray(ll)
+    assert ll.shape == (3, 6)
+    np.testing.assert_allclose(ll[:, 0], np.asarray(ll1)[:, 0], rtol=1e-5)  # candidate 0 = greedy
+    kept = np.asarray(decode.answer_log_likelihood(model, obs, best.answer_tokens[:, None]))
+    np.testing.assert_allclose(kept[:, 0], ll.max(1), rtol=1e-4, atol=1e-4)
+    assert np.all(np.asarray(best.ok))
