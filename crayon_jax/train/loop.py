@@ -38,7 +38,15 @@ from crayon_jax.train.answers import (  # noqa: F401  (re-exported: loop.accurac
     number_features,
 )
 from crayon_jax.train.config import TrainConfig
-from crayon_jax.train.step import LossWeights, TrainBatch, batch_from_loader, make_train_step
+from crayon_jax.train.step import (
+    LossWeights,
+    TrainBatch,
+    batch_from_loader,
+    data_mesh,
+    make_train_step,
+    replicated,
+    shard_batch,
+)
 
 
 def load_samples(root: str | Path, cfg: TrainConfig) -> tuple[list[dict], int]:
@@ -89,7 +97,7 @@ def schedule(cfg: TrainConfig) -> optax.Schedule:
                                               cfg.lr * cfg.end_lr_frac)
 
 
-def make_run_step(cfg: TrainConfig, prompt_len: int, model=None):
+def make_run_step(cfg: TrainConfig, prompt_len: int, model=None, mesh=None):
     """The jitted step and initial TrainState of ``cfg`` (model from ``cfg.seed``, Adam on the
     warm-up + cosine schedule, after a global-norm clip when ``cfg.clip_norm`` > 0; loss
     weights and freeze filter of the config).
@@ -98,6 +106,7 @@ def make_run_step(cfg: TrainConfig, prompt_len: int, model=None):
       cfg: TrainConfig; prompt_len: L, the model's ``max_prompt_len``.
       model: start from this model instead of a fresh one (stage 2); its config must have
         ``max_prompt_len == prompt_len``.
+      mesh: data-parallel mesh (``step.data_mesh``); None: one device.
 
     Returns:
       ``(step, state)`` as ``step.make_train_step`` returns them.
@@ -112,7 +121,7 @@ def make_run_step(cfg: TrainConfig, prompt_len: int, model=None):
         tx = optax.chain(optax.clip_by_global_norm(cfg.clip_norm), tx)
     weights = dataclasses.replace(LossWeights.from_config(model.cfg),
                                   slots_only=cfg.text_slots_only)
-    return make_train_step(model, tx, trainable=cfg.trainable, weights=weights)
+    return make_train_step(model, tx, trainable=cfg.trainable, weights=weights, mesh=mesh)
 
 
 def load_trained(cfg: TrainConfig, ckpt_dir: str | Path):
@@ -335,6 +344,10 @@ def train(cfg: TrainConfig, data_root: str | Path, out_dir: str | Path, log=None
     samples at level ``cfg.val_level`` and scores them (``accuracy``: contact within 5 px,
     each direction within 15 deg).
 
+    Data parallel over every visible device (``step.data_mesh``): params replicated, each
+    batch split over the devices, so the same call runs on 1 or N devices (``batch_size``
+    must divide by N).
+
     Files under ``out_dir``: ``ckpt.npz`` (last; every ``cfg.ckpt_every`` steps, at the end,
     on Ctrl-C and at the ``max_minutes`` cap), ``best/ckpt.npz`` (highest validation
     ``all_acc``), ``metrics.jsonl`` (one record per logged step: losses, lr, time; with
@@ -356,6 +369,11 @@ def train(cfg: TrainConfig, data_root: str | Path, out_dir: str | Path, log=None
       train wall time, first/last terms, final ``val`` and ``train_acc`` accuracy, best
       validation and whether the run was interrupted or hit the time cap.
     """
+    mesh = data_mesh()
+    if cfg.batch_size % mesh.size:
+        raise ValueError(f"train config {cfg.name!r}: batch_size {cfg.batch_size} does not "
+                         f"split over the {mesh.size} visible devices; pick a multiple of "
+                         f"{mesh.size}")
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     val_ids = tuple(loader.val_objects() if val_ids is None else val_ids)
@@ -374,7 +392,7 @@ def train(cfg: TrainConfig, data_root: str | Path, out_dir: str | Path, log=None
         want = dataclasses.replace(cfg.model_config(), max_prompt_len=L)
         init = want.load(nnx.state(init, nnx.Param), missing_ok=mc.TRAIN_ADAPTERS,
                          key=jax.random.key(cfg.seed))
-    step, state = make_run_step(cfg, L, model=init)
+    step, state = make_run_step(cfg, L, model=init, mesh=mesh)
     mcfg = state.model().cfg
     fp = _stream_fingerprint(cfg, stream, val_ids)
     data_cfg_path = Path(data_root) / "config.json"
@@ -388,6 +406,7 @@ def train(cfg: TrainConfig, data_root: str | Path, out_dir: str | Path, log=None
     progress = {"history": [], "first": None, "last": {}, "train_s": 0.0, "best": None,
                 "val": None, "train_acc": None}
     state, progress = _resume(out, state, fp, progress)
+    state = jax.device_put(state, replicated(mesh))  # restored leaves sit on one device
     resumed = int(state.step)
     metrics_path = out / METRICS_NAME
     _write_jsonl(metrics_path, progress["history"])  # drop records after the checkpoint
@@ -417,7 +436,7 @@ def train(cfg: TrainConfig, data_root: str | Path, out_dir: str | Path, log=None
             progress["best"] = {"step": n, **v}
             checkpoint.save(out / BEST_DIR, state, meta())
 
-    batches = loader.prefetch(((b, batch_from_loader(b, L)) for b in
+    batches = loader.prefetch(((b, shard_batch(batch_from_loader(b, L), mesh)) for b in
                                stream.batches(start=resumed, stop=cfg.steps)), size=3)
     try:
         for _, tb in batches:
@@ -454,7 +473,8 @@ def train(cfg: TrainConfig, data_root: str | Path, out_dir: str | Path, log=None
         batches.close()
     summary = {
         "config": cfg.name, "model": cfg.model, "model_config": dataclasses.asdict(mcfg),
-        "visual_prompt": cfg.visual_prompt, "augment": dataclasses.asdict(cfg.augment()),
+        "devices": mesh.size, "visual_prompt": cfg.visual_prompt,
+        "augment": dataclasses.asdict(cfg.augment()),
         "params": sum(int(x.size) for x in jax.tree_util.tree_leaves(
             nnx.state(state.model(), nnx.Param))),
         "data": data_info, "steps": int(state.step), "target_steps": cfg.steps,

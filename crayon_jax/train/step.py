@@ -1,4 +1,5 @@
-"""Teacher-forced training step: loader batch -> TrainBatch, per-term losses, jitted update."""
+"""Teacher-forced training step: loader batch -> TrainBatch, per-term losses, jitted update
+(data parallel over a 1-D device mesh)."""
 
 from __future__ import annotations
 
@@ -10,6 +11,7 @@ import jax.numpy as jnp
 import numpy as np
 import optax
 from flax import nnx, struct
+from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
 from crayon_jax import losses
 from crayon_jax.model import decode, heads
@@ -189,10 +191,48 @@ class TrainState:
         return nnx.merge(self.graphdef, self.trainable, self.frozen)
 
 
+DATA_AXIS = "data"
+
+
+def data_mesh(devices=None) -> Mesh:
+    """A 1-D mesh (axis ``"data"``) over ``devices`` (default: every visible device)."""
+    devs = np.asarray(jax.devices() if devices is None else devices)
+    return Mesh(devs.reshape(-1), (DATA_AXIS,))
+
+
+def replicated(mesh: Mesh) -> NamedSharding:
+    """Every device holds the whole array (params, optimizer state, logged terms)."""
+    return NamedSharding(mesh, PartitionSpec())
+
+
+def batch_sharding(mesh: Mesh) -> NamedSharding:
+    """Leading (batch) axis split over the mesh's ``"data"`` axis."""
+    return NamedSharding(mesh, PartitionSpec(DATA_AXIS))
+
+
+def shard_batch(batch: TrainBatch, mesh: Mesh) -> TrainBatch:
+    """``batch`` placed with its B examples split over the mesh (every leaf is ``[B, ...]``).
+
+    Raises:
+      ValueError: B not divisible by the number of devices.
+    """
+    B, n = int(batch.valid.shape[0]), mesh.size
+    if B % n:
+        raise ValueError(f"batch of {B} does not split over {n} devices; use a batch size "
+                         f"divisible by {n}")
+    return jax.device_put(batch, batch_sharding(mesh))
+
+
 def make_train_step(model, tx: optax.GradientTransformation, *, weights: LossWeights,
-                    trainable: str) -> tuple[Callable[[TrainState, TrainBatch],
-                                                      tuple[TrainState, dict]], TrainState]:
+                    trainable: str, mesh: Mesh | None = None
+                    ) -> tuple[Callable[[TrainState, TrainBatch], tuple[TrainState, dict]],
+                               TrainState]:
     """Splits ``model`` by the freeze filter and builds a jitted training step.
+
+    Data parallel: with a ``mesh`` the state is replicated on its devices and the step
+    expects a batch split over them (``shard_batch``); XLA turns the masked batch means into
+    one all-reduce, so the update is that of the whole batch on one device (up to float
+    summation order). The same call runs on 1 or N devices.
 
     Args:
       model: ``VLA`` (its current params are the initial state).
@@ -200,6 +240,7 @@ def make_train_step(model, tx: optax.GradientTransformation, *, weights: LossWei
       weights: loss weights.
       trainable: regex over param paths (e.g. ``config.TRAIN_ALL``, ``TRAIN_ADAPTERS``);
         only the params it selects are differentiated and changed.
+      mesh: 1-D ``"data"`` mesh (``data_mesh``); None: a plain jit on the default device.
 
     Returns:
       ``(step, state)``: ``step(state, batch) -> (state, terms)`` is jitted (one compile per
@@ -217,7 +258,6 @@ def make_train_step(model, tx: optax.GradientTransformation, *, weights: LossWei
         means = {k: masked_mean(v.astype(jnp.float32), batch.valid) for k, v in terms.items()}
         return means["total"], means
 
-    @jax.jit
     def step(state: TrainState, batch: TrainBatch):
         grads, terms = jax.grad(loss, has_aux=True)(state.trainable, state.frozen, batch)
         updates, opt_state = tx.update(grads, state.opt_state, state.trainable)
@@ -226,4 +266,8 @@ def make_train_step(model, tx: optax.GradientTransformation, *, weights: LossWei
 
     state = TrainState(trainable=tr, frozen=fr, opt_state=tx.init(tr),
                        step=jnp.zeros((), jnp.int32), graphdef=graphdef)
-    return step, state
+    if mesh is None:
+        return jax.jit(step), state
+    rep = replicated(mesh)
+    return (jax.jit(step, in_shardings=(rep, batch_sharding(mesh)), out_shardings=(rep, rep)),
+            jax.device_put(state, rep))

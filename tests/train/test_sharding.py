@@ -1,0 +1,106 @@
+"""Data parallelism: a train step on a 4-device mesh (fake CPU devices) equals one device.
+
+``--xla_force_host_platform_device_count`` must be set before jax is imported, so the
+comparison runs in a subprocess (this file as a script) and prints its differences as JSON.
+"""
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+# Float32 sums over the batch run in another order once split over devices (per-device
+# partial sums, then an all-reduce). Measured on cpu-2core (4 fake devices, tiny model, 2
+# SGD steps at lr 0.1): losses 4.9e-7 relative, params 1.2e-7 absolute (params ~1). The
+# test uses SGD: Adam divides by sqrt(v), so where a gradient is ~0 its float noise becomes
+# a step of up to lr (measured 4.6e-4 after 3 Adam steps at lr 1e-3), not a sharding error.
+LOSS_RTOL = 1e-5
+PARAM_ATOL = 1e-6
+N_DEV = 4
+
+
+def _compare() -> dict:
+    import dataclasses
+
+    import jax
+    import numpy as np
+    import optax
+
+    from crayon_jax.model import config as mc
+    from crayon_jax.prompts import templates
+    from crayon_jax.train.step import (
+        LossWeights,
+        batch_from_loader,
+        data_mesh,
+        make_train_step,
+        shard_batch,
+    )
+
+    assert jax.device_count() == N_DEV, jax.devices()
+    B, L = 8, 170
+    rng = np.random.default_rng(0)
+    levels = [templates.LEVELS[i % 4] for i in range(B)]
+    d = dict(
+        image=rng.integers(0, 256, (B, 336, 336, 3), np.uint8),
+        question=np.array([templates.question_text(lv, rng.integers(0, 336, 2),
+                                                   *rng.integers(-50, 50, (3, 2)))
+                           for lv in levels]),
+        answer=np.array([templates.answer_text(rng.integers(0, 336, 2),
+                                               *rng.integers(-50, 50, (3, 3)))
+                         for _ in range(B)]),
+        level=np.array(levels), valid=np.arange(B) < B - 1,  # one padding example
+        K=np.tile(np.array([[500, 0, 168], [0, 500, 168], [0, 0, 1]], np.float32), (B, 1, 1)),
+        pose_cam=np.concatenate([rng.normal(size=(B, 1, 3)) + [0, 0, 5],
+                                 rng.normal(size=(B, 3, 3))], 1).astype(np.float32),
+        contact_px=rng.uniform(20, 300, (B, 2)).astype(np.float32),
+        up_px=rng.normal(size=(B, 2)).astype(np.float32) * 20,
+        forward_px=rng.normal(size=(B, 2)).astype(np.float32) * 20,
+        move_px=rng.normal(size=(B, 2)).astype(np.float32) * 10,
+        prompt_valid=np.ones((B, 4), bool))
+    batch = batch_from_loader(d, L)
+    mcfg = dataclasses.replace(mc.get_config("tiny"), max_prompt_len=L)
+
+    def run(mesh):
+        model = mcfg.create(jax.random.key(0))
+        tx = optax.chain(optax.clip_by_global_norm(1.0), optax.sgd(0.1))
+        step, state = make_train_step(model, tx, weights=LossWeights(), trainable=mc.TRAIN_ALL,
+                                      mesh=mesh)
+        b = batch if mesh is None else shard_batch(batch, mesh)
+        terms = []
+        for _ in range(2):
+            state, t = step(state, b)
+            terms.append({k: float(v) for k, v in t.items()})
+        return state, terms, b
+
+    ref, ref_terms, _ = run(None)
+    many, many_terms, sb = run(data_mesh())
+    leaves = lambda s: [np.asarray(x) for x in jax.tree_util.tree_leaves(s.trainable)]  # noqa: E731
+    diff = lambda a, b: max(float(np.max(np.abs(x - y))) for x, y in  # noqa: E731
+                            zip(leaves(a), leaves(b), strict=True))
+    rel = lambda a, b: max(abs(x[k] - y[k]) / max(abs(x[k]), 1e-12)  # noqa: E731
+                           for x, y in zip(a, b, strict=True) for k in x)
+    p = jax.tree_util.tree_leaves(many.trainable)[0]
+    return {"param_diff_4dev": diff(ref, many), "loss_rel_4dev": rel(ref_terms, many_terms),
+            "batch_devices": len(sb.image.sharding.device_set),
+            "batch_shard_rows": int(sb.image.addressable_shards[0].data.shape[0]),
+            "params_replicated": bool(p.sharding.is_fully_replicated),
+            "param_devices": len(p.sharding.device_set), "losses": many_terms[-1]}
+
+
+def test_sharded_step_on_4_fake_devices_equals_one_device():
+    root = Path(__file__).resolve().parents[2]
+    env = dict(os.environ, XLA_FLAGS=f"--xla_force_host_platform_device_count={N_DEV}",
+               JAX_PLATFORMS="cpu", PYTHONPATH=str(root))
+    out = subprocess.run([sys.executable, __file__], env=env, cwd=root, capture_output=True,
+                         text=True, timeout=300)
+    assert out.returncode == 0, out.stderr[-3000:]
+    r = json.loads(out.stdout.strip().splitlines()[-1])
+    assert r["batch_devices"] == N_DEV and r["batch_shard_rows"] == 8 // N_DEV, r
+    assert r["params_replicated"] and r["param_devices"] == N_DEV, r
+    assert r["loss_rel_4dev"] < LOSS_RTOL, r
+    assert r["param_diff_4dev"] < PARAM_ATOL, r
+
+
+if __name__ == "__main__":
+    print(json.dumps(_compare()))
