@@ -5,6 +5,8 @@
   python -m experiments.train --config debug --data runs/data_debug64 --out runs/train_debug
   python -m experiments.gen_data --config cpu --assets mjcf_assets --out runs/data_cpu
   python -m experiments.train --config cpu --data runs/data_cpu --out runs/train_cpu
+  python -m experiments.train --config paper_small --data runs/data_cpu --out /tmp/ps \
+      --steps 2 --warmup 1 --batch-size 2 --set val_samples=2 --set max_minutes=0  # smoke
 
 The summary is printed and written to ``<out>/summary.json``. The state is saved to
 ``<out>/ckpt.npz`` every ``ckpt_every`` steps (``--ckpt-every``) and at the end; the same
@@ -44,6 +46,10 @@ def main(argv=None) -> None:
                    "cap (stream configs; 0 = none)")
     p.add_argument("--init-from", default=None, help="override: checkpoint folder to start "
                    "from (stage 2)")
+    p.add_argument("--batch-size", type=int, default=None, help="override samples per step")
+    p.add_argument("--set", action="append", default=[], metavar="FIELD=VALUE",
+                   help="override any TrainConfig field (repeatable), e.g. --set "
+                   "val_samples=8 --set visual_prompt=false")
     p.add_argument("--fresh", action="store_true", help="delete <out>'s checkpoints and "
                    "metrics and start over")
     a = p.parse_args(argv)
@@ -54,13 +60,14 @@ def main(argv=None) -> None:
     enable_compile_cache()  # $CRAYON_JAX_COMPILE_CACHE=off disables it
 
     from crayon_jax.train import checkpoint, loop
-    from crayon_jax.train.config import get_config
+    from crayon_jax.train.config import get_config, parse_overrides
 
     over = {k: v for k, v in (("steps", a.steps), ("warmup", a.warmup), ("seed", a.seed),
                               ("level", a.level), ("ckpt_every", a.ckpt_every),
                               ("val_every", a.val_every), ("max_minutes", a.max_minutes),
-                              ("init_from", a.init_from))
+                              ("init_from", a.init_from), ("batch_size", a.batch_size))
             if v is not None}
+    over.update(parse_overrides(a.set))
     cfg = get_config(a.config, **over)
     out = Path(a.out or f"runs/train_{cfg.name}")
     if a.fresh:

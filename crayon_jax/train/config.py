@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import dataclasses
 import difflib
+import json
 
 from crayon_jax.data.loader import Augment
 from crayon_jax.model import config as mc
@@ -206,6 +207,74 @@ CONFIGS["no_prompt"] = _cpu_variant(
         "questions with their numbers). Expected about cpu's 20 min on cpu-2core. The "
         "checkpoint's meta records train_config.visual_prompt = false "
         "(loop.trained_with_visual_prompt), so evaluate it on clean images. Not run yet.")
+
+
+# -- paper_small (one GPU; not run yet) --------------------------------------------------------
+# Stage 1 from scratch as cpu (no adapters, L_T over the number slots, number-token init), on
+# the ``small`` model (bf16 compute, params float32), all prompt levels mixed and the
+# released code's augmentation. Stage 2: the preset's adapters (LoRA r=16, 10 prompt tokens
+# in all 6 LM layers) and the LM head on the frozen base, the paper's weights
+# 0.4 L_T + 0.3 L_P + 0.3 L_O. Step counts are a plan: max_minutes caps each stage so that
+# stage 1 + 2 fit the issue's 10-minute goal (train_small_minutes), and a capped run goes on
+# when started again with a higher cap.
+CONFIGS["paper_small"] = TrainConfig(
+    name="paper_small", model="small", stream=True, level="mixed", batch_size=64,
+    steps=3000, lr=1e-3, warmup=150, end_lr_frac=0.05, clip_norm=1.0, log_every=50,
+    ckpt_every=500, val_every=500, val_samples=512, val_level="d", max_minutes=7.0,
+    number_init=True, text_slots_only=True, **AUGMENT,
+    model_overrides=(("lora_rank", 0), ("adapter_len", 0), ("w_text", 1.0), ("w_proj", 0.3),
+                     ("w_ortho", 0.1)),
+    doc="python -m experiments.train --config paper_small --data runs/data_paper --out "
+        "runs/train_paper_small (one GPU): stage 1 of the small model (~35M params, 144 image "
+        "tokens, bf16 compute) on mixed levels with masked answers and prompt noise. Not run "
+        "yet; expected <= 7 min training wall (the max_minutes cap) on one H100, plus "
+        "compile and data loading. The host loader (one prefetch thread) made 550 samples/s "
+        "with this augmentation on cpu-2core (780 without), ~8.6 steps/s of 64: it may bound "
+        "the GPU step rate (3,000 steps >= 5.8 min). On cpu-2core 2 steps of batch 2 ran "
+        "(--steps 2 --warmup 1 --batch-size 2 --set val_samples=2 --set max_minutes=0, 24 s "
+        "incl. compile, 32.8M params); the CPU is far too slow for the run itself. Its "
+        "ckpt.npz is ~394 MB (params + Adam state): evaluate on the GPU machine.")
+CONFIGS["paper_small_adapt"] = dataclasses.replace(
+    CONFIGS["paper_small"], name="paper_small_adapt", trainable=mc.TRAIN_ADAPTERS,
+    init_from="runs/train_paper_small", steps=600, lr=5e-4, warmup=30, ckpt_every=200,
+    val_every=200, max_minutes=2.5, number_init=False,
+    # Augmentation stays on: the released code trains its adapters with --mlm.
+    model_overrides=(("w_text", 0.4), ("w_proj", 0.3), ("w_ortho", 0.3)),
+    doc="python -m experiments.train --config paper_small_adapt --data runs/data_paper --out "
+        "runs/train_paper_small_adapt (after paper_small, one GPU): stage 2, adapters + LM "
+        "head on the frozen stage-1 base, loss 0.4 L_T + 0.3 L_P + 0.3 L_O (L_T over the "
+        "number slots, as cpu_adapt), augmentation as stage 1. Not run yet; "
+        "expected <= 2.5 min training wall (max_minutes) on one H100.")
+
+
+def parse_overrides(items) -> dict:
+    """``{field: value}`` from ``"field=value"`` strings, each value read as its field's type.
+
+    Bools read ``true/false/1/0``; ``model_overrides`` reads a JSON list of pairs.
+
+    Raises:
+      KeyError: an unknown field (with a did-you-mean); ValueError: a malformed item/value.
+    """
+    fields = {f.name: f for f in dataclasses.fields(TrainConfig)}
+    out = {}
+    for item in items:
+        key, sep, text = item.partition("=")
+        if not sep:
+            raise ValueError(f"override {item!r}: expected field=value")
+        if key not in fields:
+            close = difflib.get_close_matches(key, fields, n=1)
+            hint = f"; did you mean {close[0]!r}?" if close else ""
+            raise KeyError(f"unknown train config field {key!r}{hint}")
+        default = fields[key].default
+        if key == "model_overrides":
+            out[key] = tuple(tuple(x) for x in json.loads(text))
+        elif isinstance(default, bool):
+            if text.lower() not in ("true", "false", "1", "0"):
+                raise ValueError(f"override {item!r}: {key} takes true or false")
+            out[key] = text.lower() in ("true", "1")
+        else:
+            out[key] = type(default)(text)
+    return out
 
 
 def get_config(name: str, **overrides) -> TrainConfig:
