@@ -27,7 +27,11 @@ mkdir -p "$OUT"
 nvidia-smi --query-gpu=name,memory.total --format=csv,noheader
 python3 -c "import jax, mujoco; print('jax', jax.__version__, jax.devices(), 'mujoco', mujoco.__version__)"
 VLA=""
-[ -f .stage/ckpt/ckpt.npz ] || [ -d .stage/ckpt/last ] && VLA=",vla:.stage/ckpt"
+VLA_ALL=""
+if [ -f .stage/ckpt/ckpt.npz ] || [ -d .stage/ckpt/last ]; then
+  VLA=",vla:.stage/ckpt"
+  VLA_ALL=",vla:.stage/ckpt,text-only:.stage/ckpt@d,best-of-8:.stage/ckpt@d"
+fi
 case "$STEP" in
   setup) ls /tmp/assets/mjcf_assets | head -3; ls /tmp/assets/mjcf_assets | wc -l ;;
   gputest) python3 -m pytest -m gpu -q -p no:cacheprovider tests/model/test_decode.py 2>&1 | tail -15 ;;
@@ -43,7 +47,7 @@ case "$STEP" in
   sweep)
     python3 -m experiments.eval --trialset "$TSET" --trialset-dir ".trialset_$TSET" \
       --assets /tmp/assets/mjcf_assets --split seen,unseen \
-      --policy "oracle,oracle~1,oracle~2,oracle~3,oracle~5,geometric,random$VLA" \
+      --policy "oracle,oracle~1,oracle~2,oracle~3,oracle~5,geometric,random$VLA_ALL" \
       --level a,b,c,d --preset strict_clear --backend mjx --batch ${BATCH:-512} \
       --compile-workers 6 --trialset-workers 14 --out /tmp/eval_mjx --no-progress 2>&1 | grep -v -i "warp\|face_norm\|RuntimeWarning" | tee "$OUT/sweep_mjx.log"
     (cd /tmp/eval_mjx && tar cJf "$OUT/eval_mjx.tar.xz" --exclude='records' . && tar cJf "$OUT/eval_mjx_records.tar.xz" records) ;;

@@ -43,12 +43,32 @@ def load_vla(ckpt_dir: str):
     from crayon_jax.train import checkpoint, loop
 
     if not Path(ckpt_dir).is_dir():
-        _fail(f"policy vla:{ckpt_dir}: no such checkpoint folder; train one with "
+        _fail(f"checkpoint {ckpt_dir}: no such folder; train one with "
               "python -m experiments.train (or pass an existing folder)")
     try:
         return loop.load_checkpoint_model(ckpt_dir)
     except (FileNotFoundError, checkpoint.CheckpointError, ValueError, KeyError) as e:
-        _fail(f"policy vla:{ckpt_dir}: {e}")
+        _fail(f"checkpoint {ckpt_dir}: {e}")
+
+
+def _check_visual_prompt(spec: str, kind: str, ckpt_dir: str) -> None:
+    """``no-prompt:`` needs a checkpoint trained on clean renders (``--config no_prompt``);
+    the prompted kinds need one trained with crayons drawn."""
+    from crayon_jax.train import checkpoint, loop
+
+    if not Path(ckpt_dir).is_dir():
+        return  # load_vla names the missing folder
+    try:
+        drawn = loop.trained_with_visual_prompt(ckpt_dir)
+    except (FileNotFoundError, checkpoint.CheckpointError, ValueError, KeyError) as e:
+        _fail(f"checkpoint {ckpt_dir}: {e}")
+    if kind == "no-prompt" and drawn:
+        _fail(f"--policy {spec}: {ckpt_dir} was trained with crayons drawn; no-prompt needs a "
+              f"model trained without them (experiments.train --config no_prompt), or use "
+              f"text-only:{ckpt_dir} for this model on clean renders")
+    if kind != "no-prompt" and kind != "text-only" and not drawn:
+        _fail(f"--policy {spec}: {ckpt_dir} was trained without visual prompts; evaluate it "
+              f"as no-prompt:{ckpt_dir}")
 
 
 def _check_writable(out: Path, create: bool = True, flag: str = "--out") -> None:
@@ -109,7 +129,8 @@ def parse_args(argv=None) -> argparse.Namespace:
         formatter_class=argparse.ArgumentDefaultsHelpFormatter)
     p.add_argument("--policy", default="oracle,geometric,random",
                    help="comma list of oracle | oracle~D | geometric | random | "
-                   "vla:<checkpoint dir>; NAME@LEVELS (e.g. geometric@d) runs that policy at "
+                   "vla:<checkpoint dir> | text-only:<dir> | no-prompt:<dir> | "
+                   "best-of-N:<dir>; NAME@LEVELS (e.g. geometric@d) runs that policy at "
                    "those levels only")
     p.add_argument("--trialset", default="shared", choices=sorted(trialset.CONFIGS),
                    help="named trial-set config")
@@ -189,11 +210,14 @@ def main(argv=None) -> None:
         _fail(f"--assets {a.assets}: no such folder; convert objects first "
               "(crayon-convert ../shared/partnet_mobility --out mjcf_assets)")
     for spec in specs:  # fail fast on names, before any compute
-        if not spec.startswith("vla:"):
-            try:
+        try:
+            ms = pol.model_spec(spec)
+            if ms is None:
                 pol.make_policy(spec)
-            except ValueError as e:
-                _fail(f"--policy: {e}")
+        except ValueError as e:
+            _fail(f"--policy: {e}")
+        if ms is not None:
+            _check_visual_prompt(spec, *ms)
     out = Path(a.out)
     _check_writable(out)
     tag = "_" + hashlib.sha1(",".join(ids + tuple(splits)).encode()).hexdigest()[:8] if (
@@ -263,7 +287,11 @@ def main(argv=None) -> None:
     summary = dict(args=vars(a), device=device, backend=backend, trialset=str(ts_dir),
                    trialset_summary=ts_summary, trialset_s=round(t_ts, 2),
                    sweep=stats.__dict__, trials_per_s=(stats.trials_run / stats.wall_s
-                                                       if stats.trials_run else None))
+                                                       if stats.trials_run else None),
+                   # compile separated: the main loop's time minus its waits for compiles
+                   trials_per_s_excl_compile=(
+                       stats.trials_run / (stats.wall_s - stats.wait_s)
+                       if stats.trials_run and stats.wall_s > stats.wait_s else None))
     write_atomic(out / "summary.json", json.dumps(summary, indent=1, default=str).encode())
     print(f"\nwrote {out}/table_*.md, rows_*.json/csv, plots and records; "
           f"{stats.trials_run} trials run in {stats.wall_s:.0f} s "

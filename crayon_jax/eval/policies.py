@@ -14,15 +14,24 @@ Every policy maps an ``EvalView`` (renders, drawn prompt, question text, camera)
   stroke's plane closest to that same prior (``lift.move_in_stroke_plane``).
 - ``random``: a uniformly random object pixel lifted with depth, uniformly random z, y, M.
 - ``vla:<checkpoint dir>``: a trained VLA (greedy constrained decoding of
-  ``model.policy.make_policy_fn``), its answer lifted by ``lift.pose_from_prediction``. The
-  model itself is loaded by the caller (``experiments/``), so ``eval/`` never imports
-  ``train/``.
+  ``model.policy.make_policy_fn``) on the prompted image and question, its answer lifted by
+  ``lift.pose_from_prediction``. The model itself is loaded by the caller (``experiments/``),
+  so ``eval/`` never imports ``train/``.
+- ``text-only:<dir>``: the same VLA given the clean render (no crayons drawn) and the full
+  question text: how much the drawn prompt adds for a model trained with it.
+- ``no-prompt:<dir>``: the paper's "w/o visual prompt" row: a VLA *trained* on clean renders
+  with the question text, evaluated the same way (the CLI checks that the checkpoint was
+  trained so).
+- ``best-of-N:<dir>`` (e.g. ``best-of-16:runs/train_cpu``): inference-time search. The greedy
+  answer plus N - 1 constrained samples (temperature 1) are scored by the VLA's own
+  log-likelihood (``model.policy.make_best_of_n_fn``) and the best is rolled out.
 """
 
 from __future__ import annotations
 
 import dataclasses
 import difflib
+import re
 from collections.abc import Callable
 
 import jax
@@ -33,7 +42,10 @@ from crayon_jax import constants, geometry
 from crayon_jax.prompts import extract, lift
 from crayon_jax.types import Camera, Observation, Pose, Prompt, tree_index
 
-POLICY_NAMES = ("oracle", "oracle~<mm = deg>", "geometric", "random", "vla:<checkpoint dir>")
+POLICY_NAMES = ("oracle", "oracle~<mm = deg>", "geometric", "random", "vla:<checkpoint dir>",
+                "text-only:<dir>", "no-prompt:<dir>", "best-of-<N>:<dir>")
+MODEL_KINDS = ("vla", "text-only", "no-prompt", "best-of-")  # specs <kind>:<checkpoint dir>
+_BEST_OF = re.compile(r"^best-of-(\d+)$")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -172,34 +184,45 @@ def random_policy(view: EvalView, key: jax.Array) -> Answer:
                             move_dir=nan(m)), reason=reason, contact_px=rc)
 
 
-def make_vla_policy(model, batch_size: int = 64) -> Policy:
-    """A policy answering with a trained VLA (greedy constrained decoding).
+def make_vla_policy(model, batch_size: int = 64, *, clean_image: bool = False,
+                    best_of: int = 1, temperature: float = 1.0) -> Policy:
+    """A policy answering with a trained VLA (constrained decoding).
 
-    The jitted decoder is built once (``make_policy_fn``); questions are tokenised with the
-    model's prompt length and each group is padded to a multiple of ``batch_size`` rows, so a
-    sweep compiles once per (batch shape, kept prompt length).
+    The jitted decoder is built once (``make_policy_fn``, or ``make_best_of_n_fn`` when
+    ``best_of > 1``); questions are tokenised with the model's prompt length and each group is
+    padded to a multiple of ``batch_size`` rows, so a sweep compiles once per (batch shape,
+    kept prompt length).
 
     Args:
       model: a ``VLA``; batch_size: rows per policy call.
+      clean_image: feed the render without crayons (``text-only`` / ``no-prompt``) instead of
+        the prompted image; the question text is the same.
+      best_of: candidates per observation (1: greedy decoding); temperature: their sampling
+        temperature.
     """
-    from crayon_jax.model.policy import make_policy_fn
+    from crayon_jax.model.policy import make_best_of_n_fn, make_policy_fn
     from crayon_jax.model.tokenizer import get_tokenizer
 
-    fn = make_policy_fn(model)
+    if best_of > 1:
+        search = make_best_of_n_fn(model, best_of, temperature)
+        fn = lambda obs, key: search(obs, key)[0]  # noqa: E731
+    else:
+        greedy = make_policy_fn(model)
+        fn = lambda obs, key: greedy(obs)  # noqa: E731
     L = model.cfg.max_prompt_len
     tok = get_tokenizer()
 
     def policy(view: EvalView, key: jax.Array) -> Answer:
-        del key
         n = view.n
         tokens, mask = tok.encode_prompts(view.question, L)
+        images = view.rgb if clean_image else view.image
         preds = []
-        for s in range(0, n, batch_size):
+        for j, s in enumerate(range(0, n, batch_size)):
             idx = np.arange(s, min(n, s + batch_size))
             pad = np.concatenate([idx, np.full(batch_size - len(idx), idx[-1])])
-            obs = Observation(image=jnp.asarray(view.image[pad]), tokens=jnp.asarray(tokens[pad]),
+            obs = Observation(image=jnp.asarray(images[pad]), tokens=jnp.asarray(tokens[pad]),
                               token_mask=jnp.asarray(mask[pad]))
-            out = jax.tree_util.tree_map(np.asarray, fn(obs))
+            out = jax.tree_util.tree_map(np.asarray, fn(obs, jax.random.fold_in(key, j)))
             k = len(idx)
             preds.append(jax.tree_util.tree_map(lambda x, k=k: x[:k], out))
         pred = jax.tree_util.tree_map(lambda *xs: np.concatenate(xs), *preds)
@@ -207,6 +230,24 @@ def make_vla_policy(model, batch_size: int = 64) -> Policy:
         return Answer(pose=pose, reason=reason, contact_px=np.asarray(pred.contact_px, np.float64))
 
     return policy
+
+
+def model_spec(spec: str) -> tuple[str, str] | None:
+    """``(kind, checkpoint dir)`` of a model-backed spec (``vla:``, ``text-only:``,
+    ``no-prompt:``, ``best-of-N:``), None for the others; kind keeps its N (``best-of-16``).
+
+    Raises:
+      ValueError: a model kind with no folder, or a malformed ``best-of-N``.
+    """
+    kind, sep, path = spec.partition(":")
+    if not sep or not (kind in MODEL_KINDS or kind.startswith("best-of")):
+        return None
+    if kind.startswith("best-of") and not _BEST_OF.match(kind):
+        raise ValueError(f"policy {spec!r}: write best-of-N:<checkpoint dir> with N >= 1, e.g. "
+                         "best-of-16:runs/train_cpu")
+    if not path:
+        raise ValueError(f"policy {spec!r}: name the checkpoint folder after the colon")
+    return kind, path
 
 
 LEVEL_FREE = ("oracle", "random")  # policies that ignore the drawn prompt
@@ -222,8 +263,9 @@ def make_policy(spec: str, load_model: Callable[[str], object] | None = None,
     """Resolves a policy spec (module doc).
 
     Args:
-      spec: ``oracle`` | ``geometric`` | ``random`` | ``vla:<checkpoint dir>``.
-      load_model: ``dir -> VLA`` used for ``vla:`` specs (supplied by the CLI).
+      spec: ``oracle`` | ``oracle~D`` | ``geometric`` | ``random`` | ``<kind>:<checkpoint dir>``
+        with kind ``vla``, ``text-only``, ``no-prompt`` or ``best-of-N``.
+      load_model: ``dir -> VLA`` used for model specs (supplied by the CLI).
       batch_size: VLA rows per call.
 
     Raises:
@@ -239,11 +281,19 @@ def make_policy(spec: str, load_model: Callable[[str], object] | None = None,
             raise ValueError(f"policy {spec!r}: write oracle~D with D in mm (= degrees), e.g. "
                              "oracle~3") from None
         return perturbed_oracle(d)
-    if spec.startswith("vla:"):
+    ms = model_spec(spec)
+    if ms is not None:
+        kind, path = ms
         if load_model is None:
             raise ValueError(f"policy {spec!r} needs a model loader (use the crayon-eval CLI)")
-        return make_vla_policy(load_model(spec[4:]), batch_size)
-    close = difflib.get_close_matches(spec, list(fixed) + ["vla:"], n=1)
+        m = _BEST_OF.match(kind)
+        best_of = int(m.group(1)) if m else 1
+        if m and best_of < 1:
+            raise ValueError(f"policy {spec!r}: N must be >= 1")
+        return make_vla_policy(load_model(path), batch_size,
+                               clean_image=kind in ("text-only", "no-prompt"), best_of=best_of)
+    close = difflib.get_close_matches(spec.partition(":")[0],
+                                      list(fixed) + [k.rstrip("-") for k in MODEL_KINDS], n=1)
     hint = f"; did you mean {close[0]!r}?" if close else ""
     raise ValueError(f"unknown policy {spec!r}{hint} known: {', '.join(POLICY_NAMES)}")
 

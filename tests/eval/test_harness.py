@@ -185,7 +185,9 @@ def test_unknown_names_and_writable_out_fail_cleanly(tmp_path):
     assert r.returncode == 2 and "no such folder" in r.stderr
     r = cli("--trialset", "debug", "--policy", f"vla:{tmp_path / 'nockpt'}",
             "--out", str(tmp_path / "o"))
-    assert r.returncode == 2 and "no such checkpoint folder" in r.stderr
+    assert r.returncode == 2 and "nockpt: no such folder" in r.stderr
+    r = cli("--trialset", "debug", "--policy", "best-of-x:runs/a", "--out", str(tmp_path / "o"))
+    assert r.returncode == 2 and "best-of-N" in r.stderr and "Traceback" not in r.stderr
     blocker = tmp_path / "a_file"
     blocker.write_text("")
     r = cli("--trialset", "debug", "--out", str(blocker / "x"))  # (a file, not a folder)
@@ -225,3 +227,36 @@ def test_vla_scores_every_liftable_answer(swept):
     assert all(np.isfinite(r["loglik"]) and r["loglik"] <= 0 for r in rows)
     table = report.auc_rows(rows)
     assert sum(t["n"] for t in table if t["column"].endswith("pooled")) == len(rows)
+
+
+def test_model_policies_text_only_and_best_of_n(swept):
+    """text-only feeds the clean render (same answers as the VLA on a view whose prompted
+    image is replaced by the render); best-of-1 is greedy; best-of-N answers every trial."""
+    import dataclasses
+
+    from crayon_jax.model import config as mc
+
+    groups, _, _ = swept
+    g = next(g for g in groups if g.n)
+    view = harness.make_view(g, harness.render_group(harness._scene_of(g, None), g), "d")
+    model = mc.get_config("tiny").create(jax.random.key(0))  # its answers read the image
+    load = lambda d: model  # noqa: E731
+    key = jax.random.key(0)
+    vla = pol.make_policy("vla:x", load_model=load, batch_size=4)
+    white = dataclasses.replace(view, image=np.full_like(view.image, 255))  # "prompted" image
+    a_text = pol.make_policy("text-only:x", load_model=load, batch_size=4)(white, key)
+    a_clean = vla(dataclasses.replace(white, image=view.rgb), key)
+    a_white = vla(white, key)
+    np.testing.assert_array_equal(a_text.contact_px, a_clean.contact_px)
+    np.testing.assert_array_equal(a_text.reason, a_clean.reason)
+    assert not np.array_equal(a_white.contact_px, a_clean.contact_px)  # the image mattered
+    a_vla = vla(view, key)
+    b1 = pol.make_policy("best-of-1:x", load_model=load, batch_size=4)(view, key)
+    np.testing.assert_array_equal(b1.contact_px, a_vla.contact_px)
+    b8 = pol.make_policy("best-of-8:x", load_model=load, batch_size=4)(view, key)
+    assert b8.reason.shape == (view.n,) and b8.contact_px.shape == (view.n, 2)
+    assert pol.model_spec("best-of-8:runs/a") == ("best-of-8", "runs/a")
+    assert pol.model_spec("geometric") is None
+    for bad in ("best-of-:runs/a", "text-only:"):
+        with pytest.raises(ValueError):
+            pol.model_spec(bad)
