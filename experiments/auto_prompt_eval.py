@@ -43,6 +43,32 @@ def build(views, per_view: int, seed: int):
     return np.stack(feats), {s: np.stack(o) for s, o in offs.items()}, np.array(oids)
 
 
+def save_scorer(path, params: dict, meta: dict) -> None:
+    """The trained scorer as an ``.npz`` (``auto.scorer_to_arrays``), written atomically."""
+    import io
+    from pathlib import Path
+
+    from crayon_jax.prompts import auto
+    from experiments._env import write_atomic
+
+    buf = io.BytesIO()
+    np.savez(buf, **auto.scorer_to_arrays(params, meta))
+    Path(path).parent.mkdir(parents=True, exist_ok=True)
+    write_atomic(Path(path), buf.getvalue())
+
+
+def load_scorer(path) -> tuple[dict, dict]:
+    """``(params, meta)`` of a scorer written by ``--save``.
+
+    Raises:
+      FileNotFoundError: no such file; ValueError: not a scorer file.
+    """
+    from crayon_jax.prompts import auto
+
+    with np.load(path) as f:
+        return auto.scorer_from_arrays(f, str(path))
+
+
 def main(argv=None) -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--assets", default="mjcf_assets")
@@ -52,7 +78,20 @@ def main(argv=None) -> None:
     ap.add_argument("--per-view", type=int, default=40)
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--out", default=None, help="write the summary JSON here")
+    ap.add_argument("--save", default=None,
+                    help="write the trained scorer here (.npz) for the eval policy auto:<vla>; "
+                    "every --train-ids object must then be of the train split")
     args = ap.parse_args(argv)
+    if args.save:
+        from crayon_jax.data import splits
+        from crayon_jax.sim import objects
+
+        bad = [i for i in args.train_ids
+               if splits.split_of(i, objects.load_asset(args.assets, i).category) != "train"]
+        if bad:
+            raise SystemExit(f"auto_prompt_eval: error: --save: --train-ids {bad} are not "
+                             "train-split objects; a scorer used in evaluation must not see "
+                             "test objects")
     import jax
 
     from crayon_jax.prompts import auto
@@ -90,6 +129,10 @@ def main(argv=None) -> None:
                        rule_within_step=float(np.mean(e_rule <= 11.25)))
         summ[s] = row
     print(json.dumps(summ, indent=1))
+    if args.save:
+        save_scorer(args.save, params, dict(train_ids=args.train_ids, views=args.views,
+                                            per_view=args.per_view, seed=args.seed,
+                                            held_out=summ))
     if args.out:
         with open(args.out, "w") as f:
             json.dump(summ, f, indent=1)

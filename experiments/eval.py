@@ -129,7 +129,7 @@ def parse_args(argv=None) -> argparse.Namespace:
         formatter_class=argparse.ArgumentDefaultsHelpFormatter)
     p.add_argument("--policy", default="oracle,geometric,random",
                    help="comma list of oracle | oracle~D | geometric | random | "
-                   "vla:<checkpoint dir> | text-only:<dir> | no-prompt:<dir> | "
+                   "vla:<checkpoint dir> | text-only:<dir> | no-prompt:<dir> | auto:<dir> | "
                    "best-of-N:<dir>; NAME@LEVELS (e.g. geometric@d) runs that policy at "
                    "those levels only")
     p.add_argument("--trialset", default="shared", choices=sorted(trialset.CONFIGS),
@@ -159,6 +159,9 @@ def parse_args(argv=None) -> argparse.Namespace:
     p.add_argument("--score-with", default="",
                    help="vla:<checkpoint dir>: score every simulated answer of the sweep with "
                    "this VLA's log-likelihood and report its AUC for success per category")
+    p.add_argument("--auto-scorer", default="runs/auto_scorer.npz",
+                   help="the automatic-prompt scorer auto:<dir> policies use (make it with "
+                   "python -m experiments.auto_prompt_eval --save FILE)")
     p.add_argument("--no-media", action="store_true",
                    help="skip the image grid and rollout frame strips")
     return p.parse_args(argv)
@@ -224,9 +227,21 @@ def main(argv=None) -> None:
         ids or cfg.source == "partnet") else ""
     ts_dir = Path(a.trialset_dir or f"runs/trialset_{cfg.name}{tag}")
     _check_writable(ts_dir, create=False, flag="--trialset-dir")
+    scorer = None
+    if any((pol.model_spec(sp) or ("",))[0] == "auto" for sp in specs):
+        from experiments.auto_prompt_eval import load_scorer
+
+        try:
+            scorer = load_scorer(a.auto_scorer)[0]
+        except FileNotFoundError:
+            _fail(f"--auto-scorer {a.auto_scorer}: no such file; train one with python -m "
+                  f"experiments.auto_prompt_eval --save {a.auto_scorer}")
+        except ValueError as e:
+            _fail(f"--auto-scorer: {e}")
     policies = {}
     for spec in specs:
-        policies[spec] = pol.make_policy(spec, load_model=load_vla, batch_size=a.batch)
+        policies[spec] = pol.make_policy(spec, load_model=load_vla, batch_size=a.batch,
+                                         auto_scorer=scorer)
     t0 = time.perf_counter()
     try:
         ts_summary = trialset.build(cfg, ts_dir, a.assets if cfg.source == "partnet" else None,

@@ -58,11 +58,12 @@ def _scene_of(group: Group, assets_root):
 
 
 def render_group(scene, group: Group) -> dict:
-    """Renders every view of a group (nominal lights): rgb, depth, object mask (host)."""
+    """Renders every view of a group (nominal lights): rgb, depth, object mask and target-part
+    mask (host)."""
     from crayon_jax.sim.render import SceneRenderer
 
     r = SceneRenderer(scene)
-    out = {"rgb": [], "depth": [], "mask": []}
+    out = {"rgb": [], "depth": [], "mask": [], "part": []}
     try:
         for i in range(group.n):
             cam = Camera(K=np.asarray(group.trials.camera.K[i]),
@@ -71,6 +72,7 @@ def render_group(scene, group: Group) -> dict:
             out["rgb"].append(rgb)
             out["depth"].append(depth)
             out["mask"].append(object_mask(seg))
+            out["part"].append(np.isin(seg, scene.target_bodies))
     finally:
         r.close()
     return {k: np.stack(v) for k, v in out.items()}
@@ -90,6 +92,7 @@ def make_view(group: Group, renders: dict, level: str) -> pol.EvalView:
         task = "pull" if float(t.task_sign[i]) > 0 else "push"
         questions.append(text.question_for(pr, lv, task))
     return pol.EvalView(rgb=renders["rgb"], depth=renders["depth"], object_mask=renders["mask"],
+                        part_mask=renders["part"],
                         camera=jax.tree_util.tree_map(np.asarray, cam), level=level,
                         image=np.stack(images), question=questions,
                         task_sign=np.asarray(t.task_sign), gt=jax.tree_util.tree_map(

@@ -22,6 +22,11 @@ Every policy maps an ``EvalView`` (renders, drawn prompt, question text, camera)
 - ``no-prompt:<dir>``: the paper's "w/o visual prompt" row: a VLA *trained* on clean renders
   with the question text, evaluated the same way (the CLI checks that the checkpoint was
   trained so).
+- ``auto:<dir>``: the paper's automatic prompts fed to the VLA. A level-(d) prompt is made
+  from the observation alone (``prompts.auto.auto_prompt``: the target part's box centre as
+  contact, a learned scorer choosing each stroke among 32 directions from depth-map features;
+  the scorer is trained on train-split objects by ``experiments.auto_prompt_eval --save``),
+  drawn and written as the question, and the VLA answers it. The GT prompt is not used.
 - ``best-of-N:<dir>`` (e.g. ``best-of-16:runs/train_cpu``): inference-time search. The greedy
   answer plus N - 1 constrained samples (temperature 1) are scored by the VLA's own
   log-likelihood (``model.policy.make_best_of_n_fn``) and the best is rolled out.
@@ -43,8 +48,8 @@ from crayon_jax.prompts import extract, lift
 from crayon_jax.types import Camera, Observation, Pose, Prompt, tree_index
 
 POLICY_NAMES = ("oracle", "oracle~<mm = deg>", "geometric", "random", "vla:<checkpoint dir>",
-                "text-only:<dir>", "no-prompt:<dir>", "best-of-<N>:<dir>")
-MODEL_KINDS = ("vla", "text-only", "no-prompt", "best-of-")  # specs <kind>:<checkpoint dir>
+                "text-only:<dir>", "no-prompt:<dir>", "auto:<dir>", "best-of-<N>:<dir>")
+MODEL_KINDS = ("vla", "text-only", "no-prompt", "auto", "best-of-")  # specs <kind>:<checkpoint dir>
 _BEST_OF = re.compile(r"^best-of-(\d+)$")
 
 
@@ -54,7 +59,9 @@ class EvalView:
 
     Attributes:
       rgb: ``[N, H, W, 3]`` uint8 render (no prompt); depth: ``[N, H, W]`` metric depth;
-      object_mask: ``[N, H, W]`` bool pixels of the object; camera: Camera ``[N]``.
+      object_mask: ``[N, H, W]`` bool pixels of the object; part_mask: ``[N, H, W]`` bool
+      pixels of the target link (the detector output ``auto`` starts from); camera: Camera
+      ``[N]``.
       level: prompt level; image: ``[N, H, W, 3]`` render with the level's crayons drawn;
       question: N question strings (the level's text, as in training).
       task_sign: ``[N]`` +1 pull / -1 push (in the question text too).
@@ -65,6 +72,7 @@ class EvalView:
     rgb: np.ndarray
     depth: np.ndarray
     object_mask: np.ndarray
+    part_mask: np.ndarray
     camera: Camera
     level: str
     image: np.ndarray
@@ -232,6 +240,41 @@ def make_vla_policy(model, batch_size: int = 64, *, clean_image: bool = False,
     return policy
 
 
+def make_auto_policy(inner: Policy, scorer: dict) -> Policy:
+    """A prompt-reading policy answering automatic level-(d) prompts (module doc, ``auto``).
+
+    Args:
+      inner: the policy that reads the prompted view (``make_vla_policy``); it gets the view
+        with ``image`` / ``question`` replaced by the automatic prompt's drawing and text.
+      scorer: ``prompts.auto`` stroke-scorer params.
+    """
+    from crayon_jax.prompts import auto, draw, text
+
+    def policy(view: EvalView, key: jax.Array) -> Answer:
+        n = view.n
+        images, questions, prompts = [], [], []
+        seen = np.ones(n, bool)
+        for i in range(n):
+            K = np.asarray(view.camera.K[i])
+            try:
+                pr = auto.auto_prompt(scorer, view.depth[i], K, view.part_mask[i])
+            except ValueError:  # the part is not visible: nothing to prompt
+                seen[i] = False
+                pr = tree_index(view.prompt, i)  # a placeholder drawing; the trial fails
+            pr = jax.tree_util.tree_map(np.asarray, pr)
+            prompts.append(pr)
+            images.append(draw.draw_prompt(view.rgb[i], pr, "d"))
+            task = "pull" if float(view.task_sign[i]) > 0 else "push"
+            questions.append(text.question_for(pr, "d", task))
+        auto_view = dataclasses.replace(view, level="d", image=np.stack(images),
+                                        question=questions)
+        ans = inner(auto_view, key)
+        reason = np.where(seen, ans.reason, constants.REASON_ID["off_object"]).astype(np.int32)
+        return dataclasses.replace(ans, reason=reason)
+
+    return policy
+
+
 def model_spec(spec: str) -> tuple[str, str] | None:
     """``(kind, checkpoint dir)`` of a model-backed spec (``vla:``, ``text-only:``,
     ``no-prompt:``, ``best-of-N:``), None for the others; kind keeps its N (``best-of-16``).
@@ -250,7 +293,7 @@ def model_spec(spec: str) -> tuple[str, str] | None:
     return kind, path
 
 
-LEVEL_FREE = ("oracle", "random")  # policies that ignore the drawn prompt
+LEVEL_FREE = ("oracle", "random", "auto")  # policies that ignore the drawn GT prompt
 
 
 def is_level_free(spec: str) -> bool:
@@ -259,13 +302,14 @@ def is_level_free(spec: str) -> bool:
 
 
 def make_policy(spec: str, load_model: Callable[[str], object] | None = None,
-                batch_size: int = 64) -> Policy:
+                batch_size: int = 64, auto_scorer: dict | None = None) -> Policy:
     """Resolves a policy spec (module doc).
 
     Args:
       spec: ``oracle`` | ``oracle~D`` | ``geometric`` | ``random`` | ``<kind>:<checkpoint dir>``
         with kind ``vla``, ``text-only``, ``no-prompt`` or ``best-of-N``.
       load_model: ``dir -> VLA`` used for model specs (supplied by the CLI).
+      auto_scorer: ``prompts.auto`` scorer params, needed by ``auto:`` specs.
       batch_size: VLA rows per call.
 
     Raises:
@@ -286,6 +330,11 @@ def make_policy(spec: str, load_model: Callable[[str], object] | None = None,
         kind, path = ms
         if load_model is None:
             raise ValueError(f"policy {spec!r} needs a model loader (use the crayon-eval CLI)")
+        if kind == "auto":
+            if auto_scorer is None:
+                raise ValueError(f"policy {spec!r} needs an auto-prompt scorer (crayon-eval "
+                                 "--auto-scorer FILE)")
+            return make_auto_policy(make_vla_policy(load_model(path), batch_size), auto_scorer)
         m = _BEST_OF.match(kind)
         best_of = int(m.group(1)) if m else 1
         if m and best_of < 1:

@@ -177,3 +177,36 @@ def auto_prompt(params: dict, depth: np.ndarray, K: np.ndarray, mask: np.ndarray
                   forward_px=jnp.asarray(off["forward"], jnp.float32),
                   move_px=jnp.asarray(off["move"], jnp.float32),
                   valid=jnp.ones(4, bool))
+
+
+
+def scorer_to_arrays(params: dict, meta: dict | None = None) -> dict[str, np.ndarray]:
+    """The three stroke scorers as flat arrays ``<stroke>/<name>`` plus a JSON ``meta`` (what
+    they were trained on), for an ``.npz`` file (``scorer_from_arrays`` reads it back)."""
+    import json
+
+    flat = {f"{s}/{k}": np.asarray(v) for s in STROKES for k, v in params[s].items()}
+    flat["meta"] = np.array(json.dumps(meta or {}))
+    return flat
+
+
+def scorer_from_arrays(arrays, name: str = "scorer") -> tuple[dict, dict]:
+    """``(params, meta)`` from ``scorer_to_arrays``'s arrays (a dict or an open ``.npz``).
+
+    Raises:
+      ValueError: not a scorer (names what is missing), or made for other features.
+    """
+    import json
+
+    keys = set(arrays.keys())
+    need = [f"{s}/{k}" for s in STROKES for k in ("w1", "b1", "w2")]
+    missing = [k for k in need if k not in keys]
+    if missing:
+        raise ValueError(f"{name} is not an auto-prompt scorer (missing {missing[0]})")
+    params = {s: {k: jnp.asarray(arrays[f"{s}/{k}"]) for k in ("w1", "b1", "w2")}
+              for s in STROKES}
+    meta = json.loads(str(arrays["meta"])) if "meta" in keys else {}
+    if params["up"]["w1"].shape[0] != N_FEATURES:
+        raise ValueError(f"{name}: scorer for {params['up']['w1'].shape[0]} features, this code "
+                         f"computes {N_FEATURES}; retrain it (experiments.auto_prompt_eval)")
+    return params, meta

@@ -260,3 +260,37 @@ def test_model_policies_text_only_and_best_of_n(swept):
     for bad in ("best-of-:runs/a", "text-only:"):
         with pytest.raises(ValueError):
             pol.model_spec(bad)
+
+
+def test_auto_policy_prompts_from_the_part_mask(swept):
+    """auto draws a level-(d) prompt from the target-part mask and depth alone (the GT prompt
+    is not used) and hands it to the prompt-reading policy."""
+    import dataclasses
+
+    from crayon_jax.prompts import auto, text
+
+    groups, _, _ = swept
+    g = next(g for g in groups if g.n)
+    view = harness.make_view(g, harness.render_group(harness._scene_of(g, None), g), "a")
+    assert view.part_mask.any(axis=(1, 2)).all()
+    assert not np.array_equal(view.part_mask, view.object_mask)  # the part, not the object
+    seen = {}
+
+    def spy(v, key):
+        seen["view"] = v
+        return pol.oracle(v, key)
+
+    scorer = auto.init_scorer(jax.random.PRNGKey(0))
+    ans = pol.make_auto_policy(spy, scorer)(view, jax.random.key(0))
+    v = seen["view"]
+    assert v.level == "d" and v.image.shape == view.image.shape
+    assert not np.array_equal(v.image, view.image)  # not the GT drawing
+    for i in range(view.n):
+        want = auto.auto_prompt(scorer, view.depth[i], np.asarray(view.camera.K[i]),
+                                view.part_mask[i])
+        task = "pull" if float(view.task_sign[i]) > 0 else "push"
+        assert v.question[i] == text.question_for(want, "d", task)
+    np.testing.assert_array_equal(ans.reason, 0)
+    hidden = dataclasses.replace(view, part_mask=np.zeros_like(view.part_mask))
+    ans = pol.make_auto_policy(spy, scorer)(hidden, jax.random.key(0))
+    assert np.all(ans.reason == constants.REASON_ID["off_object"])

@@ -57,3 +57,15 @@ def test_scorer_learns_a_learnable_rule_better_than_chance():
     pick = np.asarray(auto.score(params["up"], feats[192:]).argmax(-1))
     err = np.abs((pick - target[192:] + 16) % 32 - 16)
     assert np.mean(err <= 1) > 0.9
+
+
+
+def test_scorer_arrays_round_trip():
+    params = auto.init_scorer(jax.random.PRNGKey(3))
+    back, meta = auto.scorer_from_arrays(auto.scorer_to_arrays(params, {"train_ids": ["7221"]}))
+    assert meta == {"train_ids": ["7221"]}
+    f = np.random.default_rng(0).normal(size=(2, auto.N_CANDIDATES, auto.N_FEATURES))
+    for s in auto.STROKES:
+        np.testing.assert_array_equal(auto.score(back[s], f), auto.score(params[s], f))
+    with pytest.raises(ValueError, match="not an auto-prompt scorer"):
+        auto.scorer_from_arrays({"x": np.zeros(2)})
