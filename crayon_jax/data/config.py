@@ -3,9 +3,9 @@
 from __future__ import annotations
 
 import dataclasses
-import difflib
 
 from crayon_jax.data import splits
+from crayon_jax.names import did_you_mean
 
 
 @dataclasses.dataclass(frozen=True)
@@ -116,7 +116,6 @@ def get_config(name: str, **overrides) -> DataConfig:
       KeyError: unknown name (with a did-you-mean suggestion).
     """
     if name not in CONFIGS:
-        close = difflib.get_close_matches(name, CONFIGS, n=1)
-        hint = f"; did you mean {close[0]!r}?" if close else ""
-        raise KeyError(f"unknown data config {name!r}{hint} known: {sorted(CONFIGS)}")
+        raise KeyError(f"unknown data config {name!r}{did_you_mean(name, CONFIGS)} "
+                       f"known: {sorted(CONFIGS)}")
     return dataclasses.replace(CONFIGS[name], **overrides)

@@ -35,7 +35,6 @@ Every policy maps an ``EvalView`` (renders, drawn prompt, question text, camera)
 from __future__ import annotations
 
 import dataclasses
-import difflib
 import re
 from collections.abc import Callable
 
@@ -44,6 +43,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from crayon_jax import constants, geometry
+from crayon_jax.names import did_you_mean
 from crayon_jax.prompts import extract, lift
 from crayon_jax.types import Camera, Observation, Pose, Prompt, tree_index
 
@@ -341,9 +341,8 @@ def make_policy(spec: str, load_model: Callable[[str], object] | None = None,
             raise ValueError(f"policy {spec!r}: N must be >= 1")
         return make_vla_policy(load_model(path), batch_size,
                                clean_image=kind in ("text-only", "no-prompt"), best_of=best_of)
-    close = difflib.get_close_matches(spec.partition(":")[0],
-                                      list(fixed) + [k.rstrip("-") for k in MODEL_KINDS], n=1)
-    hint = f"; did you mean {close[0]!r}?" if close else ""
+    hint = did_you_mean(spec.partition(":")[0],
+                        list(fixed) + [k.rstrip("-") for k in MODEL_KINDS])
     raise ValueError(f"unknown policy {spec!r}{hint} known: {', '.join(POLICY_NAMES)}")
 
 

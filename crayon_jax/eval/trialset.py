@@ -17,7 +17,6 @@ jitter), so the files stay small.
 from __future__ import annotations
 
 import dataclasses
-import difflib
 import json
 import os
 from pathlib import Path
@@ -29,6 +28,7 @@ import numpy as np
 from crayon_jax import geometry
 from crayon_jax.data import generate
 from crayon_jax.data.config import DataConfig
+from crayon_jax.names import did_you_mean
 from crayon_jax.sim import config as sim_config
 from crayon_jax.types import Camera, Outcome, Pose, Trial
 
@@ -128,9 +128,8 @@ def get_config(name: str, **overrides) -> TrialSetConfig:
       KeyError: unknown name (with a did-you-mean suggestion).
     """
     if name not in CONFIGS:
-        close = difflib.get_close_matches(name, CONFIGS, n=1)
-        hint = f"; did you mean {close[0]!r}?" if close else ""
-        raise KeyError(f"unknown trial-set config {name!r}{hint} known: {sorted(CONFIGS)}")
+        raise KeyError(f"unknown trial-set config {name!r}{did_you_mean(name, CONFIGS)} "
+                       f"known: {sorted(CONFIGS)}")
     return dataclasses.replace(CONFIGS[name], **overrides)
 
 

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import dataclasses
-import difflib
 import re
 
 import jax
@@ -14,6 +13,7 @@ from flax import nnx
 from crayon_jax import constants
 from crayon_jax.model.freeze import path_str as _path_str
 from crayon_jax.model.tokenizer import get_tokenizer
+from crayon_jax.names import did_you_mean
 from crayon_jax.types import Observation
 
 # Freeze filters (regex over "/"-joined param paths, e.g. "lm/blocks/3/attn/q/lora_b").
@@ -200,7 +200,6 @@ CONFIGS: dict[str, ModelConfig] = {
 def get_config(name: str) -> ModelConfig:
     """A preset by name, with a "did you mean" for typos."""
     if name not in CONFIGS:
-        close = difflib.get_close_matches(name, CONFIGS, n=1)
-        hint = f"; did you mean {close[0]!r}?" if close else ""
-        raise ValueError(f"unknown model config {name!r}{hint} (have {sorted(CONFIGS)})")
+        raise ValueError(f"unknown model config {name!r}{did_you_mean(name, CONFIGS)} "
+                         f"(have {sorted(CONFIGS)})")
     return CONFIGS[name]

@@ -3,7 +3,8 @@
 from __future__ import annotations
 
 import dataclasses
-import difflib
+
+from crayon_jax.names import did_you_mean
 
 
 @dataclasses.dataclass(frozen=True)
@@ -132,7 +133,6 @@ def get_preset(name: str) -> Protocol:
       KeyError: unknown preset name.
     """
     if name not in PRESETS:
-        close = difflib.get_close_matches(name, PRESETS, n=1)
-        hint = f" Did you mean {close[0]!r}?" if close else ""
-        raise KeyError(f"Unknown protocol preset {name!r}; known: {sorted(PRESETS)}.{hint}")
+        raise KeyError(f"unknown protocol preset {name!r}{did_you_mean(name, PRESETS)} "
+                       f"known: {sorted(PRESETS)}")
     return PRESETS[name]

@@ -3,11 +3,11 @@
 from __future__ import annotations
 
 import dataclasses
-import difflib
 import json
 
 from crayon_jax.data.loader import Augment
 from crayon_jax.model import config as mc
+from crayon_jax.names import did_you_mean
 
 
 @dataclasses.dataclass(frozen=True)
@@ -262,9 +262,7 @@ def parse_overrides(items) -> dict:
         if not sep:
             raise ValueError(f"override {item!r}: expected field=value")
         if key not in fields:
-            close = difflib.get_close_matches(key, fields, n=1)
-            hint = f"; did you mean {close[0]!r}?" if close else ""
-            raise KeyError(f"unknown train config field {key!r}{hint}")
+            raise KeyError(f"unknown train config field {key!r}{did_you_mean(key, fields)}")
         default = fields[key].default
         if key == "model_overrides":
             out[key] = tuple(tuple(x) for x in json.loads(text))
@@ -284,7 +282,6 @@ def get_config(name: str, **overrides) -> TrainConfig:
       KeyError: unknown name.
     """
     if name not in CONFIGS:
-        close = difflib.get_close_matches(name, CONFIGS, n=1)
-        hint = f"; did you mean {close[0]!r}?" if close else ""
-        raise KeyError(f"unknown train config {name!r}{hint} known: {sorted(CONFIGS)}")
+        raise KeyError(f"unknown train config {name!r}{did_you_mean(name, CONFIGS)} "
+                       f"known: {sorted(CONFIGS)}")
     return dataclasses.replace(CONFIGS[name], **overrides)

@@ -118,7 +118,7 @@ def test_unknown_joint_and_preset_raise():
     fx = fixtures.make_fixture("cabinet")
     with pytest.raises(KeyError, match="movable joints"):
         scene_lib.build_scene(fx.spec, "drawer_slid", collision_geoms=fx.collision_geoms)
-    with pytest.raises(KeyError, match="Did you mean 'strict'"):
+    with pytest.raises(KeyError, match="did you mean 'strict'"):
         config.get_preset("strikt")
     with pytest.raises(KeyError, match="known fixtures"):
         fixtures.make_fixture("fridge")
