@@ -7,6 +7,7 @@
 #   .stage/cache/panda_hand/    the Panda hand meshes (no network there)
 #   .trialset_$TSET/      the eval trial set built on the CPU (TSET=shared by default)
 #   .stage/ckpt/                optional: a VLA checkpoint folder to evaluate (vla:.stage/ckpt)
+#   .stage/auto_scorer.npz      optional: the auto-prompt scorer (auto_prompt_eval --save)
 # Usage: bash benchmarks/gpu_eval.sh STEP   with STEP = setup | gputest | trialset | sweep |
 #        sweep_small (oracle, geometric, random, VLA at level d only) | partnet | native
 set -uo pipefail
@@ -31,6 +32,7 @@ VLA_ALL=""
 if [ -f .stage/ckpt/ckpt.npz ] || [ -d .stage/ckpt/last ]; then
   VLA=",vla:.stage/ckpt"
   VLA_ALL=",vla:.stage/ckpt,text-only:.stage/ckpt@d,best-of-8:.stage/ckpt@d"
+  [ -f .stage/auto_scorer.npz ] && VLA_ALL="$VLA_ALL,auto:.stage/ckpt"
 fi
 case "$STEP" in
   setup) ls /tmp/assets/mjcf_assets | head -3; ls /tmp/assets/mjcf_assets | wc -l ;;
@@ -49,6 +51,7 @@ case "$STEP" in
       --assets /tmp/assets/mjcf_assets --split seen,unseen \
       --policy "oracle,oracle~1,oracle~2,oracle~3,oracle~5,geometric,random$VLA_ALL" \
       --level a,b,c,d --preset strict_clear --backend mjx --batch ${BATCH:-512} \
+      --auto-scorer .stage/auto_scorer.npz \
       --compile-workers 6 --trialset-workers 14 --out /tmp/eval_mjx --no-progress 2>&1 | grep -v -i "warp\|face_norm\|RuntimeWarning" | tee "$OUT/sweep_mjx.log"
     (cd /tmp/eval_mjx && tar cJf "$OUT/eval_mjx.tar.xz" --exclude='records' . && tar cJf "$OUT/eval_mjx_records.tar.xz" records) ;;
   sweep_small)

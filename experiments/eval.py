@@ -9,7 +9,8 @@ Builds (or reuses) the eval trial set (``--trialset``, stored in ``--trialset-di
 resumable per scene group, and writes into ``--out``: ``table_<preset>.md`` (Table 1 layout with
 trial counts and Wilson 95% intervals, the paper's averages beside ours), ``rows_<preset>.json``
 and ``.csv``, ``reasons_<preset>.md``, ``categories_<preset>.png``, ``error_vs_success.png``,
-``summary.json`` (timings, trial counts, device) and the per-trial records under ``records/``.
+``summary.json`` (timings, trial counts, device; ``sweeps.jsonl`` keeps every call's) and the
+per-trial records under ``records/``.
 """
 
 from __future__ import annotations
@@ -308,6 +309,8 @@ def main(argv=None) -> None:
                        stats.trials_run / (stats.wall_s - stats.wait_s)
                        if stats.trials_run and stats.wall_s > stats.wait_s else None))
     write_atomic(out / "summary.json", json.dumps(summary, indent=1, default=str).encode())
+    with open(out / "sweeps.jsonl", "a") as f:  # every call's summary (summary.json: the last)
+        f.write(json.dumps(summary, default=str) + "\n")
     print(f"\nwrote {out}/table_*.md, rows_*.json/csv, plots and records; "
           f"{stats.trials_run} trials run in {stats.wall_s:.0f} s "
           f"(render {stats.render_s:.0f} s, policy {stats.policy_s:.0f} s, "

@@ -197,6 +197,19 @@ CONFIGS["cpu_aug"] = _cpu_variant(
         "samples, 10-40 %). Expected about cpu's 20 min on cpu-2core. Not run yet.")
 
 
+# Copy first, then crayons: stage 1 of ``cpu`` on prompted images had not learned to copy the
+# question's contact pixel after 2,000 steps (7.8 % within 5 px), while the same run on clean
+# images (``no_prompt``) had (88 %, the copy forming between steps 400 and 800). This
+# continues the no_prompt model on the prompted images, all params, so the crayons are added
+# to a model that already copies.
+CONFIGS["cpu_np_then_vp"] = _cpu_variant(
+    "cpu_np_then_vp", init_from="runs/train_no_prompt", steps=1000, lr=2e-3, warmup=50,
+    number_init=False,
+    doc="nice -n 5 python -m experiments.train --config cpu_np_then_vp --data runs/data_cpu "
+        "--out runs/train_cpu_np_then_vp (after no_prompt): 1,000 more steps of the no_prompt "
+        "model on level-(d) images with the crayons drawn. RESULTS.md, Training.")
+
+
 # The paper's "w/o visual prompt" ablation: cpu on the clean renders. The shards store the
 # render without crayons ("rgb") and the loader draws the level's prompt per batch, so
 # nothing is regenerated: visual_prompt=False skips the drawing (training and validation).
