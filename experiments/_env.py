@@ -3,7 +3,6 @@
 import ctypes.util
 import os
 import pathlib
-import tempfile
 
 
 def setup_gl() -> None:
@@ -45,9 +44,6 @@ def enable_compile_cache(path: str | None = None, min_compile_s: float = 2.0) ->
 def write_atomic(path: pathlib.Path, data: bytes) -> None:
     """Writes ``data`` to ``path`` via a temp file in the same folder and ``os.replace``, so a
     killed run never leaves a half-written file (creates the folder)."""
-    path = pathlib.Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.name + ".")
-    with os.fdopen(fd, "wb") as f:
-        f.write(data)
-    os.replace(tmp, path)
+    from crayon_jax import fileio
+
+    fileio.write_bytes(path, data)

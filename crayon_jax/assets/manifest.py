@@ -47,9 +47,9 @@ from __future__ import annotations
 
 import datetime
 import json
-import os
-import tempfile
 from pathlib import Path
+
+from crayon_jax import fileio
 
 SCHEMA_VERSION = 1
 STATUSES = ("ok", "unstable", "skipped")
@@ -100,11 +100,7 @@ def empty_record(object_id: str, category: str = "") -> dict:
 
 def write_json_atomic(path: str | Path, obj) -> None:
     """Write JSON to `path` via a temp file in the same folder and os.replace."""
-    path = Path(path)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=".tmp_", suffix=".json")
-    with os.fdopen(fd, "w") as fh:
-        json.dump(obj, fh, indent=1, sort_keys=False)
-    os.replace(tmp, path)
+    fileio.write_json(path, obj)
 
 
 def build_manifest(out_root: str | Path, dataset_root: str, config: dict) -> dict:

@@ -29,12 +29,12 @@ from __future__ import annotations
 
 import dataclasses
 import hashlib
-import os
-import tempfile
 from pathlib import Path
 
 import numpy as np
 import trimesh
+
+from crayon_jax import fileio
 
 
 class MeshError(ValueError):
@@ -400,12 +400,7 @@ def _coacd(mesh: trimesh.Trimesh, cfg: HullConfig, cache_dir=None) -> list[np.nd
 
 def _save_npz(path: Path, arrays: dict) -> None:
     """Write an .npz atomically (temp file in the same folder, then os.replace)."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, suffix=".npz.tmp")
-    os.close(fd)
-    with open(tmp, "wb") as fh:
-        np.savez(fh, **arrays)
-    os.replace(tmp, path)
+    fileio.write_npz(path, arrays)
 
 
 def decompose(pieces: list[trimesh.Trimesh], cfg: HullConfig, cache_dir=None) -> list:

@@ -24,7 +24,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from crayon_jax import constants, geometry
+from crayon_jax import constants, fileio, geometry
 from crayon_jax.data import labels, splits
 from crayon_jax.data.config import DataConfig
 from crayon_jax.prompts import draw, templates, text
@@ -318,19 +318,12 @@ def shard_path(out_dir: Path, index: int) -> Path:
 
 def write_atomic(path: Path, arrays: dict) -> None:
     """Writes an ``.npz`` via a temp file in the same folder and an atomic rename."""
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-    with open(tmp, "wb") as f:
-        np.savez_compressed(f, **arrays)
-        f.flush()
-        os.fsync(f.fileno())
-    os.replace(tmp, path)
+    fileio.write_npz(path, arrays, compressed=True, fsync=True)
 
 
 def write_json_atomic(path: Path, obj) -> None:
     """Writes ``obj`` as indented JSON via a temp file in the same folder and an atomic rename."""
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-    tmp.write_text(json.dumps(obj, indent=1) + "\n")
-    os.replace(tmp, path)
+    fileio.write_json(path, obj)
 
 
 def shard_count(path: Path) -> int:

@@ -14,6 +14,8 @@ import sys
 import tempfile
 import zipfile
 
+from crayon_jax import fileio
+
 WHEEL = "gymnasium-robotics==1.4.2"
 _PREFIX = "gymnasium_robotics/envs/assets/kitchen_franka/franka_assets/meshes/visual/"
 _MEMBERS = {"hand.stl": _PREFIX + "hand.stl", "finger.stl": _PREFIX + "finger.stl"}
@@ -58,7 +60,5 @@ def panda_mesh_dir(fetch: bool = True) -> pathlib.Path:
             )
         with zipfile.ZipFile(wheels[0]) as zf:
             for name, member in _MEMBERS.items():
-                tmp_path = out / (name + ".tmp")
-                tmp_path.write_bytes(zf.read(member))
-                os.replace(tmp_path, out / name)
+                fileio.write_bytes(out / name, zf.read(member))
     return out

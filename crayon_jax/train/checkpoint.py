@@ -11,13 +11,13 @@ model fails with the first mismatching path instead of loading garbage.
 from __future__ import annotations
 
 import json
-import os
-import tempfile
 from pathlib import Path
 
 import jax
 import jax.numpy as jnp
 import numpy as np
+
+from crayon_jax import fileio
 
 CKPT_NAME = "ckpt.npz"
 _META = "__meta__"
@@ -54,14 +54,7 @@ def save(ckpt_dir: str | Path, state, meta: dict) -> Path:
     path.parent.mkdir(parents=True, exist_ok=True)
     arrays = {f"{i:05d}{k}": np.asarray(x) for i, (k, x) in enumerate(_leaves(state))}
     arrays[_META] = np.frombuffer(json.dumps(meta).encode(), np.uint8)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=CKPT_NAME + ".", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "wb") as f:
-            np.savez(f, **arrays)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+    fileio.write_npz(path, arrays, fsync=True)
     return path
 
 

@@ -11,7 +11,6 @@ import dataclasses
 import hashlib
 import itertools
 import json
-import os
 import time
 from pathlib import Path
 
@@ -20,6 +19,7 @@ import numpy as np
 import optax
 from flax import nnx
 
+from crayon_jax import fileio
 from crayon_jax.data import loader
 from crayon_jax.model import config as mc
 from crayon_jax.model import decode
@@ -328,9 +328,7 @@ def _stream_fingerprint(cfg: TrainConfig, stream: loader.ShardStream, val: tuple
 
 
 def _write_jsonl(path: Path, records: list[dict]) -> None:
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text("".join(json.dumps(r) + "\n" for r in records))
-    os.replace(tmp, path)
+    fileio.write_bytes(path, "".join(json.dumps(r) + "\n" for r in records).encode())
 
 
 def train(cfg: TrainConfig, data_root: str | Path, out_dir: str | Path, log=None,

@@ -6,10 +6,12 @@ from pathlib import Path
 import crayon_jax.train
 
 # prompts.templates is the one text source of truth that model/ and losses.py read as well;
-# names.py is the one "did you mean" lookup (a leaf module, stdlib only).
+# names.py (the one "did you mean" lookup) and fileio.py (the one atomic writer) are leaf
+# modules (stdlib and numpy only).
 ALLOWED = ("crayon_jax.model", "crayon_jax.losses", "crayon_jax.data.loader",
            "crayon_jax.train", "crayon_jax.types", "crayon_jax.geometry",
-           "crayon_jax.constants", "crayon_jax.prompts.templates", "crayon_jax.names")
+           "crayon_jax.constants", "crayon_jax.prompts.templates", "crayon_jax.names",
+           "crayon_jax.fileio")
 
 
 def _imports(path: Path):
