@@ -134,6 +134,11 @@ CONFIGS = {
 }
 
 
+# Stage 1 from scratch (cpu, paper_small): no adapters; L_T over the number slots carries the
+# answer, L_P / L_O shape the direction bins.
+STAGE1_OVERRIDES = (("lora_rank", 0), ("adapter_len", 0), ("w_text", 1.0), ("w_proj", 0.3),
+                    ("w_ortho", 0.1))
+
 CONFIGS["cpu"] = TrainConfig(
     name="cpu", model="cpu", stream=True, level="d", batch_size=16, steps=2000, lr=5e-3,
     warmup=100, end_lr_frac=0.05, clip_norm=1.0, log_every=25, ckpt_every=200,
@@ -144,8 +149,7 @@ CONFIGS["cpu"] = TrainConfig(
     # the direction bins. A first run at lr 1e-2 with L_T over all 68 answer tokens
     # (runs/train_cpu_try1) stalled: L_T 0.74-0.79 from step 125 to 475, val accuracy 0 at
     # step 400; hence slots only and lr 5e-3.
-    model_overrides=(("lora_rank", 0), ("adapter_len", 0), ("w_text", 1.0), ("w_proj", 0.3),
-                     ("w_ortho", 0.1)),
+    model_overrides=STAGE1_OVERRIDES,
     doc="nice -n 5 python -m experiments.train --config cpu --data runs/data_cpu --out "
         "runs/train_cpu: stage 1 of the cpu model (428k params) on level-(d) prompts of the "
         "cpu dataset (2,634 samples of 72 train objects), validated on the 10 held-out "
@@ -235,8 +239,7 @@ CONFIGS["paper_small"] = TrainConfig(
     steps=3000, lr=1e-3, warmup=150, end_lr_frac=0.05, clip_norm=1.0, log_every=50,
     ckpt_every=500, val_every=500, val_samples=512, val_level="d", max_minutes=7.0,
     number_init=True, text_slots_only=True, **AUGMENT,
-    model_overrides=(("lora_rank", 0), ("adapter_len", 0), ("w_text", 1.0), ("w_proj", 0.3),
-                     ("w_ortho", 0.1)),
+    model_overrides=STAGE1_OVERRIDES,
     doc="python -m experiments.train --config paper_small --data runs/data_paper --out "
         "runs/train_paper_small (one GPU): stage 1 of the small model (~35M params, 144 image "
         "tokens, bf16 compute) on mixed levels with masked answers and prompt noise. Not run "
