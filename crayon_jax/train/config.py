@@ -198,7 +198,9 @@ CONFIGS["cpu_aug"] = _cpu_variant(
     "cpu_aug", **AUGMENT,
     doc="nice -n 5 python -m experiments.train --config cpu_aug --data runs/data_cpu --out "
         "runs/train_cpu_aug: cpu with masked answers (25 %) and prompt noise (25 % of "
-        "samples, 10-40 %). Expected about cpu's 20 min on cpu-2core. Not run yet.")
+        "samples, 10-40 %). Measured 2026-12-17 on cpu-2core: 14.1 min; validation contact "
+        "within 5 px 0.8 % (cpu: 7.8 %), z / y / moving 76.2 / 34.8 / 69.1 %; closed loop "
+        "0.12 / 0.06 (RESULTS.md).")
 
 
 # Copy first, then crayons: stage 1 of ``cpu`` on prompted images had not learned to copy the
@@ -211,7 +213,10 @@ CONFIGS["cpu_np_then_vp"] = _cpu_variant(
     number_init=False,
     doc="nice -n 5 python -m experiments.train --config cpu_np_then_vp --data runs/data_cpu "
         "--out runs/train_cpu_np_then_vp (after no_prompt): 1,000 more steps of the no_prompt "
-        "model on level-(d) images with the crayons drawn. RESULTS.md, Training.")
+        "model on level-(d) images with the crayons drawn. Measured 2026-12-18 on cpu-2core: "
+        "7.4 min (25.0 min with no_prompt); validation contact within 5 px 89.5 %, z / y / "
+        "moving within 15 deg 64.8 / 36.3 / 75.4 %; closed loop (large trial set, "
+        "strict_clear, level d) 0.81 seen / 0.67 unseen. RESULTS.md, Training.")
 
 
 # The paper's "w/o visual prompt" ablation: cpu on the clean renders. The shards store the
@@ -221,9 +226,11 @@ CONFIGS["no_prompt"] = _cpu_variant(
     "no_prompt", visual_prompt=False,
     doc="nice -n 5 python -m experiments.train --config no_prompt --data runs/data_cpu --out "
         "runs/train_no_prompt: cpu without the visual prompt (clean images, the same level-(d) "
-        "questions with their numbers). Expected about cpu's 20 min on cpu-2core. The "
-        "checkpoint's meta records train_config.visual_prompt = false "
-        "(loop.trained_with_visual_prompt), so evaluate it on clean images. Not run yet.")
+        "questions with their numbers). The checkpoint's meta records "
+        "train_config.visual_prompt = false (loop.trained_with_visual_prompt): evaluate it as "
+        "no-prompt:<dir>. Measured 2026-12-17 on cpu-2core: 17.6 min; validation contact "
+        "within 5 px 88.3 % (the copy forms at steps 400-800), z / y / moving 68.0 / 36.7 / "
+        "72.3 %; closed loop 0.74 seen / 0.55 unseen (RESULTS.md).")
 
 
 # -- paper_small (one GPU; not run yet) --------------------------------------------------------
