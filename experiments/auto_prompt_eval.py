@@ -45,16 +45,10 @@ def build(views, per_view: int, seed: int):
 
 def save_scorer(path, params: dict, meta: dict) -> None:
     """The trained scorer as an ``.npz`` (``auto.scorer_to_arrays``), written atomically."""
-    import io
-    from pathlib import Path
-
+    from crayon_jax import fileio
     from crayon_jax.prompts import auto
-    from experiments._env import write_atomic
 
-    buf = io.BytesIO()
-    np.savez(buf, **auto.scorer_to_arrays(params, meta))
-    Path(path).parent.mkdir(parents=True, exist_ok=True)
-    write_atomic(Path(path), buf.getvalue())
+    fileio.write_npz(path, auto.scorer_to_arrays(params, meta))
 
 
 def load_scorer(path) -> tuple[dict, dict]:
@@ -134,8 +128,9 @@ def main(argv=None) -> None:
                                             per_view=args.per_view, seed=args.seed,
                                             held_out=summ))
     if args.out:
-        with open(args.out, "w") as f:
-            json.dump(summ, f, indent=1)
+        from crayon_jax import fileio
+
+        fileio.write_json(args.out, summ)
 
 
 if __name__ == "__main__":

@@ -67,7 +67,7 @@ def _check_visual_prompt(spec: str, kind: str, ckpt_dir: str) -> None:
         _fail(f"--policy {spec}: {ckpt_dir} was trained with crayons drawn; no-prompt needs a "
               f"model trained without them (experiments.train --config no_prompt), or use "
               f"text-only:{ckpt_dir} for this model on clean renders")
-    if kind != "no-prompt" and kind != "text-only" and not drawn:
+    if kind not in ("no-prompt", "text-only") and not drawn:
         _fail(f"--policy {spec}: {ckpt_dir} was trained without visual prompts; evaluate it "
               f"as no-prompt:{ckpt_dir}")
 
@@ -213,6 +213,7 @@ def main(argv=None) -> None:
     elif not Path(a.assets).is_dir():
         _fail(f"--assets {a.assets}: no such folder; convert objects first "
               "(crayon-convert ../shared/partnet_mobility --out mjcf_assets)")
+    model_kinds = {}  # spec -> model kind, for the model-backed specs
     for spec in specs:  # fail fast on names, before any compute
         try:
             ms = pol.model_spec(spec)
@@ -221,6 +222,7 @@ def main(argv=None) -> None:
         except ValueError as e:
             _fail(f"--policy: {e}")
         if ms is not None:
+            model_kinds[spec] = ms[0]
             _check_visual_prompt(spec, *ms)
     out = Path(a.out)
     _check_writable(out)
@@ -229,7 +231,7 @@ def main(argv=None) -> None:
     ts_dir = Path(a.trialset_dir or f"runs/trialset_{cfg.name}{tag}")
     _check_writable(ts_dir, create=False, flag="--trialset-dir")
     scorer = None
-    if any((pol.model_spec(sp) or ("",))[0] == "auto" for sp in specs):
+    if "auto" in model_kinds.values():
         from experiments.auto_prompt_eval import load_scorer
 
         try:

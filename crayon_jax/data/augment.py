@@ -8,7 +8,7 @@ import jax
 import numpy as np
 
 from crayon_jax.prompts import noise, templates, text
-from crayon_jax.types import Prompt
+from crayon_jax.types import Prompt, tree_index
 
 MASK_DRAWS = 3  # released: 3 draws with replacement, so 1-3 distinct numbers masked
 N_NUMBERS = 11  # numbers in an answer: contact row, col; z, y, moving xyz
@@ -99,8 +99,8 @@ def augment(rng: np.random.Generator, aug: Augment, prompt: Prompt, questions: n
                                forward_px=pick(noisy.forward_px, prompt.forward_px),
                                move_px=pick(noisy.move_px, prompt.move_px))
         for i in np.flatnonzero(noised):
-            one = jax.tree_util.tree_map(lambda x, i=i: np.asarray(x)[i], drawn)
-            questions[i] = text.question_for(one, str(levels[i]), str(tasks[i]))
+            questions[i] = text.question_for(tree_index(drawn, i), str(levels[i]),
+                                             str(tasks[i]))
     for i in np.flatnonzero(u_mask < aug.mask_answer_frac):
         questions[i] = templates.masked_answer(str(answers[i]), slots[i])
     return drawn, np.array(questions)

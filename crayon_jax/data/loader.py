@@ -9,7 +9,6 @@ import threading
 from collections.abc import Iterator
 from pathlib import Path
 
-import jax
 import numpy as np
 from flax import struct
 
@@ -17,7 +16,7 @@ from crayon_jax.data import splits
 from crayon_jax.data.augment import Augment, augment
 from crayon_jax.data.generate import SCHEMA, SCHEMA_VERSION
 from crayon_jax.prompts import draw, templates
-from crayon_jax.types import Prompt
+from crayon_jax.types import Prompt, tree_index
 
 DEFAULT_FIELDS = ("rgb", "depth", "K", "world_from_cam", "pose_world", "pose_cam", "pixel",
                   "contact_px", "up_px", "forward_px", "move_px", "prompt_valid", "answer",
@@ -403,9 +402,7 @@ class ShardStream:
                                        np.array(levels), tasks)
         if self.visual_prompt:
             images = np.stack([
-                draw.draw_prompt(smp["rgb"],
-                                 jax.tree_util.tree_map(lambda x, i=i: np.asarray(x)[i], drawn),
-                                 lv)
+                draw.draw_prompt(smp["rgb"], tree_index(drawn, i), lv)
                 for i, (smp, lv) in enumerate(zip(samples, levels, strict=True))])
         else:
             images = c["rgb"]

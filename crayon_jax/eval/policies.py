@@ -50,7 +50,7 @@ from crayon_jax.types import Camera, Observation, Pose, Prompt, tree_index
 POLICY_NAMES = ("oracle", "oracle~<mm = deg>", "geometric", "random", "vla:<checkpoint dir>",
                 "text-only:<dir>", "no-prompt:<dir>", "auto:<dir>", "best-of-<N>:<dir>")
 MODEL_KINDS = ("vla", "text-only", "no-prompt", "auto", "best-of-")  # specs <kind>:<checkpoint dir>
-_BEST_OF = re.compile(r"^best-of-(\d+)$")
+_BEST_OF = re.compile(r"^best-of-([1-9]\d*)$")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -252,7 +252,7 @@ def make_auto_policy(inner: Policy, scorer: dict) -> Policy:
 
     def policy(view: EvalView, key: jax.Array) -> Answer:
         n = view.n
-        images, questions, prompts = [], [], []
+        images, questions = [], []
         seen = np.ones(n, bool)
         for i in range(n):
             K = np.asarray(view.camera.K[i])
@@ -262,7 +262,6 @@ def make_auto_policy(inner: Policy, scorer: dict) -> Policy:
                 seen[i] = False
                 pr = tree_index(view.prompt, i)  # a placeholder drawing; the trial fails
             pr = jax.tree_util.tree_map(np.asarray, pr)
-            prompts.append(pr)
             images.append(draw.draw_prompt(view.rgb[i], pr, "d"))
             task = "pull" if float(view.task_sign[i]) > 0 else "push"
             questions.append(text.question_for(pr, "d", task))
@@ -335,10 +334,8 @@ def make_policy(spec: str, load_model: Callable[[str], object] | None = None,
                 raise ValueError(f"policy {spec!r} needs an auto-prompt scorer (crayon-eval "
                                  "--auto-scorer FILE)")
             return make_auto_policy(make_vla_policy(load_model(path), batch_size), auto_scorer)
-        m = _BEST_OF.match(kind)
+        m = _BEST_OF.match(kind)  # model_spec has checked its N
         best_of = int(m.group(1)) if m else 1
-        if m and best_of < 1:
-            raise ValueError(f"policy {spec!r}: N must be >= 1")
         return make_vla_policy(load_model(path), batch_size,
                                clean_image=kind in ("text-only", "no-prompt"), best_of=best_of)
     hint = did_you_mean(spec.partition(":")[0],

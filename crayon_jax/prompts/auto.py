@@ -179,7 +179,6 @@ def auto_prompt(params: dict, depth: np.ndarray, K: np.ndarray, mask: np.ndarray
                   valid=jnp.ones(4, bool))
 
 
-
 def scorer_to_arrays(params: dict, meta: dict | None = None) -> dict[str, np.ndarray]:
     """The three stroke scorers as flat arrays ``<stroke>/<name>`` plus a JSON ``meta`` (what
     they were trained on), for an ``.npz`` file (``scorer_from_arrays`` reads it back)."""
