@@ -1,5 +1,7 @@
 """Constrained decoding: always parses (random and adversarial weights), both decoders agree."""
 
+import dataclasses
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -12,6 +14,9 @@ from crayon_jax.model.policy import make_policy_fn, trim_prompt
 from crayon_jax.prompts import templates
 
 TINY = mc.get_config("tiny")
+# One ViT and one LM layer: the decoders' bookkeeping is depth-independent and compiles in
+# about half the time of ``tiny``.
+SHALLOW = dataclasses.replace(TINY, vit_depth=1, lm_depth=1)
 
 
 def _parse_all(pred):
@@ -182,27 +187,28 @@ def test_sampled_answers_parse_and_score_as_the_teacher_forced_scorer():
     """Constrained samples obey the grammar, their running score equals
     ``answer_log_likelihood`` of the same ids, a key repeats its sample, and a near-zero
     temperature gives the greedy answer."""
-    model = TINY.create(jax.random.key(11))
-    obs = TINY.fake_obs(4, key=jax.random.key(2))
-    ids, ll = jax.jit(decode.decode_scored)(model, obs, jax.random.key(0), 1.0)
+    model = SHALLOW.create(jax.random.key(11))
+    obs = SHALLOW.fake_obs(4, key=jax.random.key(2))
+    scored = jax.jit(decode.decode_scored)  # key and temperature traced: one compile
+    ids, ll = scored(model, obs, jax.random.key(0), 1.0)
     pred = decode.prediction_from_ids(ids)
     assert np.all(pred.ok)
     _parse_all(pred)
-    ref = np.asarray(decode.answer_log_likelihood(model, obs, ids[:, None]))[:, 0]
+    ref = np.asarray(jax.jit(decode.answer_log_likelihood)(model, obs, ids[:, None]))[:, 0]
     np.testing.assert_allclose(np.asarray(ll), ref, rtol=1e-4, atol=1e-4)
-    again, _ = decode.decode_scored(model, obs, jax.random.key(0), 1.0)
+    again, _ = scored(model, obs, jax.random.key(0), 1.0)
     np.testing.assert_array_equal(ids, again)
-    other, _ = decode.decode_scored(model, obs, jax.random.key(1), 1.0)
+    other, _ = scored(model, obs, jax.random.key(1), 1.0)
     assert np.any(np.asarray(other) != np.asarray(ids))  # random weights: ~flat slots
-    cold, _ = decode.decode_scored(model, obs, jax.random.key(1), 1e-4)
-    np.testing.assert_array_equal(cold, decode.decode_jump(model, obs))
+    cold, _ = scored(model, obs, jax.random.key(1), 1e-4)
+    np.testing.assert_array_equal(cold, jax.jit(decode.decode_jump)(model, obs))
 
 
 def test_best_of_n_keeps_the_highest_scored_candidate():
     from crayon_jax.model.policy import make_best_of_n_fn
 
-    model = TINY.create(jax.random.key(12))
-    obs = TINY.fake_obs(3, key=jax.random.key(4))
+    model = SHALLOW.create(jax.random.key(12))
+    obs = SHALLOW.fake_obs(3, key=jax.random.key(4))
     greedy = make_policy_fn(model)(obs)
     one, ll1 = make_best_of_n_fn(model, 1)(obs, jax.random.key(0))
     np.testing.assert_array_equal(one.answer_tokens, greedy.answer_tokens)
@@ -210,6 +216,7 @@ def test_best_of_n_keeps_the_highest_scored_candidate():
     ll = np.asarray(ll)
     assert ll.shape == (3, 6)
     np.testing.assert_allclose(ll[:, 0], np.asarray(ll1)[:, 0], rtol=1e-5)  # candidate 0 = greedy
-    kept = np.asarray(decode.answer_log_likelihood(model, obs, best.answer_tokens[:, None]))
+    kept = np.asarray(jax.jit(decode.answer_log_likelihood)(model, obs,
+                                                            best.answer_tokens[:, None]))
     np.testing.assert_allclose(kept[:, 0], ll.max(1), rtol=1e-4, atol=1e-4)
     assert np.all(np.asarray(best.ok))

@@ -92,6 +92,7 @@ def _padded_work(part: np.ndarray, costs: np.ndarray) -> int:
     return sum(int(np.sum(part == b)) * int(costs[part == b].max()) for b in set(part))
 
 
+@pytest.mark.slow  # two whole-trial compiles (~48 s on 2 cores); contacts are checked above
 def test_shared_kernels_rollout_equals_per_hull(ci_converted):
     """Whole MJX trials (suction, 3763) with shared kernels match MJX's per-hull kernels.
 
