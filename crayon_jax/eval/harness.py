@@ -16,6 +16,7 @@ import dataclasses
 import re
 import threading
 import time
+import zlib
 from pathlib import Path
 
 import jax
@@ -84,19 +85,14 @@ def make_view(group: Group, renders: dict, level: str) -> pol.EvalView:
     cam = Camera(K=jnp.asarray(t.camera.K), world_from_cam=jnp.asarray(t.camera.world_from_cam))
     gt = jax.tree_util.tree_map(jnp.asarray, t.pose)
     prompt = jax.tree_util.tree_map(np.asarray, draw.prompt_from_pose(gt, cam))
-    images, questions = [], []
-    for i in range(group.n):
-        pr = tree_index(prompt, i)
-        lv = "d" if level == "-" else level
-        images.append(draw.draw_prompt(renders["rgb"][i], pr, lv))
-        task = "pull" if float(t.task_sign[i]) > 0 else "push"
-        questions.append(text.question_for(pr, lv, task))
+    images, questions = pol.draw_prompts(renders["rgb"], prompt, "d" if level == "-" else level,
+                                         np.asarray(t.task_sign))
     return pol.EvalView(rgb=renders["rgb"], depth=renders["depth"], object_mask=renders["mask"],
                         part_mask=renders["part"],
                         camera=jax.tree_util.tree_map(np.asarray, cam), level=level,
-                        image=np.stack(images), question=questions,
+                        image=images, question=questions,
                         task_sign=np.asarray(t.task_sign), gt=jax.tree_util.tree_map(
-                            np.asarray, t.pose), prompt=prompt)
+                            np.asarray, t.pose), prompt=prompt, group=int(group.index))
 
 
 def levels_of(spec: str, levels: tuple[str, ...], policy_levels: dict | None = None
@@ -236,10 +232,13 @@ def evaluate_group(group: Group, policies: dict[str, pol.Policy], levels: tuple[
     answers = []
     key = jax.random.fold_in(jax.random.PRNGKey(seed), group.index)
     t1 = time.perf_counter()
-    for j, (spec, lv) in enumerate(todo):
+    for spec, lv in todo:
         if lv not in views:
             views[lv] = make_view(group, renders, lv)
-        answers.append(policies[spec](views[lv], jax.random.fold_in(key, j)))
+        # keyed by (spec, level), not by the position in ``todo``: a resumed sweep, or one with
+        # other policies beside, draws the same random answers
+        answers.append(policies[spec](views[lv], jax.random.fold_in(
+            key, zlib.crc32(f"{spec}|{lv}".encode()) & 0x7FFFFFFF)))
     info["policy_s"] = time.perf_counter() - t1
     t = group.trials
     k = len(todo)

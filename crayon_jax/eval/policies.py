@@ -30,6 +30,12 @@ Every policy maps an ``EvalView`` (renders, drawn prompt, question text, camera)
 - ``best-of-N:<dir>`` (e.g. ``best-of-16:runs/train_cpu``): inference-time search. The greedy
   answer plus N - 1 constrained samples (temperature 1) are scored by the VLA's own
   log-likelihood (``model.policy.make_best_of_n_fn``) and the best is rolled out.
+- ``noise-P:<spec>`` (e.g. ``noise-20:geometric``, ``noise-20:vla:runs/x``): the paper's
+  tolerance study. The GT prompt's three 2D directions are each turned by ``atan(P / 100)``
+  (``prompts.noise.perturb_prompt``, mode ``perp``, low = high = P %: 5.7, 11.3, 16.7, 21.8
+  degrees for 10-40 %; the contact stays exact), redrawn and rewritten into the question, and
+  the inner policy answers that. Draws depend on (group, P) only, so every policy at one P
+  sees the same noisy prompts.
 """
 
 from __future__ import annotations
@@ -48,9 +54,12 @@ from crayon_jax.prompts import extract, lift
 from crayon_jax.types import Camera, Observation, Pose, Prompt, tree_index
 
 POLICY_NAMES = ("oracle", "oracle~<mm = deg>", "geometric", "random", "vla:<checkpoint dir>",
-                "text-only:<dir>", "no-prompt:<dir>", "auto:<dir>", "best-of-<N>:<dir>")
+                "text-only:<dir>", "no-prompt:<dir>", "auto:<dir>", "best-of-<N>:<dir>",
+                "noise-<P>:<policy>")
 MODEL_KINDS = ("vla", "text-only", "no-prompt", "auto", "best-of-")  # specs <kind>:<checkpoint dir>
 _BEST_OF = re.compile(r"^best-of-([1-9]\d*)$")
+_NOISE = re.compile(r"^noise-(\d+):(.+)$")
+NOISE_SEED = 20250601  # base key of the noise draws (folded with group index and P)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -67,6 +76,8 @@ class EvalView:
       task_sign: ``[N]`` +1 pull / -1 push (in the question text too).
       gt: ground-truth Pose ``[N]`` (world; only ``oracle`` reads it).
       prompt: the GT Prompt ``[N]`` the crayons were drawn from (for error records only).
+      group: index of the scene group (keys per-group random draws that must not depend on
+        the sweep's order, e.g. ``noise-P``).
     """
 
     rgb: np.ndarray
@@ -80,6 +91,7 @@ class EvalView:
     task_sign: np.ndarray
     gt: Pose
     prompt: Prompt
+    group: int = 0
 
     @property
     def n(self) -> int:
@@ -103,6 +115,29 @@ class Answer:
 
 
 Policy = Callable[[EvalView, jax.Array], Answer]
+
+
+def draw_prompts(rgb: np.ndarray, prompt: Prompt, level: str, task_sign: np.ndarray
+                 ) -> tuple[np.ndarray, list[str]]:
+    """The crayons of ``prompt`` drawn at ``level`` and the level's question, per trial.
+
+    Args:
+      rgb: ``[N, H, W, 3]`` uint8 clean renders; prompt: Prompt ``[N]`` (host);
+      level: "a".."d"; task_sign: ``[N]`` +1 pull / -1 push.
+
+    Returns:
+      ``(images [N, H, W, 3] uint8, N question strings)``, as in training (``prompts.draw``,
+      ``prompts.text``).
+    """
+    from crayon_jax.prompts import draw, text
+
+    images, questions = [], []
+    for i in range(rgb.shape[0]):
+        pr = tree_index(prompt, i)
+        images.append(draw.draw_prompt(rgb[i], pr, level))
+        questions.append(text.question_for(pr, level, "pull" if float(task_sign[i]) > 0
+                                           else "push"))
+    return np.stack(images), questions
 
 
 def oracle(view: EvalView, key: jax.Array) -> Answer:
@@ -248,11 +283,11 @@ def make_auto_policy(inner: Policy, scorer: dict) -> Policy:
         with ``image`` / ``question`` replaced by the automatic prompt's drawing and text.
       scorer: ``prompts.auto`` stroke-scorer params.
     """
-    from crayon_jax.prompts import auto, draw, text
+    from crayon_jax.prompts import auto
 
     def policy(view: EvalView, key: jax.Array) -> Answer:
         n = view.n
-        images, questions = [], []
+        prompts = []
         seen = np.ones(n, bool)
         for i in range(n):
             K = np.asarray(view.camera.K[i])
@@ -261,12 +296,10 @@ def make_auto_policy(inner: Policy, scorer: dict) -> Policy:
             except ValueError:  # the part is not visible: nothing to prompt
                 seen[i] = False
                 pr = tree_index(view.prompt, i)  # a placeholder drawing; the trial fails
-            pr = jax.tree_util.tree_map(np.asarray, pr)
-            images.append(draw.draw_prompt(view.rgb[i], pr, "d"))
-            task = "pull" if float(view.task_sign[i]) > 0 else "push"
-            questions.append(text.question_for(pr, "d", task))
-        auto_view = dataclasses.replace(view, level="d", image=np.stack(images),
-                                        question=questions)
+            prompts.append(jax.tree_util.tree_map(np.asarray, pr))
+        stacked = jax.tree_util.tree_map(lambda *xs: np.stack(xs), *prompts)
+        images, questions = draw_prompts(view.rgb, stacked, "d", view.task_sign)
+        auto_view = dataclasses.replace(view, level="d", image=images, question=questions)
         ans = inner(auto_view, key)
         reason = np.where(seen, ans.reason, constants.REASON_ID["off_object"]).astype(np.int32)
         return dataclasses.replace(ans, reason=reason)
@@ -274,13 +307,53 @@ def make_auto_policy(inner: Policy, scorer: dict) -> Policy:
     return policy
 
 
-def model_spec(spec: str) -> tuple[str, str] | None:
-    """``(kind, checkpoint dir)`` of a model-backed spec (``vla:``, ``text-only:``,
-    ``no-prompt:``, ``best-of-N:``), None for the others; kind keeps its N (``best-of-16``).
+def make_noisy_policy(inner: Policy, percent: int) -> Policy:
+    """``inner`` answering the GT prompt with its 2D directions turned by ``atan(percent /
+    100)`` (module doc, ``noise-P``): strokes redrawn, question rewritten, contact exact."""
+    from crayon_jax.prompts import noise
+
+    frac = percent / 100.0
+
+    def policy(view: EvalView, key: jax.Array) -> Answer:
+        k = jax.random.fold_in(jax.random.fold_in(jax.random.PRNGKey(NOISE_SEED), view.group),
+                               percent)
+        noisy = jax.tree_util.tree_map(np.asarray, noise.perturb_prompt(
+            k, jax.tree_util.tree_map(jnp.asarray, view.prompt), frac, frac, "perp"))
+        images, questions = draw_prompts(view.rgb, noisy, view.level, view.task_sign)
+        return inner(dataclasses.replace(view, image=images, question=questions), key)
+
+    return policy
+
+
+def noise_spec(spec: str) -> tuple[int, str] | None:
+    """``(P, inner spec)`` of a ``noise-P:<spec>`` policy, None for the others.
 
     Raises:
-      ValueError: a model kind with no folder, or a malformed ``best-of-N``.
+      ValueError: P over 100, or an inner policy that does not read the drawn prompt.
     """
+    m = _NOISE.match(spec)
+    if m is None:
+        return None
+    percent, inner = int(m.group(1)), m.group(2)
+    if percent > 100:
+        raise ValueError(f"policy {spec!r}: noise-P takes P in percent, 0-100")
+    if is_level_free(inner) or inner.startswith(("text-only:", "no-prompt:")):
+        raise ValueError(f"policy {spec!r}: {inner} does not read the drawn prompt; noise-P "
+                         "wraps geometric, vla:<dir> or best-of-N:<dir>")
+    return percent, inner
+
+
+def model_spec(spec: str) -> tuple[str, str] | None:
+    """``(kind, checkpoint dir)`` of a model-backed spec (``vla:``, ``text-only:``,
+    ``no-prompt:``, ``best-of-N:``, or one of those inside ``noise-P:``), None for the others;
+    kind keeps its N (``best-of-16``).
+
+    Raises:
+      ValueError: a model kind with no folder, or a malformed ``best-of-N`` / ``noise-P``.
+    """
+    noisy = noise_spec(spec)
+    if noisy is not None:
+        return model_spec(noisy[1])
     kind, sep, path = spec.partition(":")
     if not sep or not (kind in MODEL_KINDS or kind.startswith("best-of")):
         return None
@@ -297,6 +370,9 @@ LEVEL_FREE = ("oracle", "random", "auto")  # policies that ignore the drawn GT p
 
 def is_level_free(spec: str) -> bool:
     """True for policies that ignore the drawn prompt (evaluated once, level ``-``)."""
+    m = _NOISE.match(spec)
+    if m is not None:
+        return is_level_free(m.group(2))
     return spec.split(":")[0].split("~")[0] in LEVEL_FREE
 
 
@@ -306,7 +382,8 @@ def make_policy(spec: str, load_model: Callable[[str], object] | None = None,
 
     Args:
       spec: ``oracle`` | ``oracle~D`` | ``geometric`` | ``random`` | ``<kind>:<checkpoint dir>``
-        with kind ``vla``, ``text-only``, ``no-prompt`` or ``best-of-N``.
+        with kind ``vla``, ``text-only``, ``no-prompt``, ``auto`` or ``best-of-N`` |
+        ``noise-P:<spec>``.
       load_model: ``dir -> VLA`` used for model specs (supplied by the CLI).
       auto_scorer: ``prompts.auto`` scorer params, needed by ``auto:`` specs.
       batch_size: VLA rows per call.
@@ -314,6 +391,10 @@ def make_policy(spec: str, load_model: Callable[[str], object] | None = None,
     Raises:
       ValueError: unknown spec (with a did-you-mean), or ``vla:`` without a loader.
     """
+    noisy = noise_spec(spec)
+    if noisy is not None:
+        return make_noisy_policy(make_policy(noisy[1], load_model, batch_size, auto_scorer),
+                                 noisy[0])
     fixed = {"oracle": oracle, "geometric": geometric, "random": random_policy}
     if spec in fixed:
         return fixed[spec]
@@ -339,7 +420,7 @@ def make_policy(spec: str, load_model: Callable[[str], object] | None = None,
         return make_vla_policy(load_model(path), batch_size,
                                clean_image=kind in ("text-only", "no-prompt"), best_of=best_of)
     hint = did_you_mean(spec.partition(":")[0],
-                        list(fixed) + [k.rstrip("-") for k in MODEL_KINDS])
+                        list(fixed) + [k.rstrip("-") for k in MODEL_KINDS] + ["noise"])
     raise ValueError(f"unknown policy {spec!r}{hint} known: {', '.join(POLICY_NAMES)}")
 
 

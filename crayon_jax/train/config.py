@@ -219,6 +219,16 @@ CONFIGS["cpu_np_then_vp"] = _cpu_variant(
         "strict_clear, level d) 0.81 seen / 0.67 unseen. RESULTS.md, Training.")
 
 
+# All prompt levels from one model (the paper's Ex1-Ex3 rows evaluate one model, trained on
+# every input pattern, at each level): cpu_np_then_vp continued on levels a-d mixed.
+CONFIGS["cpu_mixed"] = _cpu_variant(
+    "cpu_mixed", init_from="runs/train_cpu_np_then_vp", level="mixed", steps=1000, lr=2e-3,
+    warmup=50, number_init=False,
+    doc="nice -n 5 python -m experiments.train --config cpu_mixed --data runs/data_cpu --out "
+        "runs/train_cpu_mixed (after cpu_np_then_vp): 1,000 more steps on levels a-d mixed, "
+        "for the prompt-level study (experiments.studies level). Not measured yet.")
+
+
 # The paper's "w/o visual prompt" ablation: cpu on the clean renders. The shards store the
 # render without crayons ("rgb") and the loader draws the level's prompt per batch, so
 # nothing is regenerated: visual_prompt=False skips the drawing (training and validation).

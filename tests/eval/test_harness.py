@@ -1,5 +1,6 @@
 """Closed-loop eval harness on the fixture trial set (native backend, CPU)."""
 
+import dataclasses
 import subprocess
 import sys
 from pathlib import Path
@@ -294,3 +295,61 @@ def test_auto_policy_prompts_from_the_part_mask(swept):
     hidden = dataclasses.replace(view, part_mask=np.zeros_like(view.part_mask))
     ans = pol.make_auto_policy(spy, scorer)(hidden, jax.random.key(0))
     assert np.all(ans.reason == constants.REASON_ID["off_object"])
+
+
+def _question_dirs(q: str) -> dict[str, np.ndarray]:
+    """The binned 2D directions written in a level-(d) question, as bin-centre unit vectors."""
+    import re
+
+    from crayon_jax.prompts import templates
+
+    out = {}
+    for name, key in (("up", "z-axis"), ("forward", "y-axis"), ("move", "moving")):
+        m = re.search(rf"{key} 2D direction is \[(-?\d+), (-?\d+)\]", q)
+        out[name] = templates.bin_center(np.array([int(m.group(1)), int(m.group(2))]))
+    return out
+
+
+def test_noise_policy_turns_the_strokes_by_the_stated_angle(swept):
+    """noise-P redraws the GT prompt with each 2D direction turned by atan(P/100) (20 %:
+    11.31 deg, hand-worked), keeps the contact, is the GT drawing at P = 0, and gives every
+    inner policy of one group the same noisy prompt."""
+    from crayon_jax.prompts import extract
+
+    groups, _, _ = swept
+    g = next(g for g in groups if g.n)
+    view = harness.make_view(g, harness.render_group(harness._scene_of(g, None), g), "d")
+    seen = []
+
+    def spy(v, key):
+        seen.append(v)
+        return pol.geometric(v, key)
+
+    pol.make_noisy_policy(spy, 0)(view, jax.random.key(0))
+    np.testing.assert_array_equal(seen[0].image, view.image)
+    assert seen[0].question == view.question
+    noisy = pol.make_noisy_policy(spy, 20)
+    noisy(view, jax.random.key(0))
+    noisy(view, jax.random.key(5))  # the policy key does not move the noise
+    a, b = seen[1], seen[2]
+    np.testing.assert_array_equal(a.image, b.image)
+    other = pol.make_noisy_policy(spy, 20)(dataclasses.replace(view, group=view.group + 1),
+                                           jax.random.key(0))
+    del other
+    assert seen[3].question != a.question  # another group draws other noise
+    for i in range(view.n):
+        got, gt = _question_dirs(a.question[i]), _question_dirs(view.question[i])
+        for name in ("up", "forward", "move"):
+            cos = np.dot(got[name], gt[name]) / np.linalg.norm(got[name]) / np.linalg.norm(
+                gt[name])
+            # two binnings of 0.02 per component: about +-1.5 deg around 11.31
+            assert abs(np.degrees(np.arccos(np.clip(cos, -1, 1))) - 11.31) < 2.5, (i, name)
+        pr, _ = extract.extract_prompt(a.image[i])  # the drawing shows the same contact
+        np.testing.assert_allclose(np.asarray(pr.contact_px), view.prompt.contact_px[i], atol=1)
+    # spec parsing: wraps prompt readers only
+    assert pol.noise_spec("noise-20:vla:runs/x") == (20, "vla:runs/x")
+    assert pol.model_spec("noise-10:best-of-4:runs/x") == ("best-of-4", "runs/x")
+    assert not pol.is_level_free("noise-10:geometric")
+    for bad in ("noise-20:oracle", "noise-20:text-only:runs/x", "noise-120:geometric"):
+        with pytest.raises(ValueError):
+            pol.make_policy(bad)
