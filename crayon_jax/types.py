@@ -113,6 +113,60 @@ class Outcome:
 
 
 @struct.dataclass
+class RotationKeyFrame:
+    """The rotate task's second key-frame: the held hand turned rigidly about a world axis.
+
+    The hand's pose at the second key-frame is ``R (x - pivot) + pivot`` for every hand point
+    ``x`` of the first (grasp) key-frame, with ``R`` the right-handed rotation by ``angle``
+    about ``axis`` (``sim/tasks.py``).
+
+    Attributes:
+      axis: rotation axis ``[..., 3]`` (world; normalised by the program).
+      pivot: a point on the axis ``[..., 3]`` (world).
+      angle: rotation angle ``[...]`` (rad, right-handed about ``axis``).
+    """
+
+    axis: jax.Array
+    pivot: jax.Array
+    angle: jax.Array
+
+
+@struct.dataclass
+class TaskTrial:
+    """Inputs of one multi-key-frame task trial (rotate, or pull then push; ``sim/tasks.py``).
+
+    Attributes:
+      trial: the first key-frame as a primitive Trial (contact pose, object state, task sign
+        of the first stage, camera, valid).
+      rotation: the rotate task's second key-frame (ignored by pull then push).
+      push_dir: moving direction M of the second stage of pull then push ``[..., 3]``
+        (ignored by rotate).
+    """
+
+    trial: Trial
+    rotation: RotationKeyFrame
+    push_dir: jax.Array
+
+
+@struct.dataclass
+class TaskOutcome:
+    """Result of a task trial: overall success plus every stage's own Outcome.
+
+    Attributes:
+      success: every stage succeeded ``[]`` bool.
+      reason: the first failed stage's reason code, ``ok`` if none ``[]`` int32.
+      failed_stage: index of that stage, -1 if none ``[]`` int32.
+      stages: Outcome of each stage, leaves with a stage axis ``[S, ...]`` (rotate S = 1,
+        pull then push S = 2); batches add a leading axis ``[B, S, ...]``.
+    """
+
+    success: jax.Array
+    reason: jax.Array
+    failed_stage: jax.Array
+    stages: Outcome
+
+
+@struct.dataclass
 class Observation:
     """What the policy reads (batch with a leading axis B).
 

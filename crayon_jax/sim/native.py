@@ -34,11 +34,11 @@ from crayon_jax.sim.rollout import (
 )
 from crayon_jax.sim.scene import Scene
 from crayon_jax.sim.success import Measure, score
-from crayon_jax.types import Outcome, Trial
+from crayon_jax.types import Outcome, TaskOutcome, TaskTrial, Trial
 
 
-def _run_one(scene: Scene, sim, model: mujoco.MjModel, qpos0: np.ndarray, ctrl: np.ndarray
-             ) -> dict:
+def _run_one(scene: Scene, sim, model: mujoco.MjModel, qpos0: np.ndarray, ctrl: np.ndarray,
+             snap_steps: tuple[int, ...] = ()) -> dict:
     m = model
     d = mujoco.MjData(m)
     d.qpos[:] = qpos0
@@ -54,7 +54,8 @@ def _run_one(scene: Scene, sim, model: mujoco.MjModel, qpos0: np.ndarray, ctrl: 
     tm = ta + sim.approach_steps + sim.grasp_steps
     first_body, first_step, unstable, settle_vel = -1, -1, False, 0.0
     attached = False
-    for t in range(sim.total_steps):
+    snaps = []
+    for t in range(ctrl.shape[0]):
         d.ctrl[:] = ctrl[t]
         if scene.suction and not attached and ta <= t < tm and d.ncon:
             best = None
@@ -85,7 +86,15 @@ def _run_one(scene: Scene, sim, model: mujoco.MjModel, qpos0: np.ndarray, ctrl: 
             unstable = True
         if t == ta - 1 and scene.n_obj_q:
             settle_vel = float(np.max(np.abs(d.qvel[scene.obj_dadr])))
-    return dict(
+        # after mj_step, d.qpos is the state after step t and d.xpos that after step t - 1
+        if t in snap_steps:
+            snaps.append([float(d.qpos[scene.target_qadr]), unstable])
+        if t - 1 in snap_steps:
+            snaps[snap_steps.index(t - 1)] += [d.xpos[tb].copy(), d.xmat[tb].reshape(3, 3).copy()]
+    extra = {} if not snap_steps else dict(
+        snap_q=np.array([v[0] for v in snaps]), snap_unstable=np.array([v[1] for v in snaps]),
+        snap_pos=np.stack([v[2] for v in snaps]), snap_mat=np.stack([v[3] for v in snaps]))
+    return extra | dict(
         q_final=float(d.qpos[scene.target_qadr]), link_pos=d.xpos[tb].copy(),
         link_mat=d.xmat[tb].reshape(3, 3).copy(), link_pos0=pos0, link_mat0=mat0,
         first_body=first_body, first_step=first_step, start_dist=start_dist,
@@ -93,9 +102,13 @@ def _run_one(scene: Scene, sim, model: mujoco.MjModel, qpos0: np.ndarray, ctrl: 
     )
 
 
-def _rollout_measure(scene: Scene, sim, qpos0: np.ndarray, ctrl: np.ndarray, threads: int
-                     ) -> dict:
-    """All trials through ``mujoco.rollout``; measurements from states and contact sensors."""
+def _rollout_measure(scene: Scene, sim, qpos0: np.ndarray, ctrl: np.ndarray, threads: int,
+                     snap_steps: tuple[int, ...] = ()) -> dict:
+    """All trials through ``mujoco.rollout``; measurements from states and contact sensors.
+
+    With ``snap_steps``, also ``snap_q [n, K]``, ``snap_pos [n, K, 3]``, ``snap_mat [n, K, 3,
+    3]`` and ``snap_unstable [n, K]``: the target joint state after each of those steps.
+    """
     m = scene.native_model
     n = qpos0.shape[0]
     spec = mujoco.mjtState.mjSTATE_FULLPHYSICS
@@ -135,10 +148,52 @@ def _rollout_measure(scene: Scene, sim, qpos0: np.ndarray, ctrl: np.ndarray, thr
     ta = sim.settle_steps
     settle = (np.abs(qvel[:, ta - 1][:, scene.obj_dadr]).max(axis=1) if scene.n_obj_q
               else np.zeros(n))
-    return dict(q_final=qpos[:, -1, scene.target_qadr], link_pos=link_pos, link_mat=link_mat,
-                link_pos0=pos0, link_mat0=mat0, first_body=first_body.astype(np.int32),
-                first_step=first_step.astype(np.int32), start_dist=start, settle_vel=settle,
-                unstable=unstable)
+    extra = {}
+    if snap_steps:
+        k = len(snap_steps)
+        snap_pos, snap_mat = np.zeros((n, k, 3)), np.zeros((n, k, 3, 3))
+        for i in range(n):
+            for j, s in enumerate(snap_steps):
+                d.qpos[:] = qpos[i, s]
+                mujoco.mj_kinematics(m, d)
+                snap_pos[i, j], snap_mat[i, j] = d.xpos[tb], d.xmat[tb].reshape(3, 3)
+        bad_t = ~np.isfinite(state).all(axis=2) | (
+            np.abs(np.nan_to_num(qvel)) > sim.blowup_vel).any(axis=2)  # [n, T]
+        seen = np.cumsum(bad_t, axis=1) > 0
+        extra = dict(snap_q=qpos[:, list(snap_steps), scene.target_qadr], snap_pos=snap_pos,
+                     snap_mat=snap_mat, snap_unstable=seen[:, list(snap_steps)])
+    return extra | dict(
+        q_final=qpos[:, -1, scene.target_qadr], link_pos=link_pos, link_mat=link_mat,
+        link_pos0=pos0, link_mat0=mat0, first_body=first_body.astype(np.int32),
+        first_step=first_step.astype(np.int32), start_dist=start, settle_vel=settle,
+        unstable=unstable)
+
+
+def _check_mode(scene: Scene, mode: str) -> str:
+    if mode == "auto":
+        mode = "step" if scene.suction else "rollout"
+    if mode not in ("rollout", "step"):
+        raise ValueError(f"unknown native mode {mode!r}; use auto, rollout or step")
+    if mode == "rollout" and scene.suction:
+        raise ValueError(f"scene {scene.name}: suction needs mode='step'")
+    return mode
+
+
+def _measure_all(scene: Scene, sim, mode: str, threads: int, qpos0: np.ndarray,
+                 ctrls: np.ndarray, snap: tuple[int, ...] = ()) -> dict:
+    """Runs every trial (``qpos0 [n, nq]``, ``ctrls [n, T, nu]``); measurements as jax arrays."""
+    if mode == "rollout":
+        return {k: jnp.asarray(v) for k, v in
+                _rollout_measure(scene, sim, qpos0, ctrls, threads, snap).items()}
+    n = qpos0.shape[0]
+    if scene.suction:
+        models = [copy.copy(scene.mj_model) for _ in range(n)]  # eq_data is per trial
+    else:
+        models = [scene.mj_model] * n
+    with concurrent.futures.ThreadPoolExecutor(threads) as pool:
+        res = list(pool.map(
+            lambda i: _run_one(scene, sim, models[i], qpos0[i], ctrls[i], snap), range(n)))
+    return {k: jnp.asarray(np.stack([r[k] for r in res])) for k in res[0]}
 
 
 def make_native_rollout_fn(scene: Scene, protocol: Protocol, threads: int | None = None,
@@ -160,12 +215,7 @@ def make_native_rollout_fn(scene: Scene, protocol: Protocol, threads: int | None
     """
     sim, rule = protocol.sim, protocol.success
     threads = threads or os.cpu_count() or 1
-    if mode == "auto":
-        mode = "step" if scene.suction else "rollout"
-    if mode not in ("rollout", "step"):
-        raise ValueError(f"unknown native mode {mode!r}; use auto, rollout or step")
-    if mode == "rollout" and scene.suction:
-        raise ValueError(f"scene {scene.name}: suction needs mode='step'")
+    mode = _check_mode(scene, mode)
 
     @jax.jit
     @jax.vmap
@@ -183,22 +233,59 @@ def make_native_rollout_fn(scene: Scene, protocol: Protocol, threads: int | None
     def rollout(trials: Trial) -> Outcome:
         validate_trials(scene, trials)
         plans, ctrls, qpos0 = prepare(trials)
-        ctrls, qpos0 = np.asarray(ctrls, np.float64), np.asarray(qpos0, np.float64)
-        n = qpos0.shape[0]
-        if mode == "rollout":
-            stack = {k: jnp.asarray(v) for k, v in
-                     _rollout_measure(scene, sim, qpos0, ctrls, threads).items()}
-            return finish(trials, plans, Measure(q0=plans.object_qpos[:, ti], **stack))
-        if scene.suction:
-            models = [copy.copy(scene.mj_model) for _ in range(n)]  # eq_data is per trial
-        else:
-            models = [scene.mj_model] * n
-        with concurrent.futures.ThreadPoolExecutor(threads) as pool:
-            res = list(pool.map(lambda i: _run_one(scene, sim, models[i], qpos0[i], ctrls[i]),
-                                range(n)))
-        stack = {k: jnp.asarray(np.stack([r[k] for r in res])) for k in res[0]}
-        meas = Measure(q0=plans.object_qpos[:, ti], **stack)
-        return finish(trials, plans, meas)
+        stack = _measure_all(scene, sim, mode, threads, np.asarray(qpos0, np.float64),
+                             np.asarray(ctrls, np.float64))
+        return finish(trials, plans, Measure(q0=plans.object_qpos[:, ti], **stack))
+
+    return rollout
+
+
+def make_native_task_rollout_fn(scene: Scene, protocol: Protocol, task: str,
+                                threads: int | None = None, mode: str = "auto"
+                                ) -> Callable[[TaskTrial], TaskOutcome]:
+    """The native MuJoCo twin of ``tasks.make_task_rollout_fn`` (same plans, controls, scoring).
+
+    Args:
+      scene, protocol, threads, mode: as ``make_native_rollout_fn``.
+      task: ``rotate`` or ``pull_push``.
+
+    Returns:
+      ``rollout(task_trials [B]) -> TaskOutcome`` (stages ``[B, S, ...]``).
+
+    Raises:
+      ValueError: unknown task kind or mode (as ``make_native_rollout_fn``).
+    """
+    from crayon_jax.sim import tasks
+    from crayon_jax.sim.rollout import Snapshots
+
+    tasks.check_task(task)
+    sim, rule = protocol.sim, protocol.success
+    threads = threads or os.cpu_count() or 1
+    mode = _check_mode(scene, mode)
+    snap = tasks.snap_steps(sim, task)
+
+    @jax.jit
+    @jax.vmap
+    def prepare(tt):
+        return tasks.prepare(scene, sim, task, tt)
+
+    @jax.jit
+    @jax.vmap
+    def finish(tt, plans, meas, snaps):
+        return tasks.score_task(scene, sim, rule, task, tt, plans, meas, snaps)
+
+    def rollout(tts: TaskTrial) -> TaskOutcome:
+        tasks.validate_task_trials(scene, tts)
+        plans, ctrls, qpos0 = prepare(tts)
+        stack = _measure_all(scene, sim, mode, threads, np.asarray(qpos0, np.float64),
+                             np.asarray(ctrls, np.float64), snap)
+        snaps = None
+        if snap:
+            snaps = Snapshots(q=stack.pop("snap_q"), link_pos=stack.pop("snap_pos"),
+                              link_mat=stack.pop("snap_mat"),
+                              unstable=stack.pop("snap_unstable"))
+        meas = Measure(q0=tasks.target_q0(scene, plans[0]), **stack)
+        return finish(tts, plans, meas, snaps)
 
     return rollout
 

@@ -96,6 +96,21 @@ def make_plan(scene: Scene, sim: SimConfig, trial: Trial) -> Plan:
     )
 
 
+def smooth_step(t: jax.Array, start, steps: int) -> jax.Array:
+    """Smooth-step ramp: 0 up to ``start``, ``u^2 (3 - 2u)`` with ``u = (t - start) / steps``,
+    1 from ``start + steps`` on.
+
+    Args:
+      t: step indices ``[T]`` (float).
+      start: first step of the ramp; steps: its length (> 0).
+
+    Returns:
+      ramp ``[T]`` in [0, 1] (e.g. t = start + steps / 2 gives 0.5).
+    """
+    u = jnp.clip((t - start) / steps, 0.0, 1.0)
+    return u * u * (3.0 - 2.0 * u)
+
+
 def control_sequence(scene: Scene, sim: SimConfig, plan: Plan) -> jax.Array:
     """Open-loop actuator targets for every step of the trial.
 
@@ -110,8 +125,7 @@ def control_sequence(scene: Scene, sim: SimConfig, plan: Plan) -> jax.Array:
     tg = ta + sim.approach_steps
     tm = tg + sim.grasp_steps
     a_app = jnp.clip((t - ta) / sim.approach_steps, 0.0, 1.0)
-    u = jnp.clip((t - tm) / sim.move_steps, 0.0, 1.0)
-    a_mov = u * u * (3.0 - 2.0 * u)
+    a_mov = smooth_step(t, tm, sim.move_steps)
     pos = plan.pre + a_app[:, None] * (plan.grasp - plan.pre) + a_mov[:, None] * plan.move
     if scene.suction:
         finger = jnp.zeros_like(t)
@@ -181,6 +195,24 @@ def contact_bodies(scene: Scene, geom: jax.Array) -> tuple[jax.Array, jax.Array]
 
 
 @struct.dataclass
+class Snapshots:
+    """Target-joint state recorded after given steps of a rollout (task stage boundaries).
+
+    Shapes per trial, K = number of snapshot steps (batches add a leading axis).
+
+    Attributes:
+      q: target joint value ``[K]``.
+      link_pos, link_mat: target link pose ``[K, 3]``, ``[K, 3, 3]``.
+      unstable: NaN or blow-up seen up to and including that step ``[K]`` bool.
+    """
+
+    q: jax.Array
+    link_pos: jax.Array
+    link_mat: jax.Array
+    unstable: jax.Array
+
+
+@struct.dataclass
 class _Carry:
     data: mjx.Data
     eq_data: jax.Array
@@ -191,21 +223,27 @@ class _Carry:
     start_dist: jax.Array
     link_pos0: jax.Array
     link_mat0: jax.Array
+    snaps: Snapshots | None = None  # only in programs built with snapshot steps
 
 
-def make_rollout_fn(scene: Scene, protocol: Protocol) -> Callable[[Trial], Outcome]:
-    """Builds the batched trial function for one scene.
+def make_simulate(scene: Scene, sim: SimConfig, snap_steps: tuple[int, ...] = ()
+                  ) -> Callable[[jax.Array, jax.Array], tuple[Measure, Snapshots | None]]:
+    """Builds the traced MJX simulation shared by every trial program of a scene.
+
+    Call the returned function inside a traced function that is entered under
+    ``simulation_context(sim)`` (the hull kernels are chosen at trace time).
 
     Args:
-      scene: compiled scene (one object, scale, target joint, mode).
-      protocol: preset with sim settings and success rule.
+      scene: compiled scene.
+      sim: settings (timing, suction attach window, tolerances).
+      snap_steps: static step indices after which the target joint state is recorded
+        (empty: no snapshot is carried, so the primitive program holds no extra state).
 
     Returns:
-      ``rollout(trials) -> Outcome``, jit-compiled (set-up and scoring vmapped per trial,
-      ``lax.scan`` over ``sim.total_steps`` of a vmapped step): every leaf of ``trials`` has
-      a leading batch axis ``[B, ...]``; compiles once per batch size.
+      ``simulate(qpos0 [B, nq], ctrl [B, T, nu], q0 [B]) -> (Measure, Snapshots | None)``:
+      ``lax.scan`` over the T steps of a vmapped ``mjx.step``; ``q0`` is the target joint's
+      initial value the Measure reports; Snapshots have leaves ``[B, K, ...]``.
     """
-    sim, rule = protocol.sim, protocol.success
     m = scene.mjx_model
     weld_of_body = np.full(scene.mj_model.nbody, -1, dtype=np.int32)
     weld_of_body[scene.weld_body] = np.arange(len(scene.weld_body))
@@ -214,6 +252,7 @@ def make_rollout_fn(scene: Scene, protocol: Protocol) -> Callable[[Trial], Outco
     tm = ta + sim.approach_steps + sim.grasp_steps
     obj_dadr = jnp.asarray(scene.obj_dadr)
     tb = scene.target_body
+    snap_at = jnp.asarray(snap_steps, jnp.int32)
 
     def attach(carry: _Carry, t) -> _Carry:
         d = carry.data
@@ -251,6 +290,20 @@ def make_rollout_fn(scene: Scene, protocol: Protocol) -> Callable[[Trial], Outco
         # forward pipeline (a separate mjx.forward doubled the compiled program).
         first = t == 0
         dist0 = jnp.min(d._impl.contact.dist) if d._impl.contact.dist.shape[0] else jnp.inf
+        snaps = carry.snaps
+        if snaps is not None:
+            # The state after step s has its joint values in this step's d.qpos, and its link
+            # pose in the next step's d.xpos (forward() of the state it was given, see above).
+            def sel(when, value, old):
+                return jnp.where(when.reshape((-1,) + (1,) * (old.ndim - 1)), value, old)
+
+            now, after = t == snap_at, t == snap_at + 1
+            snaps = snaps.replace(
+                q=sel(now, d.qpos[scene.target_qadr], snaps.q),
+                unstable=sel(now, carry.unstable | bad, snaps.unstable),
+                link_pos=sel(after, d.xpos[tb], snaps.link_pos),
+                link_mat=sel(after, d.xmat[tb], snaps.link_mat),
+            )
         return carry.replace(
             data=d,
             first_body=jnp.where(new, body[deepest], carry.first_body),
@@ -260,34 +313,31 @@ def make_rollout_fn(scene: Scene, protocol: Protocol) -> Callable[[Trial], Outco
             start_dist=jnp.where(first, dist0, carry.start_dist),
             link_pos0=jnp.where(first, d.xpos[tb], carry.link_pos0),
             link_mat0=jnp.where(first, d.xmat[tb], carry.link_mat0),
+            snaps=snaps,
         ), None
 
-    def init(trial: Trial):
-        plan = make_plan(scene, sim, trial)
-        ctrl = control_sequence(scene, sim, plan)
+    def init(qpos0: jax.Array, u0: jax.Array) -> _Carry:
         d = mjx.make_data(m)
-        d = d.replace(qpos=initial_qpos(scene, plan), ctrl=ctrl[0])
-        carry = _Carry(data=d, eq_data=m.eq_data, first_body=jnp.array(-1, jnp.int32),
-                       first_step=jnp.array(-1, jnp.int32), unstable=jnp.array(False),
-                       settle_vel=jnp.zeros(()), start_dist=jnp.array(jnp.inf, jnp.float32),
-                       link_pos0=jnp.zeros(3, d.xpos.dtype),
-                       link_mat0=jnp.zeros((3, 3), d.xmat.dtype))
-        return plan, ctrl, carry
+        d = d.replace(qpos=qpos0, ctrl=u0)
+        k = len(snap_steps)
+        snaps = None if not k else Snapshots(
+            q=jnp.zeros(k, d.qpos.dtype), link_pos=jnp.zeros((k, 3), d.xpos.dtype),
+            link_mat=jnp.zeros((k, 3, 3), d.xmat.dtype), unstable=jnp.zeros(k, bool))
+        return _Carry(data=d, eq_data=m.eq_data, first_body=jnp.array(-1, jnp.int32),
+                      first_step=jnp.array(-1, jnp.int32), unstable=jnp.array(False),
+                      settle_vel=jnp.zeros(()), start_dist=jnp.array(jnp.inf, jnp.float32),
+                      link_pos0=jnp.zeros(3, d.xpos.dtype),
+                      link_mat0=jnp.zeros((3, 3), d.xmat.dtype), snaps=snaps)
 
-    def finish(trial: Trial, plan: Plan, carry: _Carry) -> Outcome:
+    def measure(q0: jax.Array, carry: _Carry) -> Measure:
         d = carry.data
-        meas = Measure(
-            q0=plan.object_qpos[_target_index(scene)] if scene.n_obj_q else jnp.zeros(()),
-            q_final=d.qpos[scene.target_qadr],
+        return Measure(
+            q0=q0, q_final=d.qpos[scene.target_qadr],
             link_pos0=carry.link_pos0, link_mat0=carry.link_mat0, link_pos=d.xpos[tb],
             link_mat=d.xmat[tb], first_body=carry.first_body, first_step=carry.first_step,
             start_dist=carry.start_dist, settle_vel=carry.settle_vel, unstable=carry.unstable,
         )
-        return score(scene, sim, rule, trial, plan, meas)
 
-    if sim.hull_buckets < 0:
-        raise ValueError(f"hull_buckets must be >= 0 (0 = MJX's per-hull kernels), got "
-                         f"{sim.hull_buckets}")
     # The scan runs over a vmapped step (lax.scan(vmap(step))), not vmap(lax.scan(step)):
     # every leaf of the initial carry is batched by vmap(init), so the step is batched in one
     # tracing pass. Under vmap(scan), JAX re-batches the body until the carry's batched-ness
@@ -295,13 +345,63 @@ def make_rollout_fn(scene: Scene, protocol: Protocol) -> Callable[[Trial], Outco
     # 2.1 s on 7221 (CPU). Both forms give bitwise-equal Outcomes (checked on 7221 and 8877).
     batched_step = jax.vmap(step, in_axes=(0, (None, 0)))  # t shared, ctrl per trial
 
-    def traced(trials: Trial) -> Outcome:
-        with mjx_hulls.shared_hull_kernels(sim.hull_buckets > 0, max(sim.hull_buckets, 1)):
-            plan, ctrl, carry = jax.vmap(init)(trials)
-            steps = jnp.arange(sim.total_steps, dtype=jnp.int32)
-            carry, _ = jax.lax.scan(batched_step, carry, (steps, jnp.swapaxes(ctrl, 0, 1)))
-            return jax.vmap(finish)(trials, plan, carry)
+    def simulate(qpos0: jax.Array, ctrl: jax.Array, q0: jax.Array
+                 ) -> tuple[Measure, Snapshots | None]:
+        if snap_steps and not all(0 <= s < ctrl.shape[1] - 1 for s in snap_steps):
+            raise ValueError(f"snapshot steps {snap_steps} must lie in [0, T - 1) for "
+                             f"T = {ctrl.shape[1]} steps")
+        carry = jax.vmap(init)(qpos0, ctrl[:, 0])
+        steps = jnp.arange(ctrl.shape[1], dtype=jnp.int32)
+        carry, _ = jax.lax.scan(batched_step, carry, (steps, jnp.swapaxes(ctrl, 0, 1)))
+        return jax.vmap(measure)(q0, carry), carry.snaps
 
+    return simulate
+
+
+def simulation_context(sim: SimConfig):
+    """Context to trace ``make_simulate``'s function in (MJX hull kernels per ``sim``).
+
+    Raises:
+      ValueError: ``sim.hull_buckets`` < 0.
+    """
+    if sim.hull_buckets < 0:
+        raise ValueError(f"hull_buckets must be >= 0 (0 = MJX's per-hull kernels), got "
+                         f"{sim.hull_buckets}")
+    return mjx_hulls.shared_hull_kernels(sim.hull_buckets > 0, max(sim.hull_buckets, 1))
+
+
+def make_rollout_fn(scene: Scene, protocol: Protocol) -> Callable[[Trial], Outcome]:
+    """Builds the batched trial function for one scene (the primitive: pull or push).
+
+    The multi-key-frame tasks (rotate, pull then push) are separate programs:
+    ``sim/tasks.py: make_task_rollout_fn``.
+
+    Args:
+      scene: compiled scene (one object, scale, target joint, mode).
+      protocol: preset with sim settings and success rule.
+
+    Returns:
+      ``rollout(trials) -> Outcome``, jit-compiled (set-up and scoring vmapped per trial,
+      ``lax.scan`` over ``sim.total_steps`` of a vmapped step): every leaf of ``trials`` has
+      a leading batch axis ``[B, ...]``; compiles once per batch size.
+    """
+    sim, rule = protocol.sim, protocol.success
+    simulate = make_simulate(scene, sim)
+    ti = _target_index(scene) if scene.n_obj_q else None
+
+    def prepare(trial: Trial):
+        plan = make_plan(scene, sim, trial)
+        return plan, control_sequence(scene, sim, plan), initial_qpos(scene, plan)
+
+    def traced(trials: Trial) -> Outcome:
+        with simulation_context(sim):
+            plan, ctrl, qpos0 = jax.vmap(prepare)(trials)
+            q0 = plan.object_qpos[:, ti] if ti is not None else jnp.zeros(qpos0.shape[0])
+            meas, _ = simulate(qpos0, ctrl, q0)
+            return jax.vmap(lambda t, p, me: score(scene, sim, rule, t, p, me))(
+                trials, plan, meas)
+
+    simulation_context(sim)  # bad settings fail here, not at the first call
     jitted = jax.jit(traced)
 
     def run(trials: Trial) -> Outcome:

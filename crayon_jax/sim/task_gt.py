@@ -1,0 +1,78 @@
+"""Ground truth of the rotate and pull_push tasks' second key-frames, from the model's joint.
+
+The first key-frame (contact pose, object state) is any primitive GT trial (fixture handles,
+``policies.gt_trial``; surface samples, ``objects.surface_trial``); this module adds what the
+task needs, computed from the target joint's world axis and anchor at the trial's initial
+state (``mjx.kinematics``), as PROTOCOL.md §4 does for M.
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from crayon_jax import geometry
+from crayon_jax.sim.config import SimConfig
+from crayon_jax.sim.policies import _jid, _kinematics, joint_move_dir
+from crayon_jax.sim.scene import Scene
+from crayon_jax.sim.tasks import as_task_trials, check_task
+from crayon_jax.types import RotationKeyFrame, TaskTrial, Trial
+
+MAX_ANGLE = 0.4  # rad: the contact point of a 0.37 m door travels the primitive's 0.15 m
+ROOM_FRAC = 0.8  # of the way to the joint limit in the task's sign, at most
+
+
+def rotate_keyframe(scene: Scene, trial: Trial, max_angle: float = MAX_ANGLE,
+                    room_frac: float = ROOM_FRAC) -> RotationKeyFrame:
+    """GT rotation of one (unbatched) trial: about the target hinge, in the task's sign.
+
+    axis = the hinge's world axis, pivot = its anchor, angle = task_sign * min(max_angle,
+    room_frac * room), room = distance from the initial joint value to the limit the task
+    turns toward (upper for task_sign +1, lower for -1). A hinge opens by a right-handed turn
+    about its axis, so a positive angle opens.
+
+    Raises:
+      ValueError: the target joint is not a hinge (a slide joint has no rotation axis).
+    """
+    if scene.target_type != "hinge":
+        raise ValueError(f"scene {scene.name}: rotate needs a revolute target joint, "
+                         f"{scene.target_joint!r} is a {scene.target_type}")
+    d = _kinematics(scene, trial.object_qpos)
+    jid = _jid(scene, scene.target_qadr)
+    ti = int(np.nonzero(scene.obj_qadr == scene.target_qadr)[0][0])
+    q = trial.object_qpos[ti]
+    lo, hi = (float(v) for v in scene.target_range)
+    room = jnp.where(trial.task_sign > 0, hi - q, q - lo)
+    angle = trial.task_sign * jnp.minimum(max_angle, room_frac * jnp.maximum(room, 0.0))
+    return RotationKeyFrame(axis=d.xaxis[jid], pivot=d.xanchor[jid], angle=angle)
+
+
+def push_dir(scene: Scene, sim: SimConfig, trial: Trial) -> jax.Array:
+    """GT moving direction of pull_push's second stage for one (unbatched) trial ``[3]``.
+
+    The reverse of the first stage's motion at the point P' = P + move_distance * s * M where
+    the first stage leaves the hand: the joint axis for a slide joint, the tangent of the arc
+    through P' for a hinge, in the sign -task_sign.
+    """
+    d = _kinematics(scene, trial.object_qpos)
+    moved = trial.pose.contact + sim.move_distance * scene.scale * geometry.normalize(
+        trial.pose.move_dir)
+    return joint_move_dir(scene, d, moved, -trial.task_sign)
+
+
+def task_trials(scene: Scene, sim: SimConfig, trials: Trial, task: str) -> TaskTrial:
+    """GT TaskTrials ``[B]`` from batched first key-frames ``trials [B]``.
+
+    Args:
+      scene: the trials' scene; sim: settings (move distance); trials: batched Trial.
+      task: ``rotate`` (GT rotation, hinge joints only) or ``pull_push`` (GT push_dir).
+
+    Raises:
+      ValueError: unknown task, or rotate on a slide joint.
+    """
+    if check_task(task) == "rotate":
+        rot = jax.jit(jax.vmap(lambda t: rotate_keyframe(scene, t)))(trials)
+        return as_task_trials(trials, rotation=rot)
+    return as_task_trials(trials, push_dir=jax.jit(jax.vmap(
+        lambda t: push_dir(scene, sim, t)))(trials))

@@ -1,0 +1,292 @@
+"""Multi-key-frame tasks (PROTOCOL.md §2.4) as their own static trial programs: rotate, pull_push.
+
+Each task kind is a separate compiled program (``make_task_rollout_fn``), so the primitive's
+program (``rollout.make_rollout_fn``) does not grow. Both tasks reuse the primitive's plan,
+control sequence and scorer; only what differs is here.
+
+**rotate** (two key-frames). Key-frame 1 is the primitive's contact pose (P, z, y); key-frame 2
+is the same hand turned rigidly by ``angle`` about ``axis`` through ``pivot``
+(``types.RotationKeyFrame``; e.g. a revolute joint's axis through its hinge). Phases: settle,
+approach, grasp (as the primitive), then over ``move_steps`` the hand's servo targets follow
+``R(a(t) angle) (x - pivot) + pivot`` for position and ``R(a(t) angle) rot`` for orientation,
+with ``a`` the primitive's smooth-step ramp, then hold. No translation move. Success: the
+primitive's strict rule with the joint sign ``task_sign`` and, as the directional check, the
+cosine between the touched point's displacement and the *commanded* displacement of P, the
+chord ``R(angle) (P - pivot) + pivot - P`` (the rotation analogue of the primitive's M),
+above ``min_cos``. The released scorer's axis snapping (``move_mode``) applies to translations
+only; rotate always scores against the chord.
+
+**pull_push** (long-horizon: two primitives chained in one rollout, the hand holding on).
+Stage 1 is the primitive with ``task_sign`` s (pull: s = +1); stage 2 then moves the held hand
+``move_distance * scale`` along ``push_dir`` over ``move_steps`` and holds for ``hold_steps``,
+scored with sign -s. Stage 1 ends after its own hold step (the snapshot step). Each stage is
+scored by ``success.score`` on its own window: stage 1 exactly as the primitive (t = 0 to the
+snapshot); stage 2 from the snapshot to the end, with the touched point being the link point
+that was at P at t = 0, no start-collision or settle test (the hand is holding the part) and
+the first contact of the whole rollout. Success = both stages succeed; ``reason`` is the first
+failed stage's code and each stage keeps its own code.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from crayon_jax import geometry
+from crayon_jax.names import did_you_mean
+from crayon_jax.sim import hand as hand_lib
+from crayon_jax.sim.config import Protocol, SimConfig, SuccessConfig
+from crayon_jax.sim.rollout import (
+    Plan,
+    Snapshots,
+    control_sequence,
+    initial_qpos,
+    make_plan,
+    make_simulate,
+    simulation_context,
+    smooth_step,
+    validate_trials,
+)
+from crayon_jax.sim.scene import Scene
+from crayon_jax.sim.success import Measure, score
+from crayon_jax.types import Outcome, TaskOutcome, TaskTrial, Trial
+
+TASK_KINDS = ("rotate", "pull_push")
+N_STAGES = {"rotate": 1, "pull_push": 2}
+
+
+def check_task(task: str) -> str:
+    """Returns ``task`` if it is a task kind.
+
+    Raises:
+      ValueError: unknown task kind (did-you-mean and the known kinds in the message).
+    """
+    if task not in TASK_KINDS:
+        raise ValueError(f"unknown task {task!r}{did_you_mean(task, TASK_KINDS)} known tasks: "
+                         f"{list(TASK_KINDS)}")
+    return task
+
+
+def total_steps(sim: SimConfig, task: str) -> int:
+    """Physics steps of one task trial: rotate as the primitive, pull_push adds a move + hold."""
+    check_task(task)
+    return sim.total_steps + (sim.move_steps + sim.hold_steps if task == "pull_push" else 0)
+
+
+def snap_steps(sim: SimConfig, task: str) -> tuple[int, ...]:
+    """Step indices whose end state is recorded: pull_push's stage boundary (after stage 1's
+    hold step), none for rotate."""
+    return (sim.total_steps - 1,) if check_task(task) == "pull_push" else ()
+
+
+def _finite_dir(v: jax.Array) -> jax.Array:
+    return jnp.all(jnp.isfinite(v)) & (jnp.linalg.norm(jnp.nan_to_num(v)) > 1e-6)
+
+
+def chord(contact: jax.Array, axis: jax.Array, pivot: jax.Array, angle: jax.Array
+          ) -> jax.Array:
+    """Displacement of ``contact`` turned by ``angle`` about ``axis`` through ``pivot``.
+
+    Args:
+      contact, axis, pivot: ``[3]``; angle: ``[]`` (rad).
+
+    Returns:
+      ``R (contact - pivot) + pivot - contact`` ``[3]`` (e.g. P = (1, 0, 0), z axis through the
+      origin, 90 degrees: (-1, 1, 0)).
+    """
+    rot = geometry.axis_angle_matrix(axis, angle)
+    return rot @ (contact - pivot) + pivot - contact
+
+
+def prepare(scene: Scene, sim: SimConfig, task: str, tt: TaskTrial
+            ) -> tuple[tuple[Plan, ...], jax.Array, jax.Array]:
+    """Plans, controls and initial state of one (unbatched) task trial.
+
+    Invalid second key-frames (non-finite or zero axis / push direction, non-finite pivot or
+    angle) park the hand like an invalid pose, and every stage reports ``unparsed``.
+
+    Args:
+      scene: compiled scene; sim: settings; task: task kind; tt: one TaskTrial.
+
+    Returns:
+      (one scoring Plan per stage, ctrl ``[total_steps(sim, task), nu]``, qpos0 ``[nq]``).
+    """
+    check_task(task)
+    trial = tt.trial
+    if task == "rotate":
+        rk = tt.rotation
+        ok2 = (_finite_dir(rk.axis) & jnp.all(jnp.isfinite(rk.pivot))
+               & jnp.isfinite(rk.angle))
+    else:
+        ok2 = _finite_dir(tt.push_dir)
+    # an unusable second key-frame makes the first unusable too: make_plan then parks the hand
+    contact = jnp.where(ok2, trial.pose.contact, jnp.nan)
+    trial = trial.replace(pose=trial.pose.replace(contact=contact))
+    first = make_plan(scene, sim, trial)
+    qpos0 = initial_qpos(scene, first)
+    if task == "rotate":
+        axis = geometry.normalize(jnp.where(ok2, jnp.nan_to_num(rk.axis), jnp.array([0, 0, 1.0])))
+        pivot = jnp.where(ok2, jnp.nan_to_num(rk.pivot), first.contact)
+        angle = jnp.where(ok2, jnp.nan_to_num(rk.angle), 0.0)
+        held = first.replace(move=jnp.zeros(3))
+        ctrl = control_sequence(scene, sim, held)
+        t = jnp.arange(ctrl.shape[0], dtype=jnp.float32)
+        tm = sim.settle_steps + sim.approach_steps + sim.grasp_steps
+        rots = geometry.axis_angle_matrix(axis, smooth_step(t, tm, sim.move_steps) * angle)
+        pos = ctrl[:, scene.hand_act[:3]]
+        pos = jnp.einsum("tij,tj->ti", rots, pos - pivot) + pivot
+        # continuous hinge targets: euler_from_rot wraps at +-pi, the servo must not
+        euler = jnp.unwrap(hand_lib.euler_from_rot(rots @ first.rot), axis=0)
+        ctrl = ctrl.at[:, scene.hand_act[:3]].set(pos).at[:, scene.hand_act[3:]].set(euler)
+        d = chord(first.contact, axis, pivot, angle)
+        scored = held.replace(move_dir=geometry.normalize(jnp.where(
+            jnp.linalg.norm(d) > 1e-9, d, jnp.array([0, 0, 1.0]))))
+        return (scored,), ctrl, qpos0
+    second = make_plan(scene, sim, trial.replace(
+        pose=trial.pose.replace(move_dir=tt.push_dir), task_sign=-trial.task_sign))
+    ctrl1 = control_sequence(scene, sim, first)
+    t2 = jnp.arange(sim.move_steps + sim.hold_steps, dtype=jnp.float32)
+    tail = jnp.broadcast_to(ctrl1[-1], (t2.shape[0], ctrl1.shape[1]))
+    pos2 = tail[:, scene.hand_act[:3]] + smooth_step(t2, 0, sim.move_steps)[:, None] * second.move
+    ctrl = jnp.concatenate([ctrl1, tail.at[:, scene.hand_act[:3]].set(pos2)])
+    return (first, second), ctrl, qpos0
+
+
+def score_task(scene: Scene, sim: SimConfig, rule: SuccessConfig, task: str, tt: TaskTrial,
+               plans: tuple[Plan, ...], meas: Measure, snaps: Snapshots | None
+               ) -> TaskOutcome:
+    """Scores every stage of one (unbatched) task trial and combines them (module doc).
+
+    Args:
+      scene, sim, rule: as ``success.score``; task: task kind; tt: the TaskTrial.
+      plans: ``prepare``'s scoring plans; meas: whole-rollout measurements; snaps: the
+        snapshots at ``snap_steps(sim, task)`` (leaves ``[K, ...]``; None for rotate).
+
+    Returns:
+      TaskOutcome (stage leaves ``[S, ...]``).
+    """
+    trial = tt.trial
+    if check_task(task) == "rotate":
+        stages = [score(scene, sim, rule, trial, plans[0], meas)]
+    else:
+        first, second = plans
+        m1 = meas.replace(q_final=snaps.q[0], link_pos=snaps.link_pos[0],
+                          link_mat=snaps.link_mat[0], unstable=snaps.unstable[0])
+        out1 = score(scene, sim, rule, trial, first, m1)
+        m2 = meas.replace(q0=snaps.q[0], link_pos0=snaps.link_pos[0],
+                          link_mat0=snaps.link_mat[0],
+                          start_dist=jnp.array(jnp.inf, meas.start_dist.dtype),
+                          settle_vel=jnp.zeros_like(meas.settle_vel))
+        # stage 2's touched point: the link point that was at P at t = 0
+        out2 = score(scene, sim, rule, trial.replace(task_sign=-trial.task_sign),
+                     second.replace(contact=first.contact + out1.touched_disp,
+                                    inputs_ok=first.inputs_ok & second.inputs_ok), m2)
+        stages = [out1, out2]
+    return combine_stages(stages)
+
+
+def combine_stages(stages: list[Outcome]) -> TaskOutcome:
+    """Overall success, the first failed stage's reason and its index from stage Outcomes.
+
+    Args:
+      stages: unbatched Outcomes in stage order.
+
+    Returns:
+      TaskOutcome with the stages stacked on a leading ``[S]`` axis.
+    """
+    succ = jnp.stack([o.success for o in stages])
+    reason = jnp.stack([o.reason for o in stages])
+    failed = jnp.argmin(succ.astype(jnp.int32))  # first False; 0 if all succeeded (masked below)
+    ok = jnp.all(succ)
+    return TaskOutcome(
+        success=ok,
+        reason=jnp.where(ok, reason[-1], reason[failed]).astype(jnp.int32),
+        failed_stage=jnp.where(ok, -1, failed).astype(jnp.int32),
+        stages=jax.tree_util.tree_map(lambda *xs: jnp.stack(xs), *stages),
+    )
+
+
+def validate_task_trials(scene: Scene, tts: TaskTrial) -> int:
+    """Checks a batched TaskTrial's shapes on the host (as ``rollout.validate_trials``).
+
+    Returns:
+      The batch size B.
+
+    Raises:
+      ValueError: a field has the wrong shape (named in the message).
+    """
+    n = validate_trials(scene, tts.trial)
+    expect = {"rotation.axis": (tts.rotation.axis, (n, 3)),
+              "rotation.pivot": (tts.rotation.pivot, (n, 3)),
+              "rotation.angle": (tts.rotation.angle, (n,)),
+              "push_dir": (tts.push_dir, (n, 3))}
+    for name, (value, shape) in expect.items():
+        if tuple(np.shape(value)) != shape:
+            raise ValueError(f"TaskTrial.{name} has shape {tuple(np.shape(value))}, expected "
+                             f"{shape} (batch {n}, scene {scene.name})")
+    return n
+
+
+def target_q0(scene: Scene, plan: Plan) -> jax.Array:
+    """The target joint's initial value from a (batched) Plan ``[B]``."""
+    if not scene.n_obj_q:
+        return jnp.zeros(plan.object_qpos.shape[:-1])
+    ti = int(np.nonzero(scene.obj_qadr == scene.target_qadr)[0][0])
+    return plan.object_qpos[..., ti]
+
+
+def make_task_rollout_fn(scene: Scene, protocol: Protocol, task: str
+                         ) -> Callable[[TaskTrial], TaskOutcome]:
+    """Builds the batched MJX program of one task kind for one scene (one compile per kind).
+
+    Args:
+      scene: compiled scene; protocol: preset; task: ``rotate`` or ``pull_push``.
+
+    Returns:
+      ``rollout(task_trials) -> TaskOutcome``, jit-compiled (leaves ``[B, ...]`` in, ``[B, ...]``
+      and stages ``[B, S, ...]`` out); ``.jitted`` is the jitted function.
+
+    Raises:
+      ValueError: unknown task kind or bad ``hull_buckets``.
+    """
+    check_task(task)
+    sim, rule = protocol.sim, protocol.success
+    simulate = make_simulate(scene, sim, snap_steps(sim, task))
+
+    def traced(tts: TaskTrial) -> TaskOutcome:
+        with simulation_context(sim):
+            plans, ctrl, qpos0 = jax.vmap(lambda tt: prepare(scene, sim, task, tt))(tts)
+            meas, snaps = simulate(qpos0, ctrl, target_q0(scene, plans[0]))
+            return jax.vmap(lambda tt, p, me, sn: score_task(scene, sim, rule, task, tt, p, me,
+                                                              sn))(tts, plans, meas, snaps)
+
+    simulation_context(sim)
+    jitted = jax.jit(traced)
+
+    def run(tts: TaskTrial) -> TaskOutcome:
+        validate_task_trials(scene, tts)
+        return jitted(tts)
+
+    run.jitted = jitted
+    return run
+
+
+def as_task_trials(trials: Trial, rotation=None, push_dir=None) -> TaskTrial:
+    """Wraps batched primitive Trials ``[B]`` into TaskTrials, filling the unused key-frame.
+
+    Args:
+      trials: batched Trial; rotation: RotationKeyFrame ``[B]`` (rotate); push_dir ``[B, 3]``
+        (pull_push). Whichever is None is filled with zeros (ignored by the other task).
+    """
+    from crayon_jax.types import RotationKeyFrame
+
+    n = np.shape(trials.task_sign)[0]
+    if rotation is None:
+        rotation = RotationKeyFrame(axis=jnp.zeros((n, 3)), pivot=jnp.zeros((n, 3)),
+                                    angle=jnp.zeros(n))
+    if push_dir is None:
+        push_dir = jnp.zeros((n, 3))
+    return TaskTrial(trial=trials, rotation=rotation, push_dir=push_dir)
