@@ -72,6 +72,19 @@ def _check_visual_prompt(spec: str, kind: str, ckpt_dir: str) -> None:
               f"as no-prompt:{ckpt_dir}")
 
 
+def _check_gripper(out: Path, gripper: str) -> None:
+    """One gripper per sweep folder (records are keyed by policy and level only): the first
+    call writes ``gripper.txt``, a later call with another gripper is refused."""
+    path = out / "gripper.txt"
+    if path.is_file():
+        have = path.read_text().strip()
+        if have != gripper:
+            _fail(f"--gripper {gripper}: {out} holds a {have} sweep; pass another --out for "
+                  f"the {gripper} trials")
+    else:
+        write_atomic(path, (gripper + "\n").encode())
+
+
 def _check_writable(out: Path, create: bool = True, flag: str = "--out") -> None:
     """Fails (exit 2) unless ``out`` can be written; ``create=False`` probes its nearest
     existing ancestor instead of creating it."""
@@ -90,7 +103,7 @@ def _check_writable(out: Path, create: bool = True, flag: str = "--out") -> None
         _fail(f"{flag} {out} is not writable ({e.strerror}); pick another folder")
 
 
-def _media(groups, recs, out: Path, assets, preset: str) -> None:
+def _media(groups, recs, out: Path, assets, preset: str, gripper: str) -> None:
     """grid.png (sample answers with outcomes) and rollout_<policy>.png frame strips of one
     trial per policy (its first success, else its first failure)."""
     import cv2
@@ -116,7 +129,7 @@ def _media(groups, recs, out: Path, assets, preset: str) -> None:
             continue
         p = r["pred_pose"][i]
         pose = Pose(contact=p[0], up=p[1], forward=p[2], move_dir=p[3])
-        strip = harness.trial_frames(g, i, pose, preset, assets)
+        strip = harness.trial_frames(g, i, pose, preset, assets, gripper=gripper)
         cv2.imwrite(str(out / f"rollout_{name}.png"), cv2.cvtColor(strip, cv2.COLOR_RGB2BGR))
         done.add(name)
 
@@ -150,6 +163,9 @@ def parse_args(argv=None) -> argparse.Namespace:
     p.add_argument("--preset", default="strict_clear,strict,reference",
                    help=f"comma list of scoring presets {sorted(sim_config.PRESETS)}")
     p.add_argument("--backend", default="auto", choices=("auto", "mjx", "native"))
+    p.add_argument("--gripper", default="finger", choices=("finger", "suction"),
+                   help="end effector of the rollouts (the trial set's GT poses are finger "
+                   "poses); one gripper per --out folder")
     p.add_argument("--batch", type=int, default=64, help="rollout and policy batch size")
     p.add_argument("--compile-workers", type=int, default=-1,
                    help="threads building and compiling the next scenes ahead (-1: 6 for mjx, "
@@ -226,6 +242,7 @@ def main(argv=None) -> None:
             _check_visual_prompt(spec, *ms)
     out = Path(a.out)
     _check_writable(out)
+    _check_gripper(out, a.gripper)
     tag = "_" + hashlib.sha1(",".join(ids + tuple(splits)).encode()).hexdigest()[:8] if (
         ids or cfg.source == "partnet") else ""
     ts_dir = Path(a.trialset_dir or f"runs/trialset_{cfg.name}{tag}")
@@ -263,6 +280,7 @@ def main(argv=None) -> None:
     stats = harness.run(groups, policies, levels=levels, presets=presets, out_dir=out,
                         assets_root=a.assets, backend=backend, batch_size=a.batch, seed=a.seed,
                         progress=not a.no_progress, policy_levels=policy_levels,
+                        gripper=a.gripper,
                         compile_workers=(a.compile_workers if a.compile_workers >= 0
                                          else 6 if backend == "mjx" else 0))
     # The tables cover every record of the sweep folder: calls that add policies or levels to
@@ -286,7 +304,7 @@ def main(argv=None) -> None:
         print(report.text_table(rows))
     report.plot_error_success(recs, presets[0], out / "error_vs_success.png")
     if not a.no_media:
-        _media(groups, recs, out, a.assets, presets[0])
+        _media(groups, recs, out, a.assets, presets[0], a.gripper)
     if a.score_with:
         if not a.score_with.startswith("vla:"):
             _fail(f"--score-with {a.score_with!r}: use vla:<checkpoint dir>")

@@ -123,12 +123,14 @@ def plan_jobs(cfg: DataConfig, assets_root: str | Path | None = None) -> list[Jo
     return jobs
 
 
-def job_scene(job: Job, assets_root, scale: float) -> Scene:
-    """The scene of a job's (object, joint) at object scale ``scale``."""
+def job_scene(job: Job, assets_root, scale: float, suction: bool = False) -> Scene:
+    """The scene of a job's (object, joint) at object scale ``scale`` (finger hand, or the
+    suction cup with ``suction``)."""
     if job.source == "fixtures":
-        return fixtures.make_fixture(job.object_id).make_scene(job.joint, scale=scale)
+        return fixtures.make_fixture(job.object_id).make_scene(job.joint, scale=scale,
+                                                               suction=suction)
     return objects.object_scene(objects.load_asset(assets_root, job.object_id), job.joint,
-                                scale=scale)
+                                scale=scale, suction=suction)
 
 
 @dataclasses.dataclass

@@ -52,10 +52,15 @@ def object_mask(seg: np.ndarray) -> np.ndarray:
     return seg > 0
 
 
-def _scene_of(group: Group, assets_root):
+GRIPPERS = ("finger", "suction")
+
+
+def _scene_of(group: Group, assets_root, gripper: str = "finger"):
+    if gripper not in GRIPPERS:
+        raise ValueError(f"unknown gripper {gripper!r}; expected one of {GRIPPERS}")
     job = generate.Job(group.index, group.source, group.object_id, group.category, group.joint,
                        group.split)
-    return generate.job_scene(job, assets_root, group.scale)
+    return generate.job_scene(job, assets_root, group.scale, suction=gripper == "suction")
 
 
 def render_group(scene, group: Group) -> dict:
@@ -135,13 +140,14 @@ class Programs:
 
 
 def build_programs(group: Group, presets: tuple[str, ...], backend: str, batch_size: int,
-                   assets_root=None) -> Programs:
-    """Builds the group's scene and rollout functions (MJX: lowered and compiled for a batch of
-    ``batch_size`` trials; native: the host rollout, nothing to compile)."""
+                   assets_root=None, gripper: str = "finger") -> Programs:
+    """Builds the group's scene (with the ``finger`` hand or the ``suction`` cup) and rollout
+    functions (MJX: lowered and compiled for a batch of ``batch_size`` trials; native: the host
+    rollout, nothing to compile)."""
     from crayon_jax.sim import native, rollout
 
     t0 = time.perf_counter()
-    scene = _scene_of(group, assets_root)
+    scene = _scene_of(group, assets_root, gripper)
     fns = {}
     for preset in presets:
         proto = sim_config.get_preset(preset)
@@ -197,7 +203,7 @@ def evaluate_group(group: Group, policies: dict[str, pol.Policy], levels: tuple[
                    presets: tuple[str, ...], out_dir: Path, assets_root=None,
                    backend: str = "native", batch_size: int = 64, seed: int = 0,
                    backend_name: str | None = None, programs: Programs | None = None,
-                   policy_levels: dict | None = None) -> dict:
+                   policy_levels: dict | None = None, gripper: str = "finger") -> dict:
     """Evaluates every (policy, level) of one group that has no record yet; writes records.
 
     Args:
@@ -205,7 +211,9 @@ def evaluate_group(group: Group, policies: dict[str, pol.Policy], levels: tuple[
       presets: scoring presets (each a rollout); out_dir: sweep folder; assets_root: converted
       objects; backend: ``mjx`` | ``native``; batch_size: rollout batch; seed: policy PRNG;
       programs: the group's prebuilt ``Programs`` (built here when None);
-      policy_levels: spec -> levels for policies that run at fewer levels than ``levels``.
+      policy_levels: spec -> levels for policies that run at fewer levels than ``levels``;
+      gripper: ``finger`` | ``suction`` (the trials' end effector; the GT poses stay the
+        trial set's finger poses).
 
     Returns:
       timings and counts: ``{"rendered": bool, "runs": k, "render_s", "policy_s", "sim_s",
@@ -220,10 +228,11 @@ def evaluate_group(group: Group, policies: dict[str, pol.Policy], levels: tuple[
                 compile_s=0.0)
     if not todo or group.n == 0:
         for spec, lv in todo:  # an empty group still gets (empty) records
-            _write_records(out_dir, spec, lv, group, None, None, presets, backend_name or backend)
+            _write_records(out_dir, spec, lv, group, None, None, presets, backend_name or backend,
+                           gripper=gripper)
         return info
     if programs is None:
-        programs = build_programs(group, presets, backend, batch_size, assets_root)
+        programs = build_programs(group, presets, backend, batch_size, assets_root, gripper)
     info["compile_s"] = programs.compile_s
     t0 = time.perf_counter()
     renders = render_group(programs.scene, group)
@@ -257,16 +266,18 @@ def evaluate_group(group: Group, policies: dict[str, pol.Policy], levels: tuple[
         sl = slice(j * n, (j + 1) * n)
         part = {p: jax.tree_util.tree_map(lambda x, sl=sl: x[sl], o) for p, o in outs.items()}
         _write_records(out_dir, spec, lv, group, answers[j], part, presets,
-                       backend_name or backend, views.get(lv))
+                       backend_name or backend, views.get(lv), gripper)
     return info
 
 
-def _write_records(out_dir, spec, lv, group: Group, ans, outs, presets, backend, view=None):
+def _write_records(out_dir, spec, lv, group: Group, ans, outs, presets, backend, view=None,
+                   gripper: str = "finger"):
     n = group.n if ans is not None else 0
     rec = dict(n=np.array(n), object_id=np.array(group.object_id), category=np.array(
         group.category), split=np.array(group.split), joint=np.array(group.joint),
         policy=np.array(spec), level=np.array(lv), backend=np.array(backend),
-        view=np.asarray(group.view)[:n].astype(np.int16), presets=np.array(list(presets)))
+        gripper=np.array(gripper), view=np.asarray(group.view)[:n].astype(np.int16),
+        presets=np.array(list(presets)))
     if ans is None:
         for p in presets:
             rec[f"success_{p}"] = np.zeros(0, bool)
@@ -337,7 +348,7 @@ def run(groups: list[Group], policies: dict[str, pol.Policy], *, levels: tuple[s
         presets: tuple[str, ...], out_dir: str | Path, assets_root=None, backend: str = "native",
         batch_size: int = 64, seed: int = 0, progress: bool = True,
         backend_name: str | None = None, compile_workers: int = 0,
-        policy_levels: dict | None = None) -> SweepStats:
+        policy_levels: dict | None = None, gripper: str = "finger") -> SweepStats:
     """Evaluates policies on every group (resumable; see module doc).
 
     Args:
@@ -347,7 +358,8 @@ def run(groups: list[Group], policies: dict[str, pol.Policy], *, levels: tuple[s
       progress: a bar; backend_name: what records say ran the trials (default ``backend``);
       compile_workers: threads building the next groups' scenes and (MJX) compiling their
         rollouts ahead of the group loop (0: in the loop, one group at a time);
-      policy_levels: spec -> levels for policies that run at fewer levels than ``levels``.
+      policy_levels: spec -> levels for policies that run at fewer levels than ``levels``;
+      gripper: ``finger`` | ``suction`` (one per sweep folder: the CLI keeps them apart).
     """
     import concurrent.futures
 
@@ -362,13 +374,13 @@ def run(groups: list[Group], policies: dict[str, pol.Policy], *, levels: tuple[s
     idle = [g for g in groups if g not in work]
     for g in idle:  # empty groups still get (empty) records; finished ones are skipped
         evaluate_group(g, policies, levels, presets, out_dir, assets_root, backend, batch_size,
-                       seed, backend_name, policy_levels=policy_levels)
+                       seed, backend_name, policy_levels=policy_levels, gripper=gripper)
     bar = tqdm(total=len(work), desc=f"eval ({backend})", unit="scene", disable=not progress)
     pool = (concurrent.futures.ThreadPoolExecutor(compile_workers) if compile_workers
             else None)
     try:
         ahead = {}
-        build = lambda g: build_programs(g, presets, backend, batch_size, assets_root)
+        build = lambda g: build_programs(g, presets, backend, batch_size, assets_root, gripper)
         for i, g in enumerate(work):
             if pool is not None:
                 for h in work[i:i + 2 * compile_workers]:  # keep a window of builds queued
@@ -380,7 +392,8 @@ def run(groups: list[Group], policies: dict[str, pol.Policy], *, levels: tuple[s
             else:
                 programs = None
             info = evaluate_group(g, policies, levels, presets, out_dir, assets_root, backend,
-                                  batch_size, seed, backend_name, programs, policy_levels)
+                                  batch_size, seed, backend_name, programs, policy_levels,
+                                  gripper)
             run_groups += 1
             trials += info["runs"] * g.n * len(presets)
             for k in tot:
@@ -462,13 +475,14 @@ def sample_grid(groups: list[Group], out_dir: str | Path, path: str | Path, asse
 
 
 def trial_frames(group: Group, index: int, pose: Pose, preset: str, assets_root=None,
-                 every: int = 23, crop: int = 224) -> np.ndarray:
+                 every: int = 23, crop: int = 224, gripper: str = "finger") -> np.ndarray:
     """A frame strip of one trial replayed on native MuJoCo with the hand shown.
 
     Args:
       group: the trial's group; index: trial (view) within it; pose: the pose to execute
       (world, unbatched); preset: protocol preset; assets_root: converted objects; every:
-      steps between frames; crop: centre crop of each frame (px).
+      steps between frames; crop: centre crop of each frame (px); gripper: ``finger`` |
+      ``suction``.
 
     Returns:
       ``[crop, n_frames * crop, 3]`` uint8, left to right in time.
@@ -478,7 +492,7 @@ def trial_frames(group: Group, index: int, pose: Pose, preset: str, assets_root=
     from crayon_jax.sim import rollout
     from crayon_jax.sim.render import SceneRenderer
 
-    scene = _scene_of(group, assets_root)
+    scene = _scene_of(group, assets_root, gripper)
     proto = sim_config.get_preset(preset)
     t = tree_index(group.trials, index)
     trial = Trial(object_qpos=jnp.asarray(t.object_qpos), pose=jax.tree_util.tree_map(

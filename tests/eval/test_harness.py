@@ -353,3 +353,24 @@ def test_noise_policy_turns_the_strokes_by_the_stated_angle(swept):
     for bad in ("noise-20:oracle", "noise-20:text-only:runs/x", "noise-120:geometric"):
         with pytest.raises(ValueError):
             pol.make_policy(bad)
+
+
+def test_suction_gripper_builds_suction_scenes_and_is_recorded(swept, tmp_path):
+    """--gripper suction: the group's scene carries the suction welds, records say so, and
+    a sweep folder keeps one gripper (the CLI refuses another)."""
+    groups, _, _ = swept
+    g = next(g for g in groups if g.n)
+    prog = harness.build_programs(g, ("strict_clear",), "native", 8, gripper="suction")
+    assert prog.scene.suction and len(prog.scene.weld_body) > 0
+    assert not harness.build_programs(g, ("strict_clear",), "native", 8).scene.suction
+    harness.evaluate_group(g, {"oracle": pol.oracle}, ("d",), ("strict_clear",), tmp_path,
+                           programs=prog, gripper="suction")
+    (rec,) = harness.load_records(tmp_path)
+    assert str(rec["gripper"]) == "suction" and len(rec["success_strict_clear"]) == g.n
+    with pytest.raises(ValueError, match="unknown gripper"):
+        harness.build_programs(g, ("strict_clear",), "native", 8, gripper="claw")
+    (tmp_path / "gripper.txt").write_text("finger\n")
+    r = subprocess.run([sys.executable, "-m", "experiments.eval", "--trialset", "debug",
+                        "--gripper", "suction", "--out", str(tmp_path), "--no-progress"],
+                       cwd=ROOT, capture_output=True, text=True)
+    assert r.returncode != 0 and "holds a finger sweep" in r.stderr, r.stderr[-500:]
