@@ -29,21 +29,34 @@ def parse_args(argv=None) -> argparse.Namespace:
     p.add_argument("--method", choices=["hybrid", "coacd", "parts"], default="hybrid")
     p.add_argument("--max-hulls", type=int, default=meshes.HullConfig.max_hulls)
     p.add_argument("--cache-dir", default=None, help="hull cache (default <out>/.hull_cache)")
-    p.add_argument("--no-stability", action="store_true", help="skip the stability check")
+    p.add_argument("--no-stability", action="store_true",
+                   help="skip the stability check (its MJX scene check included)")
+    p.add_argument("--no-mjx-check", action="store_true",
+                   help="skip the MJX scene check (each joint's scene, hand, default budget)")
     p.add_argument("--no-progress", action="store_true")
     return p.parse_args(argv)
 
 
 def main(argv=None) -> int:
-    """Run the conversion; prints the counts. Exit code 2 if the dataset root is missing."""
+    """Run the conversion; prints the counts.
+
+    Exit code 2, with one ``error:`` line per problem and nothing written, when the input is
+    wrong (``convert.check_inputs``: a missing root, one object's folder instead of the
+    dataset root, unknown ids, a missing or category-less ``meta.json``).
+    """
     a = parse_args(argv)
-    if not Path(a.dataset_root).is_dir():
-        print(f"error: dataset root not found: {a.dataset_root}", file=sys.stderr)
+    problems = convert.check_inputs(a.dataset_root, a.ids)
+    if problems:
+        for line in problems:
+            print(f"error: {line}", file=sys.stderr)
         return 2
     hull = dataclasses.replace(meshes.HullConfig(), method=a.method, max_hulls=a.max_hulls)
     cfg = convert.ConvertConfig(
         hull=hull, check_stability=not a.no_stability, cache_dir=a.cache_dir
     )
+    scene_check = None
+    if not a.no_mjx_check:
+        from crayon_jax.sim.objects import check_mjx as scene_check
     man = convert.convert_dataset(
         a.dataset_root,
         a.out,
@@ -53,6 +66,7 @@ def main(argv=None) -> int:
         force=a.force,
         retry_skipped=a.retry_skipped,
         progress=not a.no_progress,
+        scene_check=scene_check,
     )
     print(f"{len(man['objects'])} objects in {Path(a.out) / 'manifest.json'}: {man['counts']}")
     by_cat: dict[str, dict[str, int]] = {}
@@ -72,6 +86,8 @@ def _unstable_reason(rec: dict) -> str:
     st = rec.get("stability") or {}
     bad = [f"settle: {st['settle']['reason']}"] if not st.get("settle", {}).get("ok", True) else []
     bad += [f"{j}: {r['reason']}" for j, r in st.get("joints", {}).items() if not r["ok"]]
+    bad += [f"mjx {j}: {r['reason']}" for j, r in (st.get("mjx") or {}).get("joints", {}).items()
+            if not r["ok"]]
     return "; ".join(bad)
 
 

@@ -16,16 +16,31 @@ import shutil
 import tempfile
 import time
 import traceback
+from collections.abc import Callable
 from pathlib import Path
 
 import mujoco
 import numpy as np
+import trimesh
 
+from crayon_jax import convex
 from crayon_jax.assets import manifest as _manifest
 from crayon_jax.assets import meshes as _meshes
 from crayon_jax.assets import mjcf as _mjcf
 from crayon_jax.assets import stability as _stability
 from crayon_jax.assets import urdf as _urdf
+from crayon_jax.names import did_you_mean
+
+# A scene check run on each converted object before it is installed (the stability check's
+# "mjx" part): ``check(xml_path, record) -> {"ok": bool, ...}``. The converter knows nothing of
+# the sim core (STYLE.md §5: assets/ imports numpy/trimesh/mujoco only), so the CLI passes
+# ``crayon_jax.sim.objects.check_mjx``; a module-level function, so spawned workers can run it.
+SceneCheck = Callable[[Path, dict], dict]
+
+
+class InputError(ValueError):
+    """The converter's input is not what it needs; one line per problem, each naming the input
+    and what to do. Raised before anything is written."""
 
 
 @dataclasses.dataclass(frozen=True)
@@ -75,7 +90,8 @@ def _subtree(robot: _urdf.Robot, link: str) -> list[str]:
     return out
 
 
-def convert_object(obj_dir: str | Path, out_root: str | Path, cfg: ConvertConfig = ConvertConfig()):
+def convert_object(obj_dir: str | Path, out_root: str | Path, cfg: ConvertConfig = ConvertConfig(),
+                   scene_check: SceneCheck | None = None):
     """Convert one object folder; never raises for bad input (the record says why it skipped).
 
     Args:
@@ -83,6 +99,8 @@ def convert_object(obj_dir: str | Path, out_root: str | Path, cfg: ConvertConfig
         `semantics.txt`.
       out_root: output root; writes `<out_root>/<id>/` atomically (temp folder + os.replace).
       cfg: `ConvertConfig`.
+      scene_check: run on the converted object when `cfg.check_stability` (see `SceneCheck`);
+        its result is `record["stability"]["mjx"]` and a failure makes the object "unstable".
     Returns:
       the object's record (see `crayon_jax.assets.manifest`).
     """
@@ -95,7 +113,7 @@ def convert_object(obj_dir: str | Path, out_root: str | Path, cfg: ConvertConfig
     try:
         try:
             rec["category"] = _urdf.read_category(obj_dir / "meta.json")
-            _convert_into(obj_dir, tmp, rec, cfg, out_root)
+            _convert_into(obj_dir, tmp, rec, cfg, out_root, scene_check)
         except Exception as e:  # noqa: BLE001 - every failure becomes a recorded skip reason
             rec["status"] = "skipped"
             rec["skip_reason"] = f"{type(e).__name__}: {e}"
@@ -113,7 +131,8 @@ def convert_object(obj_dir: str | Path, out_root: str | Path, cfg: ConvertConfig
     return rec
 
 
-def _convert_into(obj_dir: Path, tmp: Path, rec: dict, cfg: ConvertConfig, out_root: Path):
+def _convert_into(obj_dir: Path, tmp: Path, rec: dict, cfg: ConvertConfig, out_root: Path,
+                  scene_check: SceneCheck | None = None):
     oid = obj_dir.name
     if not obj_dir.is_dir():
         raise FileNotFoundError(f"object folder not found: {obj_dir}")
@@ -136,6 +155,7 @@ def _convert_into(obj_dir: Path, tmp: Path, rec: dict, cfg: ConvertConfig, out_r
                 "with < 4 vertices (MuJoCo minimum)"
             )
         hulls[link.name], hit = _meshes.decompose_cached(pieces, cfg.hull, cache)
+        hulls[link.name] = _checked_hulls(oid, link.name, hulls[link.name], cfg.hull, rec)
         hits += hit
         n_dec += bool(pieces)
         if pieces and not hulls[link.name]:
@@ -207,9 +227,38 @@ def _convert_into(obj_dir: Path, tmp: Path, rec: dict, cfg: ConvertConfig, out_r
     )
     if cfg.check_stability:
         st = _stability.check_stability(model, cfg.stability)
+        if scene_check is not None:
+            st["mjx"] = scene_check(xml_path, dict(rec, id=oid))
+            st["ok"] = st["ok"] and st["mjx"]["ok"]
         rec["stability"] = st
         if not st["ok"]:
             rec["status"] = "unstable"
+
+
+def _checked_hulls(oid: str, link: str, hulls: list, cfg: _meshes.HullConfig, rec: dict
+                   ) -> list:
+    """The link's hulls, each passing `convex.points_defect` (MJX's preprocessing included);
+    a defective one is repaired (`convex.repair_points`: snap, thicken, re-hull) and a warning
+    recorded.
+
+    Raises:
+      MeshError: a hull no repair saves; the message names object, link and hull.
+    """
+    out = []
+    for k, h in enumerate(hulls):
+        v = np.asarray(h.vertices)
+        bad = convex.points_defect(v, cfg.min_thickness, cfg.max_hull_vertices)
+        if bad is None:
+            out.append(h)
+            continue
+        try:
+            pts, note = convex.repair_points(v, cfg.min_thickness, cfg.max_hull_vertices)
+        except convex.HullError as e:
+            raise _meshes.MeshError(f"object {oid} link {link!r} hull {k} (of {len(hulls)}): "
+                                    f"{e}") from e
+        rec["warnings"].append(f"link {link} hull {k}: {note or bad}")
+        out.append(trimesh.convex.convex_hull(pts))
+    return out
 
 
 def _mjcf_pts(v: np.ndarray, t: np.ndarray) -> np.ndarray:
@@ -237,6 +286,56 @@ def list_objects(dataset_root: str | Path) -> list[str]:
     return sorted(ids, key=lambda s: (len(s), s))
 
 
+def check_inputs(dataset_root: str | Path, ids: list[str] | None = None) -> list[str]:
+    """What is wrong with a dataset root (and the requested ids), one line per problem.
+
+    Checks: the root exists and is a dataset root (not one object's folder), holds objects,
+    every requested id is one of them, and every object to convert has a readable
+    `meta.json` with its category (`model_cat`).
+
+    Returns:
+      problems (empty: good to convert).
+    """
+    root = Path(dataset_root)
+    if not root.is_dir():
+        return [f"dataset root not found: {root} (pass the folder that holds "
+                "<id>/mobility.urdf)"]
+    if (root / "mobility.urdf").is_file():
+        return [f"{root} is one object (it holds mobility.urdf), not a dataset root: pass its "
+                f"parent folder, e.g. `crayon-convert {root.parent} --ids {root.name}`"]
+    known = list_objects(root)
+    if not known:
+        return [f"no objects under {root}: expected <id>/mobility.urdf folders (is this the "
+                "PartNet-Mobility root?)"]
+    problems = []
+    todo = known
+    if ids is not None:
+        unknown = [i for i in ids if i not in set(known)]
+        for i in unknown:
+            problems.append(f"object id {i!r} not found under {root} (no {root / i}/mobility.urdf"
+                            f"){did_you_mean(i, known)} ({len(known)} objects there)")
+        todo = [i for i in ids if i in set(known)]
+    for i in todo:
+        obj = root / i
+        if not (obj / "mobility.urdf").is_file():
+            problems.append(f"object {i}: {obj}/mobility.urdf missing (index.json lists it); "
+                            "download the object again or drop it from --ids")
+            continue
+        meta = obj / "meta.json"
+        if not meta.is_file():
+            problems.append(f"object {i}: {meta} missing, so its category is unknown; add it "
+                            '(PartNet-Mobility ships one: {"model_cat": "<Category>", ...})')
+            continue
+        try:
+            cat = _urdf.read_category(meta)
+        except _urdf.URDFError as e:
+            problems.append(f"object {i}: {e}; fix or re-download meta.json")
+            continue
+        if not cat:
+            problems.append(f'object {i}: {meta} has no "model_cat" (the category); add it')
+    return problems
+
+
 def _is_done(out_root: Path, oid: str, retry_skipped: bool) -> bool:
     rec_path = out_root / oid / "record.json"
     if not rec_path.is_file():
@@ -249,8 +348,8 @@ def _is_done(out_root: Path, oid: str, retry_skipped: bool) -> bool:
 
 
 def _worker(args):
-    obj_dir, out_root, cfg = args
-    return convert_object(obj_dir, out_root, cfg)
+    obj_dir, out_root, cfg, scene_check = args
+    return convert_object(obj_dir, out_root, cfg, scene_check)
 
 
 def convert_dataset(
@@ -263,19 +362,28 @@ def convert_dataset(
     force: bool = False,
     retry_skipped: bool = False,
     progress: bool = True,
+    scene_check: SceneCheck | None = None,
 ) -> dict:
     """Convert every object of `dataset_root` into `out_root`; returns the manifest dict.
 
     Finished objects (a `record.json` exists) are not redone unless `force` (or
     `retry_skipped` for skipped ones). Objects run in `workers` spawned processes; a worker
     crash is recorded as that object's skip reason and the run goes on. `manifest.json` is
-    rewritten atomically after every object.
+    rewritten atomically after every object. `scene_check`: see `convert_object`.
+
+    Raises:
+      FileNotFoundError: `dataset_root` does not exist.
+      InputError: `check_inputs` found problems (nothing is written).
     """
     dataset_root, out_root = Path(dataset_root), Path(out_root)
+    if not dataset_root.is_dir():
+        raise FileNotFoundError(check_inputs(dataset_root)[0])
+    problems = check_inputs(dataset_root, ids)
+    if problems:
+        raise InputError("\n".join(problems))
     all_ids = list_objects(dataset_root)
     if ids is not None:
-        unknown = sorted(set(ids) - set(all_ids))
-        all_ids = [i for i in all_ids if i in set(ids)] + unknown
+        all_ids = [i for i in all_ids if i in set(ids)]
     out_root.mkdir(parents=True, exist_ok=True)
     todo = [i for i in all_ids if force or not _is_done(out_root, i, retry_skipped)]
     conf = cfg.to_dict()
@@ -294,7 +402,8 @@ def convert_dataset(
     while pending:
         ctx = multiprocessing.get_context("spawn")
         with cf.ProcessPoolExecutor(max_workers=max(1, workers), mp_context=ctx) as pool:
-            futs = {pool.submit(_worker, (dataset_root / i, out_root, cfg)): i for i in pending}
+            futs = {pool.submit(_worker, (dataset_root / i, out_root, cfg, scene_check)): i
+                    for i in pending}
             pending = []
             broken = False
             for fut in cf.as_completed(futs):
@@ -312,7 +421,8 @@ def convert_dataset(
                 refresh()
         if broken and pending:
             # Crashed pool: run the rest one at a time so the culprit is identified exactly.
-            pending = _run_isolated(pending, dataset_root, out_root, cfg, bar, refresh)
+            pending = _run_isolated(pending, dataset_root, out_root, cfg, bar, refresh,
+                                    scene_check)
     if bar is not None:
         bar.close()
     return refresh()
@@ -333,14 +443,14 @@ def _progress(bar, oid: str, rec: dict) -> None:
         bar.set_postfix_str(f"{oid}:{rec['status']}")
 
 
-def _run_isolated(ids, dataset_root, out_root, cfg, bar, refresh):
+def _run_isolated(ids, dataset_root, out_root, cfg, bar, refresh, scene_check=None):
     """Convert `ids` one per fresh process; a native crash (CoACD aborts on a few PartNet
     meshes) is retried once with "parts" hulls, which use no CoACD, and recorded as a warning."""
     fallback = dataclasses.replace(cfg, hull=dataclasses.replace(cfg.hull, method="parts"))
     for oid in ids:
-        rec = _run_one(dataset_root / oid, out_root, cfg)
+        rec = _run_one(dataset_root / oid, out_root, cfg, scene_check)
         if rec is None and cfg.hull.method != "parts":
-            rec = _run_one(dataset_root / oid, out_root, fallback)
+            rec = _run_one(dataset_root / oid, out_root, fallback, scene_check)
             if rec is not None:
                 rec["warnings"].append(
                     f"hull method {cfg.hull.method!r} crashed the worker (native code); "
@@ -356,12 +466,13 @@ def _run_isolated(ids, dataset_root, out_root, cfg, bar, refresh):
     return []
 
 
-def _run_one(obj_dir: Path, out_root: Path, cfg: ConvertConfig) -> dict | None:
+def _run_one(obj_dir: Path, out_root: Path, cfg: ConvertConfig,
+             scene_check: SceneCheck | None = None) -> dict | None:
     """`convert_object` in a fresh process; None if that process crashed."""
     ctx = multiprocessing.get_context("spawn")
     with cf.ProcessPoolExecutor(max_workers=1, mp_context=ctx) as pool:
         try:
-            return pool.submit(_worker, (obj_dir, out_root, cfg)).result()
+            return pool.submit(_worker, (obj_dir, out_root, cfg, scene_check)).result()
         except cf.process.BrokenProcessPool:
             return None
 

@@ -9,6 +9,12 @@ merged convex hull adds the least volume (pieces of one panel first, a handle la
 hulls are capped at 64 vertices (farthest-point subset of the merged hull, re-hulled), so they
 lie inside the exact merged hull.
 
+Every hull it returns passes ``convex.points_defect`` (MJX's own preprocessing included): a
+defective hull (planar, collinear, a zero-area face, too few points) is repaired by
+``convex.repair_points`` (snap, thicken, re-hull); a merged hull that cannot be repaired falls
+back to its unmerged members. Each repair and fallback is one line of ``BudgetedHulls.repairs``,
+which the scene keeps (``Scene.hull_repairs``, ``Scene.pair_report``).
+
 Both backends simulate the budgeted scene, so native and MJX run the same geometry; the
 budget is a scene property (``Scene.n_pairs``; ``SimConfig.max_link_hulls`` /
 ``max_parent_hulls``).
@@ -16,11 +22,16 @@ budget is a scene property (``Scene.n_pairs``; ``SimConfig.max_link_hulls`` /
 
 from __future__ import annotations
 
+import dataclasses
+
 import mujoco
 import numpy as np
 import trimesh
 
-MAX_HULL_VERTICES = 64
+from crayon_jax import convex
+
+MAX_HULL_VERTICES = convex.MAX_VERTICES
+hull_points = convex.hull_points  # the one capped-hull routine (re-exported for callers)
 
 
 def _volume(points: np.ndarray) -> float:
@@ -28,33 +39,6 @@ def _volume(points: np.ndarray) -> float:
         return float(trimesh.convex.convex_hull(points, qhull_options="QbB Pp QJ").volume)
     except Exception:  # degenerate (flat) sets have no volume
         return 0.0
-
-
-def _farthest_subset(points: np.ndarray, k: int) -> np.ndarray:
-    """At most ``k`` of ``points`` [N, 3]: the axis extremes, then farthest-point order."""
-    if len(points) <= k:
-        return points
-    chosen = sorted({int(i) for i in np.concatenate([points.argmin(0), points.argmax(0)])})
-    d = np.min(np.linalg.norm(points[:, None] - points[chosen][None], axis=-1), axis=1)
-    while len(chosen) < k:
-        i = int(d.argmax())
-        chosen.append(i)
-        d = np.minimum(d, np.linalg.norm(points - points[i], axis=1))
-    return points[chosen]
-
-
-def hull_points(points: np.ndarray, max_vertices: int = MAX_HULL_VERTICES) -> np.ndarray:
-    """Vertices ``[<= max_vertices, 3]`` of the convex hull of ``points`` (capped, inside it)."""
-    v = points
-    for _ in range(8):
-        try:
-            v = np.asarray(trimesh.convex.convex_hull(v, qhull_options="QbB Pp QJ").vertices)
-        except Exception:
-            return _farthest_subset(np.unique(v, axis=0), max_vertices)
-        if len(v) <= max_vertices:
-            return v
-        v = _farthest_subset(v, max_vertices)
-    return v
 
 
 def merge_groups(hulls: list[np.ndarray], cap: int) -> list[list[int]]:
@@ -98,53 +82,106 @@ def _body_frame_vertices(m: mujoco.MjModel, geom_id: int) -> np.ndarray:
     return v.astype(np.float64) @ rot.reshape(3, 3).T + m.geom_pos[geom_id]
 
 
+@dataclasses.dataclass(frozen=True)
+class BudgetedHulls:
+    """What ``merge_link_hulls`` left in the spec.
+
+    Attributes:
+      geoms: the geom names that replace the listed geoms (unchanged names where nothing was
+        merged or repaired).
+      repairs: one line per repaired hull or fallen-back merge, ``"<body>/<hull>: <what>"``.
+    """
+
+    geoms: tuple[str, ...]
+    repairs: tuple[str, ...] = ()
+
+
+def _add_hull(spec: mujoco.MjSpec, like: mujoco.MjsGeom, name: str, pts: np.ndarray) -> str:
+    """Adds mesh + geom ``name`` (body-frame vertices ``pts``) with ``like``'s contact flags."""
+    spec.add_mesh(name=name, uservert=pts.astype(np.float32).ravel().tolist(),
+                  maxhullvert=MAX_HULL_VERTICES)
+    like.parent.add_geom(
+        name=name, type=mujoco.mjtGeom.mjGEOM_MESH, meshname=name, group=like.group,
+        contype=like.contype, conaffinity=like.conaffinity, friction=like.friction,
+        rgba=like.rgba, density=0.0)
+    return name
+
+
 def merge_link_hulls(spec: mujoco.MjSpec, geoms: tuple[str, ...], cap: int,
-                     tag: str = "budget") -> tuple[str, ...]:
+                     tag: str = "budget") -> BudgetedHulls:
     """Replaces the mesh geoms ``geoms`` by at most ``cap`` merged hulls per body, in place.
 
     Bodies with at most ``cap`` of the listed geoms keep them unchanged. A merged geom takes
     the first member's group, contact flags, friction and rgba; the hull geoms of a converted
-    object carry no mass (explicit inertials), so dynamics do not change.
+    object carry no mass (explicit inertials), so dynamics do not change. Every resulting hull
+    is checked and, if defective, repaired or (merged hulls) split back into its members
+    (module doc).
 
     Args:
       spec: object spec at scale 1 (before ``scale_spec``), modified in place.
       geoms: names of mesh geoms to budget; cap: hulls per body (0 = no budget).
-      tag: name infix of the new meshes/geoms (``<body>_<tag><k>``).
+      tag: name infix of the new meshes/geoms (``<body>_<tag><k>``; a repaired single hull
+        becomes ``<geom>_fixed``).
 
     Returns:
-      the geom names that replace ``geoms`` (unchanged names where nothing was merged).
+      BudgetedHulls.
+
+    Raises:
+      ValueError: a body to merge has non-mesh geoms.
+      convex.HullError: a single (unmerged) hull that cannot be repaired; the message names
+        the body and the hull.
     """
-    if cap <= 0 or not geoms:
-        return tuple(geoms)
+    if not geoms:
+        return BudgetedHulls(tuple(geoms))
     by_body: dict[str, list[str]] = {}
     for name in geoms:
         by_body.setdefault(spec.geom(name).parent.name, []).append(name)
-    if all(len(v) <= cap for v in by_body.values()):
-        return tuple(geoms)
     m = spec.copy().compile()
     out: list[str] = []
+    repairs: list[str] = []
+
+    def keep_single(body: str, name: str, gid: int) -> str:
+        if m.geom_type[gid] != mujoco.mjtGeom.mjGEOM_MESH:
+            return name
+        verts = _body_frame_vertices(m, gid)
+        bad = convex.points_defect(verts)  # the object's hulls are not paired: no MJX hull in m
+        if bad is None:
+            return name
+        try:
+            pts, note = convex.repair_points(verts)
+        except convex.HullError as e:
+            raise convex.HullError(f"body {body!r} hull {name!r}: {bad}; repair failed: {e}"
+                                   ) from e
+        geom = spec.geom(name)
+        new = _add_hull(spec, geom, f"{name}_fixed", pts)
+        spec.delete(geom)
+        repairs.append(f"{body}/{name}: {note or bad}; replaced by {new}")
+        return new
+
     for body, names in by_body.items():
-        if len(names) <= cap:
-            out.extend(names)
-            continue
         ids = [mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_GEOM, n) for n in names]
+        if cap <= 0 or len(names) <= cap:
+            out.extend(keep_single(body, n, g) for n, g in zip(names, ids, strict=True))
+            continue
         if any(m.geom_type[g] != mujoco.mjtGeom.mjGEOM_MESH for g in ids):
             raise ValueError(f"hull budget: body {body!r} has non-mesh geoms among {names}")
         verts = [_body_frame_vertices(m, g) for g in ids]
         for k, group in enumerate(merge_groups(verts, cap)):
-            first = spec.geom(names[group[0]])
             if len(group) == 1:
-                out.append(first.name)
+                out.append(keep_single(body, names[group[0]], ids[group[0]]))
                 continue
-            pts = hull_points(np.concatenate([verts[i] for i in group]))
             mesh_name = f"{body}_{tag}{k}"
-            spec.add_mesh(name=mesh_name, uservert=pts.astype(np.float32).ravel().tolist(),
-                          maxhullvert=MAX_HULL_VERTICES)
-            first.parent.add_geom(
-                name=mesh_name, type=mujoco.mjtGeom.mjGEOM_MESH, meshname=mesh_name,
-                group=first.group, contype=first.contype, conaffinity=first.conaffinity,
-                friction=first.friction, rgba=first.rgba, density=0.0)
-            out.append(mesh_name)
-            for i in group:
-                spec.delete(spec.geom(names[i]))
-    return tuple(out)
+            members = [names[i] for i in group]
+            try:
+                pts, note = convex.repair_points(np.concatenate([verts[i] for i in group]))
+            except convex.HullError as e:
+                repairs.append(f"{body}/{mesh_name}: merged hull of {members} is defective "
+                               f"({e}); fell back to its {len(group)} unmerged hulls")
+                out.extend(keep_single(body, names[i], ids[i]) for i in group)
+                continue
+            if note:
+                repairs.append(f"{body}/{mesh_name}: merged hull of {members}: {note}")
+            out.append(_add_hull(spec, spec.geom(members[0]), mesh_name, pts))
+            for n in members:
+                spec.delete(spec.geom(n))
+    return BudgetedHulls(tuple(out), tuple(repairs))

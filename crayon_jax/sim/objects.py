@@ -86,25 +86,78 @@ def object_scene(asset: ObjectAsset, joint: str, **kwargs) -> Scene:
       asset: the converted object.
       joint: movable joint name (URDF name).
       **kwargs: ``scale``, ``sim``, ``hand``, ``suction`` for ``build_scene``.
+
+    Returns:
+      Scene; its ``hull_repairs`` list the hulls the budget repaired or fell back from.
+
+    Raises:
+      KeyError: no such movable joint.
+      SceneError: the scene could not be built; the message names object, joint and (for a
+        hull that no repair saves) the body and hull.
     """
     info = {j["name"]: j for j in asset.joints}
     if joint not in info:
         raise KeyError(f"object {asset.object_id} has no movable joint {joint!r}; movable "
                        f"joints: {sorted(info)}")
-    spec = asset.spec()
-    child, parent = info[joint]["child_link"], info[joint]["parent_link"]
-    moving = _subtree_names(spec, child)
-    link = tuple(g.name for g in spec.geoms if g.group == 3 and g.parent.name in moving)
-    around = tuple(g.name for g in spec.geoms if g.group == 3 and g.parent.name == parent)
-    if not link:
-        raise ValueError(f"object {asset.object_id}: link {child!r} of joint {joint!r} has no "
-                         "collision hulls")
-    sim = kwargs.get("sim") or SimConfig()
-    link = merge_link_hulls(spec, link, sim.max_link_hulls, "linkhull")
-    around = merge_link_hulls(spec, around, sim.max_parent_hulls, "parenthull")
-    return build_scene(spec, joint, collision_geoms=link, palm_only_geoms=around,
-                       name=f"{asset.object_id}/{joint}@{kwargs.get('scale', 1.0):.2f}",
-                       **kwargs)
+    try:
+        spec = asset.spec()
+        child, parent = info[joint]["child_link"], info[joint]["parent_link"]
+        moving = _subtree_names(spec, child)
+        link = tuple(g.name for g in spec.geoms if g.group == 3 and g.parent.name in moving)
+        around = tuple(g.name for g in spec.geoms if g.group == 3 and g.parent.name == parent)
+        if not link:
+            raise ValueError(f"link {child!r} has no collision hulls")
+        sim = kwargs.get("sim") or SimConfig()
+        link = merge_link_hulls(spec, link, sim.max_link_hulls, "linkhull")
+        around = merge_link_hulls(spec, around, sim.max_parent_hulls, "parenthull")
+        scene = build_scene(spec, joint, collision_geoms=link.geoms,
+                            palm_only_geoms=around.geoms,
+                            name=f"{asset.object_id}/{joint}@{kwargs.get('scale', 1.0):.2f}",
+                            **kwargs)
+    except Exception as e:  # noqa: BLE001 - re-raised with the object and joint named
+        raise SceneError(f"object {asset.object_id} ({asset.category}) joint {joint!r}: "
+                         f"{type(e).__name__}: {e}") from e
+    return dataclasses.replace(scene, hull_repairs=link.repairs + around.repairs)
+
+
+class SceneError(ValueError):
+    """An object scene could not be built; the message names object, joint and hull."""
+
+
+def check_mjx(xml_path: str | Path, record: dict) -> dict:
+    """The converter's MJX check: builds each movable joint's scene at the default budget.
+
+    Every scene (hand included, ``SimConfig()``'s contact-pair budget, grasp mode) goes
+    through ``object_scene``, so MJX's mesh preprocessing (``mjx_hulls.put_model``) sees every
+    paired hull, merged ones included; a RuntimeWarning there (a NaN face normal) is a failure.
+    Module level and picklable: ``assets.convert`` runs it in its worker processes.
+
+    Args:
+      xml_path: the converted ``object.xml``; record: its record (``id``, ``category``,
+        ``joints``).
+
+    Returns:
+      ``{"ok": bool, "joints": {name: {"ok", "reason", "n_pairs", "hull_repairs"}}}``; a
+      reason names object, joint and (where one is at fault) the hull.
+    """
+    import warnings
+
+    asset = ObjectAsset(str(record["id"]), record.get("category", ""), record, Path(xml_path))
+    out = {}
+    for j in asset.joints:
+        try:
+            with warnings.catch_warnings(record=True) as caught:
+                warnings.simplefilter("always")
+                sc = object_scene(asset, j["name"])
+            bad = [str(w.message) for w in caught if issubclass(w.category, RuntimeWarning)]
+            out[j["name"]] = dict(
+                ok=not bad, n_pairs=sc.n_pairs, hull_repairs=list(sc.hull_repairs),
+                reason=(f"object {asset.object_id} joint {j['name']!r}: MJX warned {bad[0]!r}"
+                        if bad else None))
+        except Exception as e:  # noqa: BLE001 - the check reports, the converter decides
+            out[j["name"]] = dict(ok=False, n_pairs=None, hull_repairs=[],
+                                  reason=f"{type(e).__name__}: {e}")
+    return dict(ok=all(r["ok"] for r in out.values()), joints=out)
 
 
 def _subtree_names(spec: mujoco.MjSpec, root: str) -> set[str]:

@@ -92,6 +92,8 @@ class Scene:
         MJX cannot compile body-matching contact sensors, so it gets ``mj_model``. The native
         backend reads first contacts from these sensors out of ``mujoco.rollout``.
       sensor_body ``[n_sensor]``: object body id of each contact sensor.
+      hull_repairs: one line per paired hull that the contact-pair budget repaired or merge
+        it fell back from (``sim/hull_budget.py``); empty when every hull was fine.
     """
 
     name: str
@@ -122,6 +124,7 @@ class Scene:
     n_pairs: int
     native_model: mujoco.MjModel | None = None
     sensor_body: np.ndarray | None = None
+    hull_repairs: tuple[str, ...] = ()
 
     @property
     def n_obj_q(self) -> int:
@@ -142,6 +145,12 @@ class Scene:
             b = mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_BODY, int(m.geom_bodyid[g]))
             out[b] = out.get(b, 0) + 1
         return out
+
+    def pair_report(self) -> dict:
+        """The scene's contact-pair report: ``{"n_pairs", "hulls" (pair_hulls),
+        "hull_repairs" (list of str)}``, plain JSON."""
+        return dict(n_pairs=self.n_pairs, hulls=self.pair_hulls(),
+                    hull_repairs=list(self.hull_repairs))
 
     def object_joint_names(self) -> list[str]:
         """Names of the object joints, in Trial.object_qpos order."""

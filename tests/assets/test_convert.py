@@ -11,6 +11,7 @@ import numpy as np
 import pytest
 import trimesh
 
+from crayon_jax import convex
 from crayon_jax.assets import convert, manifest, meshes, urdf
 
 FAST = convert.ConvertConfig(hull=meshes.HullConfig(method="parts"))
@@ -273,3 +274,91 @@ def test_update_record_hook(converted):
     assert man["objects"]["fixture"]["mjx_cost"] == {"compile_s": 1.5}
     with pytest.raises(KeyError, match="unknown record fields"):
         manifest.update_record(out, "fixture", bogus=1)
+
+
+def _cli(*args):
+    return subprocess.run([sys.executable, "-m", "experiments.convert_assets", *map(str, args),
+                           "--no-progress"], capture_output=True, text=True,
+                          cwd=Path(__file__).resolve().parents[2])
+
+
+def _one_error_line(r):
+    lines = [x for x in r.stderr.splitlines() if x.startswith("error:")]
+    assert r.returncode == 2 and len(lines) == 1, (r.returncode, r.stderr)
+    return lines[0]
+
+
+def test_input_one_object_folder_instead_of_root(tmp_path, make_obj):
+    obj = make_obj(tmp_path / "ds", "7001")
+    out = tmp_path / "out"
+    line = _one_error_line(_cli(obj, "--out", out))
+    assert str(obj) in line and "not a dataset root" in line and "--ids 7001" in line
+    assert not out.exists()  # no leftover record (nor folder)
+    with pytest.raises(convert.InputError, match="one object"):
+        convert.convert_dataset(obj, out, FAST, progress=False)
+    assert not out.exists()
+
+
+def test_input_missing_meta_json(tmp_path, make_obj):
+    ds, out = tmp_path / "ds", tmp_path / "out"
+    make_obj(ds, "good")
+    (make_obj(ds, "nometa") / "meta.json").unlink()
+    line = _one_error_line(_cli(ds, "--out", out))
+    assert "object nometa" in line and "meta.json missing" in line and "category" in line
+    assert not out.exists()
+    (ds / "nometa" / "meta.json").write_text('{"model_id": "x"}')  # present, no category
+    assert "no \"model_cat\"" in _one_error_line(_cli(ds, "--out", out))
+    assert not out.exists()
+
+
+def test_input_unknown_ids(tmp_path, make_obj):
+    ds, out = tmp_path / "ds", tmp_path / "out"
+    make_obj(ds, "7221")
+    out.mkdir()
+    line = _one_error_line(_cli(ds, "--out", out, "--ids", "7222"))
+    assert "'7222' not found" in line and "did you mean '7221'" in line
+    assert list(out.iterdir()) == []  # no record for the unknown id, no manifest
+    with pytest.raises(convert.InputError, match="7222"):
+        convert.convert_dataset(ds, out, FAST, ids=["7221", "7222"], progress=False)
+    assert list(out.iterdir()) == []
+
+
+def test_hull_defect_repaired_at_conversion(fixture_obj, tmp_path, monkeypatch):
+    """A hull MJX would take as one face is repaired, with a warning naming link and hull."""
+    real = convex.points_defect
+    calls = []
+
+    def flat_first(points, *args, **kwargs):  # the first hull checked is reported defective
+        calls.append(len(points))
+        return "planar (forced)" if len(calls) == 1 else real(points, *args, **kwargs)
+
+    monkeypatch.setattr(convert.convex, "points_defect", flat_first)
+    rec = convert.convert_object(fixture_obj, tmp_path / "out", FAST)
+    assert rec["status"] == "ok", rec["skip_reason"]
+    assert [w for w in rec["warnings"] if "hull 0: planar (forced)" in w], rec["warnings"]
+
+
+def test_unrepairable_hull_names_object_link_hull(fixture_obj, tmp_path, monkeypatch):
+    monkeypatch.setattr(convert.convex, "points_defect", lambda *a, **k: "planar (forced)")
+    rec = convert.convert_object(fixture_obj, tmp_path / "out", FAST)
+    assert rec["status"] == "skipped"
+    assert "object fixture link" in rec["skip_reason"] and "hull 0" in rec["skip_reason"]
+
+
+def test_mjx_scene_check_runs_at_conversion(fixture_obj, tmp_path):
+    from crayon_jax.sim.objects import check_mjx
+
+    rec = convert.convert_object(fixture_obj, tmp_path / "out", FAST, scene_check=check_mjx)
+    assert rec["status"] == "ok", rec["stability"]
+    mj = rec["stability"]["mjx"]
+    assert mj["ok"] and set(mj["joints"]) == {j["name"] for j in rec["joints"]}
+    assert all(r["n_pairs"] > 0 for r in mj["joints"].values())
+
+    def failing(xml_path, record):
+        return dict(ok=False, joints={"j": dict(ok=False, reason="hull 'h' rejected")})
+
+    rec = convert.convert_object(fixture_obj, tmp_path / "out2", FAST, scene_check=failing)
+    assert rec["status"] == "unstable" and not rec["stability"]["ok"]
+    from experiments.convert_assets import _unstable_reason
+
+    assert "mjx j: hull 'h' rejected" in _unstable_reason(rec)

@@ -49,11 +49,12 @@ def _spec_with_cubes(n):
 def test_merge_link_hulls_replaces_geoms_in_place():
     spec = _spec_with_cubes(4)
     names = tuple(f"g{i}" for i in range(4))
-    assert hull_budget.merge_link_hulls(spec, names, 0) == names  # 0 = no budget
-    assert hull_budget.merge_link_hulls(spec, names, 4) == names
+    assert hull_budget.merge_link_hulls(spec, names, 0).geoms == names  # 0 = no budget
+    assert hull_budget.merge_link_hulls(spec, names, 4).geoms == names
     new = hull_budget.merge_link_hulls(spec, names, 2, "b")
     # ties (every adjacent pair adds no volume) go to the first pair: {0, 1, 2} and {3}
-    assert new == ("link_b0", "g3")
+    assert new.geoms == ("link_b0", "g3")
+    assert new.repairs == ()  # cubes: nothing to repair
     m = spec.compile()
     assert m.ngeom == 2 and set(m.geom_group) == {3}
     # the merged hulls are the boxes [0,3] and [3,4] along x: total volume 4
