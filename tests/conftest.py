@@ -79,3 +79,18 @@ def debug_dataset_64(debug_datasets):
     out, summary = debug_datasets(**DEBUG_64)
     assert summary["samples"] >= 64, summary["samples"]
     return out, summary
+
+
+@pytest.fixture(scope="session")
+def debug_trialset(tmp_path_factory):
+    """The ``debug`` eval trial set (fixtures, native), built once per session: (root, summary).
+    Skips where nothing can render offscreen."""
+    import os
+
+    from crayon_jax.eval import trialset
+
+    if os.environ.get("MUJOCO_GL") not in ("egl", "osmesa"):
+        pytest.skip("the trial set renders: needs libEGL (.ci/setup installs it)")
+    out = tmp_path_factory.mktemp("ts_debug")
+    summary = trialset.build(trialset.get_config("debug"), out, progress=False)
+    return out, summary

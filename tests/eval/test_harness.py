@@ -19,14 +19,8 @@ ROOT = Path(__file__).resolve().parents[2]
 
 
 @pytest.fixture(scope="module")
-def debug_set(tmp_path_factory):
-    import os
-
-    if os.environ.get("MUJOCO_GL") not in ("egl", "osmesa"):
-        pytest.skip("the trial set renders: needs libEGL (.ci/setup installs it)")
-    out = tmp_path_factory.mktemp("ts_debug")
-    summary = trialset.build(trialset.get_config("debug"), out, progress=False)
-    return out, summary
+def debug_set(debug_trialset):
+    return debug_trialset
 
 
 POLICIES = ("oracle", "geometric", "random")

@@ -1,0 +1,142 @@
+"""The paper's studies, one command each (``crayon_jax.eval.studies``; issue 18).
+
+    python -m experiments.studies STUDY --policy vla:runs/train_cpu_mixed [inputs] \
+        --trialset large --trialset-dir .trialset_large --out runs/eval_large_cpu
+
+STUDY is ``level`` | ``losses`` | ``noise`` | ``gripper`` | ``auto``. The command runs
+``crayon-eval`` for the rows the study needs into ``--out`` (suction rows into
+``<out>/suction``), so rows already swept there are reused and a killed study resumes; then it
+writes ``study_<STUDY>.md`` / ``.json`` (rates with Wilson 95 % intervals and trial counts, the
+paper's numbers, and for consecutive rows whether they differ and whether the paper's ordering
+is reproduced) and, for ``level`` and ``noise``, ``study_<STUDY>.png``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import datetime
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+from experiments._env import write_atomic
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def _fail(msg: str) -> None:
+    print(f"crayon-studies: error: {msg}", file=sys.stderr)
+    raise SystemExit(2)
+
+
+def parse_args(argv=None) -> argparse.Namespace:
+    from crayon_jax.eval import studies
+
+    p = argparse.ArgumentParser(
+        prog="crayon-studies", description="The paper's studies (prompt levels, losses, noise, "
+        "gripper, automatic prompts) as closed-loop sweeps.",
+        formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    p.add_argument("study", help=f"one of {', '.join(studies.STUDIES)}")
+    p.add_argument("--policy", default="", help="the prompt-reading policy under study: "
+                   "vla:<dir> | best-of-N:<dir> | geometric")
+    p.add_argument("--no-prompt", default="", help="level study: checkpoint folder of the "
+                   "no_prompt model (the paper's w/o v. row)")
+    p.add_argument("--lt", default="", help="losses study: the lt model's folder")
+    p.add_argument("--lt-lo", default="", help="losses study: the lt_lo model's folder")
+    p.add_argument("--lt-lo-lp", default="", help="losses study: the lt_lo_lp model's folder")
+    p.add_argument("--noise", default=",".join(map(str, studies.NOISE_PERCENTS)),
+                   help="noise study: comma list of percentages")
+    p.add_argument("--trialset", default="shared", help="named trial-set config")
+    p.add_argument("--trialset-dir", default=None, help="trial-set folder")
+    p.add_argument("--split", default="seen,unseen")
+    p.add_argument("--assets", default="mjcf_assets")
+    p.add_argument("--preset", default="strict_clear", help="scoring preset of the tables")
+    p.add_argument("--backend", default="auto", choices=("auto", "mjx", "native"))
+    p.add_argument("--batch", type=int, default=64)
+    p.add_argument("--compile-workers", type=int, default=-1)
+    p.add_argument("--trialset-workers", type=int, default=1)
+    p.add_argument("--auto-scorer", default="runs/auto_scorer.npz")
+    p.add_argument("--only-ids", default="")
+    p.add_argument("--out", default="runs/studies", help="sweep folder (shared by studies)")
+    p.add_argument("--no-progress", action="store_true")
+    return p.parse_args(argv)
+
+
+def _eval_argv(a, specs: dict[str, set[str]], out: Path, gripper: str) -> list[str]:
+    pols, levels = [], set()
+    for spec, lvs in specs.items():
+        real = sorted(lv for lv in lvs if lv != "-")
+        levels.update(real)
+        pols.append(f"{spec}@{''.join(real)}" if real else spec)
+    argv = ["--policy", ",".join(pols), "--level", ",".join(sorted(levels) or ["d"]),
+            "--trialset", a.trialset, "--split", a.split, "--assets", a.assets,
+            "--preset", a.preset, "--backend", a.backend, "--batch", str(a.batch),
+            "--compile-workers", str(a.compile_workers), "--trialset-workers",
+            str(a.trialset_workers), "--auto-scorer", a.auto_scorer, "--gripper", gripper,
+            "--out", str(out), "--no-media"]
+    if a.trialset_dir:
+        argv += ["--trialset-dir", a.trialset_dir]
+    if a.only_ids:
+        argv += ["--only-ids", a.only_ids]
+    if a.no_progress:
+        argv.append("--no-progress")
+    return argv
+
+
+def _code_version() -> str:
+    try:
+        return subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=ROOT,
+                              capture_output=True, text=True, check=True).stdout.strip()
+    except (OSError, subprocess.CalledProcessError):
+        return "unknown"
+
+
+def main(argv=None) -> None:
+    a = parse_args(argv)
+    from crayon_jax.eval import harness, studies
+    from experiments import eval as crayon_eval
+
+    try:
+        noise = tuple(int(x) for x in a.noise.split(",") if x.strip())
+    except ValueError:
+        _fail(f"--noise {a.noise!r}: a comma list of integer percentages, e.g. 0,10,20")
+    try:
+        rows = studies.plan(a.study, a.policy or None, a.no_prompt or None,
+                            (a.lt or None, a.lt_lo or None, a.lt_lo_lp or None), noise)
+    except ValueError as e:
+        _fail(str(e))
+    out = Path(a.out)
+    folders = {"finger": out, "suction": out / studies.GRIPPER_SUBDIR}
+    for gripper, specs in studies.sweeps(rows).items():
+        print(f"== {a.study}: {gripper} sweep into {folders[gripper]}", flush=True)
+        crayon_eval.main(_eval_argv(a, specs, folders[gripper], gripper))
+    records = {g: harness.load_records(folders[g]) for g in studies.sweeps(rows)}
+    try:
+        table = studies.study_table(rows, records, a.preset)
+    except KeyError as e:
+        _fail(str(e.args[0]))
+    comparisons = studies.compare(table)
+    summary = json.loads((out / "summary.json").read_text()) if (
+        out / "summary.json").is_file() else {}
+    command = "python -m experiments.studies " + " ".join(sys.argv[1:] if argv is None
+                                                          else argv)
+    head = (f"Study `{a.study}`, preset `{a.preset}`, trial set `{a.trialset}`, device "
+            f"{summary.get('device', '?')}, backend {summary.get('backend', '?')}, code "
+            f"{_code_version()}, {datetime.date.today().isoformat()}.\n"
+            f"Command: `{command}`\n\n")
+    md = head + studies.markdown(table, comparisons) + "\n"
+    write_atomic(out / f"study_{a.study}.md", md.encode())
+    write_atomic(out / f"study_{a.study}.json", json.dumps(
+        dict(study=a.study, preset=a.preset, command=command, device=summary.get("device"),
+             code=_code_version(), rows=table, comparisons=comparisons), indent=1).encode())
+    if a.study in ("level", "noise"):
+        studies.plot_curves(table, out / f"study_{a.study}.png",
+                            "prompt level (a..d)" if a.study == "level"
+                            else "direction noise (%)", f"{a.study} study, {a.preset}")
+    print("\n" + md)
+    print(f"wrote {out}/study_{a.study}.md/.json")
+
+
+if __name__ == "__main__":
+    main()
