@@ -137,7 +137,8 @@ def prepare(scene: Scene, sim: SimConfig, task: str, tt: TaskTrial
         tm = sim.settle_steps + sim.approach_steps + sim.grasp_steps
         rots = geometry.axis_angle_matrix(axis, smooth_step(t, tm, sim.move_steps) * angle)
         pos = ctrl[:, scene.hand_act[:3]]
-        pos = jnp.einsum("tij,tj->ti", rots, pos - pivot) + pivot
+        # pos + (R - I)(pos - pivot) = R (pos - pivot) + pivot, exact where R = I
+        pos = pos + jnp.einsum("tij,tj->ti", rots - jnp.eye(3), pos - pivot)
         # continuous hinge targets: euler_from_rot wraps at +-pi, the servo must not
         euler = jnp.unwrap(hand_lib.euler_from_rot(rots @ first.rot), axis=0)
         ctrl = ctrl.at[:, scene.hand_act[:3]].set(pos).at[:, scene.hand_act[3:]].set(euler)

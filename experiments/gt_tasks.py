@@ -1,0 +1,236 @@
+"""Ground truth of the rotate and pull_push tasks on converted objects, MJX vs native agreement.
+
+  python -m experiments.gt_tasks --assets mjcf_assets --ids 7236,101612,20453 \\
+      --mjx-ids 7236,20453 --out runs/gt_tasks/tasks.json
+
+Per object, movable joint and task (finger grasp; rotate on revolute joints only):
+1. ``--candidates`` surface-sampled primitive GT trials (objects.surface_trials, state
+   settled; rotate mixed open/close, pull_push pull) are run as primitives on native MuJoCo;
+   the successful ones are the validated grasps (labelling by search, PROTOCOL.md §4); the
+   first ``--keep`` are kept (rotate: half opening, half closing turns where there are
+   enough; pull_push: only held grasps, |z . M| <= ``--max-approach-cos``, since a pull made
+   by pushing the part with the fingertips, approach along M, cannot be reversed by moving
+   the hand back: the hand is behind the part).
+2. Each kept grasp gets the task's GT second key-frame from the joint (``sim/task_gt.py``)
+   and runs as the task on native MuJoCo: **GT success** = the fraction of kept grasps whose
+   task succeeds (strict rule per stage, ``sim/tasks.py``). The same task on every candidate
+   (unvalidated) is reported beside it.
+3. For objects in ``--mjx-ids``, the first ``--mjx-trials`` kept task trials also run on MJX
+   and are compared with native (success, reason per stage, |dq|).
+Writes one JSON (meta: command, date, device, git hash; rows; summary with Wilson intervals).
+"""
+
+from __future__ import annotations
+
+import argparse
+import datetime
+import json
+import pathlib
+import platform
+import subprocess
+import sys
+import time
+from collections import defaultdict
+
+from experiments._env import write_atomic
+
+
+def _git_hash() -> str:
+    try:
+        return subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True,
+                              text=True, check=True).stdout.strip()
+    except (OSError, subprocess.CalledProcessError):
+        return "unknown"
+
+
+def _parse_ids(text: str) -> list[str]:
+    return [s.strip() for s in text.split(",") if s.strip()]
+
+
+def _counts(names) -> dict[str, int]:
+    out: dict[str, int] = {}
+    for n in names:
+        out[n] = out.get(n, 0) + 1
+    return out
+
+
+def main(argv=None) -> dict:
+    p = argparse.ArgumentParser(description="GT success of rotate / pull_push; MJX vs native")
+    p.add_argument("--assets", default="mjcf_assets", help="converted objects (crayon-convert)")
+    p.add_argument("--ids", default="",
+                   help="comma-separated object ids (default: every converted object of "
+                        "--splits in the shared split file)")
+    p.add_argument("--splits", default="test_seen,test_unseen",
+                   help="splits used when --ids is empty")
+    p.add_argument("--tasks", default="rotate,pull_push")
+    p.add_argument("--preset", default="strict")
+    p.add_argument("--candidates", type=int, default=64, help="primitive GT candidates per joint")
+    p.add_argument("--keep", type=int, default=16, help="validated grasps kept per joint")
+    p.add_argument("--mjx-ids", default="", help="objects also run on MJX (comma-separated)")
+    p.add_argument("--mjx-trials", type=int, default=8, help="task trials per MJX scene")
+    p.add_argument("--max-approach-cos", type=float, default=0.5,
+                   help="pull_push: keep validated grasps with |z . M| <= this (held grasps)")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--device", default="cpu-2core", help="device label written to the JSON")
+    p.add_argument("--out", default="runs/gt_tasks/tasks.json")
+    a = p.parse_args(argv)
+    for name in ("candidates", "keep", "mjx_trials"):
+        if getattr(a, name) < 1:
+            p.error(f"--{name.replace('_', '-')} must be >= 1, got {getattr(a, name)}")
+    assets = pathlib.Path(a.assets)
+    if not assets.is_dir():
+        p.error(f"--assets {assets} is not a folder; convert the dataset first (crayon-convert)")
+
+    import jax
+    import numpy as np
+
+    from crayon_jax.constants import REASONS
+    from crayon_jax.data.splits import load_splits
+    from crayon_jax.eval.metrics import wilson_interval
+    from crayon_jax.sim import config, native, objects, task_gt, tasks
+
+    task_list = _parse_ids(a.tasks)
+    try:
+        for t in task_list:
+            tasks.check_task(t)
+        proto = config.get_preset(a.preset)
+    except (ValueError, KeyError) as e:
+        p.error(str(e))
+    known = set(objects.list_assets(assets))
+    if a.ids:
+        ids = _parse_ids(a.ids)
+    else:
+        want = set(_parse_ids(a.splits))
+        ids = sorted((k for k, v in load_splits().items() if v["split"] in want and k in known),
+                     key=int)
+    missing = [i for i in ids if i not in known]
+    if missing:
+        p.error(f"objects {missing} are not converted objects with status ok under {assets} "
+                f"({len(known)} are)")
+    mjx_ids = set(_parse_ids(a.mjx_ids))
+    if mjx_ids - set(ids):
+        p.error(f"--mjx-ids {sorted(mjx_ids - set(ids))} are not in --ids")
+
+    rows = []
+    t_start = time.time()
+    for oid in ids:
+        asset = objects.load_asset(assets, oid)
+        for j in asset.joints:
+            sc = objects.object_scene(asset, j["name"], sim=proto.sim)
+            samples = objects.link_surface_samples(sc, seed=a.seed)
+            prim = native.make_native_rollout_fn(sc, proto)
+            for task in task_list:
+                row = dict(object=oid, category=asset.category, joint=j["name"],
+                           type=j["type"], label=(j.get("semantic") or {}).get("label"),
+                           task=task)
+                if task == "rotate" and sc.target_type != "hinge":
+                    continue  # a slide joint has no rotation axis
+                key = jax.random.PRNGKey(a.seed + int(oid) % 100003 + 7 * len(rows))
+                cand = objects.surface_trials(key, sc, samples, a.candidates,
+                                              task="mixed" if task == "rotate" else "pull")
+                ok = np.asarray(prim(cand).success)
+                row.update(candidates=a.candidates, grasps_ok=int(ok.sum()))
+                sign = np.asarray(cand.task_sign)
+                if task == "pull_push":
+                    # held grasps only: a pull made by pushing the part with the fingertips
+                    # (approach along M) cannot be reversed by moving back (module doc)
+                    z = np.asarray(cand.pose.up)
+                    z = z / np.linalg.norm(z, axis=1, keepdims=True)
+                    held = np.abs(np.sum(z * np.asarray(cand.pose.move_dir), 1))
+                    row["grasps_ok_not_held"] = int((ok & (held > a.max_approach_cos)).sum())
+                    ok = ok & (held <= a.max_approach_cos)
+                    idx = np.nonzero(ok)[0][: a.keep]
+                else:  # open and close turns in equal shares where the grasps allow
+                    half = [np.nonzero(ok & (sign == s))[0] for s in (1.0, -1.0)]
+                    n_open = min(len(half[0]), max(a.keep // 2, a.keep - len(half[1])))
+                    idx = np.sort(np.concatenate([half[0][:n_open],
+                                                  half[1][: a.keep - n_open]]))
+                row.update(kept=len(idx), kept_open=int((sign[idx] > 0).sum()))
+                all_tt = task_gt.task_trials(sc, proto.sim, cand, task)
+                nat_fn = native.make_native_task_rollout_fn(sc, proto, task)
+                nat_all = nat_fn(all_tt)
+                row["unvalidated_rate"] = float(np.mean(nat_all.success))
+                if not len(idx):
+                    rows.append(row)
+                    continue
+                kept = jax.tree_util.tree_map(lambda x, i=idx: x[i], all_tt)
+                nat = nat_fn(kept)
+                succ = np.asarray(nat.success)
+                row.update(success=int(succ.sum()),
+                           success_open=int(succ[sign[idx] > 0].sum()),
+                           reasons=_counts(REASONS[r] for r in np.asarray(nat.reason)),
+                           failed_stage=_counts(str(s) for s in np.asarray(nat.failed_stage)),
+                           stage_dq_mean=np.asarray(nat.stages.joint_delta).mean(0).round(4)
+                           .tolist())
+                if oid in mjx_ids:
+                    m = min(a.mjx_trials, len(idx))
+                    sub = jax.tree_util.tree_map(lambda x, m=m: x[:m], kept)
+                    t0 = time.time()
+                    mj = tasks.make_task_rollout_fn(sc, proto, task)(sub)
+                    jax.block_until_ready(mj.success)
+                    nsub = jax.tree_util.tree_map(lambda x, m=m: x[:m], nat)
+                    s_m, s_n = np.asarray(mj.success), np.asarray(nsub.success)
+                    both = s_m & s_n
+                    dq = np.abs(np.asarray(mj.stages.joint_delta)
+                                - np.asarray(nsub.stages.joint_delta))
+                    row["mjx"] = dict(
+                        trials=m, wall_s=round(time.time() - t0, 1),
+                        success_mjx=int(s_m.sum()), success_agree=int((s_m == s_n).sum()),
+                        stage_reason_agree=int(np.all(np.asarray(mj.stages.reason)
+                                                      == np.asarray(nsub.stages.reason),
+                                                      axis=1).sum()),
+                        max_dq_diff_both_ok=float(dq[both].max()) if both.any() else None,
+                        max_dq_diff=float(dq.max()))
+                rows.append(row)
+                print(f"{oid} {asset.category} {j['name']} {task}: grasps {row['grasps_ok']}/"
+                      f"{a.candidates}, GT {row['success']}/{row['kept']}"
+                      + (f", mjx agree {row['mjx']['success_agree']}/{row['mjx']['trials']}"
+                         if "mjx" in row else ""), flush=True)
+
+    summary = {}
+    for task in task_list:
+        rs = [r for r in rows if r["task"] == task]
+        n = sum(r["kept"] for r in rs)
+        k = sum(r.get("success", 0) for r in rs)
+        lo, hi = wilson_interval(k, n)
+        cats = defaultdict(lambda: [0, 0])
+        reasons: dict[str, int] = defaultdict(int)
+        for r in rs:
+            cats[r["category"]][0] += r.get("success", 0)
+            cats[r["category"]][1] += r["kept"]
+            for name, c in r.get("reasons", {}).items():
+                reasons[name] += c
+        mj = [r["mjx"] for r in rs if "mjx" in r]
+        mn = sum(x["trials"] for x in mj)
+        n_open = sum(r.get("kept_open", 0) for r in rs)
+        k_open = sum(r.get("success_open", 0) for r in rs)
+        summary[task] = dict(
+            joints=len(rs), joints_with_grasp=sum(r["kept"] > 0 for r in rs), trials=n,
+            gt_success=k / n if n else None, wilson95=[lo, hi],
+            open=dict(success=k_open, trials=n_open),
+            close=dict(success=k - k_open, trials=n - n_open),
+            unvalidated_rate=(sum(r["unvalidated_rate"] * r["candidates"] for r in rs)
+                              / max(sum(r["candidates"] for r in rs), 1)),
+            per_category={c: dict(success=v[0], trials=v[1]) for c, v in sorted(cats.items())},
+            reasons=dict(reasons),
+            mjx=dict(scenes=len(mj), trials=mn,
+                     success_agree=(sum(x["success_agree"] for x in mj) / mn) if mn else None,
+                     stage_reason_agree=(sum(x["stage_reason_agree"] for x in mj) / mn)
+                     if mn else None,
+                     max_dq_diff_both_ok=max((x["max_dq_diff_both_ok"] or 0.0) for x in mj)
+                     if mj else None))
+    result = dict(
+        meta=dict(command="python -m experiments.gt_tasks " + " ".join(
+            sys.argv[1:] if argv is None else argv),
+            date=datetime.date.today().isoformat(), device=a.device, host=platform.node(),
+            git=_git_hash(), preset=a.preset, args=vars(a), wall_s=round(time.time() - t_start)),
+        summary=summary, rows=rows)
+    write_atomic(pathlib.Path(a.out), json.dumps(result, indent=1).encode())
+    for task, s in summary.items():
+        print(f"{task}: GT {s['gt_success']} {s['wilson95']} over {s['trials']} trials of "
+              f"{s['joints_with_grasp']}/{s['joints']} joints; MJX agree {s['mjx']}")
+    return result
+
+
+if __name__ == "__main__":
+    main()
