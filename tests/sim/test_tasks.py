@@ -251,3 +251,21 @@ def test_tasks_on_converted_objects_agree(ci_converted):
         agree, total = agree + int(succ.sum()), total + len(succ)
         assert float(np.mean(nat.success)) >= 0.5, (oid, _reasons(nat.stages.reason))
     assert agree >= 15, (agree, total)
+
+
+def test_native_task_step_loop_equals_rollout_path():
+    """The stage snapshot is the same from mujoco.rollout's states and from the mj_step loop
+    (the loop reads the link pose one step later, after forward() of that state)."""
+    sc, tt = _gt("cabinet", "drawer_slide", "pull_push", 3, 0, "pull")
+    a = native.make_native_task_rollout_fn(sc, PROTO, "pull_push", mode="rollout")(tt)
+    b = native.make_native_task_rollout_fn(sc, PROTO, "pull_push", mode="step")(tt)
+    np.testing.assert_array_equal(a.stages.reason, b.stages.reason)
+    np.testing.assert_allclose(a.stages.joint_delta, b.stages.joint_delta, atol=1e-6)
+    # stage 1 ends at the snapshot: exact on both paths
+    np.testing.assert_allclose(a.stages.touched_disp[:, 0], b.stages.touched_disp[:, 0],
+                               atol=1e-6)
+    # stage 2 ends at the rollout's end, whose link pose the loop (like MJX) reads one step
+    # early, as the primitive does: measured 3.9e-5 m apart on a drawer still sliding back
+    np.testing.assert_allclose(a.stages.touched_disp[:, 1], b.stages.touched_disp[:, 1],
+                               atol=2e-4)
+    np.testing.assert_allclose(a.stages.joint_init, b.stages.joint_init, atol=1e-6)
