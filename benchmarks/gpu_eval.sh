@@ -9,7 +9,8 @@
 #   .stage/ckpt/                optional: a VLA checkpoint folder to evaluate (vla:.stage/ckpt)
 #   .stage/auto_scorer.npz      optional: the auto-prompt scorer (auto_prompt_eval --save)
 # Usage: bash benchmarks/gpu_eval.sh STEP   with STEP = setup | gputest | trialset | sweep |
-#        sweep_small (oracle, geometric, random, VLA at level d only) | partnet | native
+#        sweep_small (oracle, geometric, random, VLA at level d only) | studies (STUDIES="noise
+#        gripper", after sweep) | partnet | native
 set -uo pipefail
 STEP=${1:?step}
 TSET=${TSET:-shared}   # trial-set config (its folder: .trialset_$TSET)
@@ -62,6 +63,15 @@ case "$STEP" in
       | grep -v -i "warp\|face_norm\|RuntimeWarning" | tee "$OUT/sweep_small.log"
     cp /tmp/eval_mjx_small/summary.json "$OUT/small_summary.json"
     cp /tmp/eval_mjx_small/table_strict_clear.md "$OUT/small_table.md" ;;
+  studies)  # after sweep: the noise and gripper studies of the same VLA, MJX, into the sweep's folder
+    for st in ${STUDIES:-noise gripper}; do
+      python3 -m experiments.studies "$st" --policy vla:.stage/ckpt --trialset "$TSET" \
+        --trialset-dir ".trialset_$TSET" --assets /tmp/assets/mjcf_assets --backend mjx \
+        --batch ${BATCH:-512} --compile-workers 6 --trialset-workers 14 \
+        --auto-scorer .stage/auto_scorer.npz --out /tmp/eval_mjx --no-progress 2>&1 \
+        | grep -v -i "warp\|face_norm\|RuntimeWarning" | tee "$OUT/study_$st.log"
+    done
+    cp /tmp/eval_mjx/study_* "$OUT/" ;;
   partnet)  # MJX vs native MuJoCo throughput per object (partnet_speedup_vs_mujoco)
     IDS=${IDS:?ids}
     (cd benchmarks && python3 bench_partnet.py --assets /tmp/assets/mjcf_assets --ids "$IDS" \

@@ -170,20 +170,24 @@ def compare(table: list[dict]) -> list[dict]:
     Returns:
       one dict per (row pair, split): ``a``, ``b`` labels, ``split``, ``ours`` (b - a),
       ``paper`` (b - a), ``significant`` (intervals apart) and ``verdict``: ``reproduced``
-      (same sign as the paper, intervals apart), ``same sign, within CI``, ``opposite, within
-      CI`` or ``reversed`` (opposite sign, intervals apart); ``no change`` when the paper's
-      two numbers are equal.
+      (same sign as the paper, intervals apart), ``same sign, within CI``, ``equal, within
+      CI``, ``opposite, within CI`` or ``reversed`` (opposite sign, intervals apart); ``no
+      change`` when the paper's two numbers are equal, ``no trials`` when a cell is empty.
     """
     rows = [r for r in table if r["paper"] is not None]
     out = []
     for a, b in zip(rows, rows[1:], strict=False):
         for i, split in enumerate(("seen", "unseen")):
             ca, cb = a[split], b[split]
-            ours = cb["rate"] - ca["rate"]
+            ours = cb["rate"] - ca["rate"] if ca["n"] and cb["n"] else float("nan")
             paper = b["paper"][i] - a["paper"][i]
             sig = differs(ca, cb)
-            if paper == 0:
+            if not ca["n"] or not cb["n"]:
+                verdict = "no trials"
+            elif paper == 0:
                 verdict = "no change"
+            elif ours == 0:
+                verdict = "equal, within CI"
             elif ours * paper > 0:
                 verdict = "reproduced" if sig else "same sign, within CI"
             else:

@@ -53,6 +53,11 @@ def test_compare_calls_differences_only_where_intervals_part():
                    ("B", "C", "seen"): "reversed", ("B", "C", "unseen"): "reproduced",
                    ("C", "D", "seen"): "same sign, within CI",
                    ("C", "D", "unseen"): "opposite, within CI"}
+    same = studies.compare([row("A", 30, (0.4, 0.5)), row("B", 30, (0.5, 0.6))])
+    assert {c["verdict"] for c in same} == {"equal, within CI"}
+    empty = dict(label="E", paper=(0.5, 0.5), seen=dict(successes=0, n=0, rate=float("nan"),
+                                                          ci95=[0.0, 1.0]), unseen=_cell(3, 9))
+    assert studies.compare([row("A", 30, (0.4, 0.4)), empty])[0]["verdict"] == "no trials"
     assert not studies.differs(_cell(30, 100), _cell(40, 100))
     assert studies.differs(_cell(30, 100), _cell(60, 100))
 
