@@ -171,7 +171,10 @@ def _convert_into(obj_dir: Path, tmp: Path, rec: dict, cfg: ConvertConfig, out_r
                 f"(link {j.child!r} and its children have no meshes)"
             )
 
-    xml_path = _mjcf.build_mjcf(robot, visuals, hulls, tmp, cfg.mjcf, model_name=f"partnet_{oid}")
+    notes: list[str] = []
+    xml_path = _mjcf.build_mjcf(robot, visuals, hulls, tmp, cfg.mjcf, model_name=f"partnet_{oid}",
+                                notes=notes)
+    rec["warnings"] += notes
     try:
         model = mujoco.MjModel.from_xml_path(str(xml_path))
     except ValueError as e:

@@ -50,6 +50,7 @@ class MjcfConfig:
       min_mass: minimum body mass (kg); bodies with no hulls get this mass.
       min_inertia_radius: minimum radius of gyration (m) used to floor principal inertias.
       continuous_range: limits given to unbounded (continuous) joints.
+      max_textures, max_materials: renderer caps per object (`plan_materials` gives the rule).
     """
 
     damping: float = 10.0
@@ -60,6 +61,108 @@ class MjcfConfig:
     min_mass: float = 0.05
     min_inertia_radius: float = 0.02
     continuous_range: tuple[float, float] = (-math.pi, math.pi)
+    max_textures: int = 500
+    max_materials: int = 900
+
+
+# MuJoCo's renderer holds at most 1000 textures and 1000 materials (mjMAXTEXTURE and
+# mjMAXMATERIAL in mjrender.h); a model above either fails to render. The caps above leave the
+# scene room (the hand adds 2 materials), and keep textures well under the materials so that
+# the colours of dropped textures still fit (KitchenPot 100038: 906 distinct images, 500 kept,
+# 757 materials in all).
+
+
+@dataclasses.dataclass(frozen=True)
+class MaterialPlan:
+    """The material of every visual mesh (``plan_materials``).
+
+    Attributes:
+      of: ``{(link, k): (material name, rgba [4], texture source path or None)}``.
+      notes: what the cap rule changed (empty when the object was under the caps).
+    """
+
+    of: dict
+    notes: tuple[str, ...] = ()
+
+
+def _image_stats(src: str) -> tuple[str, np.ndarray]:
+    """(content key, mean RGB in [0, 1]) of an image file."""
+    import hashlib
+
+    from PIL import Image  # lazy, as in _save_png
+
+    try:
+        with Image.open(src) as im:
+            px = np.asarray(im.convert("RGB"))
+    except OSError as e:
+        raise _meshes.MeshError(f"cannot read texture {src}: {e}") from e
+    key = hashlib.sha1(np.ascontiguousarray(px).tobytes() + str(px.shape).encode()).hexdigest()
+    return key, px.reshape(-1, 3).mean(0) / 255.0
+
+
+def _area(vm: _meshes.VisualMesh) -> float:
+    t = np.asarray(vm.vertices)[np.asarray(vm.faces)]
+    return float(np.linalg.norm(np.cross(t[:, 1] - t[:, 0], t[:, 2] - t[:, 0]), axis=1).sum() / 2)
+
+
+def plan_materials(link_visuals: dict[str, list[_meshes.VisualMesh]],
+                   max_textures: int = MjcfConfig.max_textures,
+                   max_materials: int = MjcfConfig.max_materials) -> MaterialPlan:
+    """One material per visual mesh, within the renderer's limits (the rule, in order):
+
+    1. Under both caps (distinct texture files <= ``max_textures``, visual meshes <=
+       ``max_materials``): every visual mesh keeps its own material ``<link>_vis<k>_mat``
+       (the converter's output is unchanged).
+    2. Otherwise textures with the same pixels are one texture, and if more than
+       ``max_textures`` remain, those covering the largest visual surface area are kept;
+       a mesh whose texture is dropped gets no texture and its material colour times the
+       texture's mean colour. Materials with the same (rgba, texture) are then one material
+       (``mat<i>``).
+    3. If still more than ``max_materials`` remain, the object cannot render: MeshError.
+
+    Raises:
+      MeshError: rule 3, or an unreadable texture.
+    """
+    items = [((ln, k), vm) for ln, vms in link_visuals.items() for k, vm in enumerate(vms)]
+    srcs = list(dict.fromkeys(vm.material.texture for _, vm in items
+                              if vm.material.texture is not None))
+    if len(srcs) <= max_textures and len(items) <= max_materials:
+        return MaterialPlan({key: (f"{key[0]}_vis{key[1]}_mat", vm.material.rgba,
+                                   vm.material.texture) for key, vm in items})
+    stats = {src: _image_stats(src) for src in srcs}
+    first = {}  # content key -> first source with it
+    for src in srcs:
+        first.setdefault(stats[src][0], src)
+    area: dict[str, float] = {}
+    for _, vm in items:
+        if vm.material.texture is not None:
+            c = stats[vm.material.texture][0]
+            area[c] = area.get(c, 0.0) + _area(vm)
+    order = sorted(first, key=lambda c: -area.get(c, 0.0))  # stable: first use on ties
+    kept = set(order[:max_textures])
+    names: dict = {}
+    of = {}
+    for key, vm in items:
+        rgba, tex = tuple(float(v) for v in vm.material.rgba), None
+        if vm.material.texture is not None:
+            c, mean = stats[vm.material.texture]
+            if c in kept:
+                tex = first[c]
+            else:
+                rgba = tuple(float(v) for v in np.r_[np.asarray(rgba[:3]) * mean, rgba[3]])
+        mkey = (tuple(round(v, 6) for v in rgba), tex)
+        name = names.setdefault(mkey, f"mat{len(names)}")
+        of[key] = (name, rgba, tex)
+    notes = [f"{len(srcs)} texture files, {len(first)} distinct images; {len(items)} visual "
+             f"meshes share {len(names)} materials (renderer cap rule, mjcf.plan_materials)"]
+    if len(first) > max_textures:
+        notes.append(f"kept the {max_textures} textures covering the largest area; "
+                     f"{len(first) - max_textures} smaller ones became their mean colour")
+    if len(names) > max_materials:
+        raise _meshes.MeshError(
+            f"{len(names)} distinct materials after merging (renderer cap {max_materials}; "
+            "MuJoCo renders at most 1000): the object cannot render; simplify its materials")
+    return MaterialPlan(of, tuple(notes))
 
 
 def _fmt(values) -> str:
@@ -123,6 +226,7 @@ def build_mjcf(
     out_dir: str | Path,
     cfg: MjcfConfig = MjcfConfig(),
     model_name: str = "object",
+    notes: list[str] | None = None,
 ) -> Path:
     """Write `object.xml`, `meshes/` and `textures/` for one object into `out_dir`.
 
@@ -131,10 +235,13 @@ def build_mjcf(
       link_visuals: {link name: visual meshes in the link frame}.
       link_hulls: {link name: convex hulls in the link frame}.
       out_dir: existing, empty folder.
-      cfg: physical settings.
+      cfg: physical settings (and the renderer caps, `plan_materials`).
       model_name: MJCF model name.
+      notes: if given, what the material cap rule changed is appended to it.
     Returns:
       path of the written `object.xml`.
+    Raises:
+      MeshError: the object cannot be made to render (`plan_materials`).
     """
     out_dir = Path(out_dir)
     (out_dir / "meshes").mkdir(parents=True, exist_ok=True)
@@ -144,6 +251,10 @@ def build_mjcf(
     world = ET.SubElement(root, "worldbody")
 
     textures: dict[str, str] = {}
+    plan = plan_materials(link_visuals, cfg.max_textures, cfg.max_materials)
+    if notes is not None:
+        notes.extend(plan.notes)
+    written: set[str] = set()
 
     def texture_name(src: str) -> str:
         if src not in textures:
@@ -197,17 +308,20 @@ def build_mjcf(
             name = f"{link_name}_vis{k}"
             write_obj(out_dir / "meshes" / f"{name}.obj", vm.vertices, vm.faces, vm.uv)
             ET.SubElement(asset, "mesh", name=name, file=f"meshes/{name}.obj", inertia="shell")
-            mat = {"name": f"{name}_mat", "rgba": _fmt(vm.material.rgba), "specular": "0.2"}
-            if vm.material.texture is not None:
-                mat["texture"] = texture_name(vm.material.texture)
-            ET.SubElement(asset, "material", mat)
+            mat_name, rgba, tex = plan.of[(link_name, k)]
+            if mat_name not in written:
+                written.add(mat_name)
+                mat = {"name": mat_name, "rgba": _fmt(rgba), "specular": "0.2"}
+                if tex is not None:
+                    mat["texture"] = texture_name(tex)
+                ET.SubElement(asset, "material", mat)
             ET.SubElement(
                 body,
                 "geom",
                 name=name,
                 type="mesh",
                 mesh=name,
-                material=f"{name}_mat",
+                material=mat_name,
                 group="2",
                 contype="0",
                 conaffinity="0",
