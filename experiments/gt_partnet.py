@@ -8,7 +8,10 @@ M = opening/closing direction, mixed pull/push), strict preset, native backend. 
 "succeeds" when at least one of its GT trials succeeds (labelling by search, PROTOCOL.md §4);
 the success rate is reported too.
 Writes ``<out>/gt_partnet.json`` (resumable: finished objects are kept) and prints a
-per-category table.
+per-category table. A failure is isolated per (object, joint, mode): that row gets ``error``
+(the text names object, joint and, for a hull no repair saves, the hull) and the object's
+other joints still run; rows also carry the scene's ``hull_repairs``. The samplers compile
+once per batch size for the whole sweep (``objects.surface_trials``).
 """
 
 from __future__ import annotations
@@ -52,26 +55,36 @@ def main(argv=None) -> None:
     for oid in tqdm(ids, desc="objects"):
         if oid in done:
             continue
-        rows = []
         try:
             asset = objects.load_asset(a.assets, oid)
-            for j in asset.joints:
-                for mode in ("suction", "grasp"):
+        except (FileNotFoundError, ValueError) as e:  # no usable record: the object is out
+            done[oid] = dict(category="?", error=f"{type(e).__name__}: {e}")
+            write_atomic(out_path, json.dumps(done, indent=1).encode())
+            continue
+        rows = []
+        for j in asset.joints:
+            for mode in ("suction", "grasp"):
+                row = dict(joint=j["name"], type=j["type"], mode=mode,
+                           label=(j.get("semantic") or {}).get("label"))
+                try:  # one bad (object, joint) is recorded with its reason, not fatal
                     sc = objects.object_scene(asset, j["name"], sim=proto.sim,
                                               suction=mode == "suction")
                     smp = objects.link_surface_samples(sc, seed=a.seed)
                     key = jax.random.PRNGKey(a.seed + int(oid) % 100003)
                     tr = objects.surface_trials(key, sc, smp, a.trials)
                     out = native.make_native_rollout_fn(sc, proto)(tr)
-                    reasons = [REASONS[i] for i in np.asarray(out.reason)]
-                    rows.append(dict(joint=j["name"], type=j["type"], mode=mode,
-                                     label=(j.get("semantic") or {}).get("label"),
-                                     pairs=sc.n_pairs, rate=float(np.mean(out.success)),
-                                     any=bool(np.any(out.success)),
-                                     reasons={r: reasons.count(r) for r in set(reasons)}))
-            done[oid] = dict(category=asset.category, joints=rows)
-        except Exception as e:  # one bad object is recorded with its reason, not fatal
-            done[oid] = dict(category="?", error=f"{type(e).__name__}: {e}")
+                except Exception as e:  # noqa: BLE001 - the text names object, joint, hull
+                    msg = str(e)
+                    if oid not in msg:
+                        msg = f"object {oid} joint {j['name']!r} ({mode}): {msg}"
+                    rows.append(row | dict(error=f"{type(e).__name__}: {msg}"))
+                    continue
+                reasons = [REASONS[i] for i in np.asarray(out.reason)]
+                rows.append(row | dict(pairs=sc.n_pairs, hull_repairs=list(sc.hull_repairs),
+                                       rate=float(np.mean(out.success)),
+                                       any=bool(np.any(out.success)),
+                                       reasons={r: reasons.count(r) for r in set(reasons)}))
+        done[oid] = dict(category=asset.category, joints=rows)
         write_atomic(out_path, json.dumps(done, indent=1).encode())
 
     per_cat = defaultdict(lambda: [0, 0, 0])  # joints, any-success (either mode), suction rate
@@ -80,7 +93,8 @@ def main(argv=None) -> None:
             continue
         joints = defaultdict(list)
         for r in rec["joints"]:
-            joints[r["joint"]].append(r)
+            if "error" not in r:
+                joints[r["joint"]].append(r)
         for rs in joints.values():
             c = per_cat[rec["category"]]
             c[0] += 1
@@ -94,6 +108,10 @@ def main(argv=None) -> None:
         print(f"{'all':18s} {tot[0]:6d} {tot[1] / tot[0]:8.2f} {tot[2] / tot[0]:15.2f}")
     errors = {k: v["error"] for k, v in done.items() if "error" in v}
     print(f"objects: {len(done)}, errors: {len(errors)} {errors if errors else ''}")
+    failed = [(k, r) for k, v in done.items() for r in v.get("joints", []) if "error" in r]
+    print(f"failed (object, joint, mode) runs: {len(failed)}")
+    for k, r in failed:
+        print(f"  {k} {r['joint']} {r['mode']}: {r['error']}")
 
 
 if __name__ == "__main__":

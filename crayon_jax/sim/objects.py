@@ -9,6 +9,7 @@ down to ``SimConfig.max_link_hulls`` / ``max_parent_hulls`` hulls (``sim/hull_bu
 from __future__ import annotations
 
 import dataclasses
+import functools
 import json
 from pathlib import Path
 
@@ -16,6 +17,7 @@ import jax
 import jax.numpy as jnp
 import mujoco
 import numpy as np
+from flax import struct
 
 from crayon_jax import geometry
 from crayon_jax.sim.config import SimConfig
@@ -23,12 +25,14 @@ from crayon_jax.sim.hull_budget import merge_link_hulls
 from crayon_jax.sim.policies import (
     _kinematics,
     _random_perp,
-    joint_move_dir,
+    draw_object_qpos,
+    move_direction,
+    qpos_bounds,
     sample_object_qpos,
     task_signs,
 )
 from crayon_jax.sim.scene import Scene, build_scene
-from crayon_jax.types import Pose, Trial
+from crayon_jax.types import Camera, Pose, Trial
 
 
 @dataclasses.dataclass(frozen=True)
@@ -227,22 +231,58 @@ def surface_trial(key: jax.Array, scene: Scene, samples: SurfaceSamples, task_si
 
     z = -normal + U(-0.05, 0.05)^3 (normalised), y random perpendicular to z, M from the joint
     kinematics. Visibility is approximated by "normal faces the camera" (no occlusion test; the
-    render-mask sampler of the dataset issue replaces it).
+    render-mask sampler of the dataset issue replaces it). Traces the scene (one program per
+    scene); ``surface_trials`` is the batched form that compiles once per batch size.
 
     Args:
       qpos: initial object joint values ``[n_obj_q]`` (default: sampled here, unsettled; see
         ``surface_trials`` for settled states).
     """
-    kq, ks, kz, ky, kcam = jax.random.split(key, 5)
     task_sign = jnp.asarray(task_sign, jnp.float32)
-    if qpos is None:
-        qpos = sample_object_qpos(kq, scene, task_sign)
+    if qpos is None:  # the first of surface_pose's 5 keys, which it leaves for the state
+        qpos = sample_object_qpos(jax.random.split(key, 5)[0], scene, task_sign)
     d = _kinematics(scene, qpos)
-    b = scene.target_body
-    rot, pos = d.xmat[b], d.xpos[b]
-    pts = pos + jnp.asarray(samples.points) @ rot.T
-    nrm = jnp.asarray(samples.normals) @ rot.T
-    cam = geometry.sample_camera(kcam, scene.scale)
+    b, jid = scene.target_body, _target_jid(scene)
+    frames = LinkFrames(pos=d.xpos[b], rot=d.xmat[b], axis=d.xaxis[jid], anchor=d.xanchor[jid])
+    pose, cam = surface_pose(key, frames, jnp.asarray(samples.points),
+                             jnp.asarray(samples.normals), scene.target_type == "slide",
+                             scene.scale, task_sign, approach_noise)
+    return Trial(object_qpos=qpos, pose=pose, task_sign=task_sign, camera=cam,
+                 valid=jnp.array(True))
+
+
+@struct.dataclass
+class LinkFrames:
+    """The target link's pose and joint frame at one object state (world frame).
+
+    Attributes:
+      pos ``[3]``, rot ``[3, 3]``: target body position and rotation; axis ``[3]``, anchor
+      ``[3]``: target joint axis and anchor (MuJoCo ``xaxis`` / ``xanchor``).
+    """
+
+    pos: jax.Array
+    rot: jax.Array
+    axis: jax.Array
+    anchor: jax.Array
+
+
+def surface_pose(key: jax.Array, frames: LinkFrames, points: jax.Array, normals: jax.Array,
+                 slide, scale, task_sign, approach_noise: float = 0.05
+                 ) -> tuple[Pose, Camera]:
+    """The pure core of ``surface_trial``: no scene, so one program serves every scene.
+
+    Args:
+      key: PRNG key (split 5 ways as ``surface_trial`` always has); frames: ``LinkFrames``;
+      points, normals ``[K, 3]``: ``SurfaceSamples`` (link frame); slide: bool (may be traced);
+      scale: object scale; task_sign ``[]``.
+
+    Returns:
+      (GT Pose, protocol Camera), unbatched.
+    """
+    _, ks, kz, ky, kcam = jax.random.split(key, 5)
+    pts = frames.pos + points @ frames.rot.T
+    nrm = normals @ frames.rot.T
+    cam = geometry.sample_camera(kcam, scale)
     eye = cam.world_from_cam[:3, 3]
     facing = jnp.sum(nrm * (eye - pts), axis=1) > 0
     p = jnp.where(facing, 1.0, 1e-6)
@@ -251,14 +291,56 @@ def surface_trial(key: jax.Array, scene: Scene, samples: SurfaceSamples, task_si
     z = geometry.normalize(-normal + jax.random.uniform(kz, (3,), minval=-approach_noise,
                                                         maxval=approach_noise))
     y = _random_perp(ky, z)
-    mdir = joint_move_dir(scene, d, contact, task_sign)
-    return Trial(object_qpos=qpos, pose=Pose(contact=contact, up=z, forward=y, move_dir=mdir),
-                 task_sign=task_sign, camera=cam, valid=jnp.array(True))
+    mdir = move_direction(frames.axis, frames.anchor, contact, slide, task_sign)
+    return Pose(contact=contact, up=z, forward=y, move_dir=mdir), cam
+
+
+# Module level, so every scene (and every call) shares them, never one per scene (STYLE.md
+# §7.2): the pose sampler compiles once per (batch size, surface samples), the joint-state
+# draw (a few ops) once per (batch size, object joints).
+_draw_qpos_batch = jax.jit(jax.vmap(draw_object_qpos, in_axes=(0, 0, None, None, None, None)))
+
+
+@functools.partial(jax.jit, static_argnames=("approach_noise",))
+def _surface_batch(keys, frames, points, normals, slide, scale, signs,
+                   approach_noise: float = 0.05) -> tuple[Pose, Camera]:
+    return jax.vmap(surface_pose, in_axes=(0, 0, None, None, None, None, 0, None))(
+        keys, frames, points, normals, slide, scale, signs, approach_noise)
+
+
+def link_frames(scene: Scene, object_qpos: np.ndarray) -> LinkFrames:
+    """Host MuJoCo kinematics of the target link and joint at object states ``[B, n_obj_q]``.
+
+    Returns:
+      LinkFrames with leading axis ``[B]`` (float32 jax arrays).
+    """
+    m = scene.mj_model
+    d = mujoco.MjData(m)
+    b, jid = scene.target_body, _target_jid(scene)
+    q = np.asarray(object_qpos, np.float64)
+    out = {k: np.zeros((len(q),) + s) for k, s in
+           (("pos", (3,)), ("rot", (3, 3)), ("axis", (3,)), ("anchor", (3,)))}
+    for i in range(len(q)):
+        d.qpos[:] = m.qpos0
+        d.qpos[scene.obj_qadr] = q[i]
+        mujoco.mj_kinematics(m, d)
+        out["pos"][i], out["rot"][i] = d.xpos[b], d.xmat[b].reshape(3, 3)
+        out["axis"][i], out["anchor"][i] = d.xaxis[jid], d.xanchor[jid]
+    return LinkFrames(**{k: jnp.asarray(v, jnp.float32) for k, v in out.items()})
+
+
+def _target_jid(scene: Scene) -> int:
+    return int(np.nonzero(scene.mj_model.jnt_qposadr == scene.target_qadr)[0][0])
 
 
 def surface_trials(key: jax.Array, scene: Scene, samples: SurfaceSamples, n: int,
-                   task: str = "mixed", settle_steps: int = 250) -> Trial:
+                   task: str = "mixed", settle_steps: int = 250,
+                   approach_noise: float = 0.05) -> Trial:
     """``n`` GT trials whose object states were settled first (``native.settle_object_qpos``).
+
+    Compiles once per batch size (and sample count) for the whole process, not per scene: the
+    scene enters the jitted samplers only as arrays (joint limits, link frames from host
+    kinematics, samples, scale).
 
     Returns:
       Trial with leading axis ``[n]``.
@@ -267,9 +349,16 @@ def surface_trials(key: jax.Array, scene: Scene, samples: SurfaceSamples, n: int
 
     signs = task_signs(task, n)
     kq, kt = jax.random.split(key)
-    q = jax.jit(jax.vmap(lambda k, sg: sample_object_qpos(k, scene, sg)))(
-        jax.random.split(kq, n), signs)
+    lo, ti, lo_t, span = qpos_bounds(scene)
+    q = _draw_qpos_batch(jax.random.split(kq, n), signs, jnp.asarray(lo, jnp.float32),
+                         jnp.asarray(ti, jnp.int32), jnp.float32(lo_t), jnp.float32(span))
     if settle_steps:
         q, _ = settle_object_qpos(scene, np.asarray(q), steps=settle_steps)
-    make = jax.jit(jax.vmap(lambda k, sg, qq: surface_trial(k, scene, samples, sg, qpos=qq)))
-    return make(jax.random.split(kt, n), signs, jnp.asarray(q, jnp.float32))
+    q = np.asarray(q, np.float32)
+    pose, cam = _surface_batch(jax.random.split(kt, n), link_frames(scene, q),
+                               jnp.asarray(samples.points, jnp.float32),
+                               jnp.asarray(samples.normals, jnp.float32),
+                               jnp.asarray(scene.target_type == "slide"),
+                               jnp.float32(scene.scale), signs, approach_noise=approach_noise)
+    return Trial(object_qpos=jnp.asarray(q), pose=pose, task_sign=signs, camera=cam,
+                 valid=jnp.ones(n, bool))

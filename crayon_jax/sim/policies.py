@@ -29,14 +29,34 @@ def sample_object_qpos(key: jax.Array, scene: Scene, task_sign: jax.Array) -> ja
     Returns:
       object qpos ``[n_obj_q]``.
     """
+    return draw_object_qpos(key, task_sign, *qpos_bounds(scene))
+
+
+def qpos_bounds(scene: Scene) -> tuple[np.ndarray, int, float, float]:
+    """What ``draw_object_qpos`` needs of a scene (host numpy, no scene in the jitted program).
+
+    Returns:
+      (lower limits ``[n_obj_q]``, index of the target joint in them, its lower limit, its
+      range).
+    """
     m = scene.mj_model
-    lo = jnp.asarray([m.jnt_range[_jid(scene, a)][0] for a in scene.obj_qadr])
+    lo = np.array([m.jnt_range[_jid(scene, a)][0] for a in scene.obj_qadr])
     lo_t, hi_t = scene.target_range
-    rng = hi_t - lo_t
+    ti = int(np.nonzero(scene.obj_qadr == scene.target_qadr)[0][0])
+    return lo, ti, float(lo_t), float(hi_t - lo_t)
+
+
+def draw_object_qpos(key: jax.Array, task_sign: jax.Array, lo: jax.Array, ti: jax.Array,
+                     lo_t: jax.Array, span: jax.Array) -> jax.Array:
+    """``sample_object_qpos`` from ``qpos_bounds`` values (all may be traced).
+
+    Returns:
+      object qpos ``[n_obj_q]``: ``lo`` with entry ``ti`` set to ``lo_t + u * span``,
+      u ~ U(0, 0.5) for a pull and U(0.2, 0.5) for a push.
+    """
     start = jnp.where(task_sign > 0, 0.0, 0.2)
     u = jax.random.uniform(key, (), minval=start, maxval=0.5)
-    ti = int(np.nonzero(scene.obj_qadr == scene.target_qadr)[0][0])
-    return lo.at[ti].set(lo_t + u * rng)
+    return jnp.asarray(lo).at[ti].set(lo_t + u * span)
 
 
 def _jid(scene: Scene, qadr: int) -> int:
@@ -61,12 +81,17 @@ def joint_move_dir(scene: Scene, d: mjx.Data, point: jax.Array, task_sign) -> ja
     Prismatic: the joint axis; revolute: the arc tangent axis x (point - anchor).
     """
     jid = _jid(scene, scene.target_qadr)
-    axis, anchor = d.xaxis[jid], d.xanchor[jid]
-    if scene.target_type == "slide":
-        mdir = axis
-    else:
-        mdir = geometry.normalize(jnp.cross(axis, point - anchor))
-    return mdir * task_sign
+    return move_direction(d.xaxis[jid], d.xanchor[jid], point, scene.target_type == "slide",
+                          task_sign)
+
+
+def move_direction(axis: jax.Array, anchor: jax.Array, point: jax.Array, slide,
+                   task_sign) -> jax.Array:
+    """Opening direction (x task sign) of ``point`` ``[3]`` moved by a joint ``axis`` ``[3]``
+    through ``anchor`` ``[3]``: the axis if ``slide`` (a bool, may be traced), else the arc
+    tangent axis x (point - anchor). Returns ``[3]``."""
+    arc = geometry.normalize(jnp.cross(axis, point - anchor))
+    return jnp.where(slide, axis, arc) * task_sign
 
 
 def gt_trial(key: jax.Array, scene: Scene, handle: HandleInfo, task_sign: float,

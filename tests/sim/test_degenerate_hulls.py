@@ -1,12 +1,13 @@
 """Degenerate hulls (a planar cap, a sliver, a needle, too few points): detected, repaired or
 fallen back from, reported, and the scenes built from them are accepted by MJX."""
 
-import json
 import warnings
 
 import mujoco
 import numpy as np
 import pytest
+from synth_assets import BOX
+from synth_assets import write_hinge_asset as _write_asset
 
 from crayon_jax import convex
 from crayon_jax.sim import config, hull_budget, objects
@@ -21,7 +22,6 @@ SLIVER = np.array([[x, y, z] for x in (0, 0.3) for y in (0, 0.04) for z in (0, 2
 # A rod 1 µm across.
 _T = np.linspace(0, 0.3, 12)
 NEEDLE = np.stack([_T, 1e-6 * np.cos(350 * _T), 1e-6 * np.sin(350 * _T)], 1) + [0.0, 0.0, 0.3]
-BOX = np.array([[x, y, z] for x in (0, 0.3) for y in (-0.3, 0.3) for z in (0, 0.02)])
 
 
 def test_each_degenerate_set_is_detected_and_repaired():
@@ -47,36 +47,6 @@ def test_thin_but_solid_hull_is_left_alone():
     assert convex.points_defect(panel) is None
     pts, note = convex.repair_points(panel)
     assert note is None
-
-
-def _write_asset(root, hulls):
-    """A door on a hinge whose collision hulls are ``hulls`` (name -> points), as a converted
-    object folder (``object.xml`` + ``record.json``) that ``objects.load_asset`` reads."""
-
-    def mesh(name, pts):
-        return f'<mesh name="{name}" vertex="{" ".join(f"{v:.9g}" for v in np.ravel(pts))}"/>'
-
-    def geom(name):
-        return (f'<geom name="{name}" type="mesh" mesh="{name}" group="3" contype="0" '
-                'conaffinity="0" density="0"/>')
-
-    xml = f"""<mujoco model="degenerate"><asset>{mesh("base_hull0", BOX - [0.35, 0, 0])}
-      {"".join(mesh(n, p) for n, p in hulls.items())}</asset><worldbody>
-      <body name="base"><inertial pos="0 0 0" mass="5" diaginertia="0.05 0.05 0.05"/>
-        {geom("base_hull0")}
-        <body name="door" pos="0 0 0.1">
-          <inertial pos="0 0 0" mass="1" diaginertia="0.01 0.01 0.01"/>
-          <joint name="hinge" type="hinge" axis="0 0 1" range="0 1.5" damping="10"/>
-          {"".join(geom(n) for n in hulls)}
-        </body></body></worldbody></mujoco>"""
-    d = root / "deg"
-    d.mkdir(parents=True)
-    (d / "object.xml").write_text(xml)
-    rec = dict(id="deg", status="ok", category="Door", xml_path="deg/object.xml",
-               joints=[dict(name="hinge", type="revolute", child_link="door",
-                            parent_link="base")])
-    (d / "record.json").write_text(json.dumps(rec))
-    return objects.load_asset(root, "deg")
 
 
 def _paired_meshes(scene):

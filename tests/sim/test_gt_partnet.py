@@ -1,0 +1,26 @@
+"""experiments.gt_partnet isolates a bad (object, joint): the others still run (issue 21)."""
+
+import json
+
+from synth_assets import BOX, write_hinge_asset
+
+from experiments import gt_partnet
+
+
+def test_bad_joint_does_not_take_down_its_object(tmp_path, capsys):
+    root = tmp_path / "assets"
+    write_hinge_asset(root, dict(panel=BOX + [0, 0, 0.1]), oid="9001", bare_joint="slider")
+    out = tmp_path / "gt"
+    gt_partnet.main(["--assets", str(root), "--ids", "9001", "--trials", "4", "--out", str(out)])
+    rec = json.loads((out / "gt_partnet.json").read_text())["9001"]
+    assert "error" not in rec and rec["category"] == "Door"
+    rows = {(r["joint"], r["mode"]): r for r in rec["joints"]}
+    assert set(rows) == {(j, m) for j in ("hinge", "slider") for m in ("suction", "grasp")}
+    for mode in ("suction", "grasp"):
+        good, bad = rows[("hinge", mode)], rows[("slider", mode)]
+        assert "error" not in good and sum(good["reasons"].values()) == 4
+        assert good["hull_repairs"] == []
+        assert "object 9001" in bad["error"] and "joint 'slider'" in bad["error"]
+        assert "no collision hulls" in bad["error"]
+    printed = capsys.readouterr().out
+    assert "failed (object, joint, mode) runs: 2" in printed
