@@ -107,7 +107,9 @@ def plan(study: str, policy: str | None = None, no_prompt: str | None = None,
         return rows
     if study == "noise":
         specs = [spec] + (["geometric"] if spec != "geometric" else [])
-        return [Row(f"{s} {p} %", f"noise-{p}:{s}", "d", x=p, series=s)
+        # P = 0 is the plain policy (noise-0 draws the same images and questions; tested), so
+        # its rows reuse the policy's own records
+        return [Row(f"{s} {p} %", f"noise-{p}:{s}" if p else s, "d", x=p, series=s)
                 for s in specs for p in noise]
     if study == "gripper":
         return [Row("Ours(f)", spec, "d", "finger", paper=(0.74, 0.72)),

@@ -25,8 +25,8 @@ def test_plan_rows_and_bad_inputs():
         ("w/o v.", "no-prompt:runs/np", "d")]
     assert rows[4].paper == (0.69, 0.68) and len(rows) == 9  # + geometric at a-d
     noise = studies.plan("noise", "vla:runs/m", noise=(0, 20))
-    assert [r.spec for r in noise] == ["noise-0:vla:runs/m", "noise-20:vla:runs/m",
-                                       "noise-0:geometric", "noise-20:geometric"]
+    assert [r.spec for r in noise] == ["vla:runs/m", "noise-20:vla:runs/m", "geometric",
+                                       "noise-20:geometric"]
     grip = studies.sweeps(studies.plan("gripper", "vla:runs/m"))
     assert grip == {"finger": {"vla:runs/m": {"d"}, "oracle": {"-"}},
                     "suction": {"vla:runs/m": {"d"}, "oracle": {"-"}}}
@@ -72,7 +72,7 @@ def test_noise_study_command_on_fixtures(debug_trialset, tmp_path):
     r = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True)
     assert r.returncode == 0, r.stderr[-2000:]
     data = json.loads((tmp_path / "study_noise.json").read_text())
-    assert [row["spec"] for row in data["rows"]] == ["noise-0:geometric", "noise-40:geometric"]
+    assert [row["spec"] for row in data["rows"]] == ["geometric", "noise-40:geometric"]
     n = data["rows"][0]["seen"]["n"] + data["rows"][0]["unseen"]["n"]
     assert n > 0 and all(row["seen"]["n"] + row["unseen"]["n"] == n for row in data["rows"])
     assert (tmp_path / "study_noise.png").stat().st_size > 0
