@@ -7,8 +7,9 @@ against another, in one run (issue 21: samplers compile once per batch size, not
 ``--baseline`` (and optionally ``--after``) are copies of checkouts (``git archive <rev> |
 tar -x -C DIR``), so uncommitted edits of a shared tree stay out. Each checkout runs the same
 sweep in a fresh subprocess (imports from its own tree, no persistent compile cache), first
-the baseline, then the newer one. Per checkout: total wall time, backend compiles, per-object
-wall time and the sweep's results (success rate per joint and mode), so a reader can see both
+the baseline, then the newer one. Per checkout: total wall time, backend compiles (count,
+seconds, and per compiled program name), per-object wall time with the compile count so far,
+and the sweep's results (success rate per joint and mode), so a reader can see both
 give the same outcomes.
 """
 
@@ -24,12 +25,21 @@ import time
 from pathlib import Path
 
 _CHILD = r"""
-import json, sys, time
+import collections, json, logging, re, sys, time
 sys.path.insert(0, sys.argv[1])
+import jax
 from jax import monitoring
 events = []
 monitoring.register_event_duration_secs_listener(
     lambda name, d, **kw: events.append((name, d)))
+jax.config.update("jax_log_compiles", True)  # names of the compiled programs
+names = collections.Counter()
+class _Names(logging.Handler):
+    def emit(self, record):
+        m = re.search(r"Finished XLA compilation of (\S+)", record.getMessage())
+        if m:
+            names[m.group(1)] += 1
+logging.getLogger("jax").addHandler(_Names())
 import tqdm
 per_object, t_obj = [], [time.perf_counter()]
 _update = tqdm.tqdm.update
@@ -48,6 +58,7 @@ wall = time.perf_counter() - t0
 comp = [d for n, d in events if n.endswith("backend_compile_duration")]
 print("RESULT " + json.dumps(dict(wall_s=round(wall, 2), compiles=len(comp),
                                   compile_s=round(sum(comp), 2), per_object=per_object,
+                                  programs=dict(names.most_common()),
                                   package=crayon_jax.__file__)))
 """
 
