@@ -112,7 +112,7 @@ def main(argv=None) -> dict:
         p.error(f"--mjx-ids {sorted(mjx_ids - set(ids))} are not in --ids")
 
     rows = []
-    t_start = time.time()
+    t_start, git = time.time(), _git_hash()  # the code this run imported, not a later HEAD
     for oid in ids:
         asset = objects.load_asset(assets, oid)
         for j in asset.joints:
@@ -223,7 +223,7 @@ def main(argv=None) -> dict:
         meta=dict(command="python -m experiments.gt_tasks " + " ".join(
             sys.argv[1:] if argv is None else argv),
             date=datetime.date.today().isoformat(), device=a.device, host=platform.node(),
-            git=_git_hash(), preset=a.preset, args=vars(a), wall_s=round(time.time() - t_start)),
+            git=git, preset=a.preset, args=vars(a), wall_s=round(time.time() - t_start)),
         summary=summary, rows=rows)
     write_atomic(pathlib.Path(a.out), json.dumps(result, indent=1).encode())
     for task, s in summary.items():
