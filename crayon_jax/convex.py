@@ -52,7 +52,7 @@ def shape_defect(points: np.ndarray, min_thickness: float = MIN_THICKNESS) -> st
     Returns:
       ``"too few points (k)"``, ``"collinear (needle: ...)"``, ``"planar (... thick)"`` or None.
     """
-    p = np.unique(np.round(np.asarray(points, np.float64) / SNAP) * SNAP, axis=0)
+    p = _snapped(points)
     if len(p) < 4:
         return f"too few points ({len(p)} distinct, need 4)"
     ext, _ = principal_extents(p)
@@ -154,7 +154,7 @@ def thicken(points: np.ndarray, min_thickness: float = MIN_THICKNESS) -> np.ndar
     Returns:
       points ``[M, 3]`` (M = N, 2 N or 4 N after deduplication).
     """
-    p = np.unique(np.round(np.asarray(points, np.float64) / SNAP) * SNAP, axis=0)
+    p = _snapped(points)
     if len(p) == 0:
         return p
     ext, axes = principal_extents(p) if len(p) > 1 else (np.zeros(3), np.eye(3))
@@ -183,9 +183,17 @@ def repair_points(points: np.ndarray, min_thickness: float = MIN_THICKNESS,
     bad = points_defect(pts, min_thickness, max_vertices)
     if bad is None:
         return pts, None
-    fixed = hull_points(thicken(points, min_thickness), max_vertices)
+    grown = thicken(points, min_thickness)
+    fixed = hull_points(grown, max_vertices)
     still = points_defect(fixed, min_thickness, max_vertices)
     if still is None:
-        return fixed, (f"{bad}: snapped to {SNAP:g} m, thickened to >= {min_thickness:g} m, "
-                       "re-hulled")
+        snapped = _snapped(points)
+        ext = principal_extents(snapped)[0] if len(snapped) > 1 else np.zeros(3)
+        n_thin = int(np.sum(ext[1:] < 0.5 * min_thickness))
+        how = f"thickened along {n_thin} axis(es) to >= {min_thickness:g} m, " if n_thin else ""
+        return fixed, f"{bad}: snapped to a {SNAP:g} m grid, {how}re-hulled"
     raise HullError(f"{bad}; after thickening: {still}")
+
+
+def _snapped(points: np.ndarray) -> np.ndarray:
+    return np.unique(np.round(np.asarray(points, np.float64) / SNAP) * SNAP, axis=0)

@@ -155,7 +155,6 @@ def _convert_into(obj_dir: Path, tmp: Path, rec: dict, cfg: ConvertConfig, out_r
                 "with < 4 vertices (MuJoCo minimum)"
             )
         hulls[link.name], hit = _meshes.decompose_cached(pieces, cfg.hull, cache)
-        hulls[link.name] = _checked_hulls(oid, link.name, hulls[link.name], cfg.hull, rec)
         hits += hit
         n_dec += bool(pieces)
         if pieces and not hulls[link.name]:
@@ -174,6 +173,15 @@ def _convert_into(obj_dir: Path, tmp: Path, rec: dict, cfg: ConvertConfig, out_r
     notes: list[str] = []
     xml_path = _mjcf.build_mjcf(robot, visuals, hulls, tmp, cfg.mjcf, model_name=f"partnet_{oid}",
                                 notes=notes)
+    defects = _hull_defects(xml_path)
+    if defects:  # repair the hulls MJX would reject (as MuJoCo compiled them) and write again
+        hulls = _repaired_hulls(oid, hulls, defects, cfg.hull, rec)
+        xml_path = _mjcf.build_mjcf(robot, visuals, hulls, tmp, cfg.mjcf,
+                                    model_name=f"partnet_{oid}")
+        still = _hull_defects(xml_path)
+        if still:
+            (link, k), why = next(iter(still.items()))
+            raise _meshes.MeshError(f"object {oid} link {link!r} hull {k}: {why} (after repair)")
     rec["warnings"] += notes
     try:
         model = mujoco.MjModel.from_xml_path(str(xml_path))
@@ -238,30 +246,48 @@ def _convert_into(obj_dir: Path, tmp: Path, rec: dict, cfg: ConvertConfig, out_r
             rec["status"] = "unstable"
 
 
-def _checked_hulls(oid: str, link: str, hulls: list, cfg: _meshes.HullConfig, rec: dict
-                   ) -> list:
-    """The link's hulls, each passing `convex.points_defect` (MJX's preprocessing included);
-    a defective one is repaired (`convex.repair_points`: snap, thicken, re-hull) and a warning
-    recorded.
+def _hull_defects(xml_path: Path) -> dict[tuple[str, int], str]:
+    """``{(link, k): why}`` for each collision hull ``<link>_hull<k>`` of the written MJCF that
+    `convex` finds defective: its shape, or MJX's preprocessing of the hull MuJoCo compiles
+    from the written file (hull geoms made collidable so that MuJoCo builds their hulls, as a
+    scene that pairs them does)."""
+    spec = mujoco.MjSpec.from_file(str(xml_path))
+    names = [g.name for g in spec.geoms if g.group == 3 and "_hull" in g.name]
+    for name in names:
+        g = spec.geom(name)
+        g.contype, g.conaffinity = 1, 1
+    m = spec.compile()
+    out = {}
+    for name in names:
+        gid = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_GEOM, name)
+        mid = int(m.geom_dataid[gid])
+        v = m.mesh_vert[m.mesh_vertadr[mid]:m.mesh_vertadr[mid] + m.mesh_vertnum[mid]]
+        bad = convex.shape_defect(v) or convex.mesh_defect(m, mid)
+        if bad:
+            link, k = name.rsplit("_hull", 1)
+            out[(link, int(k))] = bad
+    return out
+
+
+def _repaired_hulls(oid: str, hulls: dict, defects: dict, cfg: _meshes.HullConfig, rec: dict
+                    ) -> dict:
+    """``hulls`` with each defective one replaced by `convex.repair_points` of its vertices
+    (snap, thicken, re-hull), a warning recorded per hull.
 
     Raises:
       MeshError: a hull no repair saves; the message names object, link and hull.
     """
-    out = []
-    for k, h in enumerate(hulls):
-        v = np.asarray(h.vertices)
-        bad = convex.points_defect(v, cfg.min_thickness, cfg.max_hull_vertices)
-        if bad is None:
-            out.append(h)
-            continue
+    hulls = {ln: list(hs) for ln, hs in hulls.items()}
+    for (link, k), bad in defects.items():
         try:
-            pts, note = convex.repair_points(v, cfg.min_thickness, cfg.max_hull_vertices)
+            pts, note = convex.repair_points(np.asarray(hulls[link][k].vertices),
+                                             cfg.min_thickness, cfg.max_hull_vertices)
         except convex.HullError as e:
-            raise _meshes.MeshError(f"object {oid} link {link!r} hull {k} (of {len(hulls)}): "
-                                    f"{e}") from e
-        rec["warnings"].append(f"link {link} hull {k}: {note or bad}")
-        out.append(trimesh.convex.convex_hull(pts))
-    return out
+            raise _meshes.MeshError(f"object {oid} link {link!r} hull {k}: {bad}; repair "
+                                    f"failed: {e}") from e
+        rec["warnings"].append(f"link {link} hull {k}: {bad}; {note or 're-hulled'}")
+        hulls[link][k] = trimesh.convex.convex_hull(pts)
+    return hulls
 
 
 def _mjcf_pts(v: np.ndarray, t: np.ndarray) -> np.ndarray:

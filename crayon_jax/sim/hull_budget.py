@@ -107,6 +107,16 @@ def _add_hull(spec: mujoco.MjSpec, like: mujoco.MjsGeom, name: str, pts: np.ndar
     return name
 
 
+def _compile_collidable(spec: mujoco.MjSpec, geoms: tuple[str, ...]) -> mujoco.MjModel:
+    """``spec`` compiled with ``geoms`` collidable, so MuJoCo builds their hulls as the scene
+    (which pairs them) will: ``convex.mesh_defect`` then sees exactly what MJX will."""
+    c = spec.copy()
+    for name in geoms:
+        g = c.geom(name)
+        g.contype, g.conaffinity = 1, 1
+    return c.compile()
+
+
 def merge_link_hulls(spec: mujoco.MjSpec, geoms: tuple[str, ...], cap: int,
                      tag: str = "budget") -> BudgetedHulls:
     """Replaces the mesh geoms ``geoms`` by at most ``cap`` merged hulls per body, in place.
@@ -136,7 +146,7 @@ def merge_link_hulls(spec: mujoco.MjSpec, geoms: tuple[str, ...], cap: int,
     by_body: dict[str, list[str]] = {}
     for name in geoms:
         by_body.setdefault(spec.geom(name).parent.name, []).append(name)
-    m = spec.copy().compile()
+    m = _compile_collidable(spec, geoms)
     out: list[str] = []
     repairs: list[str] = []
 
@@ -144,7 +154,7 @@ def merge_link_hulls(spec: mujoco.MjSpec, geoms: tuple[str, ...], cap: int,
         if m.geom_type[gid] != mujoco.mjtGeom.mjGEOM_MESH:
             return name
         verts = _body_frame_vertices(m, gid)
-        bad = convex.points_defect(verts)  # the object's hulls are not paired: no MJX hull in m
+        bad = convex.shape_defect(verts) or convex.mesh_defect(m, int(m.geom_dataid[gid]))
         if bad is None:
             return name
         try:

@@ -325,21 +325,21 @@ def test_input_unknown_ids(tmp_path, make_obj):
 
 def test_hull_defect_repaired_at_conversion(fixture_obj, tmp_path, monkeypatch):
     """A hull MJX would take as one face is repaired, with a warning naming link and hull."""
-    real = convex.points_defect
+    real = convex.shape_defect
     calls = []
 
     def flat_first(points, *args, **kwargs):  # the first hull checked is reported defective
         calls.append(len(points))
         return "planar (forced)" if len(calls) == 1 else real(points, *args, **kwargs)
 
-    monkeypatch.setattr(convert.convex, "points_defect", flat_first)
+    monkeypatch.setattr(convert.convex, "shape_defect", flat_first)
     rec = convert.convert_object(fixture_obj, tmp_path / "out", FAST)
     assert rec["status"] == "ok", rec["skip_reason"]
     assert [w for w in rec["warnings"] if "hull 0: planar (forced)" in w], rec["warnings"]
 
 
 def test_unrepairable_hull_names_object_link_hull(fixture_obj, tmp_path, monkeypatch):
-    monkeypatch.setattr(convert.convex, "points_defect", lambda *a, **k: "planar (forced)")
+    monkeypatch.setattr(convert.convex, "shape_defect", lambda *a, **k: "planar (forced)")
     rec = convert.convert_object(fixture_obj, tmp_path / "out", FAST)
     assert rec["status"] == "skipped"
     assert "object fixture link" in rec["skip_reason"] and "hull 0" in rec["skip_reason"]

@@ -41,6 +41,19 @@ def test_each_degenerate_set_is_detected_and_repaired():
         assert dist.max() <= np.sqrt(2) * convex.MIN_THICKNESS / 2 + 2 * convex.SNAP
 
 
+def test_near_duplicate_vertices_zero_area_face_is_repaired():
+    """A solid hull with vertices 1e-8 m apart: MJX's trimesh merges them and leaves a
+    zero-area face (the 'invalid value encountered in divide' warning); snapping fixes it."""
+    rng = np.random.default_rng(4)
+    p = rng.normal(size=(20, 3))
+    p = p / np.linalg.norm(p, axis=1, keepdims=True) * [0.3, 0.2, 0.1]
+    pts = np.concatenate([p, p[:10] + rng.normal(size=(10, 3)) * 1e-8])
+    assert "zero-area face" in convex.points_defect(pts)
+    fixed, note = convex.repair_points(pts)
+    assert "zero-area face" in note and "thickened" not in note  # solid: only snapped
+    assert convex.points_defect(fixed) is None
+
+
 def test_thin_but_solid_hull_is_left_alone():
     """The converter's thinnest hulls (2 mm thick) are not 'repaired'."""
     panel = BOX * [1, 1, 0.1]  # 2 mm thick
