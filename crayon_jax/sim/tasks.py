@@ -25,6 +25,13 @@ snapshot); stage 2 from the snapshot to the end, with the touched point being th
 that was at P at t = 0, no start-collision or settle test (the hand is holding the part) and
 the first contact of the whole rollout. Success = both stages succeed; ``reason`` is the first
 failed stage's code and each stage keeps its own code.
+
+Measured (``experiments/gt_tasks.py``, 17 shared objects, strict, native; raw
+``benchmarks/raw/tasks_cpu_2026-12-18.json``): on primitive-validated grasps with the GT
+key-frames of ``sim/task_gt.py``, rotate succeeds on 122/126 trials, pull_push on 35/35 of
+prismatic joints but 17/51 of revolute ones: the straight-line pull loses the grip on small
+hinges (faucet levers: no hand contact left at the end of the pull), so the push moves nothing.
+MJX and native agree on 64/65 rotate and 43/46 pull_push trials (the misses: box lids).
 """
 
 from __future__ import annotations
