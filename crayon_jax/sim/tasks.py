@@ -31,7 +31,8 @@ Measured (``experiments/gt_tasks.py``, 17 shared objects, strict, native; raw
 key-frames of ``sim/task_gt.py``, rotate succeeds on 122/126 trials, pull_push on 35/35 of
 prismatic joints but 17/51 of revolute ones: the straight-line pull loses the grip on small
 hinges (faucet levers: no hand contact left at the end of the pull), so the push moves nothing.
-MJX and native agree on 64/65 rotate and 43/46 pull_push trials (the misses: box lids).
+MJX and native agree on 64/65 rotate and 43/46 pull_push trials (3 of the 4 misses on box
+lid 100174, 1 on microwave door 7236).
 """
 
 from __future__ import annotations
