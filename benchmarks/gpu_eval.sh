@@ -32,7 +32,7 @@ VLA=""
 VLA_ALL=""
 if [ -f .stage/ckpt/ckpt.npz ] || [ -d .stage/ckpt/last ]; then
   VLA=",vla:.stage/ckpt"
-  VLA_ALL=",vla:.stage/ckpt,text-only:.stage/ckpt@d,best-of-8:.stage/ckpt@d"
+  VLA_ALL=",vla:.stage/ckpt@d,text-only:.stage/ckpt@d,best-of-8:.stage/ckpt@d"
   [ -f .stage/auto_scorer.npz ] && VLA_ALL="$VLA_ALL,auto:.stage/ckpt"
 fi
 case "$STEP" in
@@ -53,7 +53,10 @@ case "$STEP" in
       --policy "oracle,oracle~1,oracle~2,oracle~3,oracle~5,geometric,random$VLA_ALL" \
       --level a,b,c,d --preset strict_clear --backend mjx --batch ${BATCH:-512} \
       --auto-scorer .stage/auto_scorer.npz \
-      --compile-workers 6 --trialset-workers 14 --out /tmp/eval_mjx --no-progress 2>&1 | grep -v -i "warp\|face_norm\|RuntimeWarning" | tee "$OUT/sweep_mjx.log"
+      --compile-workers 6 --trialset-workers 14 --out /tmp/eval_mjx 2>&1 | sed -u 's/\r/\n/g' \
+      | grep -v -i "warp\|face_norm\|RuntimeWarning" | tee "$OUT/sweep_mjx.log"
+    # (the progress bar's lines, one per scene with elapsed time and trials, stay in the log:
+    # a sweep cut short by the device's time limit still shows its rate)
     (cd /tmp/eval_mjx && tar cJf "$OUT/eval_mjx.tar.xz" --exclude='records' . && tar cJf "$OUT/eval_mjx_records.tar.xz" records) ;;
   sweep_small)
     python3 -m experiments.eval --trialset "$TSET" --trialset-dir ".trialset_$TSET" \
