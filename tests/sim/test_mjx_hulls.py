@@ -42,6 +42,10 @@ def test_face_normals_are_outward_on_7221(ci_converted):
     np.testing.assert_allclose(got, ours)
 
 
+# ~60 s: the default suite's MJX rollouts all run the shared kernels (hull_buckets 1) and
+# test_objects.py checks them against native MuJoCo; this per-contact comparison with MJX's
+# own kernels runs in the slow target
+@pytest.mark.slow
 def test_shared_kernels_give_mjx_contacts(ci_converted):
     """Shared (padded, bucketed) kernels return the same contacts as MJX's per-hull kernels."""
     root, _ = ci_converted

@@ -60,6 +60,9 @@ class _Killed(Exception):
     pass
 
 
+# ~45 s: the in-memory trainer (loop.run, debug config only); exact resume of the streaming
+# trainer every real config uses stays in the default suite (test_train_stream.py)
+@pytest.mark.slow
 def test_killed_run_resumes_to_the_uninterrupted_result(debug_dataset, tmp_path):
     root, _ = debug_dataset
     cfg = get_config("debug", n_samples=8, batch_size=4, steps=7, warmup=1, log_every=1,
