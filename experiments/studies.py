@@ -20,7 +20,7 @@ import subprocess
 import sys
 from pathlib import Path
 
-from experiments._env import write_atomic
+from experiments._env import setup_gl, write_atomic
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -93,6 +93,7 @@ def _code_version() -> str:
 
 
 def main(argv=None) -> None:
+    setup_gl()  # before anything imports mujoco
     a = parse_args(argv)
     from crayon_jax.eval import harness, studies
     from experiments import eval as crayon_eval

@@ -1,6 +1,7 @@
 """The paper's studies: rows, interval comparisons (hand-worked) and the command on fixtures."""
 
 import json
+import os
 import subprocess
 import sys
 from pathlib import Path
@@ -69,7 +70,9 @@ def test_noise_study_command_on_fixtures(debug_trialset, tmp_path):
     cmd = [sys.executable, "-m", "experiments.studies", "noise", "--policy", "geometric",
            "--noise", "0,40", "--trialset", "debug", "--trialset-dir", str(root),
            "--backend", "native", "--out", str(tmp_path), "--no-progress"]
-    r = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True)
+    # as a user types it: no MUJOCO_GL (the command picks the offscreen backend itself)
+    env = {k: v for k, v in os.environ.items() if k != "MUJOCO_GL"}
+    r = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, env=env)
     assert r.returncode == 0, r.stderr[-2000:]
     data = json.loads((tmp_path / "study_noise.json").read_text())
     assert [row["spec"] for row in data["rows"]] == ["geometric", "noise-40:geometric"]
