@@ -102,6 +102,20 @@ def _run_one(scene: Scene, sim, model: mujoco.MjModel, qpos0: np.ndarray, ctrl: 
     )
 
 
+def _link_poses(m: mujoco.MjModel, d: mujoco.MjData, body: int, qpos: np.ndarray
+                ) -> tuple[np.ndarray, np.ndarray]:
+    """World pose of ``body`` at joint states ``qpos [n, k, nq]`` (forward kinematics in ``d``):
+    ``(pos [n, k, 3], mat [n, k, 3, 3])``."""
+    n, k = qpos.shape[:2]
+    pos, mat = np.zeros((n, k, 3)), np.zeros((n, k, 3, 3))
+    for i in range(n):
+        for j in range(k):
+            d.qpos[:] = qpos[i, j]
+            mujoco.mj_kinematics(m, d)
+            pos[i, j], mat[i, j] = d.xpos[body], d.xmat[body].reshape(3, 3)
+    return pos, mat
+
+
 def _rollout_measure(scene: Scene, sim, qpos0: np.ndarray, ctrl: np.ndarray, threads: int,
                      snap_steps: tuple[int, ...] = ()) -> dict:
     """All trials through ``mujoco.rollout``; measurements from states and contact sensors.
@@ -138,27 +152,16 @@ def _rollout_measure(scene: Scene, sim, qpos0: np.ndarray, ctrl: np.ndarray, thr
     first_step = np.where(has, any_t.argmax(axis=1), -1)
     first_sensor = dist[np.arange(n), np.maximum(first_step, 0)].argmin(axis=1)
     first_body = np.where(has, scene.sensor_body[first_sensor], -1)
-    link_pos, link_mat = np.zeros((n, 3)), np.zeros((n, 3, 3))
-    for i in range(n):
-        d.qpos[:] = qpos[i, -1]
-        mujoco.mj_kinematics(m, d)
-        link_pos[i], link_mat[i] = d.xpos[tb], d.xmat[tb].reshape(3, 3)
-    finite = np.isfinite(state).all(axis=(1, 2))
-    unstable = ~finite | (np.abs(np.nan_to_num(qvel)) > sim.blowup_vel).any(axis=(1, 2))
+    link_pos, link_mat = (x[:, 0] for x in _link_poses(m, d, tb, qpos[:, [-1]]))
+    bad_t = ~np.isfinite(state).all(axis=2) | (
+        np.abs(np.nan_to_num(qvel)) > sim.blowup_vel).any(axis=2)  # [n, T]
+    unstable = bad_t.any(axis=1)
     ta = sim.settle_steps
     settle = (np.abs(qvel[:, ta - 1][:, scene.obj_dadr]).max(axis=1) if scene.n_obj_q
               else np.zeros(n))
     extra = {}
     if snap_steps:
-        k = len(snap_steps)
-        snap_pos, snap_mat = np.zeros((n, k, 3)), np.zeros((n, k, 3, 3))
-        for i in range(n):
-            for j, s in enumerate(snap_steps):
-                d.qpos[:] = qpos[i, s]
-                mujoco.mj_kinematics(m, d)
-                snap_pos[i, j], snap_mat[i, j] = d.xpos[tb], d.xmat[tb].reshape(3, 3)
-        bad_t = ~np.isfinite(state).all(axis=2) | (
-            np.abs(np.nan_to_num(qvel)) > sim.blowup_vel).any(axis=2)  # [n, T]
+        snap_pos, snap_mat = _link_poses(m, d, tb, qpos[:, list(snap_steps)])
         seen = np.cumsum(bad_t, axis=1) > 0
         extra = dict(snap_q=qpos[:, list(snap_steps), scene.target_qadr], snap_pos=snap_pos,
                      snap_mat=snap_mat, snap_unstable=seen[:, list(snap_steps)])
