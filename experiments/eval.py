@@ -135,7 +135,7 @@ def _media(groups, recs, out: Path, assets, preset: str, gripper: str) -> None:
 
 
 def parse_args(argv=None) -> argparse.Namespace:
-    from crayon_jax.eval import trialset
+    from crayon_jax.eval import harness, trialset
     from crayon_jax.sim import config as sim_config
 
     p = argparse.ArgumentParser(
@@ -163,7 +163,7 @@ def parse_args(argv=None) -> argparse.Namespace:
     p.add_argument("--preset", default="strict_clear,strict,reference",
                    help=f"comma list of scoring presets {sorted(sim_config.PRESETS)}")
     p.add_argument("--backend", default="auto", choices=("auto", "mjx", "native"))
-    p.add_argument("--gripper", default="finger", choices=("finger", "suction"),
+    p.add_argument("--gripper", default="finger", choices=harness.GRIPPERS,
                    help="end effector of the rollouts (the trial set's GT poses are finger "
                    "poses); one gripper per --out folder")
     p.add_argument("--batch", type=int, default=64, help="rollout and policy batch size")

@@ -109,10 +109,11 @@ def main(argv=None) -> None:
         _fail(str(e))
     out = Path(a.out)
     folders = {"finger": out, "suction": out / studies.GRIPPER_SUBDIR}
-    for gripper, specs in studies.sweeps(rows).items():
+    todo = studies.sweeps(rows)
+    for gripper, specs in todo.items():
         print(f"== {a.study}: {gripper} sweep into {folders[gripper]}", flush=True)
         crayon_eval.main(_eval_argv(a, specs, folders[gripper], gripper))
-    records = {g: harness.load_records(folders[g]) for g in studies.sweeps(rows)}
+    records = {g: harness.load_records(folders[g]) for g in todo}
     try:
         table = studies.study_table(rows, records, a.preset)
     except KeyError as e:

@@ -343,6 +343,21 @@ def noise_spec(spec: str) -> tuple[int, str] | None:
     return percent, inner
 
 
+def reads_drawn_prompt(spec: str) -> bool:
+    """True for the policies that read the drawn GT prompt themselves: ``geometric``,
+    ``vla:<dir>`` and ``best-of-N:<dir>`` (not ``text-only`` / ``no-prompt``, which see the
+    clean render, ``auto``, which draws its own, or the ``noise-P`` wrapper).
+
+    Raises:
+      ValueError: a malformed model spec (``model_spec``).
+    """
+    if spec == "geometric":
+        return True
+    ms = model_spec(spec)
+    return (ms is not None and noise_spec(spec) is None
+            and (ms[0] == "vla" or _BEST_OF.match(ms[0]) is not None))
+
+
 def model_spec(spec: str) -> tuple[str, str] | None:
     """``(kind, checkpoint dir)`` of a model-backed spec (``vla:``, ``text-only:``,
     ``no-prompt:``, ``best-of-N:``, or one of those inside ``noise-P:``), None for the others;

@@ -89,9 +89,7 @@ def plan(study: str, policy: str | None = None, no_prompt: str | None = None,
         return [Row(n, f"vla:{_need(d, f, study)}", "d", paper=p)
                 for n, d, f, p in zip(names, losses, flags, paper, strict=True)]
     spec = _need(policy, "--policy", study)
-    kind = (pol.model_spec(spec) or ("geometric" if spec == "geometric" else None,))[0]
-    if spec.startswith("noise-") or kind not in ("geometric", "vla") and not (
-            kind or "").startswith("best-of"):
+    if not pol.reads_drawn_prompt(spec):
         raise ValueError(f"--policy {spec}: a study needs a policy that reads the drawn prompt "
                          "(vla:<dir>, best-of-N:<dir> or geometric)")
     if study == "level":
