@@ -1,7 +1,7 @@
 """Actionability map of one object: GT-primitive success at every k-th pixel of a movable link.
 
-  python -m experiments.actionability --object 7221 --assets mjcf_assets --stride 4
-  python -m experiments.actionability --object cabinet --joint drawer_slide   # a fixture
+  crayon-jax actionability --object 7221 --assets mjcf_assets --stride 4
+  crayon-jax actionability --object cabinet --joint drawer_slide   # a fixture
 
 Renders one protocol view (seeded), runs ``--samples`` GT trials (noise and finger axis
 redrawn) per sampled pixel on the chosen backend, and writes ``<out>/<object>_<joint>.png``
@@ -10,27 +10,29 @@ redrawn) per sampled pixel on the chosen backend, and writes ``<out>/<object>_<j
 
 from __future__ import annotations
 
-import argparse
 import json
-from pathlib import Path
 
-from experiments._env import enable_compile_cache, setup_gl
+from experiments import _cli
+from experiments._env import enable_compile_cache
 
 
 def main(argv=None) -> None:
-    p = argparse.ArgumentParser(description="per-pixel actionability map of one object")
-    p.add_argument("--object", required=True, help="converted object id, or a fixture name")
+    p = _cli.Parser(description="per-pixel actionability map of one object")
+    from crayon_jax.sim import config, fixtures
+
+    p.add_argument("--object", required=True, help="converted object id, or a fixture name "
+                   f"({', '.join(fixtures.FIXTURES)})")
     p.add_argument("--joint", default=None, help="movable joint (default: the first)")
-    p.add_argument("--assets", default="mjcf_assets")
-    p.add_argument("--stride", type=int, default=4)
-    p.add_argument("--samples", type=int, default=4)
-    p.add_argument("--task", default="pull", choices=("pull", "push"))
-    p.add_argument("--preset", default="strict")
-    p.add_argument("--backend", default="auto")
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--out", default="runs/actionability")
+    p.add_argument("--assets", default="mjcf_assets", help="converted objects")
+    p.add_argument("--stride", type=int, default=4, help="every k-th pixel of the link")
+    p.add_argument("--samples", type=int, default=4, help="GT trials per pixel")
+    _cli.add_choice(p, "--task", ("pull", "push"), "pull")
+    _cli.add_choice(p, "--preset", sorted(config.PRESETS), "strict", what="scoring preset")
+    _cli.add_choice(p, "--backend", ("auto", "mjx", "native"), "auto")
+    p.add_argument("--seed", type=int, default=0, help="view and trial seed")
+    p.add_argument("--out", default="runs/actionability", help="output folder")
     a = p.parse_args(argv)
-    setup_gl()
+    out = _cli.check_writable(a.out)
     enable_compile_cache()  # $CRAYON_JAX_COMPILE_CACHE=off disables it
 
     import cv2
@@ -41,17 +43,24 @@ def main(argv=None) -> None:
     from crayon_jax import constants, geometry
     from crayon_jax.data.actionability import actionability_map, overlay
     from crayon_jax.eval.sweep import resolve_backend
-    from crayon_jax.sim import config, fixtures, native, objects, policies, rollout
+    from crayon_jax.sim import native, objects, policies, rollout
     from crayon_jax.sim.render import SceneRenderer
 
     if a.object in fixtures.FIXTURES:
         fx = fixtures.make_fixture(a.object)
-        joint = a.joint or sorted(fx.reach)[0]
-        scene = fx.make_scene(joint)
+        joints = sorted(fx.reach)
     else:
-        asset = objects.load_asset(a.assets, a.object)
-        joint = a.joint or asset.joints[0]["name"]
-        scene = objects.object_scene(asset, joint)
+        _cli.check_dir(a.assets, "--assets", "convert objects first (crayon-jax convert ...), "
+                       f"or pass a fixture name ({', '.join(fixtures.FIXTURES)})")
+        with _cli.user_errors(f"--object {a.object}", FileNotFoundError, ValueError):
+            asset = objects.load_asset(a.assets, a.object)
+        joints = [j["name"] for j in asset.joints]
+    joint = a.joint or joints[0]
+    if joint not in joints:
+        _cli.fail(f"--joint {joint!r}: {a.object} has no such movable joint"
+                  f"{_cli.did_you_mean(joint, joints)} (joints: {', '.join(joints)})")
+    scene = (fx.make_scene(joint) if a.object in fixtures.FIXTURES
+             else objects.object_scene(asset, joint))
     sign = constants.TASK_SIGN[a.task]
     key = jax.random.PRNGKey(a.seed)
     kq, kc = jax.random.split(key)
@@ -67,7 +76,6 @@ def main(argv=None) -> None:
           else native.make_native_rollout_fn(scene, proto))
     amap = actionability_map(fn, scene, q[0], cam, depth, seg, stride=a.stride,
                              samples=a.samples, task_sign=sign, seed=a.seed)
-    out = Path(a.out)
     out.mkdir(parents=True, exist_ok=True)
     stem = out / f"{a.object}_{joint}"
     cv2.imwrite(str(stem.with_suffix(".png")),

@@ -1,10 +1,12 @@
 """Convert a PartNet-Mobility dataset root into MJCF (`mjcf_assets/<id>/`, `manifest.json`).
 
-    crayon-convert /work/shared/partnet_mobility --out mjcf_assets --workers 1
-    crayon-convert ROOT --ids 7221 10040 --method parts --max-hulls 4   # a quick subset
+    crayon-jax convert ../shared/partnet_mobility --out mjcf_assets --workers 1
+    crayon-jax convert ROOT --ids 7221,10040 --method parts --max-hulls 4   # a quick subset
 
 Resumable: objects with a `record.json` are skipped unless --force (or --retry-skipped).
-Runtime on this 2-core CPU: see mjcf_assets/README.md.
+Exit code 0 when every requested object converted (status ok), 1 when some did not, 2 for a
+bad input (nothing written). Runtime on this 2-core CPU: see mjcf_assets/README.md.
+(``crayon-convert`` is the same command.)
 """
 
 from __future__ import annotations
@@ -14,26 +16,30 @@ import dataclasses
 import sys
 from pathlib import Path
 
-from crayon_jax.assets import convert, meshes
+from experiments import _cli
 
 
 def parse_args(argv=None) -> argparse.Namespace:
     """Command-line arguments."""
-    p = argparse.ArgumentParser(prog="crayon-convert", description=__doc__.split("\n")[0])
+    p = _cli.Parser(prog="crayon-convert", description=__doc__.split("\n")[0])
+    from crayon_jax.assets import meshes
+
     p.add_argument("dataset_root", help="folder holding <id>/mobility.urdf")
-    p.add_argument("--out", default="mjcf_assets", help="output root (default: mjcf_assets)")
-    p.add_argument("--ids", nargs="*", default=None, help="only these object ids")
-    p.add_argument("--workers", type=int, default=1, help="parallel processes (default 1)")
+    p.add_argument("--out", default="mjcf_assets", help="output root")
+    _cli.add_list(p, "--ids", help="only these object ids (default: all)")
+    p.add_argument("--workers", type=int, default=1, help="parallel processes")
     p.add_argument("--force", action="store_true", help="redo finished objects")
     p.add_argument("--retry-skipped", action="store_true", help="redo skipped objects")
-    p.add_argument("--method", choices=["hybrid", "coacd", "parts"], default="hybrid")
-    p.add_argument("--max-hulls", type=int, default=meshes.HullConfig.max_hulls)
+    _cli.add_choice(p, "--method", ("hybrid", "coacd", "parts"), "hybrid",
+                    help="convex decomposition", what="hull method")
+    p.add_argument("--max-hulls", type=int, default=meshes.HullConfig.max_hulls,
+                   help="most convex hulls per link")
     p.add_argument("--cache-dir", default=None, help="hull cache (default <out>/.hull_cache)")
     p.add_argument("--no-stability", action="store_true",
                    help="skip the stability check (its MJX scene check included)")
     p.add_argument("--no-mjx-check", action="store_true",
                    help="skip the MJX scene check (each joint's scene, hand, default budget)")
-    p.add_argument("--no-progress", action="store_true")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
     return p.parse_args(argv)
 
 
@@ -45,11 +51,15 @@ def main(argv=None) -> int:
     dataset root, unknown ids, a missing or category-less ``meta.json``).
     """
     a = parse_args(argv)
-    problems = convert.check_inputs(a.dataset_root, a.ids)
+    from crayon_jax.assets import convert, meshes
+
+    ids = a.ids or None
+    problems = convert.check_inputs(a.dataset_root, ids)
     if problems:
         for line in problems:
-            print(f"error: {line}", file=sys.stderr)
+            print(f"{_cli.prog_name()}: error: {line}", file=sys.stderr)
         return 2
+    _cli.check_writable(a.out)
     hull = dataclasses.replace(meshes.HullConfig(), method=a.method, max_hulls=a.max_hulls)
     cfg = convert.ConvertConfig(
         hull=hull, check_stability=not a.no_stability, cache_dir=a.cache_dir
@@ -61,7 +71,7 @@ def main(argv=None) -> int:
         a.dataset_root,
         a.out,
         cfg,
-        ids=a.ids,
+        ids=ids,
         workers=a.workers,
         force=a.force,
         retry_skipped=a.retry_skipped,
@@ -79,7 +89,13 @@ def main(argv=None) -> int:
         if rec["status"] != "ok":
             reason = rec["skip_reason"] or _unstable_reason(rec)
             print(f"  {oid} {rec['category']}: {rec['status']}: {reason}")
-    return 0
+    asked = ids if ids is not None else list(man["objects"])
+    bad = [i for i in asked if man["objects"].get(i, {}).get("status") != "ok"]
+    if bad:
+        print(f"{_cli.prog_name()}: {len(bad)} of {len(asked)} objects did not convert "
+              f"(status not ok): {', '.join(bad[:20])}{' ...' if len(bad) > 20 else ''}",
+              file=sys.stderr)
+    return 1 if bad else 0
 
 
 def _unstable_reason(rec: dict) -> str:

@@ -19,24 +19,19 @@ import argparse
 import hashlib
 import json
 import os
-import sys
 import time
 from pathlib import Path
 
-from experiments._env import enable_compile_cache, setup_gl, write_atomic
+from experiments import _cli
+from experiments._env import enable_compile_cache, write_atomic
 
 SPLIT_ALIASES = {"seen": "test_seen", "unseen": "test_unseen", "test_seen": "test_seen",
                  "test_unseen": "test_unseen", "train": "train"}
 LEVELS = ("a", "b", "c", "d")
 
 
-def _list(s: str) -> list[str]:
-    return [x for x in s.replace(",", " ").split() if x]
-
-
-def _fail(msg: str) -> None:
-    print(f"crayon-eval: error: {msg}", file=sys.stderr)
-    raise SystemExit(2)
+_list = _cli.split_list
+_fail = _cli.fail
 
 
 def load_vla(ckpt_dir: str):
@@ -85,24 +80,6 @@ def _check_gripper(out: Path, gripper: str) -> None:
         write_atomic(path, (gripper + "\n").encode())
 
 
-def _check_writable(out: Path, create: bool = True, flag: str = "--out") -> None:
-    """Fails (exit 2) unless ``out`` can be written; ``create=False`` probes its nearest
-    existing ancestor instead of creating it."""
-    try:
-        if create:
-            out.mkdir(parents=True, exist_ok=True)
-            where = out
-        else:
-            where = next(p for p in (out, *out.parents) if p.exists())
-            if not where.is_dir():
-                raise NotADirectoryError(20, "Not a directory")
-        probe = where / f".write_probe_{os.getpid()}"
-        probe.write_bytes(b"")
-        probe.unlink()
-    except OSError as e:
-        _fail(f"{flag} {out} is not writable ({e.strerror}); pick another folder")
-
-
 def _media(groups, recs, out: Path, assets, preset: str, gripper: str) -> None:
     """grid.png (sample answers with outcomes) and rollout_<policy>.png frame strips of one
     trial per policy (its first success, else its first failure)."""
@@ -135,37 +112,34 @@ def _media(groups, recs, out: Path, assets, preset: str, gripper: str) -> None:
 
 
 def parse_args(argv=None) -> argparse.Namespace:
+    p = _cli.Parser(prog="crayon-eval", description="Closed-loop evaluation (Table 1 layout).")
     from crayon_jax.eval import harness, trialset
     from crayon_jax.sim import config as sim_config
 
-    p = argparse.ArgumentParser(
-        prog="crayon-eval", description="Closed-loop evaluation (Table 1 layout).",
-        formatter_class=argparse.ArgumentDefaultsHelpFormatter)
-    p.add_argument("--policy", default="oracle,geometric,random",
-                   help="comma list of oracle | oracle~D | geometric | random | "
-                   "vla:<checkpoint dir> | text-only:<dir> | no-prompt:<dir> | auto:<dir> | "
-                   "best-of-N:<dir>; NAME@LEVELS (e.g. geometric@d) runs that policy at "
-                   "those levels only")
-    p.add_argument("--trialset", default="shared", choices=sorted(trialset.CONFIGS),
-                   help="named trial-set config")
+    _cli.add_list(p, "--policy", ["oracle", "geometric", "random"],
+                  help="oracle | oracle~D | geometric | random | "
+                  "vla:<checkpoint dir> | text-only:<dir> | no-prompt:<dir> | auto:<dir> | "
+                  "best-of-N:<dir> | noise-P:<policy>; NAME@LEVELS (e.g. geometric@d) runs "
+                  "that policy at those levels only")
+    _cli.add_config(p, trialset.CONFIGS, "shared", "trial-set config", flag="--trialset")
+    _cli.add_set(p, "TrialSetConfig")
     p.add_argument("--trialset-dir", default=None,
                    help="trial-set folder (default runs/trialset_<name>[_<ids hash>])")
-    p.add_argument("--split", default="seen,unseen", help="comma list of seen | unseen | train")
-    p.add_argument("--ids", default="", help="object ids (comma or space separated); default "
-                   "every converted object of the splits")
-    p.add_argument("--only-ids", default="", help="evaluate only these objects' groups of the "
-                   "trial set (the set itself is unchanged)")
+    _cli.add_list(p, "--split", ["seen", "unseen"], names=SPLIT_ALIASES, what="split")
+    _cli.add_list(p, "--ids", help="object ids; default every converted object of the splits")
+    _cli.add_list(p, "--only-ids", help="evaluate only these objects' groups of the trial set "
+                  "(the set itself is unchanged)")
     p.add_argument("--views", type=int, default=None, help="override views per scene")
     p.add_argument("--trialset-workers", type=int, default=1,
                    help="processes building trial-set groups at once (native backend)")
     p.add_argument("--assets", default="mjcf_assets", help="converted objects (crayon-convert)")
-    p.add_argument("--level", default="d", help="comma list of prompt levels a | b | c | d")
-    p.add_argument("--preset", default="strict_clear,strict,reference",
-                   help=f"comma list of scoring presets {sorted(sim_config.PRESETS)}")
-    p.add_argument("--backend", default="auto", choices=("auto", "mjx", "native"))
-    p.add_argument("--gripper", default="finger", choices=harness.GRIPPERS,
-                   help="end effector of the rollouts (the trial set's GT poses are finger "
-                   "poses); one gripper per --out folder")
+    _cli.add_list(p, "--level", ["d"], names=LEVELS, what="prompt level")
+    _cli.add_list(p, "--preset", ["strict_clear", "strict", "reference"],
+                  names=sorted(sim_config.PRESETS), what="scoring preset")
+    _cli.add_choice(p, "--backend", ("auto", "mjx", "native"), "auto")
+    _cli.add_choice(p, "--gripper", harness.GRIPPERS, "finger",
+                    help="end effector of the rollouts (the trial set's GT poses are finger "
+                    "poses); one gripper per --out folder")
     p.add_argument("--batch", type=int, default=64, help="rollout and policy batch size")
     p.add_argument("--compile-workers", type=int, default=-1,
                    help="threads building and compiling the next scenes ahead (-1: 6 for mjx, "
@@ -185,7 +159,6 @@ def parse_args(argv=None) -> argparse.Namespace:
 
 
 def main(argv=None) -> None:
-    setup_gl()  # before anything imports mujoco
     a = parse_args(argv)
     enable_compile_cache()
     from crayon_jax.eval import harness, report, trialset
@@ -222,13 +195,15 @@ def main(argv=None) -> None:
         over["objects"] = ids
     if a.views:
         over["views_per_scene"] = a.views
-    cfg = trialset.get_config(a.trialset, **over)
-    if cfg.source == "fixtures":
-        cfg = trialset.get_config(a.trialset, **{k: v for k, v in over.items()
-                                                 if k == "views_per_scene"})
-    elif not Path(a.assets).is_dir():
+    sets = _cli.overrides(trialset.TrialSetConfig, a.set, "trial-set config")
+    with _cli.user_errors("--trialset/--set"):
+        cfg = trialset.get_config(a.trialset, **over, **sets)
+        if cfg.source == "fixtures":
+            cfg = trialset.get_config(a.trialset, **{k: v for k, v in over.items()
+                                                     if k == "views_per_scene"}, **sets)
+    if cfg.source != "fixtures" and not Path(a.assets).is_dir():
         _fail(f"--assets {a.assets}: no such folder; convert objects first "
-              "(crayon-convert ../shared/partnet_mobility --out mjcf_assets)")
+              "(crayon-jax convert ../shared/partnet_mobility --out mjcf_assets)")
     model_kinds = {}  # spec -> model kind, for the model-backed specs
     for spec in specs:  # fail fast on names, before any compute
         try:
@@ -240,13 +215,12 @@ def main(argv=None) -> None:
         if ms is not None:
             model_kinds[spec] = ms[0]
             _check_visual_prompt(spec, *ms)
-    out = Path(a.out)
-    _check_writable(out)
+    out = _cli.check_writable(a.out)
     _check_gripper(out, a.gripper)
     tag = "_" + hashlib.sha1(",".join(ids + tuple(splits)).encode()).hexdigest()[:8] if (
         ids or cfg.source == "partnet") else ""
     ts_dir = Path(a.trialset_dir or f"runs/trialset_{cfg.name}{tag}")
-    _check_writable(ts_dir, create=False, flag="--trialset-dir")
+    _cli.check_writable(ts_dir, flag="--trialset-dir")
     scorer = None
     if "auto" in model_kinds.values():
         from experiments.auto_prompt_eval import load_scorer

@@ -1,42 +1,54 @@
 """Ground-truth trials on every converted PartNet-Mobility object's movable joints.
 
-  python -m experiments.gt_partnet --assets mjcf_assets --trials 64 --out runs/gt_partnet
+  crayon-jax gt --assets mjcf_assets --trials 64 --out runs/gt_partnet
+  crayon-jax gt --ids 7221,40147 --trials 16 --out runs/gt_two
 
 Per joint and mode (suction, finger grasp): ``--trials`` surface-sampled GT trials (object
 state settled first; contact on the movable link facing the camera, z = -normal + noise,
 M = opening/closing direction, mixed pull/push), strict preset, native backend. A joint
 "succeeds" when at least one of its GT trials succeeds (labelling by search, PROTOCOL.md §4);
 the success rate is reported too.
-Writes ``<out>/gt_partnet.json`` (resumable: finished objects are kept) and prints a
-per-category table. A failure is isolated per (object, joint, mode): that row gets ``error``
-(the text names object, joint and, for a hull no repair saves, the hull) and the object's
-other joints still run; rows also carry the scene's ``hull_repairs``. The samplers compile
-once per batch size for the whole sweep (``objects.surface_trials``).
+Writes ``<out>/gt_partnet.json`` and prints a per-category table. Resumable: finished
+objects are kept while the settings that made them (``<out>/gt_partnet.settings.json``:
+trials, seed, contact-pair budget) are the same; other settings recompute every object,
+``--force`` recomputes the requested ones (a cached error included), and an object that had
+no usable record is tried again on every run. A failure is isolated per (object, joint,
+mode): that row gets ``error`` (the text names object, joint and, for a hull no repair
+saves, the hull) and the object's other joints still run; rows also carry the scene's
+``hull_repairs``. The samplers compile once per batch size for the whole sweep
+(``objects.surface_trials``).
 """
 
 from __future__ import annotations
 
-import argparse
 import dataclasses
 import json
 import pathlib
 from collections import defaultdict
 
+from experiments import _cli
 from experiments._env import write_atomic
+
+SETTINGS_NAME = "gt_partnet.settings.json"
 
 
 def main(argv=None) -> None:
-    p = argparse.ArgumentParser(description="GT trials on converted PartNet objects")
-    p.add_argument("--assets", default="mjcf_assets")
-    p.add_argument("--trials", type=int, default=64)
-    p.add_argument("--ids", default="", help="comma-separated subset (default: all ok)")
-    p.add_argument("--out", default="runs/gt_partnet")
-    p.add_argument("--seed", type=int, default=0)
+    p = _cli.Parser(description="GT trials on converted PartNet objects")
+    p.add_argument("--assets", default="mjcf_assets", help="converted objects")
+    p.add_argument("--trials", type=int, default=64, help="GT trials per (joint, mode)")
+    _cli.add_list(p, "--ids", help="subset of objects (default: every converted object)")
+    p.add_argument("--out", default="runs/gt_partnet", help="output folder")
+    p.add_argument("--seed", type=int, default=0, help="sampling seed")
+    p.add_argument("--force", action="store_true",
+                   help="recompute the requested objects (cached results and errors)")
     p.add_argument("--link-hulls", type=int, default=None,
                    help="contact-pair budget: hulls per target-link body (default: preset's)")
     p.add_argument("--parent-hulls", type=int, default=None,
                    help="hulls per parent-link body, palm pairs (default: preset's)")
     a = p.parse_args(argv)
+    _cli.check_dir(a.assets, "--assets", "convert objects first (crayon-jax convert "
+                   "../shared/partnet_mobility --out mjcf_assets)")
+    out_dir = _cli.check_writable(a.out)
 
     import jax
     import numpy as np
@@ -45,9 +57,13 @@ def main(argv=None) -> None:
     from crayon_jax.constants import REASONS
     from crayon_jax.sim import config, native, objects
 
-    out_path = pathlib.Path(a.out) / "gt_partnet.json"
-    done = json.loads(out_path.read_text()) if out_path.is_file() else {}
-    ids = a.ids.split(",") if a.ids else objects.list_assets(a.assets)
+    out_path = out_dir / "gt_partnet.json"
+    ids = a.ids or objects.list_assets(a.assets)
+    done = _cached(out_dir, dict(trials=a.trials, seed=a.seed, link_hulls=a.link_hulls,
+                                 parent_hulls=a.parent_hulls))
+    for oid in ids:  # recomputed: forced, or the object had no usable record last time
+        if a.force or "error" in done.get(oid, {}):
+            done.pop(oid, None)
     proto = config.get_preset("strict")
     budget = {k: v for k, v in (("max_link_hulls", a.link_hulls),
                                 ("max_parent_hulls", a.parent_hulls)) if v is not None}
@@ -112,6 +128,19 @@ def main(argv=None) -> None:
     print(f"failed (object, joint, mode) runs: {len(failed)}")
     for k, r in failed:
         print(f"  {k} {r['joint']} {r['mode']}: {r['error']}")
+
+
+def _cached(out_dir: pathlib.Path, settings: dict) -> dict:
+    """The finished objects of ``<out_dir>/gt_partnet.json`` if they were made with
+    ``settings`` (else ``{}``, saying so); records ``settings`` as the file's."""
+    out_path, set_path = out_dir / "gt_partnet.json", out_dir / SETTINGS_NAME
+    done = json.loads(out_path.read_text()) if out_path.is_file() else {}
+    old = json.loads(set_path.read_text()) if set_path.is_file() else None
+    if done and old != settings:
+        print(f"{out_path}: made with other settings ({old}); recomputing with {settings}")
+        done = {}
+    write_atomic(set_path, json.dumps(settings, indent=1).encode())
+    return done
 
 
 if __name__ == "__main__":

@@ -22,7 +22,6 @@ Writes one JSON (meta: command, date, device, git hash; rows; summary with Wilso
 
 from __future__ import annotations
 
-import argparse
 import datetime
 import json
 import pathlib
@@ -32,6 +31,7 @@ import sys
 import time
 from collections import defaultdict
 
+from experiments import _cli
 from experiments._env import write_atomic
 
 
@@ -55,7 +55,7 @@ def _counts(names) -> dict[str, int]:
 
 
 def main(argv=None) -> dict:
-    p = argparse.ArgumentParser(description="GT success of rotate / pull_push; MJX vs native")
+    p = _cli.Parser(description="GT success of rotate / pull_push; MJX vs native")
     p.add_argument("--assets", default="mjcf_assets", help="converted objects (crayon-convert)")
     p.add_argument("--ids", default="",
                    help="comma-separated object ids (default: every converted object of "
@@ -77,6 +77,7 @@ def main(argv=None) -> dict:
     for name in ("candidates", "keep", "mjx_trials"):
         if getattr(a, name) < 1:
             p.error(f"--{name.replace('_', '-')} must be >= 1, got {getattr(a, name)}")
+    _cli.check_writable(pathlib.Path(a.out).parent)
     assets = pathlib.Path(a.assets)
     if not assets.is_dir():
         p.error(f"--assets {assets} is not a folder; convert the dataset first (crayon-convert)")

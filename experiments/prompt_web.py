@@ -1,7 +1,10 @@
 """Serves the crayon drawing page on renders of converted objects (or the procedural cabinet).
 
-  MUJOCO_GL=egl python -m experiments.prompt_web --ids 7221 40147 --port 8765
+  crayon-jax web --ids 7221,40147 --port 8765
   # then open http://127.0.0.1:8765/ ; Ctrl-C stops it
+
+The objects must be converted first (``crayon-jax convert ../shared/partnet_mobility --ids
+7221,40147``); an offscreen GL backend is picked unless ``MUJOCO_GL`` is set.
 
 Each object gets ``--views`` random protocol views (``extract_eval.render_views``). The page's
 "extract + lift" button reads the drawn crayons (``prompts.extract``), lifts them with the
@@ -11,25 +14,30 @@ render's depth (``prompts.lift``, the placeholder until a trained policy is plug
 
 from __future__ import annotations
 
-import argparse
+from experiments import _cli
 
 
 def main(argv=None) -> None:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--assets", default="mjcf_assets")
-    ap.add_argument("--ids", nargs="*", default=["7221", "40147"])
-    ap.add_argument("--views", type=int, default=2)
-    ap.add_argument("--seed", type=int, default=0)
-    ap.add_argument("--host", default="127.0.0.1")
-    ap.add_argument("--port", type=int, default=8765)
+    ap = _cli.Parser(description=__doc__.splitlines()[0])
+    ap.add_argument("--assets", default="mjcf_assets", help="converted objects")
+    _cli.add_list(ap, "--ids", ["7221", "40147"], help="objects to render")
+    ap.add_argument("--views", type=int, default=2, help="renders per object")
+    ap.add_argument("--seed", type=int, default=0, help="view seed")
+    ap.add_argument("--host", default="127.0.0.1", help="address to serve on")
+    ap.add_argument("--port", type=int, default=8765, help="port to serve on")
     args = ap.parse_args(argv)
+    _cli.check_assets(args.assets, args.ids)
     from crayon_jax.prompts.web import server
     from experiments.extract_eval import render_views
 
     views = {f"{v['oid']}-{v['joint']}-{v['view']}": server.View(v["rgb"], v["depth"],
                                                                v["camera"])
              for v in render_views(args.assets, args.ids, args.views, args.seed)}
-    srv = server.make_server(views, args.host, args.port)
+    try:
+        srv = server.make_server(views, args.host, args.port)
+    except OSError as e:
+        _cli.fail(f"--host {args.host} --port {args.port}: cannot serve there ({e.strerror}); "
+                  "pass another --port")
     host, port = srv.server_address[:2]
     print(f"serving {len(views)} renders on http://{host}:{port}/ (Ctrl-C stops)")
     try:

@@ -1,8 +1,10 @@
 """The README's main job: the paper's Table 1 experiment in miniature on a 2-core CPU.
 
-  python -m experiments.quickstart                 # ~10 min after set-up (first run)
-  python -m experiments.quickstart --no-vla        # baselines only (~4 min)
-  python -m experiments.quickstart --vla runs/train_cpu   # judge an existing checkpoint
+  crayon-jax demo                       # ~10 min after set-up (first run)
+  crayon-jax demo --no-vla              # baselines only (~4 min)
+  crayon-jax demo --vla runs/train_cpu  # judge an existing checkpoint
+
+(``python -m experiments.quickstart`` is the same command.)
 
 1. Converts a handful of shared objects (``QUICK_IDS``: test-seen and unseen categories, and
    ``TRAIN_IDS`` for the policy's data) from ``--dataset`` into ``--assets`` unless already
@@ -20,12 +22,11 @@ Every step resumes: a killed run started again loses nothing finished.
 
 from __future__ import annotations
 
-import argparse
-import sys
 import time
 from pathlib import Path
 
-from experiments._env import enable_compile_cache, setup_gl
+from experiments import _cli
+from experiments._env import enable_compile_cache
 
 # Seen test objects (Microwave, StorageFurniture) and unseen ones (Box, TrashCan) whose joints have
 # validated, robust GT poses under the finger gripper; the train objects give the VLA's data.
@@ -33,31 +34,26 @@ QUICK_IDS = ("7236", "45146", "100141", "102155")
 TRAIN_IDS = ("7221", "7128", "40147")
 
 
-def _fail(msg: str) -> None:
-    print(f"quickstart: error: {msg}", file=sys.stderr)
-    raise SystemExit(2)
+_fail = _cli.fail
 
 
 def main(argv=None) -> None:
-    setup_gl()
-    p = argparse.ArgumentParser(description=__doc__.splitlines()[0],
-                                formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    p = _cli.Parser(description=__doc__.splitlines()[0])
     p.add_argument("--dataset", default="../shared/partnet_mobility",
                    help="PartNet-Mobility root (objects are converted from it when missing)")
     p.add_argument("--assets", default="mjcf_assets", help="converted objects")
-    p.add_argument("--ids", default=",".join(QUICK_IDS), help="eval objects (comma list)")
-    p.add_argument("--train-ids", default=",".join(TRAIN_IDS),
-                   help="train-split objects for the VLA's data (comma list)")
+    _cli.add_list(p, "--ids", QUICK_IDS, help="eval objects")
+    _cli.add_list(p, "--train-ids", TRAIN_IDS, help="train-split objects for the VLA's data")
     p.add_argument("--vla", default=None, help="checkpoint folder to judge instead of training")
     p.add_argument("--no-vla", action="store_true", help="baselines only")
     p.add_argument("--train-minutes", type=float, default=4.0, help="wall-time cap of training")
     p.add_argument("--out", default="runs/quickstart", help="work folder")
     a = p.parse_args(argv)
+    out = _cli.check_writable(a.out)
+    _cli.check_writable(a.assets, flag="--assets")
     enable_compile_cache()
     t0 = time.perf_counter()
-    out = Path(a.out)
-    ids = [x for x in a.ids.split(",") if x]
-    train_ids = [x for x in a.train_ids.split(",") if x]
+    ids, train_ids = list(a.ids), list(a.train_ids)
     need = [i for i in ids + ([] if (a.no_vla or a.vla) else train_ids)
             if not (Path(a.assets) / i / "record.json").is_file()]
     if need:

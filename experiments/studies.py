@@ -20,24 +20,24 @@ import subprocess
 import sys
 from pathlib import Path
 
-from experiments._env import setup_gl, write_atomic
+from experiments import _cli
+from experiments._env import write_atomic
 
 ROOT = Path(__file__).resolve().parents[1]
 
 
-def _fail(msg: str) -> None:
-    print(f"crayon-studies: error: {msg}", file=sys.stderr)
-    raise SystemExit(2)
+_fail = _cli.fail
 
 
 def parse_args(argv=None) -> argparse.Namespace:
-    from crayon_jax.eval import studies
-
-    p = argparse.ArgumentParser(
+    p = _cli.Parser(
         prog="crayon-studies", description="The paper's studies (prompt levels, losses, noise, "
-        "gripper, automatic prompts) as closed-loop sweeps.",
-        formatter_class=argparse.ArgumentDefaultsHelpFormatter)
-    p.add_argument("study", help=f"one of {', '.join(studies.STUDIES)}")
+        "gripper, automatic prompts) as closed-loop sweeps.")
+    from crayon_jax.eval import studies, trialset
+    from crayon_jax.sim import config as sim_config
+
+    p.add_argument("study", type=_cli.choice(studies.STUDIES, "study"),
+                   metavar="{" + ",".join(studies.STUDIES) + "}", help="the study to run")
     p.add_argument("--policy", default="", help="the prompt-reading policy under study: "
                    "vla:<dir> | best-of-N:<dir> | geometric")
     p.add_argument("--no-prompt", default="", help="level study: checkpoint folder of the "
@@ -47,12 +47,13 @@ def parse_args(argv=None) -> argparse.Namespace:
     p.add_argument("--lt-lo-lp", default="", help="losses study: the lt_lo_lp model's folder")
     p.add_argument("--noise", default=",".join(map(str, studies.NOISE_PERCENTS)),
                    help="noise study: comma list of percentages")
-    p.add_argument("--trialset", default="shared", help="named trial-set config")
+    _cli.add_config(p, trialset.CONFIGS, "shared", "trial-set config", flag="--trialset")
     p.add_argument("--trialset-dir", default=None, help="trial-set folder")
     p.add_argument("--split", default="seen,unseen")
     p.add_argument("--assets", default="mjcf_assets")
-    p.add_argument("--preset", default="strict_clear", help="scoring preset of the tables")
-    p.add_argument("--backend", default="auto", choices=("auto", "mjx", "native"))
+    _cli.add_choice(p, "--preset", sorted(sim_config.PRESETS), "strict_clear",
+                    help="scoring preset of the tables", what="scoring preset")
+    _cli.add_choice(p, "--backend", ("auto", "mjx", "native"), "auto")
     p.add_argument("--batch", type=int, default=64)
     p.add_argument("--compile-workers", type=int, default=-1)
     p.add_argument("--trialset-workers", type=int, default=1)
@@ -93,7 +94,6 @@ def _code_version() -> str:
 
 
 def main(argv=None) -> None:
-    setup_gl()  # before anything imports mujoco
     a = parse_args(argv)
     from crayon_jax.eval import harness, studies
     from experiments import eval as crayon_eval
@@ -107,7 +107,7 @@ def main(argv=None) -> None:
                             (a.lt or None, a.lt_lo or None, a.lt_lo_lp or None), noise)
     except ValueError as e:
         _fail(str(e))
-    out = Path(a.out)
+    out = _cli.check_writable(a.out)
     folders = {"finger": out, "suction": out / studies.GRIPPER_SUBDIR}
     todo = studies.sweeps(rows)
     for gripper, specs in todo.items():

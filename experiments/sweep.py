@@ -1,7 +1,9 @@
 """Main job: a batched sweep of ground-truth and random policies on the procedural fixtures.
 
-  python -m experiments.sweep                 # default: 256 trials per scene and policy, CPU
-  python -m experiments.sweep --trials 4096 --batch 4096 --backend mjx   # on a GPU
+  crayon-jax bench                 # default: 256 trials per scene and policy, CPU
+  crayon-jax bench --trials 4096 --batch 4096 --backend mjx   # on a GPU
+
+(``python -m experiments.sweep`` and ``crayon-sweep`` are the same command.)
 
 Prints a result table and writes ``<out>/results.json`` and ``<out>/success.png`` atomically.
 Runtime of the default on a 2-core CPU (native backend): about a minute.
@@ -9,17 +11,14 @@ Runtime of the default on a 2-core CPU (native backend): about a minute.
 
 from __future__ import annotations
 
-import argparse
 import json
-import os
-import pathlib
-import tempfile
 import time
 
+from experiments import _cli
 from experiments._env import enable_compile_cache, write_atomic
 
 
-def _plot(rows, path: pathlib.Path) -> None:
+def _plot(rows, path) -> None:
     import matplotlib
 
     matplotlib.use("Agg")
@@ -36,21 +35,25 @@ def _plot(rows, path: pathlib.Path) -> None:
     ax.set_ylabel("success (95% Wilson CI)")
     ax.set_title(f"{rows[0]['preset']} preset, {rows[0]['backend']} backend")
     fig.tight_layout()
-    with tempfile.NamedTemporaryFile(dir=path.parent, suffix=".png", delete=False) as f:
-        fig.savefig(f.name, dpi=110)
-    os.replace(f.name, path)
+    from crayon_jax import fileio
+
+    with fileio.atomic_open(path) as f:  # the user's default mode (a temp file's was 0600)
+        fig.savefig(f, dpi=110, format="png")
     plt.close(fig)
 
 
 def main(argv=None) -> None:
-    p = argparse.ArgumentParser(description="Fixture sweep (GT and random policies).")
+    p = _cli.Parser(description="Fixture sweep (GT and random policies).")
+    from crayon_jax.sim import config
+
     p.add_argument("--trials", type=int, default=256, help="trials per scene and policy")
     p.add_argument("--batch", type=int, default=256, help="fixed batch size")
-    p.add_argument("--backend", default="auto", help="auto | mjx | native")
-    p.add_argument("--preset", default="strict", help="strict | reference | collection")
-    p.add_argument("--seed", type=int, default=0)
+    _cli.add_choice(p, "--backend", ("auto", "mjx", "native"), "auto")
+    _cli.add_choice(p, "--preset", sorted(config.PRESETS), "strict", what="scoring preset")
+    p.add_argument("--seed", type=int, default=0, help="trial seed")
     p.add_argument("--out", default="runs/sweep", help="output folder")
     a = p.parse_args(argv)
+    out = _cli.check_writable(a.out)
     enable_compile_cache()  # $CRAYON_JAX_COMPILE_CACHE=off disables it
 
     from crayon_jax.eval import sweep
@@ -59,7 +62,6 @@ def main(argv=None) -> None:
     res = sweep.run_fixture_sweep(n_trials=a.trials, batch_size=a.batch, backend=a.backend,
                                   preset=a.preset, seed=a.seed)
     print(sweep.format_table(res.rows))
-    out = pathlib.Path(a.out)
     payload = dict(args=vars(a), seconds=time.time() - t0, rows=res.rows)
     write_atomic(out / "results.json", json.dumps(payload, indent=1).encode())
     _plot(res.rows, out / "success.png")

@@ -1,12 +1,13 @@
 """Train a named config on a dataset folder; checkpoint, resume, write a summary JSON.
 
-  python -m experiments.gen_data --config debug --out runs/data_debug64   # >= 64 samples:
-      # (debug with views_per_job=12 keep_per_view=4; see tests/conftest.py DEBUG_64)
-  python -m experiments.train --config debug --data runs/data_debug64 --out runs/train_debug
-  python -m experiments.gen_data --config cpu --assets mjcf_assets --out runs/data_cpu
-  python -m experiments.train --config cpu --data runs/data_cpu --out runs/train_cpu
-  python -m experiments.train --config paper_small --data runs/data_cpu --out /tmp/ps \
-      --steps 2 --warmup 1 --batch-size 2 --set val_samples=2 --set max_minutes=0  # smoke
+  crayon-jax gen-data --config debug64 --out runs/data_debug64   # >= 64 samples
+  crayon-jax train --config debug --data runs/data_debug64 --out runs/train_debug
+  crayon-jax gen-data --config cpu --assets mjcf_assets --out runs/data_cpu
+  crayon-jax train --config cpu --data runs/data_cpu --out runs/train_cpu
+  crayon-jax train --config paper_small --data runs/data_cpu --out /tmp/ps \
+      --set steps=2 warmup=1 batch_size=2 val_samples=2 max_minutes=0  # smoke
+
+(``python -m experiments.train`` is the same command.)
 
 The summary is printed and written to ``<out>/summary.json``. The state is saved to
 ``<out>/ckpt.npz`` every ``ckpt_every`` steps (``--ckpt-every``) and at the end; the same
@@ -20,19 +21,21 @@ shards, validation accuracy on held-out train-split objects, ``<out>/metrics.jso
 
 from __future__ import annotations
 
-import argparse
 import json
 import shutil
 import signal
 from pathlib import Path
 
+from experiments import _cli
 from experiments._env import enable_compile_cache, write_atomic
 
 
 def main(argv=None) -> None:
-    p = argparse.ArgumentParser(description="crayon_jax training (resumes from <out>/ckpt.npz)")
-    p.add_argument("--config", default="debug", help="named train config (debug, cpu)")
-    p.add_argument("--data", required=True, help="dataset folder (data.generate output)")
+    p = _cli.Parser(description=__doc__.split("\n\n")[0])
+    from crayon_jax.train import config as tc
+
+    _cli.add_config(p, tc.CONFIGS, "debug", "train config")
+    p.add_argument("--data", required=True, help="dataset folder (crayon-jax gen-data output)")
     p.add_argument("--out", default=None, help="run folder (default runs/train_<config>)")
     p.add_argument("--steps", type=int, default=None, help="override steps")
     p.add_argument("--warmup", type=int, default=None, help="override warmup steps")
@@ -47,12 +50,19 @@ def main(argv=None) -> None:
     p.add_argument("--init-from", default=None, help="override: checkpoint folder to start "
                    "from (stage 2)")
     p.add_argument("--batch-size", type=int, default=None, help="override samples per step")
-    p.add_argument("--set", action="append", default=[], metavar="FIELD=VALUE",
-                   help="override any TrainConfig field (repeatable), e.g. --set "
-                   "val_samples=8 --set visual_prompt=false")
+    _cli.add_set(p, "TrainConfig")
     p.add_argument("--fresh", action="store_true", help="delete <out>'s checkpoints and "
                    "metrics and start over")
     a = p.parse_args(argv)
+    over = _cli.overrides(tc.TrainConfig, a.set, "train config", steps=a.steps,
+                          warmup=a.warmup, seed=a.seed, level=a.level,
+                          ckpt_every=a.ckpt_every, val_every=a.val_every,
+                          max_minutes=a.max_minutes, init_from=a.init_from,
+                          batch_size=a.batch_size)
+    with _cli.user_errors("--config/--set"):
+        cfg = tc.get_config(a.config, **over)
+    out = _cli.check_writable(a.out or f"runs/train_{cfg.name}")
+    _check_data(a.data, cfg)
     # Ctrl-C, and SIGTERM / SIGINT sent to a background run (where the shell starts it with
     # SIGINT ignored), raise KeyboardInterrupt: loop.train saves a checkpoint and returns.
     signal.signal(signal.SIGINT, signal.default_int_handler)
@@ -60,16 +70,7 @@ def main(argv=None) -> None:
     enable_compile_cache()  # $CRAYON_JAX_COMPILE_CACHE=off disables it
 
     from crayon_jax.train import checkpoint, loop
-    from crayon_jax.train.config import get_config, parse_overrides
 
-    over = {k: v for k, v in (("steps", a.steps), ("warmup", a.warmup), ("seed", a.seed),
-                              ("level", a.level), ("ckpt_every", a.ckpt_every),
-                              ("val_every", a.val_every), ("max_minutes", a.max_minutes),
-                              ("init_from", a.init_from), ("batch_size", a.batch_size))
-            if v is not None}
-    over.update(parse_overrides(a.set))
-    cfg = get_config(a.config, **over)
-    out = Path(a.out or f"runs/train_{cfg.name}")
     if a.fresh:
         (out / checkpoint.CKPT_NAME).unlink(missing_ok=True)
         (out / loop.METRICS_NAME).unlink(missing_ok=True)
@@ -85,6 +86,20 @@ def main(argv=None) -> None:
         summary, _ = loop.run(cfg, a.data, ckpt_dir=out, log=show)
     write_atomic(out / "summary.json", json.dumps(summary, indent=1).encode())
     print(json.dumps({k: v for k, v in summary.items() if k != "history"}, indent=1))
+
+
+def _check_data(data: str, cfg) -> None:
+    """Fails (exit 2) unless ``data`` is a dataset folder holding what ``cfg`` reads."""
+    _cli.check_dir(data, "--data", "make one with crayon-jax gen-data --config debug64 "
+                   f"--out {data}")
+    summary = Path(data) / "summary.json"
+    if not cfg.stream and cfg.n_samples and summary.is_file():
+        have = json.loads(summary.read_text()).get("samples", 0)
+        if have < cfg.n_samples:
+            more = "--config debug64" if cfg.name == "debug" else "a larger data config"
+            _cli.fail(f"--data {data} has {have} samples; train config {cfg.name!r} reads "
+                      f"n_samples={cfg.n_samples}: make more with crayon-jax gen-data {more} "
+                      f"--out DIR, or pass --set n_samples={have}")
 
 
 if __name__ == "__main__":

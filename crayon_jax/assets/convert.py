@@ -427,7 +427,22 @@ def convert_dataset(
         from tqdm import tqdm  # lazy: only the CLI shows progress
 
         bar = tqdm(total=len(todo), desc="convert", unit="obj")
-    pending = list(todo)
+    try:
+        _convert_all(list(todo), dataset_root, out_root, cfg, bar, refresh, workers,
+                     scene_check)
+    finally:
+        # A worker killed mid-object (Ctrl-C reaches the whole process group; the pool may
+        # terminate workers before their own clean-up runs) leaves its temp folder behind.
+        for oid in todo:
+            for tmp in out_root.glob(f".tmp_{oid}_*"):
+                shutil.rmtree(tmp, ignore_errors=True)
+        if bar is not None:
+            bar.close()
+    return refresh()
+
+
+def _convert_all(pending, dataset_root, out_root, cfg, bar, refresh, workers, scene_check):
+    """Converts ``pending`` in ``workers`` processes (see ``convert_dataset``)."""
     while pending:
         ctx = multiprocessing.get_context("spawn")
         with cf.ProcessPoolExecutor(max_workers=max(1, workers), mp_context=ctx) as pool:
@@ -452,9 +467,6 @@ def convert_dataset(
             # Crashed pool: run the rest one at a time so the culprit is identified exactly.
             pending = _run_isolated(pending, dataset_root, out_root, cfg, bar, refresh,
                                     scene_check)
-    if bar is not None:
-        bar.close()
-    return refresh()
 
 
 def _skip_record(out_root: Path, oid: str, reason: str, category: str = "") -> dict:

@@ -85,6 +85,14 @@ CONFIGS = {
         candidates_per_view=8, keep_per_view=2, backend="native",
         doc="CI: the fixture cabinet (drawer, door) and chest (lid), 3 jobs x 4 views x 8 "
             "candidates on the native backend; ~1 min on 2 CPU cores."),
+    # debug with 3x the views and up to 4 kept per view: enough samples (>= 64) for the
+    # ``debug`` train config's n_samples, so the README's gen-data -> train chain runs.
+    "debug64": DataConfig(
+        name="debug64", source="fixtures", objects=("cabinet", "chest"), views_per_job=12,
+        candidates_per_view=8, keep_per_view=4, backend="native",
+        doc="crayon-jax gen-data --config debug64 --out runs/data_debug64: the fixtures, 3 "
+            "jobs x 12 views x 8 candidates, up to 4 kept per view: 74 samples in ~20 s on 2 "
+            "CPU cores, enough for crayon-jax train --config debug."),
     "paper": DataConfig(
         name="paper", views_per_job=64, candidates_per_view=32, keep_per_view=3, rounds=2,
         target_samples=10_000, backend="native", workers=0,

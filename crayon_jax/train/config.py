@@ -3,8 +3,8 @@
 from __future__ import annotations
 
 import dataclasses
-import json
 
+from crayon_jax import overrides
 from crayon_jax.data.loader import Augment
 from crayon_jax.model import config as mc
 from crayon_jax.names import did_you_mean
@@ -281,31 +281,15 @@ CONFIGS["paper_small_adapt"] = dataclasses.replace(
 
 
 def parse_overrides(items) -> dict:
-    """``{field: value}`` from ``"field=value"`` strings, each value read as its field's type.
+    """``{field: value}`` from ``"field=value"`` strings, each value read as its field's type
+    (``crayon_jax.overrides``, the parser every ``--set`` uses).
 
     Bools read ``true/false/1/0``; ``model_overrides`` reads a JSON list of pairs.
 
     Raises:
       KeyError: an unknown field (with a did-you-mean); ValueError: a malformed item/value.
     """
-    fields = {f.name: f for f in dataclasses.fields(TrainConfig)}
-    out = {}
-    for item in items:
-        key, sep, text = item.partition("=")
-        if not sep:
-            raise ValueError(f"override {item!r}: expected field=value")
-        if key not in fields:
-            raise KeyError(f"unknown train config field {key!r}{did_you_mean(key, fields)}")
-        default = fields[key].default
-        if key == "model_overrides":
-            out[key] = tuple(tuple(x) for x in json.loads(text))
-        elif isinstance(default, bool):
-            if text.lower() not in ("true", "false", "1", "0"):
-                raise ValueError(f"override {item!r}: {key} takes true or false")
-            out[key] = text.lower() in ("true", "1")
-        else:
-            out[key] = type(default)(text)
-    return out
+    return overrides.parse_overrides(TrainConfig, items, "train config")
 
 
 def get_config(name: str, **overrides) -> TrainConfig:

@@ -1,5 +1,6 @@
 """Converter on the hand-made fixture: MJCF contract, meshes, bad input, resumable runs."""
 
+import dataclasses
 import json
 import math
 import subprocess
@@ -283,7 +284,7 @@ def _cli(*args):
 
 
 def _one_error_line(r):
-    lines = [x for x in r.stderr.splitlines() if x.startswith("error:")]
+    lines = [x for x in r.stderr.splitlines() if "error: " in x]
     assert r.returncode == 2 and len(lines) == 1, (r.returncode, r.stderr)
     return lines[0]
 
@@ -362,3 +363,31 @@ def test_mjx_scene_check_runs_at_conversion(fixture_obj, tmp_path):
     from experiments.convert_assets import _unstable_reason
 
     assert "mjx j: hull 'h' rejected" in _unstable_reason(rec)
+
+
+def test_exit_code_is_nonzero_when_nothing_converted(tmp_path, make_obj):
+    """Every object skipped is not success: exit 1 naming them (it used to exit 0)."""
+    ds, out = tmp_path / "ds", tmp_path / "out"
+    obj = make_obj(ds, "7001")
+    (obj / "mobility.urdf").write_text("<robot><link name='base'>")
+    r = _cli(ds, "--out", out, "--method", "parts", "--no-stability")
+    assert r.returncode == 1, r.stderr
+    assert "1 of 1 objects did not convert" in r.stderr and "7001" in r.stderr
+
+
+def test_interrupted_run_leaves_no_temp_folder(tmp_path, make_obj, monkeypatch):
+    """Ctrl-C in the middle of a run: no ``.tmp_*`` folder stays in the output root, also
+    one a killed worker left (here planted before the interrupt)."""
+    ds, out = tmp_path / "ds", tmp_path / "out"
+    make_obj(ds, "7001")
+    make_obj(ds, "7002")
+
+    def interrupt(bar, oid, rec):
+        (out / ".tmp_7002_killed").mkdir()
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(convert, "_progress", interrupt)
+    cfg = dataclasses.replace(FAST, check_stability=False)
+    with pytest.raises(KeyboardInterrupt):
+        convert.convert_dataset(ds, out, cfg, workers=1, progress=False)
+    assert not list(out.glob(".tmp_*"))

@@ -24,3 +24,28 @@ def test_bad_joint_does_not_take_down_its_object(tmp_path, capsys):
         assert "no collision hulls" in bad["error"]
     printed = capsys.readouterr().out
     assert "failed (object, joint, mode) runs: 2" in printed
+
+
+def test_cache_is_keyed_by_settings_and_force_clears_errors(tmp_path):
+    """A rerun with other settings recomputes (it used to return the old numbers), and
+    ``--force`` recomputes a cached error (it used to stick)."""
+    root, out = tmp_path / "assets", tmp_path / "gt"
+    write_hinge_asset(root, dict(panel=BOX + [0, 0, 0.1]), oid="9002")
+    path = out / "gt_partnet.json"
+
+    def run(*extra):
+        gt_partnet.main(["--assets", str(root), "--ids", "9002", "--out", str(out), *extra])
+        return json.loads(path.read_text())["9002"]["joints"]
+
+    def plant_error():
+        done = json.loads(path.read_text())
+        done["9002"]["joints"][0]["error"] = "RuntimeError: planted"
+        path.write_text(json.dumps(done))
+
+    assert all(sum(r["reasons"].values()) == 2 for r in run("--trials", "2"))
+    plant_error()
+    assert "error" in run("--trials", "2")[0]  # same settings: the cached rows are kept
+    rows = run("--trials", "3")  # other settings: recomputed
+    assert all("error" not in r and sum(r["reasons"].values()) == 3 for r in rows)
+    plant_error()
+    assert all("error" not in r for r in run("--trials", "3", "--force"))
