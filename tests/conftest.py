@@ -69,7 +69,9 @@ def debug_dataset(debug_datasets):
     return debug_datasets()
 
 
-# 3 jobs x 12 views x 8 candidates, up to 4 kept per view: 74 samples (~17 s on 2 CPU cores).
+# The debug64 data config as debug overrides (3 jobs x 12 views x 8 candidates, up to 4 kept
+# per view: 74 samples, ~17 s on 2 CPU cores), so its dataset is the one
+# `crayon-jax gen-data --config debug64` makes.
 DEBUG_64 = dict(views_per_job=12, candidates_per_view=8, keep_per_view=4)
 
 
