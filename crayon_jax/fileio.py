@@ -48,6 +48,14 @@ def atomic_open(path: str | Path, fsync: bool = False) -> Iterator[io.BufferedWr
         raise
 
 
+def make_temp_dir(parent: str | Path, prefix: str) -> Path:
+    """A new temp folder in ``parent`` with the user's default mode (``0o777 & ~umask``;
+    ``tempfile.mkdtemp`` makes it 0700, which a folder renamed into place would keep)."""
+    tmp = Path(tempfile.mkdtemp(prefix=prefix, dir=parent))
+    os.chmod(tmp, 0o777 & ~_umask())
+    return tmp
+
+
 def write_bytes(path: str | Path, data: bytes, fsync: bool = False) -> None:
     """Writes ``data`` to ``path`` atomically."""
     with atomic_open(path, fsync) as f:

@@ -150,3 +150,39 @@ def test_unwritable_out_fails_before_any_compute(argv, tmp_path, capsys):
     rc, _, err = _in_process(capsys, *argv, "--out", str(blocker / "out"))
     assert rc == 2 and "not writable" in err, err
     assert len(err.strip().splitlines()) == 1
+
+
+def test_outputs_get_the_users_default_mode(tmp_path):
+    """The sweep's plot and a converted object's folder get 0644 / 0755 under umask 022
+    (a temp file's 0600 / a temp folder's 0700 before)."""
+    from crayon_jax import fileio
+    from experiments import sweep
+
+    old = os.umask(0o022)
+    try:
+        rows = [dict(scene="cabinet@drawer", policy="gt", rate=1.0, ci95=(0.9, 1.0),
+                     preset="strict", backend="native")]
+        sweep._plot(rows, tmp_path / "success.png")
+        assert (tmp_path / "success.png").stat().st_mode & 0o777 == 0o644
+        assert fileio.make_temp_dir(tmp_path, ".tmp_x_").stat().st_mode & 0o777 == 0o755
+    finally:
+        os.umask(old)
+
+
+@pytest.mark.slow
+def test_web_serves_without_mujoco_gl(ci_converted):
+    """``crayon-jax web`` as the README writes it, with MUJOCO_GL unset (it used to crash in
+    the GL set-up): renders, then serves (port 0: any free port)."""
+    out, _ = ci_converted
+    env = {k: v for k, v in os.environ.items() if k != "MUJOCO_GL"}
+    proc = subprocess.Popen([sys.executable, "-m", "experiments.cli", "web", "--assets",
+                             str(out), "--ids", "7221", "--views", "1", "--port", "0"],
+                            cwd=ROOT, env=env, stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True)
+    try:
+        line = proc.stdout.readline()  # blocks until the first line (or the process ends)
+        assert line.startswith("serving 1 renders on http://127.0.0.1:"), (
+            line, proc.stderr.read() if proc.poll() is not None else "")
+    finally:
+        proc.terminate()
+        proc.wait(timeout=30)

@@ -13,7 +13,6 @@ import dataclasses
 import json
 import multiprocessing
 import shutil
-import tempfile
 import time
 import traceback
 from collections.abc import Callable
@@ -23,7 +22,7 @@ import mujoco
 import numpy as np
 import trimesh
 
-from crayon_jax import convex
+from crayon_jax import convex, fileio
 from crayon_jax.assets import manifest as _manifest
 from crayon_jax.assets import meshes as _meshes
 from crayon_jax.assets import mjcf as _mjcf
@@ -108,7 +107,7 @@ def convert_object(obj_dir: str | Path, out_root: str | Path, cfg: ConvertConfig
     obj_dir, out_root = Path(obj_dir), Path(out_root)
     oid = obj_dir.name
     out_root.mkdir(parents=True, exist_ok=True)
-    tmp = Path(tempfile.mkdtemp(prefix=f".tmp_{oid}_", dir=out_root))
+    tmp = fileio.make_temp_dir(out_root, f".tmp_{oid}_")  # the user's mode, not 0700
     rec = _manifest.empty_record(oid)
     try:
         try:
