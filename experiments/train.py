@@ -53,6 +53,7 @@ def main(argv=None) -> None:
     _cli.add_set(p, "TrainConfig")
     p.add_argument("--fresh", action="store_true", help="delete <out>'s checkpoints and "
                    "metrics and start over")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
     a = p.parse_args(argv)
     over = _cli.overrides(tc.TrainConfig, a.set, "train config", steps=a.steps,
                           warmup=a.warmup, seed=a.seed, level=a.level,
@@ -75,8 +76,7 @@ def main(argv=None) -> None:
         (out / checkpoint.CKPT_NAME).unlink(missing_ok=True)
         (out / loop.METRICS_NAME).unlink(missing_ok=True)
         shutil.rmtree(out / loop.BEST_DIR, ignore_errors=True)
-    show = lambda r: print(json.dumps(  # noqa: E731
-        {k: round(v, 4) if isinstance(v, float) else v for k, v in r.items()}), flush=True)
+    show = _progress_log(cfg.steps, f"train {cfg.name}", enabled=not a.no_progress)
     if cfg.stream:
         summary, _ = loop.train(cfg, a.data, out, log=show)
         from crayon_jax.train.plot import plot_metrics
@@ -84,8 +84,32 @@ def main(argv=None) -> None:
         plot_metrics(out / loop.METRICS_NAME, out / "curves.png")
     else:
         summary, _ = loop.run(cfg, a.data, ckpt_dir=out, log=show)
+    show.close()
     write_atomic(out / "summary.json", json.dumps(summary, indent=1).encode())
     print(json.dumps({k: v for k, v in summary.items() if k != "history"}, indent=1))
+
+
+def _progress_log(total: int, desc: str, enabled: bool = True):
+    """The loop's ``log`` callback: each record printed as one JSON line, under a progress
+    bar over the steps (on stderr) when ``enabled``; ``.close()`` ends the bar."""
+    bar = None
+    if enabled:
+        from tqdm import tqdm
+
+        bar = tqdm(total=total, desc=desc, unit="step", dynamic_ncols=True)
+
+    def log(rec: dict) -> None:
+        line = json.dumps({k: round(v, 4) if isinstance(v, float) else v
+                           for k, v in rec.items()})
+        if bar is None:
+            print(line, flush=True)
+            return
+        if isinstance(rec.get("step"), int) and rec["step"] > bar.n:
+            bar.update(rec["step"] - bar.n)
+        bar.write(line)
+
+    log.close = bar.close if bar is not None else (lambda: None)
+    return log
 
 
 def _check_data(data: str, cfg) -> None:
