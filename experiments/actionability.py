@@ -35,12 +35,11 @@ def main(argv=None) -> None:
     out = _cli.check_writable(a.out)
     enable_compile_cache()  # $CRAYON_JAX_COMPILE_CACHE=off disables it
 
-    import cv2
     import jax
     import jax.numpy as jnp
     import numpy as np
 
-    from crayon_jax import constants, geometry
+    from crayon_jax import constants, fileio, geometry
     from crayon_jax.data.actionability import actionability_map, overlay
     from crayon_jax.eval.sweep import resolve_backend
     from crayon_jax.sim import native, objects, policies, rollout
@@ -76,17 +75,44 @@ def main(argv=None) -> None:
           else native.make_native_rollout_fn(scene, proto))
     amap = actionability_map(fn, scene, q[0], cam, depth, seg, stride=a.stride,
                              samples=a.samples, task_sign=sign, seed=a.seed)
-    out.mkdir(parents=True, exist_ok=True)
     stem = out / f"{a.object}_{joint}"
-    cv2.imwrite(str(stem.with_suffix(".png")),
-                np.concatenate([rgb, overlay(rgb, amap)], 1)[..., ::-1])
-    np.savez_compressed(stem.with_suffix(".npz"), rate=amap.rate, pixels=amap.pixels,
-                        success=amap.success, reason=amap.reason, rgb=rgb)
+    title = (f"{a.object} / {joint}: {a.task}, {a.preset} preset, {backend}; mean success "
+             f"{float(amap.success.mean()):.2f} over {len(amap.pixels)} pixels x {a.samples}")
+    _figure(rgb, overlay(rgb, amap), amap.rate, title, stem.with_suffix(".png"))
+    fileio.write_npz(stem.with_suffix(".npz"), dict(
+        rate=amap.rate, pixels=amap.pixels, success=amap.success, reason=amap.reason, rgb=rgb),
+        compressed=True)
     reasons = {constants.REASONS[i]: int((amap.reason == i).sum())
                for i in np.unique(amap.reason)}
     print(json.dumps(dict(object=a.object, joint=joint, backend=backend, pixels=len(amap.pixels),
                           trials=int(amap.success.size), mean_rate=float(amap.success.mean()),
                           reasons=reasons, png=str(stem.with_suffix(".png")))))
+
+
+def _figure(rgb, over, rate, title: str, path) -> None:
+    """``path``: the render beside the map overlay, with a colour bar of the success rate
+    and a title saying what was measured."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from crayon_jax import fileio
+
+    fig, ax = plt.subplots(1, 2, figsize=(9.6, 4.6), constrained_layout=True)
+    ax[0].imshow(rgb)
+    ax[0].set_title("render")
+    ax[1].imshow(over)
+    # the colour bar of the rate; the overlay holds the same values drawn over the render
+    im = ax[1].imshow(rate, cmap="viridis", vmin=0, vmax=1, alpha=0.0)
+    ax[1].set_title("GT success per sampled pixel")
+    for x in ax:
+        x.axis("off")
+    fig.colorbar(im, ax=ax[1], fraction=0.046, label="success rate").solids.set_alpha(1)
+    fig.suptitle(title, fontsize=9)
+    with fileio.atomic_open(path) as f:
+        fig.savefig(f, dpi=100, format="png")
+    plt.close(fig)
 
 
 if __name__ == "__main__":
