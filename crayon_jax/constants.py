@@ -31,6 +31,11 @@ STROKE_LENGTH_M = 0.13  # red (-z) and green (-y) strokes end at the projection 
 MOVE_STROKE_PX = 10.0  # yellow stroke: fixed 10 px toward the projection of P + 0.13 M
 STROKE_WIDTH_PX = 5
 DOT_RADIUS_PX = 3
+# The one prompt-level table: the paper's Input (a)-(d) show the blue dot, then + red (z),
+# + green (y), + yellow (M). Drawing, extraction, question texts and L_P's stroke mask read it.
+LEVELS = ("a", "b", "c", "d")
+STROKES = ("up", "forward", "move")  # red, green, yellow: Prompt.{up,forward,move}_px
+LEVEL_STROKES = {lv: STROKES[:i] for i, lv in enumerate(LEVELS)}
 COLORS = {  # RGB, exact (no antialiasing)
     "contact": (0, 0, 255),
     "up": (255, 0, 0),

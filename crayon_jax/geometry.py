@@ -1,14 +1,29 @@
-"""Camera, frame and gripper-rotation math (pure jnp, batched over leading axes)."""
+"""Camera, frame and gripper-rotation math (jnp; back-projection and GT pieces dtype-generic)."""
 
 from __future__ import annotations
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 from crayon_jax import constants
 from crayon_jax.types import Camera, Pose
 
 _EPS = 1e-9
+
+
+def _xp(*arrays):
+    """The array namespace of the inputs: ``jax.numpy`` if any is a jax array (a tracer too),
+    else numpy. The dtype-generic functions below use it, so host callers (data generation,
+    float64) and jitted callers (trial samplers, float32) share one copy of the math and each
+    keeps its own dtype: the host numbers were float64 before there was one copy, and the
+    datasets and extraction results they feed are bitwise the same as then."""
+    return jnp if any(isinstance(a, jax.Array) for a in arrays) else np
+
+
+def _unit(v, xp, eps: float = _EPS):
+    """``v / max(|v|, eps)`` along the last axis, in namespace ``xp``."""
+    return v / xp.maximum(xp.linalg.norm(v, axis=-1, keepdims=True), eps)
 
 
 def intrinsics(
@@ -212,12 +227,105 @@ def stroke_vector(contact_cam: jax.Array, direction_cam: jax.Array, K: jax.Array
     return project_cam(contact_cam + length * direction_cam, K) - project_cam(contact_cam, K)
 
 
-def unproject(rowcol: jax.Array, depth: jax.Array, camera: Camera) -> jax.Array:
-    """Inverse of ``project``: continuous (row, col) ``[..., 2]`` + depth ``[...]`` to world."""
-    K = camera.K
+def pixel_to_cam(rowcol, depth, K):
+    """The one back-projection: continuous (row, col) + camera z to a camera-frame point.
+
+    Dtype-generic (numpy in, numpy out; any jax array in, jnp out). ``depth = 1`` gives the
+    pixel's viewing ray scaled to z = 1.
+
+    Args:
+      rowcol: ``[..., 2]`` continuous pixel position (a pixel's centre is its index + 0.5).
+      depth: camera-frame z ``[...]`` (broadcastable to ``rowcol[..., 0]``).
+      K: intrinsics ``[..., 3, 3]`` (broadcastable).
+
+    Returns:
+      ``[..., 3]`` OpenCV camera-frame point (x right, y down, z forward).
+    """
+    xp = _xp(rowcol, depth, K)
     x = (rowcol[..., 1] - K[..., 0, 2]) / K[..., 0, 0] * depth
     y = (rowcol[..., 0] - K[..., 1, 2]) / K[..., 1, 1] * depth
-    return cam_to_world(jnp.stack([x, y, depth], axis=-1), camera)
+    return xp.stack([x, y, xp.broadcast_to(depth, x.shape)], axis=-1)
+
+
+def depth_points(depth, K, world_from_cam=None):
+    """Back-projected centres of every pixel of a depth map (dtype-generic, ``pixel_to_cam``).
+
+    Args:
+      depth: ``[H, W]`` metric camera-frame z.
+      K: intrinsics ``[3, 3]``.
+      world_from_cam: ``[4, 4]`` camera pose, or None for camera-frame points.
+
+    Returns:
+      ``[H, W, 3]`` points (world frame if ``world_from_cam`` is given, else camera frame).
+    """
+    xp = _xp(depth, K, world_from_cam)
+    h, w = depth.shape
+    rr, cc = xp.mgrid[:h, :w]
+    pc = pixel_to_cam(xp.stack([rr + 0.5, cc + 0.5], -1), depth, K)
+    if world_from_cam is None:
+        return pc
+    return pc @ world_from_cam[:3, :3].T + world_from_cam[:3, 3]
+
+
+def surface_normals(points, eye, eps: float = 1e-12):
+    """Unit surface normals of a grid of points, turned to face ``eye`` (dtype-generic).
+
+    The cross product of the central differences along columns and rows (one-sided at the
+    image border, as ``gradient`` does), so only observed surface is used. The normal of a
+    depth map seen from its camera is ``surface_normals(depth_points(depth, K), 0)``.
+
+    Args:
+      points: ``[H, W, 3]`` (any frame); eye: the viewpoint ``[3]`` in the same frame.
+      eps: the length below which a normal is degenerate (returned as zero-ish, flagged).
+
+    Returns:
+      (normals ``[H, W, 3]``, ``nondegenerate [H, W]`` bool: the cross product is longer than
+      ``eps``).
+    """
+    xp = _xp(points, eye)
+    n = xp.cross(xp.gradient(points, axis=1), xp.gradient(points, axis=0))
+    norm = xp.linalg.norm(n, axis=-1, keepdims=True)
+    n = n / xp.maximum(norm, eps)
+    away = xp.sum(n * (points - eye), -1, keepdims=True) > 0
+    return xp.where(away, -n, n), norm[..., 0] > eps
+
+
+def approach_axis(normal, noise):
+    """PROTOCOL.md §4's approach: z = normalise(-normal + noise), noise ~ U(-a, a)^3 drawn by the
+    caller (dtype-generic). Args: normal, noise ``[..., 3]``. Returns: unit z ``[..., 3]``."""
+    xp = _xp(normal, noise)
+    return _unit(-normal + noise, xp)
+
+
+def perpendicular(v, z):
+    """The unit part of ``v`` perpendicular to the unit ``z`` (one Gram-Schmidt step,
+    dtype-generic): a random ``v`` gives PROTOCOL.md §4's random y. Args: v, z ``[..., 3]``.
+    Returns: ``[..., 3]``."""
+    xp = _xp(v, z)
+    return _unit(v - xp.sum(v * z, -1, keepdims=True) * z, xp)
+
+
+def move_direction(axis, anchor, point, slide, task_sign):
+    """The moving direction M of a point on the target link (dtype-generic).
+
+    Prismatic: the joint axis; revolute: the arc tangent ``normalise(axis x (point - anchor))``;
+    both times the task sign (+1 opens / pulls, -1 closes / pushes).
+
+    Args:
+      axis: joint axis ``[3]`` (MuJoCo ``xaxis``, unit); anchor: joint anchor ``[3]``;
+      point: ``[..., 3]``; slide: bool (may be traced); task_sign: ``[]`` or ``[..., 1]``.
+
+    Returns:
+      ``[..., 3]``.
+    """
+    xp = _xp(axis, anchor, point, slide, task_sign)
+    arc = _unit(xp.cross(axis, point - anchor), xp)
+    return xp.where(slide, axis, arc) * task_sign
+
+
+def unproject(rowcol: jax.Array, depth: jax.Array, camera: Camera) -> jax.Array:
+    """Inverse of ``project``: continuous (row, col) ``[..., 2]`` + depth ``[...]`` to world."""
+    return cam_to_world(pixel_to_cam(rowcol, depth, camera.K), camera)
 
 
 def pixel_center(pixel: jax.Array) -> jax.Array:

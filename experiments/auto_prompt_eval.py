@@ -2,8 +2,8 @@
 
   MUJOCO_GL=egl python -m experiments.auto_prompt_eval     # ~2 min on 2 CPU cores
 
-Data: ``extract_eval.render_views`` of converted objects and GT-style poses on the target link
-(``extract_eval.sample_poses``: z = -n + noise, y random perpendicular to z, M from the joint).
+Data: ``eval.extraction.render_views`` of converted objects and GT-style poses on the target link
+(``eval.extraction.sample_poses``: z = -n + noise, y random perpendicular to z, M from the joint).
 Features use only the depth map and the target-part mask at the sampled contact; targets are
 the candidates nearest the exact prompt directions. Objects are split train / held-out by id.
 Reported per stroke on held-out objects: median angle error of the top-scored candidate,
@@ -22,8 +22,8 @@ import numpy as np
 def build(views, per_view: int, seed: int):
     import jax
 
+    from crayon_jax.eval.extraction import sample_poses
     from crayon_jax.prompts import auto, draw
-    from experiments.extract_eval import sample_poses
 
     rng = np.random.default_rng(seed)
     feats, offs, oids = [], {s: [] for s in auto.STROKES}, []
@@ -88,8 +88,8 @@ def main(argv=None) -> None:
                              "test objects")
     import jax
 
+    from crayon_jax.eval.extraction import render_views
     from crayon_jax.prompts import auto
-    from experiments.extract_eval import render_views
 
     ids = args.train_ids + args.test_ids
     views = render_views(args.assets, ids, args.views, args.seed)

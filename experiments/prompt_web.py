@@ -6,7 +6,7 @@
 The objects must be converted first (``crayon-jax convert ../shared/partnet_mobility --ids
 7221,40147``); an offscreen GL backend is picked unless ``MUJOCO_GL`` is set.
 
-Each object gets ``--views`` random protocol views (``extract_eval.render_views``). The page's
+Each object gets ``--views`` random protocol views (``eval.extraction.render_views``). The page's
 "extract + lift" button reads the drawn crayons (``prompts.extract``), lifts them with the
 render's depth (``prompts.lift``, the placeholder until a trained policy is plugged into
 ``web.server.make_server(policy=...)``) and draws the lifted pose's prompt back.
@@ -27,8 +27,8 @@ def main(argv=None) -> None:
     ap.add_argument("--port", type=int, default=8765, help="port to serve on")
     args = ap.parse_args(argv)
     _cli.check_assets(args.assets, args.ids)
+    from crayon_jax.eval.extraction import render_views
     from crayon_jax.prompts.web import server
-    from experiments.extract_eval import render_views
 
     views = {f"{v['oid']}-{v['joint']}-{v['view']}": server.View(v["rgb"], v["depth"],
                                                                v["camera"])

@@ -129,3 +129,73 @@ def test_projection_matches_mujoco_renderer():
     rc, _ = geometry.project(jnp.array([0.12, -0.08, 0.1]), cam)
     # a sphere's image centroid is within a fraction of a pixel of its projected centre
     np.testing.assert_allclose(centroid, np.asarray(rc), atol=0.75)
+
+
+# --- the dtype-generic one copy (host numpy float64 and jnp float32, jitted) -----------------
+
+_K = np.array([[100.0, 0.0, 50.0], [0.0, 200.0, 40.0], [0.0, 0.0, 1.0]])
+_BACKENDS = [
+    pytest.param(lambda *a: a, np.float64, id="numpy-float64"),
+    pytest.param(lambda *a: tuple(jnp.asarray(x, jnp.float32) for x in a), np.float32,
+                 id="jnp-float32"),
+]
+
+
+@pytest.mark.parametrize("cast, dtype", _BACKENDS)
+def test_pixel_to_cam_hand_worked(cast, dtype):
+    # x = (250 - 50) / 100 * 2 = 4; y = (140 - 40) / 200 * 2 = 1; z = 2.
+    rc, depth, K = cast(np.array([140.0, 250.0]), np.array(2.0), _K)
+    p = geometry.pixel_to_cam(rc, depth, K)
+    assert p.dtype == dtype and isinstance(p, np.ndarray) == (dtype == np.float64)
+    np.testing.assert_allclose(p, [4.0, 1.0, 2.0], rtol=1e-6)
+    # depth 1 is the viewing ray at z = 1; a second call under jit gives the same numbers.
+    ray = jax.jit(geometry.pixel_to_cam)(jnp.asarray(rc), 1.0, jnp.asarray(K))
+    np.testing.assert_allclose(ray, [2.0, 0.5, 1.0], rtol=1e-6)
+
+
+@pytest.mark.parametrize("cast, dtype", _BACKENDS)
+def test_depth_points_and_normals_of_a_plane(cast, dtype):
+    # A 3 x 4 depth map of the plane z = 2 with f = 1, c = 0: pixel (r, c) centre lifts to
+    # ((c + 0.5) * 2, (r + 0.5) * 2, 2); its normal faces the camera (0, 0, -1), also on the
+    # border (one-sided differences), and (0, 0, 1) seen from behind (eye at z = 5).
+    depth, K, eye = cast(np.full((3, 4), 2.0), np.eye(3), np.zeros(3))
+    p = geometry.depth_points(depth, K)
+    assert p.shape == (3, 4, 3) and p.dtype == dtype
+    np.testing.assert_allclose(p[2, 1], [3.0, 5.0, 2.0])
+    n, ok = geometry.surface_normals(p, eye)
+    assert n.dtype == dtype and bool(np.all(ok))
+    np.testing.assert_allclose(n, np.broadcast_to([0.0, 0.0, -1.0], (3, 4, 3)), atol=1e-7)
+    n_back, _ = geometry.surface_normals(p, eye + np.array([0.0, 0.0, 5.0], dtype))
+    np.testing.assert_allclose(n_back[..., 2], 1.0)
+    # World frame: the camera moved 1 m along +x: points shift, normals do not.
+    W = np.eye(4)
+    W[0, 3] = 1.0
+    pw = geometry.depth_points(depth, K, cast(W)[0])
+    np.testing.assert_allclose(pw[2, 1], [4.0, 5.0, 2.0])
+    # All points equal: degenerate, flagged.
+    _, ok0 = geometry.surface_normals(cast(np.ones((3, 4, 3)))[0], eye)
+    assert not bool(np.any(ok0))
+
+
+@pytest.mark.parametrize("cast, dtype", _BACKENDS)
+def test_approach_perpendicular_move_direction_hand_worked(cast, dtype):
+    normal, noise = cast(np.array([0.0, 0.0, 1.0]), np.array([0.05, 0.0, 0.0]))
+    z = geometry.approach_axis(normal, noise)  # (0.05, 0, -1) / sqrt(1.0025)
+    assert z.dtype == dtype
+    np.testing.assert_allclose(z, np.array([0.05, 0.0, -1.0]) / np.sqrt(1.0025), rtol=1e-6)
+    v, zz = cast(np.array([[3.0, 4.0, 5.0], [1.0, 1.0, 0.0]]), np.array([[0.0, 0.0, 1.0],
+                                                                       [1.0, 0.0, 0.0]]))
+    np.testing.assert_allclose(geometry.perpendicular(v, zz), [[0.6, 0.8, 0.0], [0, 1.0, 0]],
+                               atol=1e-7)
+    axis, anchor, point = cast(np.array([0.0, 0.0, 1.0]), np.array([1.0, 0.0, 0.0]),
+                               np.array([[3.0, 0.0, 0.5], [1.0, 2.0, 0.0]]))
+    # Hinge about z through (1, 0, 0): z x (2, 0, .5) -> (0, 1, 0); z x (0, 2, 0) -> (-1, 0, 0);
+    # a push (sign -1) reverses them; a slide moves along the axis.
+    hinge = geometry.move_direction(axis, anchor, point, False, -1.0)
+    assert hinge.dtype == dtype
+    np.testing.assert_allclose(hinge, [[0.0, -1.0, 0.0], [1.0, 0.0, 0.0]], atol=1e-7)
+    slide = geometry.move_direction(axis, anchor, point, True, 1.0)
+    np.testing.assert_allclose(slide, [[0.0, 0.0, 1.0]] * 2)
+    jitted = jax.jit(geometry.move_direction)(*(jnp.asarray(x) for x in (axis, anchor, point)),
+                                              jnp.array(False), jnp.float32(-1.0))
+    np.testing.assert_allclose(jitted, hinge, atol=1e-7)

@@ -34,7 +34,7 @@ from pathlib import Path
 import numpy as np
 import trimesh
 
-from crayon_jax import fileio
+from crayon_jax import convex, fileio
 
 
 class MeshError(ValueError):
@@ -330,13 +330,7 @@ def cap_vertices(hull: trimesh.Trimesh, max_vertices: int) -> trimesh.Trimesh:
     v = np.asarray(hull.vertices)
     if len(v) <= max_vertices:
         return hull
-    chosen = list({int(i) for i in np.concatenate([v.argmin(0), v.argmax(0)])})
-    d = np.min(np.linalg.norm(v[:, None] - v[chosen][None], axis=-1), axis=1)
-    while len(chosen) < max_vertices:
-        i = int(d.argmax())
-        chosen.append(i)
-        d = np.minimum(d, np.linalg.norm(v - v[i], axis=1))
-    out = trimesh.convex.convex_hull(v[chosen])
+    out = trimesh.convex.convex_hull(convex.farthest_subset(v, max_vertices))
     # qhull may keep all chosen points; guard against coplanar extras pushing it over.
     return out if len(out.vertices) <= max_vertices else cap_vertices(out, max_vertices - 1)
 

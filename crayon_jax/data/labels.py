@@ -12,6 +12,7 @@ import dataclasses
 import mujoco
 import numpy as np
 
+from crayon_jax import geometry
 from crayon_jax.sim.scene import Scene
 
 VIEW_REASONS = ("ok", "empty_mask", "no_depth", "not_settled")
@@ -35,13 +36,8 @@ class Candidates:
 
 
 def backproject(depth: np.ndarray, K: np.ndarray, world_from_cam: np.ndarray) -> np.ndarray:
-    """World points ``[H, W, 3]`` of every pixel centre (same model as ``geometry.unproject``)."""
-    h, w = depth.shape
-    rr, cc = np.mgrid[:h, :w].astype(np.float64) + 0.5
-    x = (cc - K[0, 2]) / K[0, 0] * depth
-    y = (rr - K[1, 2]) / K[1, 1] * depth
-    pc = np.stack([x, y, depth], -1)
-    return pc @ world_from_cam[:3, :3].T + world_from_cam[:3, 3]
+    """World points ``[H, W, 3]`` of every pixel centre (``geometry.depth_points``)."""
+    return geometry.depth_points(depth, K, world_from_cam)
 
 
 def depth_normals(points: np.ndarray, mask: np.ndarray, eye: np.ndarray
@@ -52,30 +48,15 @@ def depth_normals(points: np.ndarray, mask: np.ndarray, eye: np.ndarray
       points: ``[H, W, 3]`` world points; mask ``[H, W]`` bool (the surface to use); eye ``[3]``.
 
     Returns:
-      normals ``[H, W, 3]`` (unit) and ``ok [H, W]``: the pixel and its 4 neighbours lie in the
-      mask (so the differences stay on the same part).
+      normals ``[H, W, 3]`` (unit, ``geometry.surface_normals``) and ``ok [H, W]``: the pixel
+      and its 4 neighbours lie in the mask (so the differences stay on the same part).
     """
     ok = mask.copy()
     ok[1:-1, 1:-1] &= mask[:-2, 1:-1] & mask[2:, 1:-1] & mask[1:-1, :-2] & mask[1:-1, 2:]
     ok[[0, -1], :] = False
     ok[:, [0, -1]] = False
-    du = np.zeros_like(points)
-    dv = np.zeros_like(points)
-    du[:, 1:-1] = points[:, 2:] - points[:, :-2]
-    dv[1:-1] = points[2:] - points[:-2]
-    n = np.cross(du, dv)
-    norm = np.linalg.norm(n, axis=-1, keepdims=True)
-    ok &= norm[..., 0] > 1e-12
-    n = n / np.maximum(norm, 1e-12)
-    flip = np.sum(n * (eye - points), -1) < 0
-    n[flip] *= -1
-    return n, ok
-
-
-def _perp(rng: np.random.Generator, z: np.ndarray) -> np.ndarray:
-    v = rng.normal(size=z.shape)
-    v -= np.sum(v * z, -1, keepdims=True) * z
-    return v / np.linalg.norm(v, axis=-1, keepdims=True)
+    n, nondegenerate = geometry.surface_normals(points, eye)
+    return n, ok & nondegenerate
 
 
 def move_directions(scene: Scene, object_qpos: np.ndarray, points: np.ndarray,
@@ -90,12 +71,7 @@ def move_directions(scene: Scene, object_qpos: np.ndarray, points: np.ndarray,
     mujoco.mj_kinematics(m, d)
     jid = int(np.nonzero(m.jnt_qposadr == scene.target_qadr)[0][0])
     axis, anchor = d.xaxis[jid].copy(), d.xanchor[jid].copy()
-    if scene.target_type == "slide":
-        mv = np.broadcast_to(axis, points.shape).copy()
-    else:
-        mv = np.cross(axis, points - anchor)
-    n = np.linalg.norm(mv, axis=-1, keepdims=True)
-    return mv / np.maximum(n, 1e-12) * task_sign
+    return geometry.move_direction(axis, anchor, points, scene.target_type == "slide", task_sign)
 
 
 def view_candidates(rng: np.random.Generator, scene: Scene, object_qpos: np.ndarray,
@@ -157,8 +133,7 @@ def candidates_at(rng: np.random.Generator, scene: Scene, object_qpos: np.ndarra
     ray = world_from_cam[:3, 3] - contact
     ray /= np.linalg.norm(ray, axis=-1, keepdims=True)
     nrm = np.where(ok[r, c][:, None], normals[r, c], ray)
-    z = -nrm + rng.uniform(-approach_noise, approach_noise, nrm.shape)
-    z /= np.linalg.norm(z, axis=-1, keepdims=True)
-    y = _perp(rng, z)
+    z = geometry.approach_axis(nrm, rng.uniform(-approach_noise, approach_noise, nrm.shape))
+    y = geometry.perpendicular(rng.normal(size=z.shape), z)
     mv = move_directions(scene, object_qpos, contact, task_sign)
     return Candidates(pixel=pixels.astype(np.int32), contact=contact, up=z, forward=y, move=mv)

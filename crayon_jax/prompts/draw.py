@@ -9,9 +9,6 @@ import numpy as np
 from crayon_jax import constants, geometry
 from crayon_jax.types import Camera, Pose, Prompt
 
-_LEVEL_ELEMENTS = {"a": ("contact",), "b": ("contact", "up"), "c": ("contact", "up", "forward"),
-                   "d": ("contact", "up", "forward", "move")}
-
 
 def prompt_from_pose(pose: Pose, camera: Camera) -> Prompt:
     """The 2D prompt of a world-frame pose seen by a camera (PROTOCOL.md §6).
@@ -88,7 +85,7 @@ def draw_prompt(rgb: np.ndarray, prompt: Prompt, level: str = "d") -> np.ndarray
     Returns:
       ``[H, W, 3]`` uint8 image with the crayons drawn.
     """
-    if level not in _LEVEL_ELEMENTS:
+    if level not in constants.LEVEL_STROKES:
         raise ValueError(f"unknown prompt level {level!r}; expected one of a, b, c, d")
     rgb = np.asarray(rgb)
     if rgb.ndim != 3 or rgb.shape[-1] != 3 or rgb.dtype != np.uint8:
@@ -99,12 +96,12 @@ def draw_prompt(rgb: np.ndarray, prompt: Prompt, level: str = "d") -> np.ndarray
     c = np.asarray(prompt.contact_px, np.float64)
     if c.shape != (2,):
         raise ValueError(f"draw_prompt draws one prompt; contact_px has shape {c.shape}")
-    elements = _LEVEL_ELEMENTS[level]
+    elements = constants.LEVEL_STROKES[level]
     if valid[0]:
         center = (int(np.floor(c[1])), int(np.floor(c[0])))
         cv2.circle(img, center, constants.DOT_RADIUS_PX, constants.COLORS["contact"], -1,
                    lineType=cv2.LINE_8)
-    for i, name in enumerate(("up", "forward", "move"), start=1):
+    for i, name in enumerate(constants.STROKES, start=1):
         if name in elements and valid[i]:
             off = np.asarray(getattr(prompt, f"{name}_px"), np.float64)
             draw_stroke(img, c, off, constants.COLORS[name], constants.STROKE_WIDTH_PX)

@@ -421,9 +421,8 @@ def _forbidden_near(cls: np.ndarray, vis: np.ndarray, k: int, protocol_order: bo
 
 
 def _level_of(found: dict[str, bool]) -> str:
-    key = (found["up"], found["forward"], found["move"])
-    return {(False, False, False): "a", (True, False, False): "b", (True, True, False): "c",
-            (True, True, True): "d"}.get(key, "")
+    shown = tuple(s for s in constants.STROKES if found[s])
+    return next((lv for lv, st in constants.LEVEL_STROKES.items() if st == shown), "")
 
 
 def extract_prompt(rgb, cfg: ExtractConfig = ExtractConfig()) -> tuple[Prompt, ExtractionReport]:

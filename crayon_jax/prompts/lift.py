@@ -82,16 +82,8 @@ def depth_normals(depth_map: jax.Array, K: jax.Array) -> jax.Array:
     Returns:
       unit normals ``[H, W, 3]`` (OpenCV camera frame).
     """
-    h, w = depth_map.shape
-    rr, cc = jnp.mgrid[:h, :w]
-    rr, cc = rr + 0.5, cc + 0.5
-    x = (cc - K[0, 2]) / K[0, 0] * depth_map
-    y = (rr - K[1, 2]) / K[1, 1] * depth_map
-    p = jnp.stack([x, y, depth_map], -1)
-    du = jnp.gradient(p, axis=1)
-    dv = jnp.gradient(p, axis=0)
-    n = geometry.normalize(jnp.cross(du, dv))
-    return jnp.where(jnp.sum(n * p, -1, keepdims=True) > 0, -n, n)
+    depth_map, K = jnp.asarray(depth_map), jnp.asarray(K)
+    return geometry.surface_normals(geometry.depth_points(depth_map, K), 0.0)[0]
 
 
 def rotation_from_directions(z_cam: jax.Array, y_cam: jax.Array, camera: Camera,
@@ -144,10 +136,7 @@ def lift_stroke(contact_cam: jax.Array, offset_px: jax.Array, K: jax.Array,
       ray met the sphere).
     """
     rc = geometry.project_cam(contact_cam, K) + offset_px
-    ray = jnp.stack([(rc[..., 1] - K[..., 0, 2]) / K[..., 0, 0],
-                     (rc[..., 0] - K[..., 1, 2]) / K[..., 1, 1],
-                     jnp.ones_like(rc[..., 0])], -1)
-    ray = geometry.normalize(ray)
+    ray = geometry.normalize(geometry.pixel_to_cam(rc, jnp.ones_like(rc[..., 0]), K))
     b = jnp.sum(ray * contact_cam, -1)
     disc = b ** 2 - jnp.sum(contact_cam ** 2, -1) + length ** 2
     root = jnp.sqrt(jnp.maximum(disc, 0.0))
@@ -177,7 +166,7 @@ def move_in_stroke_plane(p_cam: np.ndarray, move_px, K: np.ndarray,
     K = np.asarray(K, np.float64)
     rc = np.asarray(geometry.project_cam(jnp.asarray(p_cam), jnp.asarray(K)), np.float64)
     end = rc + np.asarray(move_px, np.float64)
-    ray_end = np.array([(end[1] - K[0, 2]) / K[0, 0], (end[0] - K[1, 2]) / K[1, 1], 1.0])
+    ray_end = geometry.pixel_to_cam(end, 1.0, K)
     toward = ray_end * p_cam[2] - p_cam  # in the plane, toward the stroke end
     plane_n = np.cross(p_cam, ray_end)
     nn = np.linalg.norm(plane_n)

@@ -23,13 +23,15 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from crayon_jax import constants
+
 BIN_WIDTH = 0.02
 BIN_MIN = -50
 BIN_MAX = 49
 N_BINS = BIN_MAX - BIN_MIN + 1  # 100
 PIXEL_MAX = 335  # largest row/col index at 336 x 336
 
-LEVELS = ("a", "b", "c", "d")  # paper's Input (a)-(d): contact, +z, +y, +moving direction
+LEVELS = constants.LEVELS  # paper's Input (a)-(d): contact, +z, +y, +moving direction
 TASK_VERBS = {"pull": "pulling", "push": "pushing"}
 
 _PREFIX = "Predict the contact point and orientation for {verb} the object."

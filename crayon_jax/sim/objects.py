@@ -24,9 +24,7 @@ from crayon_jax.sim.config import SimConfig
 from crayon_jax.sim.hull_budget import merge_link_hulls
 from crayon_jax.sim.policies import (
     _kinematics,
-    _random_perp,
     draw_object_qpos,
-    move_direction,
     qpos_bounds,
     sample_object_qpos,
     task_signs,
@@ -288,10 +286,10 @@ def surface_pose(key: jax.Array, frames: LinkFrames, points: jax.Array, normals:
     p = jnp.where(facing, 1.0, 1e-6)
     i = jax.random.choice(ks, pts.shape[0], p=p / p.sum())
     contact, normal = pts[i], nrm[i]
-    z = geometry.normalize(-normal + jax.random.uniform(kz, (3,), minval=-approach_noise,
-                                                        maxval=approach_noise))
-    y = _random_perp(ky, z)
-    mdir = move_direction(frames.axis, frames.anchor, contact, slide, task_sign)
+    z = geometry.approach_axis(normal, jax.random.uniform(kz, (3,), minval=-approach_noise,
+                                                          maxval=approach_noise))
+    y = geometry.perpendicular(jax.random.normal(ky, (3,)), z)
+    mdir = geometry.move_direction(frames.axis, frames.anchor, contact, slide, task_sign)
     return Pose(contact=contact, up=z, forward=y, move_dir=mdir), cam
 
 

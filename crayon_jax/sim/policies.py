@@ -71,8 +71,7 @@ def _kinematics(scene: Scene, object_qpos: jax.Array) -> mjx.Data:
 
 
 def _random_perp(key: jax.Array, z: jax.Array) -> jax.Array:
-    v = jax.random.normal(key, (3,))
-    return geometry.normalize(v - (v @ z) * z)
+    return geometry.perpendicular(jax.random.normal(key, (3,)), z)
 
 
 def joint_move_dir(scene: Scene, d: mjx.Data, point: jax.Array, task_sign) -> jax.Array:
@@ -81,17 +80,8 @@ def joint_move_dir(scene: Scene, d: mjx.Data, point: jax.Array, task_sign) -> ja
     Prismatic: the joint axis; revolute: the arc tangent axis x (point - anchor).
     """
     jid = _jid(scene, scene.target_qadr)
-    return move_direction(d.xaxis[jid], d.xanchor[jid], point, scene.target_type == "slide",
-                          task_sign)
-
-
-def move_direction(axis: jax.Array, anchor: jax.Array, point: jax.Array, slide,
-                   task_sign) -> jax.Array:
-    """Opening direction (x task sign) of ``point`` ``[3]`` moved by a joint ``axis`` ``[3]``
-    through ``anchor`` ``[3]``: the axis if ``slide`` (a bool, may be traced), else the arc
-    tangent axis x (point - anchor). Returns ``[3]``."""
-    arc = geometry.normalize(jnp.cross(axis, point - anchor))
-    return jnp.where(slide, axis, arc) * task_sign
+    return geometry.move_direction(d.xaxis[jid], d.xanchor[jid], point,
+                                   scene.target_type == "slide", task_sign)
 
 
 def gt_trial(key: jax.Array, scene: Scene, handle: HandleInfo, task_sign: float,
@@ -120,8 +110,8 @@ def gt_trial(key: jax.Array, scene: Scene, handle: HandleInfo, task_sign: float,
     local = (jnp.asarray(handle.center) + u * jnp.asarray(handle.bar_axis)) * s
     contact = pos + rot @ local
     normal = rot @ jnp.asarray(handle.normal)
-    z = geometry.normalize(-normal + jax.random.uniform(kz, (3,), minval=-approach_noise,
-                                                        maxval=approach_noise))
+    z = geometry.approach_axis(normal, jax.random.uniform(kz, (3,), minval=-approach_noise,
+                                                          maxval=approach_noise))
     bar = rot @ jnp.asarray(handle.bar_axis)
     y = geometry.normalize(jnp.cross(z, bar))
     y = jnp.where(jax.random.bernoulli(ky), y, -y)
@@ -141,7 +131,7 @@ def suction_trial(key: jax.Array, scene: Scene, handle: HandleInfo, task_sign: f
     rot, pos = d.xmat[b], d.xpos[b]
     contact = pos + rot @ (jnp.asarray(handle.face_center) * scene.scale)
     normal = rot @ jnp.asarray(handle.face_normal)
-    z = geometry.normalize(-normal + jax.random.uniform(kz, (3,), minval=-0.05, maxval=0.05))
+    z = geometry.approach_axis(normal, jax.random.uniform(kz, (3,), minval=-0.05, maxval=0.05))
     y = _random_perp(ky, z)
     mdir = joint_move_dir(scene, d, contact, task_sign)
     cam = geometry.sample_camera(kcam, scene.scale)

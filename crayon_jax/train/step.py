@@ -13,12 +13,11 @@ import optax
 from flax import nnx, struct
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
-from crayon_jax import losses
+from crayon_jax import constants, losses
 from crayon_jax.model import decode, heads
 from crayon_jax.model.config import ModelConfig
 from crayon_jax.model.freeze import split_trainable
 from crayon_jax.model.tokenizer import get_tokenizer
-from crayon_jax.prompts import templates  # text source of truth, read by model/ and losses too
 from crayon_jax.types import Observation, Prompt
 
 
@@ -80,7 +79,7 @@ def batch_from_loader(batch: Mapping, max_prompt_len: int) -> TrainBatch:
     mask = np.concatenate([pmask, np.ones_like(ans, bool)], 1)
     # Level (a) shows the dot only, (b) + red, (c) + green, (d) + yellow: L_P compares only
     # the strokes that were drawn.
-    shown = np.array([[True] + [templates.LEVELS.index(str(lv)) >= i for i in (1, 2, 3)]
+    shown = np.array([[True] + [s in constants.LEVEL_STROKES[str(lv)] for s in constants.STROKES]
                       for lv in batch["level"]])
     f32 = lambda k: jnp.asarray(np.asarray(batch[k], np.float32))  # noqa: E731
     prompt = Prompt(contact_px=f32("contact_px"), up_px=f32("up_px"),

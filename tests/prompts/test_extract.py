@@ -8,9 +8,9 @@ import numpy as np
 import pytest
 
 from crayon_jax import constants, geometry
+from crayon_jax.eval import extraction
 from crayon_jax.prompts import draw, extract
 from crayon_jax.types import Camera, Pose, Prompt
-from experiments import extract_eval
 
 F = constants.FOCAL_PX
 needs_gl = pytest.mark.skipif(os.environ.get("MUJOCO_GL") not in ("egl", "osmesa"),
@@ -25,7 +25,7 @@ def _prompt(contact, up, fwd, move, valid=(True, True, True, True)):
 
 
 def _angle(a, b):
-    return extract_eval.angle_deg(np.asarray(a, np.float64), np.asarray(b, np.float64))
+    return extraction.angle_deg(np.asarray(a, np.float64), np.asarray(b, np.float64))
 
 
 def test_hand_worked_prompt_of_test_draw():
@@ -155,11 +155,11 @@ CI_RENDER_IDS = ("40147", "7221", "100189")
 @pytest.fixture(scope="module")
 def ci_views(ci_converted):
     root, _ = ci_converted
-    return extract_eval.render_views(root, CI_RENDER_IDS, views_per_object=2, seed=3)
+    return extraction.render_views(root, CI_RENDER_IDS, views_per_object=2, seed=3)
 
 
 def _check_bounds(records, contact_max):
-    summ = extract_eval.summarize(records)
+    summ = extraction.summarize(records)
     for level in "abcd":
         s = summ[level]
         assert s["raised"] == 0, level
@@ -173,7 +173,7 @@ def _check_bounds(records, contact_max):
 
 @needs_gl
 def test_round_trip_on_renders_protocol_strokes(ci_views):
-    recs = extract_eval.round_trip(ci_views, n_prompts=36, seed=11)
+    recs = extraction.round_trip(ci_views, n_prompts=36, seed=11)
     assert len({r["prompt"] for r in recs}) == 36
     # The protocol dot is centred on the contact's pixel: the contact is found in it.
     _check_bounds(recs, contact_max=0.75)
@@ -182,5 +182,5 @@ def test_round_trip_on_renders_protocol_strokes(ci_views):
 @needs_gl
 def test_round_trip_on_renders_hand_drawn_strokes(ci_views):
     # width 3.5-7 px, colours +-20 per channel, strokes starting 0-4 px from the contact
-    recs = extract_eval.round_trip(ci_views, n_prompts=36, seed=12, hand=True)
+    recs = extraction.round_trip(ci_views, n_prompts=36, seed=12, hand=True)
     _check_bounds(recs, contact_max=1.5)
