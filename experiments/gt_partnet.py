@@ -8,7 +8,8 @@ state settled first; contact on the movable link facing the camera, z = -normal 
 M = opening/closing direction, mixed pull/push), strict preset, native backend. A joint
 "succeeds" when at least one of its GT trials succeeds (labelling by search, PROTOCOL.md §4);
 the success rate is reported too.
-Writes ``<out>/gt_partnet.json`` and prints a per-category table. Resumable: finished
+Writes ``<out>/gt_partnet.json``, the per-category table with Wilson intervals
+(``gt_partnet.md``, printed) and its plot (``gt_partnet.png``). Resumable: finished
 objects are kept while the settings that made them (``<out>/gt_partnet.settings.json``:
 trials, seed, contact-pair budget) are the same; other settings recompute every object,
 ``--force`` recomputes the requested ones (a cached error included), and an object that had
@@ -55,6 +56,7 @@ def main(argv=None) -> None:
     from tqdm import tqdm
 
     from crayon_jax.constants import REASONS
+    from crayon_jax.eval.metrics import wilson_interval
     from crayon_jax.sim import config, native, objects
 
     out_path = out_dir / "gt_partnet.json"
@@ -116,12 +118,24 @@ def main(argv=None) -> None:
             c[0] += 1
             c[1] += any(r["any"] for r in rs)
             c[2] += max(r["rate"] for r in rs)
-    tot = [sum(v[i] for v in per_cat.values()) for i in range(3)]
-    print(f"{'category':18s} {'joints':>6s} {'succeed':>8s} {'mean best rate':>15s}")
-    for cat, (n, k, r) in sorted(per_cat.items()):
-        print(f"{cat:18s} {n:6d} {k / n:8.2f} {r / n:15.2f}")
-    if tot[0]:
-        print(f"{'all':18s} {tot[0]:6d} {tot[1] / tot[0]:8.2f} {tot[2] / tot[0]:15.2f}")
+    rows = sorted(per_cat.items())
+    if rows:
+        rows.append(("all", [sum(v[i] for _, v in rows) for i in range(3)]))
+    ci = {cat: wilson_interval(k, n) for cat, (n, k, _) in rows}
+    lines = ["| category | joints | succeed | 95% CI | mean best rate |", "|---|---|---|---|---|"]
+    lines += [f"| {cat} | {n} | {k / n:.2f} | {ci[cat][0]:.2f}-{ci[cat][1]:.2f} | {r / n:.2f} |"
+              for cat, (n, k, r) in rows]
+    print("\n".join(lines))
+    write_atomic(out_dir / "gt_partnet.md", (
+        f"GT trials ({a.trials} per joint and mode, strict preset, native): a joint succeeds "
+        "when any of its trials does.\n\n" + "\n".join(lines) + "\n").encode())
+    if rows:
+        from experiments._plots import rate_bars
+
+        rate_bars([cat for cat, _ in rows], [k / n for _, (n, k, _) in rows],
+                  [ci[cat][0] for cat, _ in rows], [ci[cat][1] for cat, _ in rows],
+                  out_dir / "gt_partnet.png", f"joints with a GT success ({a.trials} trials "
+                  "per joint and mode)", ylabel="share of joints (95% Wilson CI)")
     errors = {k: v["error"] for k, v in done.items() if "error" in v}
     print(f"objects: {len(done)}, errors: {len(errors)} {errors if errors else ''}")
     failed = [(k, r) for k, v in done.items() for r in v.get("joints", []) if "error" in r]

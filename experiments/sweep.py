@@ -19,27 +19,13 @@ from experiments._env import enable_compile_cache, write_atomic
 
 
 def _plot(rows, path) -> None:
-    import matplotlib
+    from experiments._plots import rate_bars
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    labels = [f"{r['scene'].split('@')[0]}\n{r['policy']}" for r in rows]
-    rate = [r["rate"] for r in rows]
-    err = [[r["rate"] - r["ci95"][0] for r in rows], [r["ci95"][1] - r["rate"] for r in rows]]
-    fig, ax = plt.subplots(figsize=(1.4 * len(rows) + 2, 3.2))
-    ax.bar(range(len(rows)), rate, yerr=err, capsize=4,
-           color=["tab:green" if r["policy"] == "gt" else "tab:gray" for r in rows])
-    ax.set_xticks(range(len(rows)), labels, fontsize=7)
-    ax.set_ylim(0, 1.05)
-    ax.set_ylabel("success (95% Wilson CI)")
-    ax.set_title(f"{rows[0]['preset']} preset, {rows[0]['backend']} backend")
-    fig.tight_layout()
-    from crayon_jax import fileio
-
-    with fileio.atomic_open(path) as f:  # the user's default mode (a temp file's was 0600)
-        fig.savefig(f, dpi=110, format="png")
-    plt.close(fig)
+    rate_bars([f"{r['scene'].split('@')[0]}\n{r['policy']}" for r in rows],
+              [r["rate"] for r in rows], [r["ci95"][0] for r in rows],
+              [r["ci95"][1] for r in rows], path,
+              f"{rows[0]['preset']} preset, {rows[0]['backend']} backend",
+              colors=["tab:green" if r["policy"] == "gt" else "tab:gray" for r in rows])
 
 
 def main(argv=None) -> None:

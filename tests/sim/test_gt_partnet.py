@@ -49,3 +49,5 @@ def test_cache_is_keyed_by_settings_and_force_clears_errors(tmp_path):
     assert all("error" not in r and sum(r["reasons"].values()) == 3 for r in rows)
     plant_error()
     assert all("error" not in r for r in run("--trials", "3", "--force"))
+    assert "| Door | 1 |" in (out / "gt_partnet.md").read_text()  # table with intervals
+    assert (out / "gt_partnet.png").stat().st_size > 1000  # and its plot
