@@ -11,6 +11,8 @@ summary (samples per category and split, yield, reason counts) is printed and wr
 
 from __future__ import annotations
 
+import contextlib
+import io
 import json
 
 from experiments import _cli
@@ -44,8 +46,20 @@ def main(argv=None) -> None:
                        "../shared/partnet_mobility --out mjcf_assets)")
     enable_compile_cache()  # $CRAYON_JAX_COMPILE_CACHE=off disables it
 
-    from crayon_jax.data.generate import generate
+    from crayon_jax.data.generate import generate, plan_jobs
 
+    if cfg.source == "partnet" and cfg.objects:
+        from crayon_jax.sim import objects
+
+        have = set(objects.list_assets(a.assets))
+        if not have & set(cfg.objects):
+            _cli.fail(f"--assets {a.assets}: none of the {len(cfg.objects)} objects of data "
+                      f"config {cfg.name!r} is converted there; convert them with crayon-jax "
+                      f"convert ../shared/partnet_mobility --out {a.assets}")
+    # unknown fixtures, no object of the split, ...: found before any job runs (quietly:
+    # generate plans again and names the objects it skips)
+    with _cli.user_errors(f"--config {cfg.name}"), contextlib.redirect_stdout(io.StringIO()):
+        plan_jobs(cfg, a.assets)
     summary = generate(cfg, out, assets_root=a.assets, progress=not a.no_progress,
                        max_jobs=a.max_jobs, log_jobs=a.log_jobs)
     print(json.dumps(summary, indent=1))

@@ -80,6 +80,11 @@ def test_user_errors_are_one_line_with_a_suggestion(capsys, tmp_path):
         (("train", "--data", str(tmp_path / "nodata")), "nodata: no such folder"),
         (("web", "--assets", str(tmp_path), "--ids", "7221"), "7221 not converted"),
         (("actionability", "--object", "cabinet", "--joint", "drawer"), "drawer_slide"),
+        (("actionability", "--object", "99999", "--assets", str(tmp_path)),
+         "no converted object '99999'"),
+        (("gen-data", "--config", "cpu", "--assets", str(tmp_path)), "none of the 82 objects"),
+        (("gen-data", "--config", "paper", "--assets", str(tmp_path)), "no converted object"),
+        (("gen-data", "--set", "objects=cabinet,chset"), "fixture 'chset'"),
     ]
     for argv, want in cases:
         rc, out, err = _in_process(capsys, *argv)
