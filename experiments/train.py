@@ -116,9 +116,15 @@ def _check_data(data: str, cfg) -> None:
     """Fails (exit 2) unless ``data`` is a dataset folder holding what ``cfg`` reads."""
     _cli.check_dir(data, "--data", "make one with crayon-jax gen-data --config debug64 "
                    f"--out {data}")
-    summary = Path(data) / "summary.json"
-    if not cfg.stream and cfg.n_samples and summary.is_file():
-        have = json.loads(summary.read_text()).get("samples", 0)
+    path = Path(data) / "summary.json"
+    summary = json.loads(path.read_text()) if path.is_file() else {}
+    if cfg.stream and summary.get("config") in ("debug", "debug64"):
+        _cli.fail(f"--data {data} was made from the fixtures (data config "
+                  f"{summary['config']!r}); train config {cfg.name!r} streams PartNet train "
+                  "objects and validates on held-out ones: make its data with crayon-jax "
+                  "gen-data --config cpu, or train --config debug on this folder")
+    if not cfg.stream and cfg.n_samples and summary:
+        have = summary.get("samples", 0)
         if have < cfg.n_samples:
             more = "--config debug64" if cfg.name == "debug" else "a larger data config"
             _cli.fail(f"--data {data} has {have} samples; train config {cfg.name!r} reads "

@@ -94,6 +94,19 @@ def test_user_errors_are_one_line_with_a_suggestion(capsys, tmp_path):
         assert "error:" in lines[0] and "Traceback" not in err
 
 
+def test_train_names_a_dataset_that_does_not_fit_its_config(tmp_path, capsys):
+    """Too few samples (debug data for the debug config: 17 < 64) and fixture data for a
+    streamed PartNet config were tracebacks from inside the loop."""
+    data = tmp_path / "data"
+    data.mkdir()
+    for name, n, config, want in (("debug", 17, "debug", "has 17 samples"),
+                                  ("debug64", 74, "cpu", "made from the fixtures")):
+        (data / "summary.json").write_text(f'{{"config": "{name}", "samples": {n}}}')
+        rc, _, err = _in_process(capsys, "train", "--config", config, "--data", str(data),
+                                 "--out", str(tmp_path / "out"))
+        assert rc == 2 and want in err and len(err.strip().splitlines()) == 1, err
+
+
 def test_quiet_start_and_no_traceback_in_a_fresh_process():
     """A user error from a fresh process: one stderr line, nothing on stdout (MJX's "Failed
     to import warp" lines used to come first on every command)."""
