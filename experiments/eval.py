@@ -197,10 +197,10 @@ def main(argv=None) -> None:
         over["views_per_scene"] = a.views
     sets = _cli.overrides(trialset.TrialSetConfig, a.set, "trial-set config")
     with _cli.user_errors("--trialset/--set"):
-        cfg = trialset.get_config(a.trialset, **over, **sets)
+        cfg = trialset.get_config(a.trialset, **{**over, **sets})
         if cfg.source == "fixtures":
-            cfg = trialset.get_config(a.trialset, **{k: v for k, v in over.items()
-                                                     if k == "views_per_scene"}, **sets)
+            cfg = trialset.get_config(a.trialset, **{**{k: v for k, v in over.items()
+                                                        if k == "views_per_scene"}, **sets})
     if cfg.source != "fixtures" and not Path(a.assets).is_dir():
         _fail(f"--assets {a.assets}: no such folder; convert objects first "
               "(crayon-jax convert ../shared/partnet_mobility --out mjcf_assets)")
