@@ -37,17 +37,20 @@ def test_cache_is_keyed_by_settings_and_force_clears_errors(tmp_path):
         gt_partnet.main(["--assets", str(root), "--ids", "9002", "--out", str(out), *extra])
         return json.loads(path.read_text())["9002"]["joints"]
 
-    def plant_error():
-        done = json.loads(path.read_text())
-        done["9002"]["joints"][0]["error"] = "RuntimeError: planted"
-        path.write_text(json.dumps(done))
+    def plant_error(trials):  # a finished object whose first row failed, made by `trials`
+        row = dict(joint="hinge", type="revolute", mode="suction", label=None, rate=0.0,
+                   any=False, reasons={"ok": trials})
+        out.mkdir(exist_ok=True)
+        path.write_text(json.dumps({"9002": dict(category="Door", joints=[
+            row | dict(error="RuntimeError: planted"), row | dict(mode="grasp")])}))
+        (out / gt_partnet.SETTINGS_NAME).write_text(json.dumps(dict(
+            trials=trials, seed=0, link_hulls=None, parent_hulls=None)))
 
-    assert all(sum(r["reasons"].values()) == 2 for r in run("--trials", "2"))
-    plant_error()
+    plant_error(2)
     assert "error" in run("--trials", "2")[0]  # same settings: the cached rows are kept
     rows = run("--trials", "3")  # other settings: recomputed
     assert all("error" not in r and sum(r["reasons"].values()) == 3 for r in rows)
-    plant_error()
+    plant_error(3)
     assert all("error" not in r for r in run("--trials", "3", "--force"))
     assert "| Door | 1 |" in (out / "gt_partnet.md").read_text()  # table with intervals
     assert (out / "gt_partnet.png").stat().st_size > 1000  # and its plot
