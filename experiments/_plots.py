@@ -28,3 +28,17 @@ def rate_bars(labels, rates, lows, highs, path, title: str, ylabel: str = "succe
     with fileio.atomic_open(path) as f:  # the user's default mode (a temp file's is 0600)
         fig.savefig(f, dpi=110, format="png")
     plt.close(fig)
+
+
+def write_gif(strip, path, frame_width: int, fps: float = 8.0) -> None:
+    """Writes a frame strip (``[H, n * frame_width, 3]`` uint8, left to right in time) to
+    ``path`` as a looping GIF, atomically and with the user's default mode."""
+    import numpy as np
+    from PIL import Image
+
+    from crayon_jax import fileio
+
+    frames = [Image.fromarray(f) for f in np.split(strip, strip.shape[1] // frame_width, 1)]
+    with fileio.atomic_open(path) as f:
+        frames[0].save(f, format="GIF", save_all=True, append_images=frames[1:],
+                       duration=int(1000 / fps), loop=0)

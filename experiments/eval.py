@@ -9,8 +9,9 @@ Builds (or reuses) the eval trial set (``--trialset``, stored in ``--trialset-di
 resumable per scene group, and writes into ``--out``: ``table_<preset>.md`` (Table 1 layout with
 trial counts and Wilson 95% intervals, the paper's averages beside ours), ``rows_<preset>.json``
 and ``.csv``, ``reasons_<preset>.md``, ``categories_<preset>.png``, ``error_vs_success.png``,
-``summary.json`` (timings, trial counts, device; ``sweeps.jsonl`` keeps every call's) and the
-per-trial records under ``records/``.
+``summary.json`` (timings, trial counts, device; ``sweeps.jsonl`` keeps every call's), an
+answer grid (``grid.png``), one rollout per policy as a frame strip and a GIF
+(``rollout_<policy>_<level>.png`` / ``.gif``) and the per-trial records under ``records/``.
 """
 
 from __future__ import annotations
@@ -88,6 +89,7 @@ def _media(groups, recs, out: Path, assets, preset: str, gripper: str) -> None:
 
     from crayon_jax.eval import harness
     from crayon_jax.types import Pose
+    from experiments._plots import write_gif
 
     harness.sample_grid(groups, out, out / "grid.png", assets)
     by_key = {(g.object_id, g.joint): g for g in groups}
@@ -106,8 +108,9 @@ def _media(groups, recs, out: Path, assets, preset: str, gripper: str) -> None:
             continue
         p = r["pred_pose"][i]
         pose = Pose(contact=p[0], up=p[1], forward=p[2], move_dir=p[3])
-        strip = harness.trial_frames(g, i, pose, preset, assets, gripper=gripper)
+        strip = harness.trial_frames(g, i, pose, preset, assets, gripper=gripper, crop=224)
         cv2.imwrite(str(out / f"rollout_{name}.png"), cv2.cvtColor(strip, cv2.COLOR_RGB2BGR))
+        write_gif(strip, out / f"rollout_{name}.gif", frame_width=224)  # the same, as a video
         done.add(name)
 
 

@@ -131,3 +131,6 @@ def test_no_data_block_runs_as_written(tmp_path):
         r = subprocess.run(cmd, cwd=tmp_path, env=env, capture_output=True, text=True,
                            timeout=900)
         assert r.returncode == 0, f"{' '.join(cmd)}:\n{r.stderr[-3000:]}"
+    runs = tmp_path / "runs"  # the pictures a user looks at
+    assert list((runs / "eval").glob("rollout_*.gif")) and (runs / "eval" / "grid.png").is_file()
+    assert list((runs / "actionability").glob("*.png"))
