@@ -48,6 +48,8 @@ class ModelConfig:
         NVIDIA GPUs and bf16 only). Not part of the param tree: a checkpoint loads under any.
       trainable: regex over param paths selecting what a training step updates.
       w_text, w_proj, w_ortho: loss weights (paper: 0.4 L_T + 0.3 L_P + 0.3 L_O).
+      copy_head: a pointer-generator output that can copy earlier number tokens of the text
+        (``vla.VLA``; params ``copy/...``); copy_dim: its query/key width.
     """
 
     name: str = "tiny"
@@ -72,6 +74,8 @@ class ModelConfig:
     w_text: float = 0.4
     w_proj: float = 0.3
     w_ortho: float = 0.3
+    copy_head: bool = False
+    copy_dim: int = 32
 
     def __post_init__(self):
         from crayon_jax.model.layers import ATTN_IMPLS

@@ -7,7 +7,8 @@ import jax.numpy as jnp
 from flax import nnx, struct
 
 from crayon_jax.model.config import ModelConfig
-from crayon_jax.model.layers import DecoderBlock, Dense, RMSNorm, ViT, _normal
+from crayon_jax.model.layers import _NEG, DecoderBlock, Dense, RMSNorm, ViT, _normal
+from crayon_jax.model.tokenizer import NUM_MAX, NUM_MIN, get_tokenizer
 
 
 @struct.dataclass
@@ -20,12 +21,16 @@ class DecodeState:
       key_mask: ``[B, M + S]`` slots holding real keys (image slots True, prompt padding and
         unwritten slots False).
       next_pos: ``[B]`` RoPE position of the next token (real tokens so far).
+      copy_k: ``[B, S, C]`` copy-head keys of the text slots (``C = 0`` without a copy head).
+      copy_ids: ``[B, S]`` int32 token ids of the text slots (what the copy head copies).
     """
 
     k: tuple
     v: tuple
     key_mask: jax.Array
     next_pos: jax.Array
+    copy_k: jax.Array
+    copy_ids: jax.Array
 
 
 def positions_from_mask(mask: jax.Array, offset: jax.Array | int = 0) -> jax.Array:
@@ -39,7 +44,15 @@ class VLA(nnx.Module):
 
     Param tree: ``vit/...``, ``lm/embed``, ``lm/blocks/<i>/{attn,mlp}/...`` (LoRA leaves
     ``lora_a``/``lora_b``; prompt adapter ``attn/adapter_prompt``/``attn/adapter_gate``),
-    ``lm/norm``, ``lm/head``.
+    ``lm/norm``, ``lm/head``, and with ``cfg.copy_head`` ``copy/{q,k,gate}``.
+
+    Copy head (``cfg.copy_head``, a pointer-generator output): the next-token distribution
+    is ``g * softmax(head(h)) + (1 - g) * sum_j a_j [id_j = v]``, where ``a`` attends from the
+    current position over the earlier number tokens of the text (prompt and answer so far) and
+    ``g = sigmoid(gate(h))``. The answer copies the question's contact pixel; a pretrained LLM
+    (the paper's LLaMA) brings induction heads for that, a small LM trained from scratch forms
+    them late or not at all (RESULTS.md, Training). Its output is returned as log-probabilities
+    in place of logits: every consumer takes softmax / log_softmax / argmax of them.
     """
 
     def __init__(self, cfg: ModelConfig, rngs: nnx.Rngs):
@@ -60,7 +73,14 @@ class VLA(nnx.Module):
             norm=RMSNorm(cfg.lm_dim, dtype),
             head=Dense(cfg.lm_dim, cfg.vocab_size, rngs=rngs, dtype=dtype),
         )
+        if cfg.copy_head:
+            c = cfg.copy_dim
+            self.copy = nnx.Dict(q=Dense(cfg.lm_dim, c, rngs=rngs),
+                                 k=Dense(cfg.lm_dim, c, rngs=rngs),
+                                 gate=Dense(cfg.lm_dim, 1, rngs=rngs, bias=True))
         self.dtype = dtype
+        tok = get_tokenizer()
+        self._num_ids = (tok.number_id(NUM_MIN), tok.number_id(NUM_MAX))
 
     # -- pieces --------------------------------------------------------------------------------
     def encode_image(self, image: jax.Array) -> jax.Array:
@@ -77,9 +97,49 @@ class VLA(nnx.Module):
         for blk, kv in zip(self.lm["blocks"], kvs, strict=True):
             x, kv = blk(x, positions, key_mask, kv, start)
             new.append(kv)
-        x = x[:, logits_from:]
-        logits = self.lm["head"](self.lm["norm"](x)).astype(jnp.float32)
-        return logits, new
+        h = self.lm["norm"](x)
+        logits = self.lm["head"](h[:, logits_from:]).astype(jnp.float32)
+        return logits, new, h
+
+    def _copy_mix(self, h, logits, state: DecodeState, text_start, tokens, mask, logits_from):
+        """Pointer-generator mix of the head's logits with copies of earlier number tokens.
+
+        Args:
+          h: ``[B, T, D]`` final hidden states of the chunk; logits: ``[B, T', V]`` of its
+            last ``T'`` positions (``T' = T - logits_from``, or 1 for ``-1``).
+          state: the cache before this chunk; text_start: the chunk's first text slot.
+          tokens, mask: ``[B, T]`` the chunk.
+
+        Returns:
+          ``([B, T', V]`` log-probabilities, copy_k ``[B, S, C]``, copy_ids ``[B, S]``).
+        """
+        if not self.cfg.copy_head:
+            return logits, state.copy_k, state.copy_ids
+        T = tokens.shape[1]
+        first = T + logits_from if logits_from < 0 else logits_from
+        ck = jax.lax.dynamic_update_slice_in_dim(
+            state.copy_k, self.copy["k"](h).astype(jnp.float32), text_start, axis=1)
+        ids = jax.lax.dynamic_update_slice_in_dim(state.copy_ids, tokens, text_start, axis=1)
+        hq = h[:, first:]
+        q = self.copy["q"](hq).astype(jnp.float32)
+        S = ids.shape[1]
+        slot = jnp.arange(S)
+        written = jax.lax.dynamic_update_slice_in_dim(
+            state.key_mask[:, self.cfg.n_patches:], mask, text_start, axis=1)
+        lo, hi = self._num_ids
+        ok = written & (ids >= lo) & (ids <= hi)  # [B, S]
+        qpos = text_start + first + jnp.arange(T - first)  # text slot of each query row
+        ok = ok[:, None, :] & (slot[None, None, :] <= qpos[None, :, None])  # [B, T', S]
+        s = jnp.einsum("btc,bsc->bts", q, ck) / jnp.sqrt(float(q.shape[-1]))
+        a = jax.nn.softmax(jnp.where(ok, s, _NEG), axis=-1) * ok
+        p_copy = jnp.einsum("bts,bsv->btv", a, jax.nn.one_hot(ids, logits.shape[-1]))
+        any_ok = ok.any(-1, keepdims=True)
+        g = self.copy["gate"](hq).astype(jnp.float32)
+        log_g = jnp.where(any_ok, jax.nn.log_sigmoid(g), 0.0)
+        log_1mg = jnp.where(any_ok, jax.nn.log_sigmoid(-g), -jnp.inf)
+        mixed = jnp.logaddexp(log_g + jax.nn.log_softmax(logits, axis=-1),
+                              log_1mg + jnp.log(jnp.maximum(p_copy, 1e-30)))
+        return mixed, ck, ids
 
     # -- teacher forcing -----------------------------------------------------------------------
     def __call__(self, image: jax.Array, tokens: jax.Array, token_mask: jax.Array,
@@ -112,13 +172,16 @@ class VLA(nnx.Module):
         mem = self.encode_image(image)
         B, M = mem.shape[:2]
         cfg = self.cfg
+        c = cfg.copy_dim if cfg.copy_head else 0
         pad = jnp.zeros((B, cache_len, cfg.lm_heads, cfg.lm_dim // cfg.lm_heads), self.dtype)
         kv = [tuple(jnp.concatenate([a.astype(self.dtype), pad], axis=1) for a in layer)
               for layer in self.memory_kv(mem)]
         return DecodeState(k=tuple(a for a, _ in kv), v=tuple(b for _, b in kv),
                            key_mask=jnp.concatenate([jnp.ones((B, M), bool),
                                                      jnp.zeros((B, cache_len), bool)], axis=1),
-                           next_pos=jnp.zeros((B,), jnp.int32))
+                           next_pos=jnp.zeros((B,), jnp.int32),
+                           copy_k=jnp.zeros((B, cache_len, c), jnp.float32),
+                           copy_ids=jnp.zeros((B, cache_len), jnp.int32))
 
     def extend(self, state: DecodeState, tokens: jax.Array, mask: jax.Array, start,
                logits_from: int = 0) -> tuple[jax.Array, DecodeState]:
@@ -137,8 +200,11 @@ class VLA(nnx.Module):
         slot = self.cfg.n_patches + start
         key_mask = jax.lax.dynamic_update_slice_in_dim(state.key_mask, mask, slot, axis=1)
         pos = positions_from_mask(mask, state.next_pos)
-        logits, kvs = self._run(tokens, pos, key_mask, list(zip(state.k, state.v, strict=True)),
-                                slot, logits_from)
+        logits, kvs, h = self._run(tokens, pos, key_mask,
+                                   list(zip(state.k, state.v, strict=True)), slot, logits_from)
+        logits, copy_k, copy_ids = self._copy_mix(h, logits, state, start, tokens, mask,
+                                                  logits_from)
         return logits, DecodeState(
             k=tuple(c[0] for c in kvs), v=tuple(c[1] for c in kvs), key_mask=key_mask,
-            next_pos=state.next_pos + mask.sum(-1).astype(jnp.int32))
+            next_pos=state.next_pos + mask.sum(-1).astype(jnp.int32), copy_k=copy_k,
+            copy_ids=copy_ids)

@@ -229,6 +229,17 @@ CONFIGS["cpu_mixed"] = _cpu_variant(
         "for the prompt-level study (experiments.studies level). Not measured yet.")
 
 
+# Stage 1 from scratch on every prompt level with a copy head (model.vla: pointer-generator
+# output over the text's number tokens). Without it the copy of the question's contact pixel
+# formed in 1 of 4 runs of cpu / no_prompt (seed luck) and cpu_mixed, continued from the one
+# that had it, copied at levels b and d only; the copy head is there from step 0.
+CONFIGS["cpu_copy"] = _cpu_variant(
+    "cpu_copy", level="mixed", model_overrides={"copy_head": True},
+    doc="nice -n 5 python -m experiments.train --config cpu_copy --data runs/data_cpu --out "
+        "runs/train_cpu_copy: stage 1 of the cpu model with the copy head, from scratch, "
+        "levels a-d mixed (validation at d). Not measured yet.")
+
+
 # The paper's "w/o visual prompt" ablation: cpu on the clean renders. The shards store the
 # render without crayons ("rgb") and the loader draws the level's prompt per batch, so
 # nothing is regenerated: visual_prompt=False skips the drawing (training and validation).

@@ -12,8 +12,10 @@ from synth import synth_samples
 
 from crayon_jax.model import config as mc
 from crayon_jax.model import decode, layers
+from crayon_jax.model import tokenizer as tk
 from crayon_jax.model.freeze import path_str, trainable_paths
 from crayon_jax.model.policy import make_policy_fn
+from crayon_jax.model.tokenizer import get_tokenizer
 from crayon_jax.train.step import LossWeights, batch_from_loader, make_train_step
 from crayon_jax.types import PosePrediction
 
@@ -210,3 +212,51 @@ def test_merge_lora_folds_adapters():
     a = make_policy_fn(model, fold_lora=False)(obs).answer_tokens
     b = make_policy_fn(model)(obs).answer_tokens
     np.testing.assert_array_equal(a, b)
+
+
+COPY = dataclasses.replace(TINY, vit_depth=1, lm_depth=1, copy_head=True)
+
+
+def test_copy_head_cached_decode_matches_teacher_forcing():
+    model = COPY.create(jax.random.key(1))
+    obs = COPY.fake_obs(2)
+    L = obs.tokens.shape[1]
+    ans = make_policy_fn(model)(obs).answer_tokens
+    np.testing.assert_array_equal(ans, make_policy_fn(model, stepwise=True)(obs).answer_tokens)
+    seq = jnp.concatenate([obs.tokens, ans], 1)
+    mask = jnp.concatenate([obs.token_mask, jnp.ones(ans.shape, bool)], 1)
+    full = model(obs.image, seq, mask)
+    np.testing.assert_allclose(np.exp(full).sum(-1), 1.0, atol=1e-5)  # log-probabilities
+    state = model.init_state(obs.image, seq.shape[1])
+    lg1, state = model.extend(state, obs.tokens, obs.token_mask, 0)
+    lg2, state = model.extend(state, ans[:, :5], jnp.ones((2, 5), bool), L)
+    np.testing.assert_allclose(lg1[:, -1], full[:, L - 1], rtol=1e-4, atol=1e-4)
+    np.testing.assert_allclose(lg2, full[:, L:L + 5], rtol=1e-4, atol=1e-4)
+
+
+def test_copy_head_hand_worked():
+    """Gate shut (bias -60) and a zero query: each row's distribution is the histogram of the
+    number tokens among the real tokens up to it (before the first number: the plain head's
+    softmax); gate open (+60): the plain head's softmax everywhere."""
+    tok = get_tokenizer()
+    lo, hi = tok.number_id(tk.NUM_MIN), tok.number_id(tk.NUM_MAX)
+    model = COPY.create(jax.random.key(2))
+    # the copy head is built after every other param: the same key gives the same base
+    plain = dataclasses.replace(COPY, copy_head=False).create(jax.random.key(2))
+    obs = COPY.fake_obs(2, key=jax.random.key(4))
+    base = np.asarray(jax.nn.softmax(plain(obs.image, obs.tokens, obs.token_mask), -1))
+    model.copy["q"].kernel[...] = jnp.zeros_like(model.copy["q"].kernel[...])
+    model.copy["gate"].bias[...] = jnp.full((1,), -60.0)
+    p = np.exp(np.asarray(model(obs.image, obs.tokens, obs.token_mask)))
+    ids, mask = np.asarray(obs.tokens), np.asarray(obs.token_mask)
+    is_num = mask & (ids >= lo) & (ids <= hi)
+    for b in range(2):
+        first = int(np.argmax(is_num[b]))
+        np.testing.assert_allclose(p[b, first - 1], base[b, first - 1], atol=1e-5)
+        for t in (first, first + 3, ids.shape[1] - 1):
+            prev = ids[b, :t + 1][is_num[b, :t + 1]]
+            want = np.bincount(prev, minlength=p.shape[-1]) / len(prev)
+            np.testing.assert_allclose(p[b, t], want, atol=1e-6)
+    model.copy["gate"].bias[...] = jnp.full((1,), 60.0)
+    np.testing.assert_allclose(np.exp(np.asarray(model(obs.image, obs.tokens, obs.token_mask))),
+                               base, atol=1e-5)
