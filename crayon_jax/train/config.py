@@ -179,16 +179,6 @@ CONFIGS["cpu_adapt"] = _cpu_variant(
         "runs/train_cpu_adapt (after cpu): stage 2 on the cpu base, 300 steps in 2.7 min on "
         "cpu-2core (2026-12-17); validation contact 8.6 %, z / y / moving 69.9 / 40.6 / "
         "72.3 %, all four 3.1 %: no better than stage 1 (RESULTS.md).")
-# Loss ablations of stage 1 (paper Table 4 style): L_T only, L_T + L_O, all three (= cpu).
-for _name, _mo in (("lt", {"w_proj": 0.0, "w_ortho": 0.0}), ("lt_lo", {"w_proj": 0.0}),
-                   ("lt_lo_lp", {})):
-    CONFIGS[_name] = _cpu_variant(
-        _name, model_overrides=_mo,
-        doc=f"nice -n 5 python -m experiments.train --config {_name} --data runs/data_cpu "
-            f"--out runs/train_{_name}: loss ablation of cpu ({_mo or 'all losses'}). Not run "
-            "yet.")
-
-
 # Stage 1 with the released code's augmentation: 25 % masked-answer questions
 # (released_code.md §2) and prompt noise on 25 % of samples at the paper's tolerance-study
 # strength (10-40 %, perp: strokes turn by 5.7-21.8 deg; the share is our choice).
@@ -240,6 +230,20 @@ CONFIGS["cpu_copy"] = _cpu_variant(
         "levels a-d mixed (validation at d). Not measured yet.")
 
 
+# Loss ablations of stage 1 (the paper's loss table): L_T only, L_T + L_O, all three. Variants
+# of cpu_copy (with the copy head, so that no run's contact answer rests on whether a copy
+# formed by chance); lt_lo_lp is cpu_copy under its ablation name (one run serves both).
+for _name, _mo in (("lt", {"w_proj": 0.0, "w_ortho": 0.0}), ("lt_lo", {"w_proj": 0.0}),
+                   ("lt_lo_lp", {})):
+    CONFIGS[_name] = dataclasses.replace(
+        CONFIGS["cpu_copy"], name=_name,
+        model_overrides=tuple({**dict(CONFIGS["cpu_copy"].model_overrides), **_mo}.items()),
+        doc=f"nice -n 5 python -m experiments.train --config {_name} --data runs/data_cpu "
+            f"--out runs/train_{_name}: loss ablation of cpu_copy ({_mo or 'all losses'}); "
+            "python -m experiments.studies losses --lt runs/train_lt --lt-lo runs/train_lt_lo "
+            "--lt-lo-lp runs/train_cpu_copy. Not run yet.")
+
+
 # The paper's "w/o visual prompt" ablation: cpu on the clean renders. The shards store the
 # render without crayons ("rgb") and the loader draws the level's prompt per batch, so
 # nothing is regenerated: visual_prompt=False skips the drawing (training and validation).
@@ -255,11 +259,11 @@ CONFIGS["no_prompt"] = _cpu_variant(
 
 
 # -- paper_small (one GPU; not run yet) --------------------------------------------------------
-# Stage 1 from scratch as cpu (no adapters, L_T over the number slots, number-token init), on
-# the ``small`` model (bf16 compute, params float32), all prompt levels mixed and the
-# released code's augmentation. Stage 2: the preset's adapters (LoRA r=16, 10 prompt tokens
-# in all 6 LM layers) and the LM head on the frozen base, the paper's weights
-# 0.4 L_T + 0.3 L_P + 0.3 L_O. Step counts are a plan: max_minutes caps each stage so that
+# Stage 1 from scratch as cpu_copy (no adapters, the copy head, L_T over the number slots,
+# number-token init), on the ``small`` model (bf16 compute, params float32), all prompt
+# levels mixed and the released code's augmentation. Stage 2: the preset's adapters (LoRA
+# r=16, 10 prompt tokens in all 6 LM layers) and the LM head on the frozen base, the paper's
+# weights 0.4 L_T + 0.3 L_P + 0.3 L_O. Step counts are a plan: max_minutes caps each stage so that
 # stage 1 + 2 fit the 10-minute goal (train_small_minutes), and a capped run goes on
 # when started again with a higher cap.
 CONFIGS["paper_small"] = TrainConfig(
@@ -267,7 +271,7 @@ CONFIGS["paper_small"] = TrainConfig(
     steps=3000, lr=1e-3, warmup=150, end_lr_frac=0.05, clip_norm=1.0, log_every=50,
     ckpt_every=500, val_every=500, val_samples=512, val_level="d", max_minutes=7.0,
     number_init=True, text_slots_only=True, **AUGMENT,
-    model_overrides=STAGE1_OVERRIDES,
+    model_overrides=STAGE1_OVERRIDES + (("copy_head", True),),
     doc="python -m experiments.train --config paper_small --data runs/data_paper --out "
         "runs/train_paper_small (one GPU): stage 1 of the small model (~35M params, 144 image "
         "tokens, bf16 compute) on mixed levels with masked answers and prompt noise. Not run "
@@ -283,7 +287,7 @@ CONFIGS["paper_small_adapt"] = dataclasses.replace(
     init_from="runs/train_paper_small", steps=600, lr=5e-4, warmup=30, ckpt_every=200,
     val_every=200, max_minutes=2.5, number_init=False,
     # Augmentation stays on: the released code trains its adapters with --mlm.
-    model_overrides=(("w_text", 0.4), ("w_proj", 0.3), ("w_ortho", 0.3)),
+    model_overrides=(("w_text", 0.4), ("w_proj", 0.3), ("w_ortho", 0.3), ("copy_head", True)),
     doc="python -m experiments.train --config paper_small_adapt --data runs/data_paper --out "
         "runs/train_paper_small_adapt (after paper_small, one GPU): stage 2, adapters + LM "
         "head on the frozen stage-1 base, loss 0.4 L_T + 0.3 L_P + 0.3 L_O (L_T over the "
