@@ -51,7 +51,7 @@ def main(argv=None) -> int:
     dataset root, unknown ids, a missing or category-less ``meta.json``).
     """
     a = parse_args(argv)
-    from crayon_jax.assets import convert, meshes
+    from crayon_jax.assets import convert, meshes, stability
 
     ids = a.ids or None
     problems = convert.check_inputs(a.dataset_root, ids)
@@ -87,7 +87,7 @@ def main(argv=None) -> int:
         print(f"  {cat}: {c}")
     for oid, rec in man["objects"].items():
         if rec["status"] != "ok":
-            reason = rec["skip_reason"] or _unstable_reason(rec)
+            reason = rec["skip_reason"] or stability.unstable_reason(rec)
             print(f"  {oid} {rec['category']}: {rec['status']}: {reason}")
     asked = ids if ids is not None else list(man["objects"])
     bad = [i for i in asked if man["objects"].get(i, {}).get("status") != "ok"]
@@ -96,15 +96,6 @@ def main(argv=None) -> int:
               f"(status not ok): {', '.join(bad[:20])}{' ...' if len(bad) > 20 else ''}",
               file=sys.stderr)
     return 1 if bad else 0
-
-
-def _unstable_reason(rec: dict) -> str:
-    st = rec.get("stability") or {}
-    bad = [f"settle: {st['settle']['reason']}"] if not st.get("settle", {}).get("ok", True) else []
-    bad += [f"{j}: {r['reason']}" for j, r in st.get("joints", {}).items() if not r["ok"]]
-    bad += [f"mjx {j}: {r['reason']}" for j, r in (st.get("mjx") or {}).get("joints", {}).items()
-            if not r["ok"]]
-    return "; ".join(bad)
 
 
 if __name__ == "__main__":

@@ -187,3 +187,18 @@ def _drive(model: mujoco.MjModel, j: int, q0: np.ndarray, cfg: StabilityConfig) 
             return res
     res["ok"] = True
     return res
+
+
+def unstable_reason(rec: dict) -> str:
+    """Why a manifest record's stability checks failed, one ``; ``-joined line ("" if none).
+
+    Args:
+      rec: a manifest record whose ``stability`` holds ``check_stability``'s result and,
+        where run, the MJX scene check (``stability.mjx``).
+    """
+    st = rec.get("stability") or {}
+    bad = [f"settle: {st['settle']['reason']}"] if not st.get("settle", {}).get("ok", True) else []
+    bad += [f"{j}: {r['reason']}" for j, r in st.get("joints", {}).items() if not r["ok"]]
+    bad += [f"mjx {j}: {r['reason']}" for j, r in (st.get("mjx") or {}).get("joints", {}).items()
+            if not r["ok"]]
+    return "; ".join(bad)

@@ -70,7 +70,7 @@ def interleaved_train_objects(table: dict[str, dict] | None = None) -> tuple[str
     """
     table = splits.load_splits() if table is None else table
     by_cat: dict[str, list[str]] = {}
-    for oid in sorted(table, key=splits._order):
+    for oid in sorted(table, key=splits.object_order):
         if table[oid]["split"] == "train":
             by_cat.setdefault(table[oid]["category"], []).append(str(oid))
     if not by_cat:

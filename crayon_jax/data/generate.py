@@ -27,49 +27,13 @@ import numpy as np
 from crayon_jax import constants, fileio, geometry
 from crayon_jax.data import labels, splits
 from crayon_jax.data.config import DataConfig
+from crayon_jax.data.shards import LOG_FIELDS, MAX_OBJ_Q, SCHEMA, SCHEMA_VERSION  # noqa: F401
 from crayon_jax.prompts import draw, templates, text
 from crayon_jax.sim import config as sim_config
 from crayon_jax.sim import fixtures, native, objects, policies, rollout
 from crayon_jax.sim.render import SceneRenderer
 from crayon_jax.sim.scene import Scene
 from crayon_jax.types import Camera, Outcome, Pose, Trial
-
-SCHEMA_VERSION = 1
-MAX_OBJ_Q = 16  # object joint values are NaN-padded to this width
-SCHEMA = {
-    "rgb": ("[N, 336, 336, 3]", "uint8", "render, no prompt drawn"),
-    "depth": ("[N, 336, 336]", "float32", "metric camera-frame z (m); far plane where empty"),
-    "seg": ("[N, 336, 336]", "int16", "MuJoCo body id per pixel, -1 background"),
-    "target_mask": ("[N, 336, 336]", "bool", "pixels of the target link (joint child subtree)"),
-    "K": ("[N, 3, 3]", "float32", "intrinsics"),
-    "world_from_cam": ("[N, 4, 4]", "float32", "camera pose, OpenCV axes"),
-    "pose_world": ("[N, 4, 3]", "float32", "rows: contact P, z (up), y (forward), M"),
-    "pose_cam": ("[N, 4, 3]", "float32", "the same in the camera frame"),
-    "pixel": ("[N, 2]", "int32", "contact pixel (row, col)"),
-    "contact_px": ("[N, 2]", "float32", "Prompt.contact_px (continuous row, col)"),
-    "up_px": ("[N, 2]", "float32", "Prompt.up_px: red stroke offset (drow, dcol)"),
-    "forward_px": ("[N, 2]", "float32", "Prompt.forward_px: green stroke offset"),
-    "move_px": ("[N, 2]", "float32", "Prompt.move_px: yellow stroke offset"),
-    "prompt_valid": ("[N, 4]", "bool", "Prompt.valid"),
-    "question_a": ("[N]", "str", "question for level (a)"),
-    "question_b": ("[N]", "str", "level (b)"),
-    "question_c": ("[N]", "str", "level (c)"),
-    "question_d": ("[N]", "str", "level (d)"),
-    "answer": ("[N]", "str", "ground-truth answer"),
-    "task_sign": ("[N]", "int8", "+1 pull, -1 push"),
-    "object_qpos": (f"[N, {MAX_OBJ_Q}]", "float32", "settled object joint values, NaN-padded"),
-    "target_q": ("[N]", "float32", "initial target joint value"),
-    "joint_delta": ("[N]", "float32", "target joint change in the validating trial"),
-    "scale": ("[N]", "float32", "object scale s"),
-    "object_id": ("[N]", "str", ""),
-    "category": ("[N]", "str", ""),
-    "joint": ("[N]", "str", "target joint name"),
-    "split": ("[N]", "str", "train | test_seen | test_unseen"),
-    "view": ("[N]", "int16", "view index within the job"),
-}
-LOG_FIELDS = ("view_reason [V] int8 (labels.VIEW_REASONS)", "att_view [A] int16",
-              "att_pixel [A, 2] int32", "att_reason [A] int8 (constants.REASONS)",
-              "att_success [A] bool", "att_kept [A] bool")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -387,8 +351,6 @@ def generate(cfg: DataConfig, out_dir: str | Path, assets_root: str | Path | Non
     """
     from tqdm import tqdm
 
-    from crayon_jax.eval.sweep import resolve_backend
-
     job_fn = job_fn or run_job
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
@@ -400,7 +362,7 @@ def generate(cfg: DataConfig, out_dir: str | Path, assets_root: str | Path | Non
     write_json_atomic(cfg_path, json.loads(cfg_json))
     write_json_atomic(out_dir / "schema.json", dict(version=SCHEMA_VERSION, samples=SCHEMA,
                                                      log=LOG_FIELDS))
-    backend = resolve_backend(cfg.backend)
+    backend = sim_config.resolve_backend(cfg.backend)
     jobs = plan_jobs(cfg, assets_root)[:max_jobs]
     done = {j.index: shard_count(shard_path(out_dir, j.index)) for j in jobs
             if shard_path(out_dir, j.index).is_file()}

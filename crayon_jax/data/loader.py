@@ -12,10 +12,11 @@ from pathlib import Path
 import numpy as np
 from flax import struct
 
+from crayon_jax import constants
 from crayon_jax.data import splits
 from crayon_jax.data.augment import Augment, augment
-from crayon_jax.data.generate import SCHEMA, SCHEMA_VERSION
-from crayon_jax.prompts import draw, templates
+from crayon_jax.data.shards import SCHEMA, SCHEMA_VERSION
+from crayon_jax.prompts import draw
 from crayon_jax.types import Prompt, tree_index
 
 DEFAULT_FIELDS = ("rgb", "depth", "K", "world_from_cam", "pose_world", "pose_cam", "pixel",
@@ -86,7 +87,7 @@ def iterate_batches(root: str | Path, batch_size: int, level: str = "d",
 
     Each batch has ``image [B, 336, 336, 3]`` uint8 (the render with the level's crayons
     drawn), ``question [B]`` str (the level's question), ``level [B]`` str, the requested
-    ``fields`` (shapes in ``generate.SCHEMA`` with N -> B) and ``valid [B]`` bool (False for
+    ``fields`` (shapes in ``shards.SCHEMA`` with N -> B) and ``valid [B]`` bool (False for
     padding in a last partial batch, which repeats sample 0).
 
     Args:
@@ -97,7 +98,7 @@ def iterate_batches(root: str | Path, batch_size: int, level: str = "d",
       epochs: passes over the data.
       drop_remainder: drop a last partial batch instead of padding it.
     """
-    if level not in (*templates.LEVELS, "mixed"):
+    if level not in (*constants.LEVELS, "mixed"):
         raise ValueError(f"unknown prompt level {level!r}; use a, b, c, d or mixed")
     unknown = [f for f in fields if f not in SCHEMA]
     if unknown:
@@ -136,7 +137,7 @@ def _batch(ds: Dataset, chunk: np.ndarray, level: str, fields, rng, n_real: int)
         sh = ds.shard(int(s))
         sample = {k: sh[k][r] for k in sh if k not in ("meta", "n") and sh[k].ndim > 0
                   and sh[k].shape[0] == sh["n"]}
-        lv = rng.choice(templates.LEVELS) if level == "mixed" else level
+        lv = rng.choice(constants.LEVELS) if level == "mixed" else level
         images.append(draw.draw_prompt(sample["rgb"], prompt_of(sample), lv))
         questions.append(str(sample[f"question_{lv}"]))
         levels.append(lv)
@@ -155,7 +156,7 @@ VAL_MIN_TRAIN_OBJECTS = 4  # categories with fewer train objects keep them all f
 
 
 def _val_order(object_id: str) -> str:
-    # Its own hash (not splits._order), so the held-out objects are not simply the last train
+    # Its own hash (not splits.object_order), so the held-out objects are not simply the last train
     # objects of the train/test cut.
     return hashlib.sha1(f"val:{object_id}".encode()).hexdigest()
 
@@ -273,7 +274,7 @@ class ShardStream:
                  split: str | None = "train", include=None, exclude=(), shuffle: bool = True,
                  seed: int = 0, drop_remainder: bool = True, window: int = 8,
                  augment: Augment | None = None, visual_prompt: bool = True):
-        if level not in (*templates.LEVELS, "mixed"):
+        if level not in (*constants.LEVELS, "mixed"):
             raise ValueError(f"unknown prompt level {level!r}; use a, b, c, d or mixed")
         self.ds = Dataset(root)
         self.batch_size, self.level, self.shuffle = batch_size, level, shuffle
@@ -389,7 +390,7 @@ class ShardStream:
         for s, r in chunk:
             sh = self._rows(int(s))
             samples.append({k: sh[k][r] for k in sh})
-            levels.append(str(rng.choice(templates.LEVELS)) if self.level == "mixed"
+            levels.append(str(rng.choice(constants.LEVELS)) if self.level == "mixed"
                           else self.level)
         c = {k: np.stack([smp[k] for smp in samples]) for k in (*_STREAM_FIELDS, "task_sign")}
         questions = np.array([str(smp[f"question_{lv}"])

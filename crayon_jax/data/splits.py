@@ -12,7 +12,8 @@ TRAIN_FRACTION = 0.7
 SHARED_SPLIT_FILE = Path(__file__).with_name("splits_shared.json")
 
 
-def _order(object_id: str) -> str:
+def object_order(object_id: str) -> str:
+    """Sort key of an object id within its category (the split's and the configs' order)."""
     # A hash of the id orders objects within a category: deterministic, independent of the
     # ids' numeric ranges (which follow PartNet's annotation batches).
     return hashlib.sha1(str(object_id).encode()).hexdigest()
@@ -34,7 +35,7 @@ def make_splits(objects: list[dict]) -> dict[str, dict]:
         by_cat.setdefault(o["category"], []).append(str(o["id"]))
     out = {}
     for cat, ids in sorted(by_cat.items()):
-        ids = sorted(ids, key=_order)
+        ids = sorted(ids, key=object_order)
         if cat in UNSEEN_CATEGORIES:
             n_train = 0
         else:
@@ -71,7 +72,7 @@ def split_of(object_id: str, category: str, splits: dict[str, dict] | None = Non
     if category in UNSEEN_CATEGORIES:
         return "test_unseen"
     # Objects outside the file (a user's full dataset): the same hash rule, per object.
-    return "train" if int(_order(object_id)[:8], 16) / 16**8 < TRAIN_FRACTION else "test_seen"
+    return "train" if int(object_order(object_id)[:8], 16) / 16**8 < TRAIN_FRACTION else "test_seen"
 
 
 if __name__ == "__main__":

@@ -12,23 +12,11 @@ from tqdm import tqdm
 from crayon_jax.constants import REASON_ID
 from crayon_jax.eval.metrics import summarize
 from crayon_jax.sim import config, fixtures, native, policies, rollout
+from crayon_jax.sim.config import resolve_backend  # noqa: F401  (its home; read here by CLIs)
 from crayon_jax.types import Trial
 
 FIXTURE_SCENES = (("cabinet", "drawer_slide"), ("cabinet", "door_hinge"), ("chest", "lid_hinge"))
 _NOT_RUN = ("unparsed", "off_object", "no_depth", "unstable", "not_settled")
-
-
-def resolve_backend(backend: str) -> str:
-    """``auto`` -> ``mjx`` where JAX has an accelerator, else ``native``.
-
-    Raises:
-      ValueError: unknown backend name.
-    """
-    if backend not in ("auto", "mjx", "native"):
-        raise ValueError(f"unknown backend {backend!r}; use auto, mjx or native")
-    if backend == "auto":
-        return "mjx" if jax.default_backend() != "cpu" else "native"
-    return backend
 
 
 def pad_trials(trials: Trial, size: int) -> Trial:

@@ -309,15 +309,13 @@ def build(cfg: TrialSetConfig, out_dir: str | Path, assets_root=None, progress: 
     """
     from tqdm import tqdm
 
-    from crayon_jax.eval.sweep import resolve_backend
-
     out_dir = Path(out_dir)
     want = dict(version=TRIALSET_VERSION, config=_config_json(cfg))
     cfg_path = out_dir / "config.json"
     if cfg_path.is_file() and json.loads(cfg_path.read_text()) != want:
         raise ValueError(f"{out_dir} holds a trial set of another config ({cfg_path}); use a new "
                          "--out folder or the same config to resume")
-    backend = resolve_backend(cfg.backend)
+    backend = sim_config.resolve_backend(cfg.backend)
     # The plan is fixed at the first build (plan.json): objects converted later do not shift
     # group indices, so a resumed or reused trial set is the same set. Nothing is written
     # before the plan stands (a bad id leaves no folder behind).

@@ -6,6 +6,23 @@ import dataclasses
 
 from crayon_jax.names import did_you_mean
 
+BACKENDS = ("auto", "mjx", "native")
+
+
+def resolve_backend(backend: str) -> str:
+    """``auto`` -> ``mjx`` where JAX has an accelerator, else ``native``.
+
+    Raises:
+      ValueError: unknown backend name.
+    """
+    if backend not in BACKENDS:
+        raise ValueError(f"unknown backend {backend!r}; use auto, mjx or native")
+    if backend == "auto":
+        import jax  # here, so reading a config needs no JAX
+
+        return "mjx" if jax.default_backend() != "cpu" else "native"
+    return backend
+
 
 @dataclasses.dataclass(frozen=True)
 class SimConfig:

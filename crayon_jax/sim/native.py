@@ -312,7 +312,7 @@ def settle_object_qpos(scene: Scene, object_qpos: np.ndarray, steps: int = 250,
     Returns:
       (settled object qpos ``[B, n_obj_q]``, settled flags ``[B]`` bool).
     """
-    from crayon_jax.sim.rollout import _PARK
+    from crayon_jax.sim.rollout import PARK
 
     m = scene.native_model
     q = np.asarray(object_qpos, np.float64)
@@ -321,7 +321,7 @@ def settle_object_qpos(scene: Scene, object_qpos: np.ndarray, steps: int = 250,
     q_off = mujoco.mj_stateSize(m, mujoco.mjtState.mjSTATE_TIME)
     d = mujoco.MjData(m)
     state0 = np.zeros((n, mujoco.mj_stateSize(m, spec)))
-    park = _PARK * scene.scale
+    park = PARK * scene.scale
     ctrl = np.zeros((1, 1, m.nu))
     ctrl[..., scene.hand_act[:3]] = park
     for i in range(n):

@@ -23,8 +23,9 @@ from crayon_jax import geometry
 from crayon_jax.sim.config import SimConfig
 from crayon_jax.sim.hull_budget import merge_link_hulls
 from crayon_jax.sim.policies import (
-    _kinematics,
     draw_object_qpos,
+    joint_id,
+    kinematics,
     qpos_bounds,
     sample_object_qpos,
     task_signs,
@@ -239,8 +240,8 @@ def surface_trial(key: jax.Array, scene: Scene, samples: SurfaceSamples, task_si
     task_sign = jnp.asarray(task_sign, jnp.float32)
     if qpos is None:  # the first of surface_pose's 5 keys, which it leaves for the state
         qpos = sample_object_qpos(jax.random.split(key, 5)[0], scene, task_sign)
-    d = _kinematics(scene, qpos)
-    b, jid = scene.target_body, _target_jid(scene)
+    d = kinematics(scene, qpos)
+    b, jid = scene.target_body, joint_id(scene, scene.target_qadr)
     frames = LinkFrames(pos=d.xpos[b], rot=d.xmat[b], axis=d.xaxis[jid], anchor=d.xanchor[jid])
     pose, cam = surface_pose(key, frames, jnp.asarray(samples.points),
                              jnp.asarray(samples.normals), scene.target_type == "slide",
@@ -314,7 +315,7 @@ def link_frames(scene: Scene, object_qpos: np.ndarray) -> LinkFrames:
     """
     m = scene.mj_model
     d = mujoco.MjData(m)
-    b, jid = scene.target_body, _target_jid(scene)
+    b, jid = scene.target_body, joint_id(scene, scene.target_qadr)
     q = np.asarray(object_qpos, np.float64)
     out = {k: np.zeros((len(q),) + s) for k, s in
            (("pos", (3,)), ("rot", (3, 3)), ("axis", (3,)), ("anchor", (3,)))}
@@ -325,10 +326,6 @@ def link_frames(scene: Scene, object_qpos: np.ndarray) -> LinkFrames:
         out["pos"][i], out["rot"][i] = d.xpos[b], d.xmat[b].reshape(3, 3)
         out["axis"][i], out["anchor"][i] = d.xaxis[jid], d.xanchor[jid]
     return LinkFrames(**{k: jnp.asarray(v, jnp.float32) for k, v in out.items()})
-
-
-def _target_jid(scene: Scene) -> int:
-    return int(np.nonzero(scene.mj_model.jnt_qposadr == scene.target_qadr)[0][0])
 
 
 def surface_trials(key: jax.Array, scene: Scene, samples: SurfaceSamples, n: int,

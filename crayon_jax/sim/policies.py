@@ -40,7 +40,7 @@ def qpos_bounds(scene: Scene) -> tuple[np.ndarray, int, float, float]:
       range).
     """
     m = scene.mj_model
-    lo = np.array([m.jnt_range[_jid(scene, a)][0] for a in scene.obj_qadr])
+    lo = np.array([m.jnt_range[joint_id(scene, a)][0] for a in scene.obj_qadr])
     lo_t, hi_t = scene.target_range
     ti = int(np.nonzero(scene.obj_qadr == scene.target_qadr)[0][0])
     return lo, ti, float(lo_t), float(hi_t - lo_t)
@@ -59,11 +59,14 @@ def draw_object_qpos(key: jax.Array, task_sign: jax.Array, lo: jax.Array, ti: ja
     return jnp.asarray(lo).at[ti].set(lo_t + u * span)
 
 
-def _jid(scene: Scene, qadr: int) -> int:
+def joint_id(scene: Scene, qadr: int) -> int:
+    """The id of the joint whose qpos address is ``qadr`` (host)."""
     return int(np.nonzero(scene.mj_model.jnt_qposadr == qadr)[0][0])
 
 
-def _kinematics(scene: Scene, object_qpos: jax.Array) -> mjx.Data:
+def kinematics(scene: Scene, object_qpos: jax.Array) -> mjx.Data:
+    """``mjx.kinematics`` of the scene at object joint values ``[n_obj_q]`` (the rest at
+    ``qpos0``): link frames (``xpos``, ``xmat``) and joint frames (``xaxis``, ``xanchor``)."""
     m = scene.mjx_model
     d = mjx.make_data(m)
     qpos = jnp.asarray(scene.mj_model.qpos0).at[scene.obj_qadr].set(object_qpos)
@@ -79,7 +82,7 @@ def joint_move_dir(scene: Scene, d: mjx.Data, point: jax.Array, task_sign) -> ja
 
     Prismatic: the joint axis; revolute: the arc tangent axis x (point - anchor).
     """
-    jid = _jid(scene, scene.target_qadr)
+    jid = joint_id(scene, scene.target_qadr)
     return geometry.move_direction(d.xaxis[jid], d.xanchor[jid], point,
                                    scene.target_type == "slide", task_sign)
 
@@ -102,7 +105,7 @@ def gt_trial(key: jax.Array, scene: Scene, handle: HandleInfo, task_sign: float,
     kq, kc, kz, ky, ks, kcam = jax.random.split(key, 6)
     task_sign = jnp.asarray(task_sign, jnp.float32)
     qpos = sample_object_qpos(kq, scene, task_sign)
-    d = _kinematics(scene, qpos)
+    d = kinematics(scene, qpos)
     s = scene.scale
     b = scene.target_body
     rot, pos = d.xmat[b], d.xpos[b]
@@ -126,7 +129,7 @@ def suction_trial(key: jax.Array, scene: Scene, handle: HandleInfo, task_sign: f
     kq, kz, ky, kcam = jax.random.split(key, 4)
     task_sign = jnp.asarray(task_sign, jnp.float32)
     qpos = sample_object_qpos(kq, scene, task_sign)
-    d = _kinematics(scene, qpos)
+    d = kinematics(scene, qpos)
     b = scene.target_body
     rot, pos = d.xmat[b], d.xpos[b]
     contact = pos + rot @ (jnp.asarray(handle.face_center) * scene.scale)
@@ -157,7 +160,7 @@ def random_trial(key: jax.Array, scene: Scene, collision_geoms: tuple[str, ...],
     kq, kg, kf, kp, kz, ky, km, kcam = jax.random.split(key, 8)
     task_sign = jnp.asarray(task_sign, jnp.float32)
     qpos = sample_object_qpos(kq, scene, task_sign)
-    d = _kinematics(scene, qpos)
+    d = kinematics(scene, qpos)
     size = jnp.asarray(m.geom_size[ids])
     a, b, c = size[:, 0], size[:, 1], size[:, 2]
     area = 8.0 * (a * b + b * c + c * a)  # surface area of each box

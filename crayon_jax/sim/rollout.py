@@ -25,7 +25,7 @@ from crayon_jax.sim.scene import Scene
 from crayon_jax.sim.success import Measure, score
 from crayon_jax.types import Outcome, Trial
 
-_PARK = np.array([-3.0, 0.0, 2.0])  # where the hand waits when a trial's pose is unusable
+PARK = np.array([-3.0, 0.0, 2.0])  # where the hand waits when a trial's pose is unusable
 
 
 @struct.dataclass
@@ -70,7 +70,7 @@ def make_plan(scene: Scene, sim: SimConfig, trial: Trial) -> Plan:
     p_ok = jnp.all(jnp.isfinite(pose.contact))
     q_ok = jnp.all(jnp.isfinite(trial.object_qpos))
     ok = rot_ok & m_ok & p_ok & q_ok
-    park = jnp.asarray(_PARK) * scene.scale
+    park = jnp.asarray(PARK) * scene.scale
     contact = jnp.where(ok, jnp.nan_to_num(pose.contact), park)
     move_dir = geometry.normalize(jnp.where(ok, jnp.nan_to_num(m_raw), jnp.array([0, 0, 1.0])))
     if sim.move_mode == "nearest_negative_axis":

@@ -14,7 +14,7 @@ import numpy as np
 
 from crayon_jax import geometry
 from crayon_jax.sim.config import SimConfig
-from crayon_jax.sim.policies import _jid, _kinematics, joint_move_dir
+from crayon_jax.sim.policies import joint_id, joint_move_dir, kinematics
 from crayon_jax.sim.scene import Scene
 from crayon_jax.sim.tasks import as_task_trials, check_task
 from crayon_jax.types import RotationKeyFrame, TaskTrial, Trial
@@ -38,8 +38,8 @@ def rotate_keyframe(scene: Scene, trial: Trial, max_angle: float = MAX_ANGLE,
     if scene.target_type != "hinge":
         raise ValueError(f"scene {scene.name}: rotate needs a revolute target joint, "
                          f"{scene.target_joint!r} is a {scene.target_type}")
-    d = _kinematics(scene, trial.object_qpos)
-    jid = _jid(scene, scene.target_qadr)
+    d = kinematics(scene, trial.object_qpos)
+    jid = joint_id(scene, scene.target_qadr)
     ti = int(np.nonzero(scene.obj_qadr == scene.target_qadr)[0][0])
     q = trial.object_qpos[ti]
     lo, hi = (float(v) for v in scene.target_range)
@@ -55,7 +55,7 @@ def push_dir(scene: Scene, sim: SimConfig, trial: Trial) -> jax.Array:
     the first stage leaves the hand: the joint axis for a slide joint, the tangent of the arc
     through P' for a hinge, in the sign -task_sign.
     """
-    d = _kinematics(scene, trial.object_qpos)
+    d = kinematics(scene, trial.object_qpos)
     moved = trial.pose.contact + sim.move_distance * scene.scale * geometry.normalize(
         trial.pose.move_dir)
     return joint_move_dir(scene, d, moved, -trial.task_sign)

@@ -360,9 +360,9 @@ def test_mjx_scene_check_runs_at_conversion(fixture_obj, tmp_path):
 
     rec = convert.convert_object(fixture_obj, tmp_path / "out2", FAST, scene_check=failing)
     assert rec["status"] == "unstable" and not rec["stability"]["ok"]
-    from experiments.convert_assets import _unstable_reason
+    from crayon_jax.assets.stability import unstable_reason
 
-    assert "mjx j: hull 'h' rejected" in _unstable_reason(rec)
+    assert "mjx j: hull 'h' rejected" in unstable_reason(rec)
 
 
 def test_exit_code_is_nonzero_when_nothing_converted(tmp_path, make_obj):

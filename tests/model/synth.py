@@ -1,4 +1,5 @@
-"""Synthetic samples shaped like a ``data.loader`` batch (no simulator, no renderer)."""
+"""Synthetic samples as a ``data.loader.Batch`` (no simulator, no renderer), checked against the
+shard schema (``data.shards``), so they cannot drift from what the loader yields."""
 
 from __future__ import annotations
 
@@ -6,6 +7,8 @@ import jax
 import numpy as np
 
 from crayon_jax import geometry
+from crayon_jax.data import shards
+from crayon_jax.data.loader import Batch
 from crayon_jax.prompts import draw, text
 from crayon_jax.types import Camera, Pose
 
@@ -14,14 +17,12 @@ def _unit(v):
     return v / np.linalg.norm(v, axis=-1, keepdims=True)
 
 
-def synth_samples(n: int, seed: int = 0, level: str = "d") -> dict:
+def synth_samples(n: int, seed: int = 0, level: str = "d") -> Batch:
     """n samples with camera = world frame: random plain-colour images, drawn prompts, texts.
 
     Returns:
-      a dict with the keys ``crayon_jax.train.step.batch_from_loader`` reads, as
-      ``data.loader.iterate_batches`` yields them: image [n,336,336,3] uint8, question,
-      answer, level (str arrays), valid [n], K [n,3,3], pose_cam [n,4,3], contact_px, up_px,
-      forward_px, move_px [n,2], prompt_valid [n,4].
+      a ``data.loader.Batch`` of n samples (what ``train.step.batch_from_loader`` reads); the
+      fields stored in shards have the dtypes of ``shards.SCHEMA``.
     """
     rng = np.random.default_rng(seed)
     K = np.asarray(geometry.intrinsics(), np.float64)
@@ -43,12 +44,17 @@ def synth_samples(n: int, seed: int = 0, level: str = "d") -> dict:
         out["pose_cam"].append(np.stack([p, z, y, m]))
         out["prompts"].append(prompt)
     pr = out.pop("prompts")
-    return dict(image=np.stack(out["image"]), question=np.array(out["question"]),
-                answer=np.array(out["answer"]), level=np.array([level] * n),
-                valid=np.ones(n, bool), K=np.broadcast_to(K, (n, 3, 3)).astype(np.float32),
-                pose_cam=np.stack(out["pose_cam"]).astype(np.float32),
-                contact_px=np.stack([q.contact_px for q in pr]).astype(np.float32),
-                up_px=np.stack([q.up_px for q in pr]).astype(np.float32),
-                forward_px=np.stack([q.forward_px for q in pr]).astype(np.float32),
-                move_px=np.stack([q.move_px for q in pr]).astype(np.float32),
-                prompt_valid=np.stack([q.valid for q in pr]))
+    stored = dict(answer=np.array(out["answer"]),
+                  K=np.broadcast_to(K, (n, 3, 3)).astype(np.float32),
+                  pose_cam=np.stack(out["pose_cam"]).astype(np.float32),
+                  contact_px=np.stack([q.contact_px for q in pr]).astype(np.float32),
+                  up_px=np.stack([q.up_px for q in pr]).astype(np.float32),
+                  forward_px=np.stack([q.forward_px for q in pr]).astype(np.float32),
+                  move_px=np.stack([q.move_px for q in pr]).astype(np.float32),
+                  prompt_valid=np.stack([q.valid for q in pr]).astype(bool),
+                  object_id=np.array(["synth"] * n), category=np.array(["Synthetic"] * n))
+    stored["pixel"] = np.floor(stored["contact_px"]).astype(np.int32)
+    shards.check_fields(stored, n)
+    return Batch(image=np.stack(out["image"]), question=np.array(out["question"]),
+                 level=np.array([level] * n), valid=np.ones(n, bool),
+                 index=np.stack([np.zeros(n, np.int64), np.arange(n)], 1), **stored)
