@@ -118,17 +118,10 @@ def split_list(values: str | Iterable[str] | None) -> list[str]:
     return [x for v in values for x in v.replace(",", " ").split() if x]
 
 
-class _ListAction(argparse.Action):
-    """Stores a flag's values as one list, read as a comma list (``--ids 1,2``) or the old
-    space-separated form (``--ids 1 2``)."""
-
-    def __call__(self, parser, namespace, values, option_string=None):
-        setattr(namespace, self.dest, split_list(values))
-
-
 def add_list(p: argparse.ArgumentParser, flag: str, default: Iterable[str] = (),
              help: str = "", names: Iterable[str] | None = None, what: str = "") -> None:
-    """A list-valued flag (ids, policies, levels, ...): a comma list; spaces also accepted.
+    """A list-valued flag (ids, policies, levels, ...), stored as one list: a comma list
+    (``--ids 1,2``), or the old space-separated form (``--ids 1 2``).
 
     Args:
       names: the allowed items (checked with a did-you-mean; listed in ``--help``).
@@ -137,7 +130,7 @@ def add_list(p: argparse.ArgumentParser, flag: str, default: Iterable[str] = (),
     names = tuple(names) if names is not None else None
     what = what or flag.lstrip("-")
 
-    class Action(_ListAction):
+    class Action(argparse.Action):
         def __call__(self, parser, namespace, values, option_string=None):
             items = split_list(values)
             for x in items if names is not None else ():
@@ -192,12 +185,12 @@ def _summary(doc: str, width: int = 78) -> str:
     return text if len(text) <= width else text[:width - 3].rstrip() + "..."
 
 
-def add_set(p: argparse.ArgumentParser, what: str) -> None:
+def add_set(p: argparse.ArgumentParser, what: str, example: str) -> None:
     """``--set FIELD=VALUE [FIELD=VALUE ...]`` (repeatable): typed overrides of ``what``'s
-    fields, read by ``overrides``."""
+    fields, read by ``overrides``; ``example`` shows two."""
     p.add_argument("--set", action="extend", nargs="+", default=[], metavar="FIELD=VALUE",
                    help=f"override any {what} field (typed: ints, floats, true/false, comma "
-                   "lists), e.g. --set steps=10 seed=1")
+                   f"lists), e.g. --set {example}")
 
 
 def overrides(cls, items: Iterable[str], what: str, **flags) -> dict:

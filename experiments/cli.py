@@ -1,4 +1,4 @@
-"""``crayon-jax``: one command for every job (``crayon-jax SUBCOMMAND --help`` for each).
+"""crayon-jax: one command for every job (crayon-jax SUBCOMMAND --help for each one).
 
     crayon-jax demo                                   # the README's main job (Table 1, CPU)
     crayon-jax gen-data --config debug64 --out runs/data_debug64
@@ -40,7 +40,7 @@ def usage() -> str:
     width = max(map(len, COMMANDS))
     lines = [f"  {name:{width}s}  {desc}" for name, (_, desc) in COMMANDS.items()]
     return ("usage: crayon-jax SUBCOMMAND [flags]   (crayon-jax SUBCOMMAND --help)\n\n"
-            + __doc__.split("\n\n")[0].split(": ", 1)[1] + "\n\nsubcommands:\n"
+            + "One command for every job of crayon_jax.\n\nsubcommands:\n"
             + "\n".join(lines) + "\n\nConfig fields are overridden with --set FIELD=VALUE "
             "(train, gen-data, eval); lists are comma lists (--ids 7221,40147).")
 

@@ -125,7 +125,7 @@ def parse_args(argv=None) -> argparse.Namespace:
                   "best-of-N:<dir> | noise-P:<policy>; NAME@LEVELS (e.g. geometric@d) runs "
                   "that policy at those levels only")
     _cli.add_config(p, trialset.CONFIGS, "shared", "trial-set config", flag="--trialset")
-    _cli.add_set(p, "TrialSetConfig")
+    _cli.add_set(p, "TrialSetConfig", "views_per_scene=2 n_perturb=4")
     p.add_argument("--trialset-dir", default=None,
                    help="trial-set folder (default runs/trialset_<name>[_<ids hash>])")
     _cli.add_list(p, "--split", ["seen", "unseen"], names=SPLIT_ALIASES, what="split")

@@ -32,7 +32,7 @@ def main(argv=None) -> None:
     p.add_argument("--max-jobs", type=int, default=None, help="stop after this many jobs")
     p.add_argument("--seed", type=int, default=None, help="override seed")
     p.add_argument("--workers", type=int, default=None, help="override: jobs run at once")
-    _cli.add_set(p, "DataConfig")
+    _cli.add_set(p, "DataConfig", "views_per_job=8 objects=cabinet")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.add_argument("--log-jobs", action="store_true", help="one line per finished job")
     a = p.parse_args(argv)

@@ -50,7 +50,7 @@ def main(argv=None) -> None:
     p.add_argument("--init-from", default=None, help="override: checkpoint folder to start "
                    "from (stage 2)")
     p.add_argument("--batch-size", type=int, default=None, help="override samples per step")
-    _cli.add_set(p, "TrainConfig")
+    _cli.add_set(p, "TrainConfig", "steps=10 lr=2e-3")
     p.add_argument("--fresh", action="store_true", help="delete <out>'s checkpoints and "
                    "metrics and start over")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")

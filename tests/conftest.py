@@ -22,6 +22,8 @@ if sys.path[0] != _ROOT:
 import pytest  # noqa: E402
 from partnet_ci import CI_IDS, PARTNET  # noqa: E402
 
+from crayon_jax.data.config import CONFIGS as DATA_CONFIGS  # noqa: E402
+
 
 @pytest.fixture(scope="session")
 def ci_converted(tmp_path_factory):
@@ -70,9 +72,10 @@ def debug_dataset(debug_datasets):
 
 
 # The debug64 data config as debug overrides (3 jobs x 12 views x 8 candidates, up to 4 kept
-# per view: 74 samples, ~17 s on 2 CPU cores), so its dataset is the one
-# `crayon-jax gen-data --config debug64` makes.
-DEBUG_64 = dict(views_per_job=12, candidates_per_view=8, keep_per_view=4)
+# per view: 74 samples, ~17 s on 2 CPU cores): the dataset `crayon-jax gen-data --config
+# debug64` makes (tests/test_readme.py checks debug64 differs from debug only there).
+DEBUG_64 = {k: getattr(DATA_CONFIGS["debug64"], k)
+            for k in ("views_per_job", "candidates_per_view", "keep_per_view")}
 
 
 @pytest.fixture(scope="session")
@@ -96,3 +99,7 @@ def debug_trialset(tmp_path_factory):
     out = tmp_path_factory.mktemp("ts_debug")
     summary = trialset.build(trialset.get_config("debug"), out, progress=False)
     return out, summary
+
+
+# CI guards (missing EGL on CI is an error; a skip budget): tests/ci_guard.py.
+from ci_guard import pytest_sessionfinish, pytest_sessionstart  # noqa: E402, F401

@@ -10,7 +10,6 @@ import sys
 from pathlib import Path
 
 import pytest
-from conftest import DEBUG_64
 
 from experiments import _cli, cli
 
@@ -92,13 +91,14 @@ def test_no_old_command_forms_in_the_commands_section():
     assert not old, old
 
 
-def test_debug64_is_the_fixture_dataset():
-    """tests' debug_dataset_64 is the dataset `crayon-jax gen-data --config debug64` makes."""
+def test_debug64_is_debug_with_more_views():
+    """debug64 (tests' debug_dataset_64, conftest.DEBUG_64) differs from debug only in views
+    and samples kept per view, so the chain below tests what gen-data --config debug64 makes."""
     from crayon_jax.data.config import get_config
 
-    assert get_config("debug64") == dataclasses.replace(get_config("debug", **DEBUG_64),
-                                                        name="debug64",
-                                                        doc=get_config("debug64").doc)
+    d, d64 = get_config("debug"), get_config("debug64")
+    diff = {f.name for f in dataclasses.fields(d) if getattr(d, f.name) != getattr(d64, f.name)}
+    assert diff == {"name", "doc", "views_per_job", "keep_per_view"}
 
 
 def test_gen_data_then_train_chain_at_debug_size(debug_dataset_64, tmp_path, monkeypatch,

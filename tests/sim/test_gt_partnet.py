@@ -43,7 +43,7 @@ def test_cache_is_keyed_by_settings_and_force_clears_errors(tmp_path):
         out.mkdir(exist_ok=True)
         path.write_text(json.dumps({"9002": dict(category="Door", joints=[
             row | dict(error="RuntimeError: planted"), row | dict(mode="grasp")])}))
-        (out / gt_partnet.SETTINGS_NAME).write_text(json.dumps(dict(
+        (out / "gt_partnet.settings.json").write_text(json.dumps(dict(
             trials=trials, seed=0, link_hulls=None, parent_hulls=None)))
 
     plant_error(2)
