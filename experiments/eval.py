@@ -23,12 +23,13 @@ import os
 import time
 from pathlib import Path
 
+from crayon_jax import constants
 from experiments import _cli
 from experiments._env import enable_compile_cache, write_atomic
 
 SPLIT_ALIASES = {"seen": "test_seen", "unseen": "test_unseen", "test_seen": "test_seen",
                  "test_unseen": "test_unseen", "train": "train"}
-LEVELS = ("a", "b", "c", "d")
+LEVELS = constants.LEVELS
 
 
 _list = _cli.split_list

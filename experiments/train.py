@@ -40,7 +40,10 @@ def main(argv=None) -> None:
     p.add_argument("--steps", type=int, default=None, help="override steps")
     p.add_argument("--warmup", type=int, default=None, help="override warmup steps")
     p.add_argument("--seed", type=int, default=None, help="override seed")
-    p.add_argument("--level", default=None, help="override prompt level")
+    from crayon_jax.constants import LEVELS
+
+    _cli.add_choice(p, "--level", (*LEVELS, "mixed"), help="override the prompt level",
+                    what="prompt level")
     p.add_argument("--ckpt-every", type=int, default=None, help="override steps between "
                    "checkpoints")
     p.add_argument("--val-every", type=int, default=None, help="override steps between "

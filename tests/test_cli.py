@@ -73,6 +73,7 @@ def test_user_errors_are_one_line_with_a_suggestion(capsys, tmp_path):
         (("train", "--data", "x", "--set", "stpes=3"), "did you mean 'steps'?"),
         (("train", "--data", "x", "--set", "steps=many"), "steps takes int"),
         (("gen-data", "--set", "views_per_job=x"), "views_per_job takes int"),
+        (("train", "--data", "x", "--level", "mixd"), "did you mean 'mixed'?"),
         (("gen-data", "--backend", "mjc"), "did you mean 'mjx'?"),
         (("eval", "--level", "e"), "--level 'e': unknown prompt level"),
         (("eval", "--trialset", "debgu"), "did you mean 'debug'?"),
