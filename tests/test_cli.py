@@ -188,19 +188,17 @@ def test_outputs_get_the_users_default_mode(tmp_path):
         os.umask(old)
 
 
-@pytest.mark.slow
-def test_web_serves_without_mujoco_gl(ci_converted):
-    """``crayon-jax web`` as the README writes it, with MUJOCO_GL unset (it used to crash in
-    the GL set-up): renders, then serves (port 0: any free port)."""
-    out, _ = ci_converted
+def test_web_serves_without_mujoco_gl():
+    """``crayon-jax web`` with MUJOCO_GL unset (it used to crash in the GL set-up) and no
+    converted objects (the fixture cabinet): renders, then serves (port 0: any free port)."""
     env = {k: v for k, v in os.environ.items() if k != "MUJOCO_GL"}
-    proc = subprocess.Popen([sys.executable, "-m", "experiments.cli", "web", "--assets",
-                             str(out), "--ids", "7221", "--views", "1", "--port", "0"],
+    proc = subprocess.Popen([sys.executable, "-m", "experiments.cli", "web", "--ids",
+                             "cabinet", "--views", "1", "--port", "0"],
                             cwd=ROOT, env=env, stdout=subprocess.PIPE,
                             stderr=subprocess.PIPE, text=True)
     try:
         line = proc.stdout.readline()  # blocks until the first line (or the process ends)
-        assert line.startswith("serving 1 renders on http://127.0.0.1:"), (
+        assert line.startswith("serving 2 renders on http://127.0.0.1:"), (
             line, proc.stderr.read() if proc.poll() is not None else "")
     finally:
         proc.terminate()

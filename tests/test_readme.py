@@ -128,6 +128,8 @@ def test_no_data_block_runs_as_written(tmp_path):
     env = dict(os.environ, PATH=f"{Path(sys.executable).parent}{os.pathsep}"
                f"{os.environ.get('PATH', '')}", PYTHONPATH=str(ROOT))
     for cmd in block:
+        if cmd[1:2] == ["web"]:  # serves until stopped: tests/test_cli.py starts and stops it
+            continue
         r = subprocess.run(cmd, cwd=tmp_path, env=env, capture_output=True, text=True,
                            timeout=900)
         assert r.returncode == 0, f"{' '.join(cmd)}:\n{r.stderr[-3000:]}"
