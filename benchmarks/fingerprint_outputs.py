@@ -5,10 +5,11 @@
 Run from a checkout's root (a ``git worktree`` of the old commit gives the "before") with
 converted objects in ``$CRAYON_ASSETS`` (default ``mjcf_assets``); compare two OUT files key by
 key (``--compare A.json B.json``). Parts: ``trials`` (fixture GT / random / suction trials and
-their native outcomes), ``surface`` (PartNet surface trials), ``extract`` (extraction round
-trips, ``sample_poses``, ``pose_from_prompt``, depth normals on renders), ``labels`` (data-label
-surfaces), ``data`` (the ``debug`` dataset's shards) and ``trialset`` (the ``debug`` eval trial
-set). A shard's ``meta`` holds timings, so it differs on every run. ~6 min on 2 CPU cores.
+their native outcomes), ``mjx`` (MJX outcomes, finger and suction), ``surface`` (PartNet
+surface trials), ``extract`` (extraction round trips, ``sample_poses``, ``pose_from_prompt``,
+depth normals on renders), ``labels`` (data-label surfaces), ``data`` (the ``debug`` dataset's
+shards) and ``trialset`` (the ``debug`` eval trial set). A shard's ``meta`` holds timings, so
+it differs on every run. ~10 min on 2 CPU cores.
 """
 
 import hashlib
@@ -72,6 +73,19 @@ def trials(out):
                     f"suction_trial/{joint}": digest(su),
                     f"native_out_gt/{joint}": digest(fn(gt)),
                     f"native_out_rand/{joint}": digest(fn(rd))})
+
+
+def mjx(out):
+    from crayon_jax.sim import config, fixtures, policies, rollout
+
+    fx = fixtures.make_fixture("cabinet")
+    for joint, suction in (("drawer_slide", False), ("door_hinge", True)):
+        s = fx.make_scene(joint, scale=1.0, suction=suction)
+        sampler = policies.suction_trial if suction else policies.gt_trial
+        tr = policies.batch(sampler, jax.random.PRNGKey(7), 8, s, fx.handles[joint],
+                            task="mixed")
+        fn = rollout.make_rollout_fn(s, config.get_preset("strict"))
+        out[f"mjx_out/{joint}/suction={suction}"] = digest(fn(tr))
 
 
 def surface(out):
@@ -158,7 +172,7 @@ def trialset(out):
     _npz_dir(out, "trialset", d)
 
 
-PARTS = dict(trials=trials, surface=surface, extract=extract, labels=labels, data=data,
+PARTS = dict(trials=trials, mjx=mjx, surface=surface, extract=extract, labels=labels, data=data,
              trialset=trialset)
 
 

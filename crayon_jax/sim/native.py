@@ -25,7 +25,8 @@ import numpy as np
 from mujoco import rollout as mj_rollout
 
 from crayon_jax.sim.config import Protocol
-from crayon_jax.sim.rollout import (
+from crayon_jax.sim.plan import (
+    PARK,
     control_sequence,
     initial_qpos,
     make_plan,
@@ -312,8 +313,6 @@ def settle_object_qpos(scene: Scene, object_qpos: np.ndarray, steps: int = 250,
     Returns:
       (settled object qpos ``[B, n_obj_q]``, settled flags ``[B]`` bool).
     """
-    from crayon_jax.sim.rollout import PARK
-
     m = scene.native_model
     q = np.asarray(object_qpos, np.float64)
     n = q.shape[0]

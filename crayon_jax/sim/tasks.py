@@ -47,17 +47,16 @@ from crayon_jax import geometry
 from crayon_jax.names import did_you_mean
 from crayon_jax.sim import hand as hand_lib
 from crayon_jax.sim.config import Protocol, SimConfig, SuccessConfig
-from crayon_jax.sim.rollout import (
+from crayon_jax.sim.plan import (
     Plan,
-    Snapshots,
     control_sequence,
     initial_qpos,
     make_plan,
-    make_simulate,
-    simulation_context,
     smooth_step,
+    target_index,
     validate_trials,
 )
+from crayon_jax.sim.rollout import CompiledRollout, Snapshots, make_simulate, simulation_context
 from crayon_jax.sim.scene import Scene
 from crayon_jax.sim.success import Measure, score
 from crayon_jax.types import Outcome, TaskOutcome, TaskTrial, Trial
@@ -243,8 +242,7 @@ def target_q0(scene: Scene, plan: Plan) -> jax.Array:
     """The target joint's initial value from a (batched) Plan ``[B]``."""
     if not scene.n_obj_q:
         return jnp.zeros(plan.object_qpos.shape[:-1])
-    ti = int(np.nonzero(scene.obj_qadr == scene.target_qadr)[0][0])
-    return plan.object_qpos[..., ti]
+    return plan.object_qpos[..., target_index(scene)]
 
 
 def make_task_rollout_fn(scene: Scene, protocol: Protocol, task: str
@@ -256,7 +254,7 @@ def make_task_rollout_fn(scene: Scene, protocol: Protocol, task: str
 
     Returns:
       ``rollout(task_trials) -> TaskOutcome``, jit-compiled (leaves ``[B, ...]`` in, ``[B, ...]``
-      and stages ``[B, S, ...]`` out); ``.jitted`` is the jitted function.
+      and stages ``[B, S, ...]`` out), a ``rollout.CompiledRollout``.
 
     Raises:
       ValueError: unknown task kind or bad ``hull_buckets``.
@@ -273,14 +271,7 @@ def make_task_rollout_fn(scene: Scene, protocol: Protocol, task: str
                                                               sn))(tts, plans, meas, snaps)
 
     simulation_context(sim)
-    jitted = jax.jit(traced)
-
-    def run(tts: TaskTrial) -> TaskOutcome:
-        validate_task_trials(scene, tts)
-        return jitted(tts)
-
-    run.jitted = jitted
-    return run
+    return CompiledRollout(scene=scene, jitted=jax.jit(traced), validate=validate_task_trials)
 
 
 def as_task_trials(trials: Trial, rotation=None, push_dir=None) -> TaskTrial:
