@@ -19,6 +19,10 @@ from crayon_jax.prompts import templates
 from crayon_jax.types import Camera
 
 ROOT = Path(__file__).resolve().parents[2]
+# Tests that run the generator themselves render (those on the session datasets skip in their
+# fixture); on CI a missing GL backend stops the run instead (tests/ci_guard.py).
+needs_gl = pytest.mark.skipif(os.environ.get("MUJOCO_GL") not in ("egl", "osmesa"),
+                              reason="renders: needs libEGL (.ci/setup installs it)")
 
 
 def test_debug_builds_and_loads(debug_dataset):
@@ -127,6 +131,7 @@ def test_a_dying_worker_fails_its_jobs_and_a_rerun_completes(debug_dataset, tmp_
     _assert_same_shards(tmp_path, ref)
 
 
+@needs_gl
 def test_bad_views_are_logged_and_the_run_goes_on(tmp_path, monkeypatch):
     real = gen.SceneRenderer.render_all
     calls = {"n": 0}
@@ -178,6 +183,7 @@ def test_view_candidates_hand_worked_plane():
     assert labels.view_candidates(rng, scene, q, far, seg, K, W, 4, 1.0)[0] == "no_depth"
 
 
+@needs_gl
 def test_config_errors(tmp_path):
     with pytest.raises(KeyError, match="did you mean 'debug'"):
         get_config("debgu")
@@ -188,6 +194,7 @@ def test_config_errors(tmp_path):
         gen.generate(get_config("debug", seed=5), tmp_path, progress=False)
 
 
+@needs_gl
 def test_a_failing_job_is_skipped_with_its_reason(tmp_path, monkeypatch):
     real = gen.prepare_job
 
