@@ -71,7 +71,7 @@ class Parser(argparse.ArgumentParser):
         setup_gl()  # before anything imports mujoco
         quiet_imports()
         kwargs.setdefault("formatter_class", _Formatter)
-        super().__init__(prog=PROG or prog, **kwargs)
+        super().__init__(prog=PROG or prog or _module_prog(), **kwargs)
         _current_prog = self.prog
 
     def error(self, message: str) -> NoReturn:
@@ -88,6 +88,16 @@ class Parser(argparse.ArgumentParser):
             hint = did_you_mean(bad.split("=")[0], flags) if bad.startswith("-") else ""
             self.error(f"unrecognized argument {bad!r}{hint}")
         return ns
+
+
+def _module_prog() -> str | None:
+    """``crayon-jax <sub>`` when this process is ``python -m experiments.<module>`` of a
+    subcommand (argparse would say ``<module>.py``), else None."""
+    from experiments.cli import COMMANDS
+
+    stem = Path(sys.argv[0]).stem
+    return next((f"crayon-jax {name}" for name, (mod, _) in COMMANDS.items() if mod == stem),
+                None)
 
 
 def quiet_imports() -> None:
