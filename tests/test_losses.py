@@ -1,7 +1,5 @@
 """Losses: hand-worked values, batched = stacked single, jit, gradients to the logits."""
 
-import inspect
-
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -103,16 +101,30 @@ def test_projection_zero_on_drawn_prompt():
 
 
 def test_projection_uses_geometry_stroke_vector(monkeypatch):
-    """The losses project with the very function prompt drawing uses."""
-    assert losses.geometry.stroke_vector is geometry.stroke_vector
-    assert "geometry.stroke_vector" in inspect.getsource(losses.stroke_cos_loss)
-    assert "geometry.stroke_vector" in inspect.getsource(draw.prompt_from_pose)
-    calls = []
+    """Prompt drawing and L_P project through the one ``geometry.stroke_vector``: swapped for
+    another projection (the stroke turned 90 degrees), both follow it, so L_P of the drawing
+    directions stays 0; a second copy of the projection in either would make it 1 per stroke
+    (cos 90 deg = 0)."""
     real = geometry.stroke_vector
-    monkeypatch.setattr(geometry, "stroke_vector", lambda *a: calls.append(1) or real(*a))
-    losses.projection_loss(jnp.ones(3), jnp.ones(3), jnp.ones(3), P, K,
-                           _prompt([0.0, 1.0], [1.0, 0.0], [1.0, 1.0]))
-    assert len(calls) == 3
+
+    def turned(*a):
+        v = real(*a)
+        return jnp.stack([-v[..., 1], v[..., 0]], -1)
+
+    monkeypatch.setattr(geometry, "stroke_vector", turned)
+    cam = geometry.make_camera(jnp.array(5.0), jnp.array(0.3), jnp.array(0.7))
+    pose = Pose(contact=jnp.array([0.1, -0.2, 0.3]), up=jnp.array([0.0, 0.6, -0.8]),
+                forward=jnp.array([1.0, 0.0, 0.0]), move_dir=jnp.array([0.0, 0.8, 0.6]))
+    prompt = draw.prompt_from_pose(pose, cam)
+    pc = geometry.world_to_cam(pose.contact, cam)
+    d = lambda v: geometry.dirs_world_to_cam(v, cam)  # noqa: E731
+    np.testing.assert_allclose(prompt.up_px, turned(pc, -d(pose.up), cam.K, 0.13), atol=1e-5)
+    lp = losses.projection_loss(d(pose.up), d(pose.forward), d(pose.move_dir), pc, cam.K, prompt)
+    np.testing.assert_allclose(lp, 0.0, atol=1e-5)
+    monkeypatch.setattr(geometry, "stroke_vector", real)  # the drawing no longer matches
+    lp_real = losses.projection_loss(d(pose.up), d(pose.forward), d(pose.move_dir), pc, cam.K,
+                                     prompt)
+    np.testing.assert_allclose(lp_real, 1.0, atol=1e-4)
 
 
 @pytest.mark.parametrize("name", ["ortho", "proj", "text"])

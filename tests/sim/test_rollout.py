@@ -125,7 +125,17 @@ def test_unknown_joint_and_preset_raise():
 
 
 def test_reason_codes_are_the_protocol_list():
-    assert REASONS[0] == "ok" and len(REASONS) == 11 and REASON_ID["not_settled"] == 10
+    """constants.REASONS is PROTOCOL.md §3's list, in its order (ids are stored in shards)."""
+    import re
+    from pathlib import Path
+
+    protocol = Path(__file__).resolve().parents[3] / "shared" / "PROTOCOL.md"
+    if not protocol.is_file():
+        pytest.skip(f"{protocol} not found")
+    text = " ".join(protocol.read_text().split())
+    listed = text.split("exactly one reason code:", 1)[1].split(".", 1)[0]
+    assert tuple(re.findall(r"`([a-z_]+)`", listed)) == REASONS
+    assert [REASON_ID[r] for r in REASONS] == list(range(len(REASONS)))
 
 
 def test_native_rollout_path_equals_step_loop(grasp_scenes, gt_results):
