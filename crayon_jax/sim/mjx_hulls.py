@@ -23,6 +23,9 @@ Two problems of mujoco-mjx 3.17.0 with the converter's hulls (measured on 7221, 
 from __future__ import annotations
 
 import contextlib
+import dataclasses
+import importlib.metadata
+import inspect
 import warnings
 
 import jax
@@ -37,6 +40,49 @@ from mujoco.mjx._src import math as _math
 from mujoco.mjx._src import mesh as _mesh
 from mujoco.mjx._src.collision_types import ConvexInfo, GeomInfo
 from mujoco.mjx._src.types import ConvexMesh, GeomType
+
+# The one module that reaches into MJX's private internals (the import-rule test names it; the
+# converter's hull check in crayon_jax/convex.py reads only mesh.convex). Written and verified
+# against this mujoco-mjx (pyproject pins it); ``check_internals`` lists what it relies on.
+MJX_VERSION = "3.17.0"
+_NEEDS = {
+    _cd: ("collision", "_COLLISION_FUNC", "_contact_groups", "_numeric"),
+    _cc: ("_capsule_convex", "_convex_convex", "_sphere_convex"),
+    _math: ("make_frame",),
+    _mesh: ("_get_edge_normals", "_merge_coplanar", "box", "convex"),
+}
+_CONVEX_MESH_FIELDS = ("vert", "face", "face_normal", "edge", "edge_face_normal")
+
+
+def check_internals() -> list[str]:
+    """What this module needs of MJX's internals and does not find (``[]``: all present).
+
+    Checks the installed mujoco-mjx version, the private functions called, ``ConvexMesh``'s
+    fields (built positionally here), ``collision``'s ``(m, d)`` signature, and the
+    ``Model._impl.mesh_convex`` / ``Data._impl.contact, ncon`` fields read and replaced.
+    """
+    problems = []
+    have = importlib.metadata.version("mujoco-mjx")
+    if have != MJX_VERSION:
+        problems.append(f"mujoco-mjx {have} is installed; sim/mjx_hulls.py was verified on "
+                        f"{MJX_VERSION}")
+    for mod, names in _NEEDS.items():
+        problems += [f"{mod.__name__}.{n} is gone" for n in names if not hasattr(mod, n)]
+    fields = tuple(f.name for f in dataclasses.fields(ConvexMesh))
+    if fields != _CONVEX_MESH_FIELDS:
+        problems.append(f"ConvexMesh fields are {fields}, expected {_CONVEX_MESH_FIELDS}")
+    if hasattr(_cd, "collision") and list(inspect.signature(_STOCK_COLLISION).parameters) != [
+            "m", "d"]:
+        problems.append("collision_driver.collision no longer takes (m, d)")
+    m = mujoco.MjModel.from_xml_string("<mujoco><worldbody><geom size='.1'/></worldbody>"
+                                       "</mujoco>")
+    mx = mjx.put_model(m)
+    dx = mjx.make_data(mx)
+    for obj, path in ((mx, ("_impl", "mesh_convex")), (dx, ("_impl", "contact")),
+                      (dx, ("_impl", "ncon"))):
+        if not hasattr(getattr(obj, path[0], None), path[1]):
+            problems.append(f"mjx.{type(obj).__name__}.{'.'.join(path)} is gone")
+    return problems
 
 
 def _mesh_vert_face(m: mujoco.MjModel, mesh_id: int) -> tuple[np.ndarray, np.ndarray]:
@@ -290,7 +336,21 @@ def collision(m: mjx.Model, d: mjx.Data) -> mjx.Data:
     return d.tree_replace({"_impl.contact": contact})
 
 
-_STOCK_COLLISION = _cd.collision
+_STOCK_COLLISION = getattr(_cd, "collision", None)
+_CHECKED: list[str] | None = None
+
+
+def _guard() -> None:
+    """Version guard, once per process: missing internals raise, another version warns."""
+    global _CHECKED
+    if _CHECKED is None:
+        _CHECKED = check_internals()
+        missing = [p for p in _CHECKED if not p.startswith("mujoco-mjx ")]
+        if missing:
+            raise RuntimeError("sim/mjx_hulls.py cannot patch this MJX (set SimConfig."
+                               "hull_buckets = 0 for MJX's own collision): " + "; ".join(missing))
+        if _CHECKED:
+            warnings.warn(_CHECKED[0] + "; run tests/sim/test_mjx_hulls.py", stacklevel=3)
 
 
 @contextlib.contextmanager
@@ -307,6 +367,7 @@ def shared_hull_kernels(enabled: bool = True, buckets: int = 1):
     if not enabled:
         yield
         return
+    _guard()
     _cd.collision, old = collision, _BUCKETS[0]
     _BUCKETS[0] = int(buckets)
     try:

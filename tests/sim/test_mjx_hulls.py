@@ -147,3 +147,23 @@ def test_stack_meshes_pads_without_changing_support(ci_converted):
         assert set(map(tuple, np.asarray(st.face_normal[j]).round(6))) == set(
             map(tuple, np.asarray(c.face_normal).round(6)))
     assert st.vert.shape[0] == 5 and st.edge.shape[1] == max(c.edge.shape[0] for c in meshes)
+
+
+def test_mjx_internals_are_those_the_patch_was_written_for():
+    """Fails loudly on an MJX upgrade: re-run this file's tests on the new MJX, then bump
+    ``mjx_hulls.MJX_VERSION`` (and the pyproject pin) together."""
+    assert mjx_hulls.check_internals() == []
+
+
+def test_guard_names_a_missing_internal(monkeypatch):
+    from mujoco.mjx._src import collision_driver
+
+    monkeypatch.delattr(collision_driver, "_contact_groups")
+    monkeypatch.setattr(mjx_hulls, "_CHECKED", None)
+    assert mjx_hulls.check_internals() == [
+        "mujoco.mjx._src.collision_driver._contact_groups is gone"]
+    with pytest.raises(RuntimeError, match="_contact_groups is gone"):
+        with mjx_hulls.shared_hull_kernels():
+            pass
+    assert collision_driver.collision is mjx_hulls._STOCK_COLLISION  # nothing was patched
+    monkeypatch.setattr(mjx_hulls, "_CHECKED", None)
