@@ -47,10 +47,12 @@ GRAPH = {n: {m for m, _ in _imports(n, p) if m.startswith("crayon_jax")}
 
 def _with_parents(mod: str):
     """Importing a.b.c runs a/__init__, a/b/__init__ and a/b/c; a package ``__init__`` that
-    imports nothing from crayon_jax adds nothing, so only those that do are listed."""
+    imports only FOUNDATION (the lazy public names, ``names.lazy_exports``) adds nothing, so
+    only those that import more are listed."""
     parts = mod.split(".")
     heads = [".".join(parts[:i]) for i in range(1, len(parts))]
-    return [h for h in heads if h in MODULES and GRAPH[h]] + ([mod] if mod in MODULES else [])
+    return ([h for h in heads if h in MODULES and any(not _under(g, FOUNDATION) for g in GRAPH[h])]
+            + ([mod] if mod in MODULES else []))
 
 
 def reach(name: str) -> set[str]:
