@@ -268,6 +268,18 @@ def test_private_library_internals_are_named():
     assert not bad, "\n".join(bad)
 
 
+def test_mjx_private_fields_are_read_in_one_module():
+    """``._impl`` (MJX's private Model/Data fields) is touched only by sim/mjx_hulls.py, which
+    version-guards it (``check_internals``); others call its accessors (``contacts``)."""
+    bad = []
+    for name, path in MODULES.items():
+        if name == "crayon_jax.sim.mjx_hulls":
+            continue
+        bad += [f"{name}:{n.lineno}" for n in ast.walk(ast.parse(path.read_text()))
+                if isinstance(n, ast.Attribute) and n.attr == "_impl"]
+    assert not bad, bad
+
+
 def test_library_never_imports_experiments_or_tests():
     bad = [f"{n} -> {m}" for n, p in MODULES.items() for m, _ in _imports(n, p)
            if m.split(".")[0] in ("experiments", "tests", "benchmarks", "notebooks")]

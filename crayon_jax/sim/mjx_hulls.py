@@ -85,6 +85,12 @@ def check_internals() -> list[str]:
     return problems
 
 
+def contacts(d: mjx.Data):
+    """The contacts of an ``mjx.Data`` (MJX keeps them in its private ``_impl``): a struct with
+    ``geom [ncon, 2]``, ``dist [ncon]`` (< 0: penetrating), ``pos [ncon, 3]``, ``frame``."""
+    return d._impl.contact
+
+
 def _mesh_vert_face(m: mujoco.MjModel, mesh_id: int) -> tuple[np.ndarray, np.ndarray]:
     """Vertices ``[V, 3]`` and triangles ``[T, 3]`` of a mesh's convex hull (MuJoCo's graph)."""
     vert_beg = m.mesh_vertadr[mesh_id]

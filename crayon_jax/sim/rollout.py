@@ -113,16 +113,17 @@ def make_simulate(scene: Scene, sim: SimConfig, snap_steps: tuple[int, ...] = ()
 
     def attach(carry: _Carry, t) -> _Carry:
         d = carry.data
-        body, is_finger = contact_bodies(scene, d._impl.contact.geom)
+        con = mjx_hulls.contacts(d)
+        body, is_finger = contact_bodies(scene, con.geom)
         k = weld_of_body[body]
-        hit = (d._impl.contact.dist < 0) & is_finger & (k >= 0)
+        hit = (con.dist < 0) & is_finger & (k >= 0)
         window = (t >= ta) & (t < tm) & ~jnp.any(d.eq_active)
-        i = jnp.argmin(jnp.where(hit, d._impl.contact.dist, jnp.inf))
+        i = jnp.argmin(jnp.where(hit, con.dist, jnp.inf))
         do = window & jnp.any(hit)
         b = body[i]
         h = scene.hand_body
         row = weld_data(d.xpos[h], d.xmat[h], d.xquat[h], d.xpos[b], d.xmat[b], d.xquat[b],
-                        d._impl.contact.pos[i])
+                        con.pos[i])
         eq_data = carry.eq_data.at[k[i]].set(jnp.where(do, row, carry.eq_data[k[i]]))
         eq_active = d.eq_active.at[k[i]].set(d.eq_active[k[i]] | do)
         return carry.replace(data=d.replace(eq_active=eq_active), eq_data=eq_data)
@@ -136,9 +137,10 @@ def make_simulate(scene: Scene, sim: SimConfig, snap_steps: tuple[int, ...] = ()
         else:
             model = m
         d = mjx.step(model, carry.data)
-        body, _ = contact_bodies(scene, d._impl.contact.geom)
-        active = d._impl.contact.dist < 0
-        deepest = jnp.argmin(jnp.where(active, d._impl.contact.dist, jnp.inf))
+        con = mjx_hulls.contacts(d)
+        body, _ = contact_bodies(scene, con.geom)
+        active = con.dist < 0
+        deepest = jnp.argmin(jnp.where(active, con.dist, jnp.inf))
         new = (carry.first_body < 0) & jnp.any(active)
         bad = ~jnp.all(jnp.isfinite(d.qpos)) | jnp.any(jnp.abs(d.qvel) > sim.blowup_vel)
         vel = jnp.max(jnp.abs(d.qvel[obj_dadr])) if scene.n_obj_q else jnp.zeros(())
@@ -146,7 +148,7 @@ def make_simulate(scene: Scene, sim: SimConfig, snap_steps: tuple[int, ...] = ()
         # contacts and link pose it returns at t = 0 are those of the initial state: no second
         # forward pipeline (a separate mjx.forward doubled the compiled program).
         first = t == 0
-        dist0 = jnp.min(d._impl.contact.dist) if d._impl.contact.dist.shape[0] else jnp.inf
+        dist0 = jnp.min(con.dist) if con.dist.shape[0] else jnp.inf
         snaps = carry.snaps
         if snaps is not None:
             # The state after step s has its joint values in this step's d.qpos, and its link
