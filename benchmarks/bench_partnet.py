@@ -28,7 +28,7 @@ import mujoco
 import numpy as np
 from _timing import compile_and_time
 
-from crayon_jax.sim import config, native, objects, policies, rollout
+from crayon_jax.sim import config, native, objects, rollout, samplers
 
 
 def bench_object(assets: str, oid: str, batch: int, native_n: int, repeats: int,
@@ -47,7 +47,7 @@ def bench_object(assets: str, oid: str, batch: int, native_n: int, repeats: int,
         sc_v = objects.object_scene(asset, joint, sim=sim)
         if not variants:  # the headline: its scene's trials are the ones every variant runs
             sc, head_proto = sc_v, proto
-            trials = policies.batch(objects.surface_trial, jax.random.PRNGKey(int(oid) % 9973),
+            trials = samplers.batch(objects.surface_trial, jax.random.PRNGKey(int(oid) % 9973),
                                     batch, sc, objects.link_surface_samples(sc))
         fn = rollout.make_rollout_fn(sc_v, proto)
         res, compile_s, run_s = compile_and_time(fn.jitted, trials, repeats)

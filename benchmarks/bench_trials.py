@@ -26,7 +26,7 @@ import numpy as np
 from _timing import compile_and_time
 from mujoco import rollout as mj_rollout
 
-from crayon_jax.sim import config, fixtures, native, policies, rollout
+from crayon_jax.sim import config, fixtures, native, rollout, samplers
 
 
 def _device_name() -> str:
@@ -44,7 +44,7 @@ def bench_scene(fixture: str, joint: str, batches: list[int], native_n: int, rep
     fn = rollout.make_rollout_fn(sc, proto)
     rows = []
     for b in batches:
-        trials = policies.batch(policies.gt_trial, jax.random.PRNGKey(b), b, sc,
+        trials = samplers.batch(samplers.gt_trial, jax.random.PRNGKey(b), b, sc,
                                 fx.handles[joint], task="mixed")
         out, compile_s, run_s = compile_and_time(fn.jitted, trials, repeats)
         rows.append(dict(scene=sc.name, pairs=sc.n_pairs, batch=b, compile_s=compile_s,
@@ -54,7 +54,7 @@ def bench_scene(fixture: str, joint: str, batches: list[int], native_n: int, rep
 
     # Native baselines on the same trials (first native_n of the largest batch).
     n = min(native_n, batches[-1])
-    trials = policies.batch(policies.gt_trial, jax.random.PRNGKey(7), n, sc, fx.handles[joint],
+    trials = samplers.batch(samplers.gt_trial, jax.random.PRNGKey(7), n, sc, fx.handles[joint],
                             task="mixed")
     def _prep(tr):
         plan = rollout.make_plan(sc, proto.sim, tr)

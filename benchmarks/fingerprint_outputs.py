@@ -47,6 +47,14 @@ def _json_digest(x) -> str:
     return hashlib.sha256(json.dumps(x, sort_keys=True, default=str).encode()).hexdigest()[:16]
 
 
+def _samplers():
+    try:
+        from crayon_jax.sim import samplers
+    except ImportError:  # before the rename (issue 20): sim/policies.py
+        from crayon_jax.sim import policies as samplers
+    return samplers
+
+
 def _extraction():
     try:
         from crayon_jax.eval import extraction
@@ -56,17 +64,19 @@ def _extraction():
 
 
 def trials(out):
-    from crayon_jax.sim import config, fixtures, native, policies
+    from crayon_jax.sim import config, fixtures, native
+
+    samplers = _samplers()
 
     for i, (name, joint) in enumerate(FIXTURE_JOINTS):
         fx = fixtures.make_fixture(name)
         s = fx.make_scene(joint, scale=1.0)
-        gt = policies.batch(policies.gt_trial, jax.random.PRNGKey(100 + i), 16, s,
+        gt = samplers.batch(samplers.gt_trial, jax.random.PRNGKey(100 + i), 16, s,
                             fx.handles[joint], task="mixed")
-        rd = policies.batch(policies.random_trial, jax.random.PRNGKey(200 + i), 16, s,
+        rd = samplers.batch(samplers.random_trial, jax.random.PRNGKey(200 + i), 16, s,
                             fx.collision_geoms, task="mixed")
         ss = fx.make_scene(joint, scale=1.0, suction=True)
-        su = policies.batch(policies.suction_trial, jax.random.PRNGKey(300 + i), 8, ss,
+        su = samplers.batch(samplers.suction_trial, jax.random.PRNGKey(300 + i), 8, ss,
                             fx.handles[joint], task="mixed")
         fn = native.make_native_rollout_fn(s, config.get_preset("strict"))
         out.update({f"gt_trial/{joint}": digest(gt), f"random_trial/{joint}": digest(rd),
@@ -76,13 +86,15 @@ def trials(out):
 
 
 def mjx(out):
-    from crayon_jax.sim import config, fixtures, policies, rollout
+    from crayon_jax.sim import config, fixtures, rollout
+
+    samplers = _samplers()
 
     fx = fixtures.make_fixture("cabinet")
     for joint, suction in (("drawer_slide", False), ("door_hinge", True)):
         s = fx.make_scene(joint, scale=1.0, suction=suction)
-        sampler = policies.suction_trial if suction else policies.gt_trial
-        tr = policies.batch(sampler, jax.random.PRNGKey(7), 8, s, fx.handles[joint],
+        sampler = samplers.suction_trial if suction else samplers.gt_trial
+        tr = samplers.batch(sampler, jax.random.PRNGKey(7), 8, s, fx.handles[joint],
                             task="mixed")
         fn = rollout.make_rollout_fn(s, config.get_preset("strict"))
         out[f"mjx_out/{joint}/suction={suction}"] = digest(fn(tr))

@@ -42,7 +42,7 @@ def main(argv=None) -> None:
     from crayon_jax import constants, fileio, geometry
     from crayon_jax.data.actionability import actionability_map, overlay
     from crayon_jax.eval.sweep import resolve_backend
-    from crayon_jax.sim import native, objects, policies, rollout
+    from crayon_jax.sim import native, objects, rollout, samplers
     from crayon_jax.sim.render import SceneRenderer
 
     if a.object in fixtures.FIXTURES:
@@ -63,7 +63,7 @@ def main(argv=None) -> None:
     sign = constants.TASK_SIGN[a.task]
     key = jax.random.PRNGKey(a.seed)
     kq, kc = jax.random.split(key)
-    q = np.asarray(policies.sample_object_qpos(kq, scene, jnp.float32(sign)))[None]
+    q = np.asarray(samplers.sample_object_qpos(kq, scene, jnp.float32(sign)))[None]
     q, _ = native.settle_object_qpos(scene, q)
     cam = geometry.sample_camera(kc, scene.scale)
     r = SceneRenderer(scene)

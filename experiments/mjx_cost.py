@@ -78,7 +78,7 @@ def main(argv=None) -> None:
     import numpy as np
 
     from crayon_jax.assets import manifest
-    from crayon_jax.sim import config, objects, policies, rollout
+    from crayon_jax.sim import config, objects, rollout, samplers
 
     ids = a.ids.split(",") if a.ids else objects.list_assets(a.assets)
     if a.shuffle:
@@ -98,7 +98,7 @@ def main(argv=None) -> None:
                 continue
             joint = asset.joints[0]["name"]
             sc = objects.object_scene(asset, joint, sim=proto.sim)
-            trials = policies.batch(objects.surface_trial, jax.random.PRNGKey(0), a.batch, sc,
+            trials = samplers.batch(objects.surface_trial, jax.random.PRNGKey(0), a.batch, sc,
                                     objects.link_surface_samples(sc, n=512))
             fn = rollout.make_rollout_fn(sc, proto)
             t0, c0 = time.perf_counter(), time.process_time()

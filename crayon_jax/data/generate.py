@@ -30,7 +30,7 @@ from crayon_jax.data.config import DataConfig
 from crayon_jax.data.shards import LOG_FIELDS, MAX_OBJ_Q, SCHEMA, SCHEMA_VERSION  # noqa: F401
 from crayon_jax.prompts import draw, templates, text
 from crayon_jax.sim import config as sim_config
-from crayon_jax.sim import fixtures, native, objects, policies, rollout
+from crayon_jax.sim import fixtures, native, objects, rollout, samplers
 from crayon_jax.sim.render import SceneRenderer
 from crayon_jax.sim.scene import Scene
 from crayon_jax.types import Camera, Outcome, Pose, Trial
@@ -126,7 +126,7 @@ def prepare_job(job: Job, cfg: DataConfig, assets_root=None, threads: int | None
     V, C = cfg.views_per_job, cfg.candidates_per_view
     signs = np.array([constants.TASK_SIGN[t] for t in rng.choice(cfg.tasks, V)], np.float32)
     kq, kc = jax.random.split(key)
-    q = np.asarray(jax.vmap(lambda k, s: policies.sample_object_qpos(k, scene, s))(
+    q = np.asarray(jax.vmap(lambda k, s: samplers.sample_object_qpos(k, scene, s))(
         jax.random.split(kq, V), jnp.asarray(signs)))
     q, settled = native.settle_object_qpos(scene, q, steps=cfg.settle_steps, threads=threads)
     cams = jax.vmap(lambda k: geometry.sample_camera(k, scene.scale))(jax.random.split(kc, V))

@@ -11,7 +11,7 @@ from tqdm import tqdm
 
 from crayon_jax.constants import REASON_ID
 from crayon_jax.eval.metrics import summarize
-from crayon_jax.sim import config, fixtures, native, policies, rollout
+from crayon_jax.sim import config, fixtures, native, rollout, samplers
 from crayon_jax.sim.config import resolve_backend  # noqa: F401  (its home; read here by CLIs)
 from crayon_jax.types import Trial
 
@@ -78,9 +78,9 @@ def run_fixture_sweep(
         fx, sc, fn = built[(fixture, joint)]
         key, sub = jax.random.split(key)
         if policy == "gt":
-            trials = policies.batch(policies.gt_trial, sub, n_trials, sc, fx.handles[joint])
+            trials = samplers.batch(samplers.gt_trial, sub, n_trials, sc, fx.handles[joint])
         elif policy == "random":
-            trials = policies.batch(policies.random_trial, sub, n_trials, sc, fx.collision_geoms)
+            trials = samplers.batch(samplers.random_trial, sub, n_trials, sc, fx.collision_geoms)
         else:
             raise ValueError(f"unknown policy {policy!r}; use gt or random")
         outs = []

@@ -22,7 +22,7 @@ from flax import struct
 from crayon_jax import geometry
 from crayon_jax.sim.config import SimConfig
 from crayon_jax.sim.hull_budget import merge_link_hulls
-from crayon_jax.sim.policies import (
+from crayon_jax.sim.samplers import (
     draw_object_qpos,
     joint_id,
     kinematics,

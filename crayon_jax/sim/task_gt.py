@@ -1,7 +1,7 @@
 """Ground truth of the rotate and pull_push tasks' second key-frames, from the model's joint.
 
 The first key-frame (contact pose, object state) is any primitive GT trial (fixture handles,
-``policies.gt_trial``; surface samples, ``objects.surface_trial``); this module adds what the
+``samplers.gt_trial``; surface samples, ``objects.surface_trial``); this module adds what the
 task needs, computed from the target joint's world axis and anchor at the trial's initial
 state (``mjx.kinematics``), as PROTOCOL.md §4 does for M.
 """
@@ -14,7 +14,7 @@ import numpy as np
 
 from crayon_jax import geometry
 from crayon_jax.sim.config import SimConfig
-from crayon_jax.sim.policies import joint_id, joint_move_dir, kinematics
+from crayon_jax.sim.samplers import joint_id, joint_move_dir, kinematics
 from crayon_jax.sim.scene import Scene
 from crayon_jax.sim.tasks import as_task_trials, check_task
 from crayon_jax.types import RotationKeyFrame, TaskTrial, Trial

@@ -6,7 +6,7 @@ import jax
 import numpy as np
 import pytest
 
-from crayon_jax.sim import config, fixtures, policies, rollout
+from crayon_jax.sim import config, fixtures, rollout, samplers
 from crayon_jax.sim.scene import Scene
 
 N = 96  # one batch size for every MJX call of a scene, so each scene compiles once
@@ -40,7 +40,7 @@ def gt_results(grasp_scenes):
     """GT trials (N per scene, mixed pull/push) and their MJX outcomes."""
     out = {}
     for i, (k, c) in enumerate(grasp_scenes.items()):
-        trials = policies.batch(policies.gt_trial, jax.random.PRNGKey(100 + i), N, c.scene,
+        trials = samplers.batch(samplers.gt_trial, jax.random.PRNGKey(100 + i), N, c.scene,
                                 c.fixture.handles[c.joint], task="mixed")
         out[k] = (trials, c.fn(trials))
     return out

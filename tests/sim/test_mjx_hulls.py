@@ -11,7 +11,7 @@ import pytest
 from mujoco import mjx
 from mujoco.mjx._src import mesh as mjx_mesh
 
-from crayon_jax.sim import config, mjx_hulls, objects, policies, rollout
+from crayon_jax.sim import config, mjx_hulls, objects, rollout, samplers
 from crayon_jax.sim import scene as scene_lib
 
 # the converter's hulls as they are (no contact-pair budget merging them)
@@ -55,7 +55,7 @@ def test_shared_kernels_give_mjx_contacts(ci_converted):
     # four hulls of the door and the body, with different sizes (cheap to compile both ways)
     hulls = ("link_0_hull1", "link_0_hull3", "link_0_hull7", "link_1_hull2")
     sc = scene_lib.build_scene(asset.spec(), joint, collision_geoms=hulls)
-    trials = policies.batch(objects.surface_trial, jax.random.PRNGKey(1), 12, full,
+    trials = samplers.batch(objects.surface_trial, jax.random.PRNGKey(1), 12, full,
                             objects.link_surface_samples(full, n=256))
     sim = config.SimConfig()
 
@@ -106,7 +106,7 @@ def test_shared_kernels_rollout_equals_per_hull(ci_converted):
     root, _ = ci_converted
     asset = objects.load_asset(root, "3763")
     sc = objects.object_scene(asset, asset.joints[0]["name"], suction=True)
-    trials = policies.batch(objects.surface_trial, jax.random.PRNGKey(0), 4, sc,
+    trials = samplers.batch(objects.surface_trial, jax.random.PRNGKey(0), 4, sc,
                             objects.link_surface_samples(sc, n=256))
     base = config.get_preset("strict")
     outs = []

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 from mujoco import mjx
 
-from crayon_jax.sim import config, fixtures, plan, policies, rollout
+from crayon_jax.sim import config, fixtures, plan, rollout, samplers
 
 # Fields of the state and of what the step computed from it, compared after every step.
 FIELDS = ("qpos", "qvel", "qacc", "xpos", "xquat", "qfrc_actuator", "qfrc_bias", "act")
@@ -26,7 +26,7 @@ def test_mjx_step_matches_mj_step_field_by_field():
     fx = fixtures.make_fixture("cabinet")
     scene = fx.make_scene("drawer_slide", scale=1.0)
     sim = config.get_preset("strict").sim
-    trial = policies.gt_trial(jax.random.PRNGKey(3), scene, fx.handles["drawer_slide"], 1.0)
+    trial = samplers.gt_trial(jax.random.PRNGKey(3), scene, fx.handles["drawer_slide"], 1.0)
     p = plan.make_plan(scene, sim, trial)
     ctrl = np.asarray(plan.control_sequence(scene, sim, p), np.float64)
     q0 = np.asarray(plan.initial_qpos(scene, p), np.float64)

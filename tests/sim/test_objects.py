@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 
 from crayon_jax.constants import REASONS
-from crayon_jax.sim import config, native, objects, policies, rollout
+from crayon_jax.sim import config, native, objects, rollout, samplers
 
 # Five CI objects of five categories, both grasp modes; 16 surface-sampled GT trials each.
 AGREE_CASES = [("3763", True), ("7221", True), ("40147", False), ("10040", False),
@@ -26,7 +26,7 @@ def backend_pairs(ci_converted):
         samples = objects.link_surface_samples(sc, n=512)
         assert samples.points.shape == (512, 3)
         np.testing.assert_allclose(np.linalg.norm(samples.normals, axis=1), 1.0, atol=1e-6)
-        trials = policies.batch(objects.surface_trial, jax.random.PRNGKey(0), 16, sc, samples)
+        trials = samplers.batch(objects.surface_trial, jax.random.PRNGKey(0), 16, sc, samples)
         nat = native.make_native_rollout_fn(sc, proto)(trials)
         out.append((oid, nat, rollout.make_rollout_fn(sc, proto)(trials)))
     return out

@@ -7,7 +7,7 @@ import pytest
 from sim_helpers import N, _compile, take
 
 from crayon_jax.constants import REASON_ID, REASONS
-from crayon_jax.sim import config, fixtures, native, policies
+from crayon_jax.sim import config, fixtures, native, samplers
 from crayon_jax.sim import scene as scene_lib
 
 
@@ -54,7 +54,7 @@ def test_ground_truth_policy_strict_success(gt_results):
 def test_random_policy_fails(grasp_scenes):
     succ = []
     for i, c in enumerate(grasp_scenes.values()):
-        trials = policies.batch(policies.random_trial, jax.random.PRNGKey(200 + i), N, c.scene,
+        trials = samplers.batch(samplers.random_trial, jax.random.PRNGKey(200 + i), N, c.scene,
                                 c.fixture.collision_geoms, task="mixed")
         out = c.fn(trials)
         succ.append(np.asarray(out.success))
@@ -74,7 +74,7 @@ def test_second_call_does_not_recompile(grasp_scenes, gt_results):
 def test_suction_opens_flat_drawer():
     """Suction mode: a contact-activated weld opens a drawer with no handle."""
     c = _compile("cabinet", "drawer_slide", suction=True, handles=False)
-    trials = policies.batch(policies.suction_trial, jax.random.PRNGKey(5), 8, c.scene,
+    trials = samplers.batch(samplers.suction_trial, jax.random.PRNGKey(5), 8, c.scene,
                             c.fixture.handles["drawer_slide"], task="pull")
     out = c.fn(trials)
     assert float(out.success.mean()) >= 0.875, _reasons(out)
@@ -159,7 +159,7 @@ def test_pre_clearance_starts_fingertips_at_the_stated_distance():
     from crayon_jax.sim.rollout import make_plan
 
     sc = fixtures.make_fixture("cabinet").make_scene("drawer_slide")
-    trial = policies.gt_trial(jax.random.PRNGKey(0), sc, fixtures.make_fixture("cabinet").handles[
+    trial = samplers.gt_trial(jax.random.PRNGKey(0), sc, fixtures.make_fixture("cabinet").handles[
         "drawer_slide"], 1.0)
     z = np.asarray(trial.pose.up) / np.linalg.norm(trial.pose.up)
     p = np.asarray(trial.pose.contact)

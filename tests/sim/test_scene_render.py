@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from crayon_jax import geometry
-from crayon_jax.sim import fixtures, policies
+from crayon_jax.sim import fixtures, samplers
 from crayon_jax.types import tree_index
 
 pytestmark = pytest.mark.skipif(os.environ.get("MUJOCO_GL") not in ("egl", "osmesa"),
@@ -19,7 +19,7 @@ def test_depth_at_projected_contact_matches_projection():
 
     fx = fixtures.make_fixture("cabinet")
     sc = fx.make_scene("door_hinge")
-    trials = policies.batch(policies.gt_trial, jax.random.PRNGKey(0), 4, sc,
+    trials = samplers.batch(samplers.gt_trial, jax.random.PRNGKey(0), 4, sc,
                             fx.handles["door_hinge"])
     r = SceneRenderer(sc)
     try:

@@ -10,7 +10,7 @@ import pytest
 from sim_helpers import take
 
 from crayon_jax.constants import REASON_ID, REASONS
-from crayon_jax.sim import config, fixtures, hand, native, policies, rollout, task_gt, tasks
+from crayon_jax.sim import config, fixtures, hand, native, rollout, samplers, task_gt, tasks
 from crayon_jax.types import Outcome
 
 PROTO = config.get_preset("strict")
@@ -27,7 +27,7 @@ def _scene(fixture, joint):
 @functools.cache
 def _gt(fixture, joint, task, n, seed, kind):
     fx, sc = _scene(fixture, joint)
-    trials = policies.batch(policies.gt_trial, jax.random.PRNGKey(seed), n, sc,
+    trials = samplers.batch(samplers.gt_trial, jax.random.PRNGKey(seed), n, sc,
                             fx.handles[joint], task=kind)
     return sc, task_gt.task_trials(sc, SIM, trials, task)
 
@@ -101,7 +101,7 @@ def test_gt_rotation_is_the_hinge_in_the_task_sign():
     """Door hinge about +z: axis (0, 0, 1), pivot on the hinge line (native MuJoCo's anchor),
     angle +-0.4 rad, or 0.8 of the room left to the limit when that is less."""
     fx, sc = _scene("cabinet", "door_hinge")
-    tr = policies.batch(policies.gt_trial, jax.random.PRNGKey(1), 4, sc,
+    tr = samplers.batch(samplers.gt_trial, jax.random.PRNGKey(1), 4, sc,
                         fx.handles["door_hinge"], task="mixed")
     hi = float(sc.target_range[1])
     ti = int(np.nonzero(sc.obj_qadr == sc.target_qadr)[0][0])
