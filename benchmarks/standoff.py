@@ -63,7 +63,7 @@ def main(argv=None) -> None:
     from crayon_jax.data import generate
     from crayon_jax.eval import trialset as ts
     from crayon_jax.sim import config, native, objects
-    from crayon_jax.sim.config import Protocol, SimConfig
+    from crayon_jax.sim.config import Preset, SimConfig
 
     cfg = ts.get_config("quick", objects=tuple(a.ids.split(",")), candidates_per_view=16,
                         views_per_scene=8)
@@ -92,7 +92,7 @@ def main(argv=None) -> None:
                     objects.load_asset(a.assets, job.object_id), job.joint,
                     scale=prep.scene.scale, sim=dataclasses.replace(sim, pre_clearance=None))
                 sc = allh
-            out = native.make_native_rollout_fn(sc, Protocol(name, sim, coll))(prep.trials)
+            out = native.make_native_rollout_fn(sc, Preset(name, sim, coll))(prep.trials)
             c = collections.Counter(REASONS[int(r)] for r in np.asarray(out.reason)[:n])
             total[name].update(c)
             row["reasons"][name] = dict(c)

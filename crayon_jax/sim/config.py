@@ -114,8 +114,9 @@ class SuccessConfig:
 
 
 @dataclasses.dataclass(frozen=True)
-class Protocol:
-    """A named preset: simulation settings plus success rule."""
+class Preset:
+    """A named preset of the trial protocol: simulation settings plus success rule (named
+    ``Preset``, not ``Protocol``, which is ``typing.Protocol``)."""
 
     name: str
     sim: SimConfig
@@ -123,27 +124,27 @@ class Protocol:
 
 
 PRESETS = {
-    "strict": Protocol("strict", SimConfig(), SuccessConfig()),
-    "reference": Protocol(
+    "strict": Preset("strict", SimConfig(), SuccessConfig()),
+    "reference": Preset(
         "reference",
         SimConfig(move_mode="nearest_negative_axis"),
         SuccessConfig(min_delta=0.01, require_sign=False, require_target_link=False,
                       abort_on_start_collision=False, drop_invalid=True),
     ),
-    "collection": Protocol("collection", SimConfig(), SuccessConfig(min_delta=0.1)),
+    "collection": Preset("collection", SimConfig(), SuccessConfig(min_delta=0.1)),
     # The same rules with a standoff that clears the object (fingertips 8 cm from P at t=0).
     # On 896 GT candidates of 6 shared test objects (Dishwasher, 2 Microwaves, a cabinet's two
     # doors, Laptop, KitchenPot) the collection rule kept 13% at the default start (473 start
     # collisions, most of them open fingertips against the target link's hull beside P) and
     # 25-26% with the hand 0.20-0.25 m off (106-129 start collisions), BENCHMARKS.md
     # "Pre-contact standoff". The move, grasp and scoring are unchanged.
-    "strict_clear": Protocol("strict_clear", SimConfig(pre_clearance=0.08), SuccessConfig()),
-    "collection_clear": Protocol("collection_clear", SimConfig(pre_clearance=0.08),
+    "strict_clear": Preset("strict_clear", SimConfig(pre_clearance=0.08), SuccessConfig()),
+    "collection_clear": Preset("collection_clear", SimConfig(pre_clearance=0.08),
                                  SuccessConfig(min_delta=0.1)),
 }
 
 
-def get_preset(name: str) -> Protocol:
+def get_preset(name: str) -> Preset:
     """Returns a protocol preset by name, with a did-you-mean for typos.
 
     Raises:

@@ -24,7 +24,7 @@ import mujoco
 import numpy as np
 from mujoco import rollout as mj_rollout
 
-from crayon_jax.sim.config import Protocol
+from crayon_jax.sim.config import Preset
 from crayon_jax.sim.plan import (
     PARK,
     control_sequence,
@@ -200,7 +200,7 @@ def _measure_all(scene: Scene, sim, mode: str, threads: int, qpos0: np.ndarray,
     return {k: jnp.asarray(np.stack([r[k] for r in res])) for k in res[0]}
 
 
-def make_native_rollout_fn(scene: Scene, protocol: Protocol, threads: int | None = None,
+def make_native_rollout_fn(scene: Scene, protocol: Preset, threads: int | None = None,
                            mode: str = "auto") -> Callable[[Trial], Outcome]:
     """Builds ``rollout(trials) -> Outcome`` running every trial on native MuJoCo.
 
@@ -244,7 +244,7 @@ def make_native_rollout_fn(scene: Scene, protocol: Protocol, threads: int | None
     return rollout
 
 
-def make_native_task_rollout_fn(scene: Scene, protocol: Protocol, task: str,
+def make_native_task_rollout_fn(scene: Scene, protocol: Preset, task: str,
                                 threads: int | None = None, mode: str = "auto"
                                 ) -> Callable[[TaskTrial], TaskOutcome]:
     """The native MuJoCo twin of ``tasks.make_task_rollout_fn`` (same plans, controls, scoring).

@@ -20,7 +20,7 @@ from flax import struct
 from mujoco import mjx
 
 from crayon_jax.sim import mjx_hulls
-from crayon_jax.sim.config import Protocol, SimConfig
+from crayon_jax.sim.config import Preset, SimConfig
 from crayon_jax.sim.plan import (  # noqa: F401  (PARK, smooth_step, weld_data: read as rollout.X)
     PARK,
     Plan,
@@ -250,7 +250,7 @@ class CompiledRollout:
         return self.jitted(trials)
 
 
-def make_rollout_fn(scene: Scene, protocol: Protocol) -> CompiledRollout:
+def make_rollout_fn(scene: Scene, protocol: Preset) -> CompiledRollout:
     """Builds the batched trial function for one scene (the primitive: pull or push).
 
     The multi-key-frame tasks (rotate, pull then push) are separate programs:

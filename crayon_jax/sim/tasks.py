@@ -46,7 +46,7 @@ import numpy as np
 from crayon_jax import geometry
 from crayon_jax.names import did_you_mean
 from crayon_jax.sim import hand as hand_lib
-from crayon_jax.sim.config import Protocol, SimConfig, SuccessConfig
+from crayon_jax.sim.config import Preset, SimConfig, SuccessConfig
 from crayon_jax.sim.plan import (
     Plan,
     control_sequence,
@@ -245,7 +245,7 @@ def target_q0(scene: Scene, plan: Plan) -> jax.Array:
     return plan.object_qpos[..., target_index(scene)]
 
 
-def make_task_rollout_fn(scene: Scene, protocol: Protocol, task: str
+def make_task_rollout_fn(scene: Scene, protocol: Preset, task: str
                          ) -> Callable[[TaskTrial], TaskOutcome]:
     """Builds the batched MJX program of one task kind for one scene (one compile per kind).
 
