@@ -148,7 +148,10 @@ def extract(out):
 
 
 def labels(out):
-    from crayon_jax.data import labels as lb
+    try:
+        from crayon_jax.data import candidates as lb
+    except ImportError:  # before the rename (issue 20): data/labels.py
+        from crayon_jax.data import labels as lb
 
     views = _extraction().render_views(ASSETS, ("40147",), views_per_object=2, seed=4)
     for j, v in enumerate(views):

@@ -4,7 +4,7 @@ loading (``loader``, numpy only on the train side)."""
 from crayon_jax.names import lazy_exports
 
 _EXPORTS = {
-    "config": "", "generate": "", "loader": "", "shards": "", "splits": "", "labels": "",
+    "config": "", "generate": "", "loader": "", "shards": "", "splits": "", "candidates": "",
     "augment": "", "actionability": "", "ShardStream": "loader", "Batch": "loader",
 }
 __all__ = sorted(_EXPORTS)

@@ -7,7 +7,7 @@ import dataclasses
 import jax.numpy as jnp
 import numpy as np
 
-from crayon_jax.data import labels
+from crayon_jax.data import candidates
 from crayon_jax.sim.scene import Scene
 from crayon_jax.types import Camera, Outcome, Pose, Trial
 
@@ -48,12 +48,12 @@ def actionability_map(rollout_fn, scene: Scene, object_qpos: np.ndarray, camera:
     Raises:
       ValueError: the target link is not visible in this view.
     """
-    good = labels.target_pixels(scene, depth, seg)
+    good = candidates.target_pixels(scene, depth, seg)
     if not good.any():
         raise ValueError(f"scene {scene.name}: the target link is not visible from this camera")
     K = np.asarray(camera.K, np.float64)
     W = np.asarray(camera.world_from_cam, np.float64)
-    pts, normals, ok = labels.surface(depth, good, K, W)
+    pts, normals, ok = candidates.surface(depth, good, K, W)
     grid = np.zeros_like(good)
     grid[stride // 2::stride, stride // 2::stride] = True
     pixels = np.argwhere(good & grid)
@@ -61,7 +61,7 @@ def actionability_map(rollout_fn, scene: Scene, object_qpos: np.ndarray, camera:
         pixels = np.argwhere(good)[:1]
     rng = np.random.default_rng(seed)
     rep = np.repeat(pixels, samples, axis=0)
-    cd = labels.candidates_at(rng, scene, object_qpos, pts, normals, ok, rep, W, task_sign,
+    cd = candidates.candidates_at(rng, scene, object_qpos, pts, normals, ok, rep, W, task_sign,
                               approach_noise)
     n = len(rep)
     outs = []

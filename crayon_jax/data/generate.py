@@ -6,8 +6,8 @@ validated in one batched trial call (MJX on an accelerator, native MuJoCo otherw
 ``keep_per_view`` successes per view become samples. Job ``i`` is a pure function of
 ``(config, i)``, its shard ``shard_{i:05d}.npz`` is written atomically (temp file + rename)
 and finished shards are skipped on restart, so an interrupted run loses or duplicates nothing.
-Every attempt is kept in its shard's log with a reason code (view-level: ``labels.VIEW_REASONS``;
-trial-level: ``constants.REASONS``).
+Every attempt is kept in its shard's log with a reason code (view-level:
+``candidates.VIEW_REASONS``; trial-level: ``constants.REASONS``).
 """
 
 from __future__ import annotations
@@ -25,7 +25,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from crayon_jax import constants, fileio, geometry
-from crayon_jax.data import labels, splits
+from crayon_jax.data import candidates, splits
 from crayon_jax.data.config import DataConfig
 from crayon_jax.data.shards import LOG_FIELDS, MAX_OBJ_Q, SCHEMA, SCHEMA_VERSION  # noqa: F401
 from crayon_jax.prompts import draw, templates, text
@@ -144,11 +144,12 @@ def prepare_job(job: Job, cfg: DataConfig, assets_root=None, threads: int | None
             views["seg"].append(seg.astype(np.int16))
             views["mask"].append(np.isin(seg, scene.target_bodies))
             if not settled[v]:
-                view_reason[v] = labels.VIEW_REASON_ID["not_settled"]
+                view_reason[v] = candidates.VIEW_REASON_ID["not_settled"]
                 continue
-            reason, cd = labels.view_candidates(rng, scene, q[v], depth, seg, K_all[v], W_all[v],
-                                                C, float(signs[v]), cfg.approach_noise)
-            view_reason[v] = labels.VIEW_REASON_ID[reason]
+            reason, cd = candidates.view_candidates(rng, scene, q[v], depth, seg, K_all[v],
+                                                    W_all[v], C, float(signs[v]),
+                                                    cfg.approach_noise)
+            view_reason[v] = candidates.VIEW_REASON_ID[reason]
             if cd is not None:
                 cand.append((v, cd))
     finally:
@@ -304,7 +305,7 @@ def summarize(out_dir: str | Path) -> dict:
     per_cat: dict[str, dict] = {}
     per_split: dict[str, int] = {}
     reasons = dict.fromkeys(constants.REASONS, 0)
-    view_reasons = dict.fromkeys(labels.VIEW_REASONS, 0)
+    view_reasons = dict.fromkeys(candidates.VIEW_REASONS, 0)
     total = 0
     shards = sorted(out_dir.glob("shard_*.npz"))
     for p in shards:
@@ -323,7 +324,7 @@ def summarize(out_dir: str | Path) -> dict:
             for r in f["att_reason"]:
                 reasons[constants.REASONS[int(r)]] += 1
             for r in f["view_reason"]:
-                view_reasons[labels.VIEW_REASONS[int(r)]] += 1
+                view_reasons[candidates.VIEW_REASONS[int(r)]] += 1
     for c in per_cat.values():
         c["yield"] = c["successes"] / c["attempts"] if c["attempts"] else 0.0
     return dict(samples=total, shards=len(shards), per_category=per_cat, per_split=per_split,

@@ -41,7 +41,7 @@ SCHEMA = {
     "split": ("[N]", "str", "train | test_seen | test_unseen"),
     "view": ("[N]", "int16", "view index within the job"),
 }
-LOG_FIELDS = ("view_reason [V] int8 (labels.VIEW_REASONS)", "att_view [A] int16",
+LOG_FIELDS = ("view_reason [V] int8 (candidates.VIEW_REASONS)", "att_view [A] int16",
               "att_pixel [A, 2] int32", "att_reason [A] int8 (constants.REASONS)",
               "att_success [A] bool", "att_kept [A] bool")
 

@@ -208,9 +208,9 @@ def build_group(job: generate.Job, cfg: TrialSetConfig, assets_root, backend: st
     dcfg = cfg.data_config(job.split)
     prep = generate.prepare_job(job, dcfg, assets_root, threads=threads)
     V = dcfg.views_per_job
-    from crayon_jax.data import labels
+    from crayon_jax.data import candidates
 
-    status = np.array([labels.VIEW_REASONS[int(r)] for r in prep.view_reason], dtype="<U16")
+    status = np.array([candidates.VIEW_REASONS[int(r)] for r in prep.view_reason], dtype="<U16")
     kept_rows: list[int] = []
     fracs: list[float] = []
     if prep.trials is not None:

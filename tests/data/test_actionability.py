@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from crayon_jax import geometry
-from crayon_jax.data import actionability, labels
+from crayon_jax.data import actionability, candidates
 from crayon_jax.sim import config, fixtures, native
 from crayon_jax.sim.render import SceneRenderer
 
@@ -27,7 +27,7 @@ def test_drawer_map():
     fn = native.make_native_rollout_fn(scene, config.get_preset("strict"))
     amap = actionability.actionability_map(fn, scene, q, cam, depth, seg, stride=6, samples=2,
                                            batch=256)
-    good = labels.target_pixels(scene, depth, seg)
+    good = candidates.target_pixels(scene, depth, seg)
     sampled = np.isfinite(amap.rate)
     assert sampled.sum() == len(amap.pixels) > 20
     assert np.all(good[sampled])  # only the drawer's visible pixels

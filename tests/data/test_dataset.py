@@ -12,8 +12,8 @@ import numpy as np
 import pytest
 
 from crayon_jax import constants, geometry
+from crayon_jax.data import candidates, loader
 from crayon_jax.data import generate as gen
-from crayon_jax.data import labels, loader
 from crayon_jax.data.config import get_config
 from crayon_jax.prompts import templates
 from crayon_jax.types import Camera
@@ -150,7 +150,7 @@ def test_bad_views_are_logged_and_the_run_goes_on(tmp_path, monkeypatch):
     cfg = get_config("debug", objects=("cabinet",))
     summary = gen.generate(cfg, tmp_path, progress=False, max_jobs=1)  # the drawer settles
     with np.load(gen.shard_path(tmp_path, 0)) as f:
-        reasons = [labels.VIEW_REASONS[r] for r in f["view_reason"]]
+        reasons = [candidates.VIEW_REASONS[r] for r in f["view_reason"]]
         assert reasons[:2] == ["no_depth", "empty_mask"]
         assert set(f["view"].tolist()) <= {2, 3}
         assert len(f["att_reason"]) == 2 * 8  # only the two good views made attempts
@@ -171,16 +171,16 @@ def test_view_candidates_hand_worked_plane():
     seg[100:200, 100:200] = scene.target_bodies[0]
     rng = np.random.default_rng(0)
     q = np.zeros(scene.n_obj_q)
-    reason, cd = labels.view_candidates(rng, scene, q, depth, seg, K, W, 64, 1.0, 0.05)
+    reason, cd = candidates.view_candidates(rng, scene, q, depth, seg, K, W, 64, 1.0, 0.05)
     assert reason == "ok"
     assert np.all((cd.pixel >= 101) & (cd.pixel <= 198))  # eroded mask
     np.testing.assert_allclose(cd.contact[:, 2], 5.0, atol=1e-5)
     assert np.all(cd.up[:, 2] > 0.99)
     np.testing.assert_allclose(np.sum(cd.up * cd.forward, -1), 0.0, atol=1e-9)
-    assert labels.view_candidates(rng, scene, q, depth, np.full_like(seg, -1), K, W, 4, 1.0
+    assert candidates.view_candidates(rng, scene, q, depth, np.full_like(seg, -1), K, W, 4, 1.0
                                   )[0] == "empty_mask"
     far = np.full_like(depth, constants.IMAGE_SIZE * 1e3)
-    assert labels.view_candidates(rng, scene, q, far, seg, K, W, 4, 1.0)[0] == "no_depth"
+    assert candidates.view_candidates(rng, scene, q, far, seg, K, W, 4, 1.0)[0] == "no_depth"
 
 
 @needs_gl
