@@ -28,13 +28,13 @@ import mujoco
 import numpy as np
 from _timing import compile_and_time
 
-from crayon_jax.sim import config, native, objects, rollout, samplers
+from crayon_jax.sim import config, native, partnet, rollout, samplers
 
 
 def bench_object(assets: str, oid: str, batch: int, native_n: int, repeats: int,
                  buckets: list[int], budgets: list[tuple[int, int]]) -> dict:
     """One object: MJX compile/throughput per variant, native throughput, agreement."""
-    asset = objects.load_asset(assets, oid)
+    asset = partnet.load_asset(assets, oid)
     joint = asset.joints[0]["name"]
     base = config.get_preset("strict")
     runs = [(buckets[0], budgets[0])] + [(k, budgets[0]) for k in buckets[1:]] + [
@@ -44,11 +44,11 @@ def bench_object(assets: str, oid: str, batch: int, native_n: int, repeats: int,
         sim = dataclasses.replace(base.sim, hull_buckets=k, max_link_hulls=nl,
                                   max_parent_hulls=npar)
         proto = dataclasses.replace(base, sim=sim)
-        sc_v = objects.object_scene(asset, joint, sim=sim)
+        sc_v = partnet.object_scene(asset, joint, sim=sim)
         if not variants:  # the headline: its scene's trials are the ones every variant runs
             sc, head_proto = sc_v, proto
-            trials = samplers.batch(objects.surface_trial, jax.random.PRNGKey(int(oid) % 9973),
-                                    batch, sc, objects.link_surface_samples(sc))
+            trials = samplers.batch(partnet.surface_trial, jax.random.PRNGKey(int(oid) % 9973),
+                                    batch, sc, partnet.link_surface_samples(sc))
         fn = rollout.make_rollout_fn(sc_v, proto)
         res, compile_s, run_s = compile_and_time(fn.jitted, trials, repeats)
         if not variants:

@@ -24,7 +24,7 @@ import jax
 import mujoco
 from mujoco import mjx
 
-from crayon_jax.sim import config, mjx_hulls, objects
+from crayon_jax.sim import config, mjx_hulls, partnet
 
 _DISABLE = {"no_contact": mujoco.mjtDisableBit.mjDSBL_CONTACT,
             "no_constraint": mujoco.mjtDisableBit.mjDSBL_CONSTRAINT}
@@ -59,8 +59,8 @@ def main(argv=None) -> None:
     dev = jax.devices()[0]
     device = dev.device_kind if dev.platform != "cpu" else "cpu"
     for oid in a.ids.split(","):
-        asset = objects.load_asset(a.assets, oid)
-        sc = objects.object_scene(asset, asset.joints[0]["name"], sim=proto.sim)
+        asset = partnet.load_asset(a.assets, oid)
+        sc = partnet.object_scene(asset, asset.joints[0]["name"], sim=proto.sim)
         variants = [(f"buckets={k}", int(k), 0) for k in a.buckets.split(",")]
         variants += [(name, proto.sim.hull_buckets, bit) for name, bit in _DISABLE.items()]
         for name, buckets, bit in variants:

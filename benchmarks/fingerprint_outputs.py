@@ -101,16 +101,19 @@ def mjx(out):
 
 
 def surface(out):
-    from crayon_jax.sim import objects
+    try:
+        from crayon_jax.sim import partnet
+    except ImportError:  # before the rename (issue 20): sim/objects.py
+        from crayon_jax.sim import objects as partnet
 
     for oid in ("7221", "40147"):
-        a = objects.load_asset(ASSETS, oid)
-        scn = objects.object_scene(a, a.joints[0]["name"])
-        smp = objects.link_surface_samples(scn, 256, seed=0)
+        a = partnet.load_asset(ASSETS, oid)
+        scn = partnet.object_scene(a, a.joints[0]["name"])
+        smp = partnet.link_surface_samples(scn, 256, seed=0)
         out[f"surface_trials/{oid}"] = digest(
-            objects.surface_trials(jax.random.PRNGKey(5), scn, smp, 8, settle_steps=50))
+            partnet.surface_trials(jax.random.PRNGKey(5), scn, smp, 8, settle_steps=50))
         out[f"surface_trial/{oid}"] = digest(
-            objects.surface_trial(jax.random.PRNGKey(6), scn, smp, 1.0))
+            partnet.surface_trial(jax.random.PRNGKey(6), scn, smp, 1.0))
 
 
 def extract(out):

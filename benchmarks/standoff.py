@@ -62,7 +62,7 @@ def main(argv=None) -> None:
     from crayon_jax.constants import REASONS
     from crayon_jax.data import generate
     from crayon_jax.eval import trialset as ts
-    from crayon_jax.sim import config, native, objects
+    from crayon_jax.sim import config, native, partnet
     from crayon_jax.sim.config import Preset, SimConfig
 
     cfg = ts.get_config("quick", objects=tuple(a.ids.split(",")), candidates_per_view=16,
@@ -88,8 +88,8 @@ def main(argv=None) -> None:
         for name, (all_hulls, sim) in variants.items():
             sc = prep.scene
             if all_hulls:
-                allh = allh or objects.object_scene(
-                    objects.load_asset(a.assets, job.object_id), job.joint,
+                allh = allh or partnet.object_scene(
+                    partnet.load_asset(a.assets, job.object_id), job.joint,
                     scale=prep.scene.scale, sim=dataclasses.replace(sim, pre_clearance=None))
                 sc = allh
             out = native.make_native_rollout_fn(sc, Preset(name, sim, coll))(prep.trials)

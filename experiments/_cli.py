@@ -246,10 +246,10 @@ def check_dir(path: str | Path, flag: str, hint: str) -> Path:
 def check_assets(assets: str | Path, ids: Iterable[str], flag: str = "--ids") -> list[str]:
     """Fails (exit 2) unless every id is a converted object (status ok) under ``assets``;
     returns the ids. The message names the missing ids and the command that converts them."""
-    from crayon_jax.sim import objects
+    from crayon_jax.sim import partnet
 
     ids = list(ids)
-    have = objects.list_assets(assets) if Path(assets).is_dir() else []
+    have = partnet.list_assets(assets) if Path(assets).is_dir() else []
     missing = [i for i in ids if i not in have]
     if missing:
         where = (f"{assets} holds {len(have)} converted objects" if have

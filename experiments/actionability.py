@@ -42,7 +42,7 @@ def main(argv=None) -> None:
     from crayon_jax import constants, fileio, geometry
     from crayon_jax.data.actionability import actionability_map, overlay
     from crayon_jax.eval.sweep import resolve_backend
-    from crayon_jax.sim import native, objects, rollout, samplers
+    from crayon_jax.sim import native, partnet, rollout, samplers
     from crayon_jax.sim.render import SceneRenderer
 
     if a.object in fixtures.FIXTURES:
@@ -52,14 +52,14 @@ def main(argv=None) -> None:
         _cli.check_dir(a.assets, "--assets", "convert objects first (crayon-jax convert ...), "
                        f"or pass a fixture name ({', '.join(fixtures.FIXTURES)})")
         with _cli.user_errors(f"--object {a.object}", FileNotFoundError, ValueError):
-            asset = objects.load_asset(a.assets, a.object)
+            asset = partnet.load_asset(a.assets, a.object)
         joints = [j["name"] for j in asset.joints]
     joint = a.joint or joints[0]
     if joint not in joints:
         _cli.fail(f"--joint {joint!r}: {a.object} has no such movable joint"
                   f"{_cli.did_you_mean(joint, joints)} (joints: {', '.join(joints)})")
     scene = (fx.make_scene(joint) if a.object in fixtures.FIXTURES
-             else objects.object_scene(asset, joint))
+             else partnet.object_scene(asset, joint))
     sign = constants.TASK_SIGN[a.task]
     key = jax.random.PRNGKey(a.seed)
     kq, kc = jax.random.split(key)

@@ -78,10 +78,10 @@ def main(argv=None) -> None:
     args = ap.parse_args(argv)
     if args.save:
         from crayon_jax.data import splits
-        from crayon_jax.sim import objects
+        from crayon_jax.sim import partnet
 
         bad = [i for i in args.train_ids
-               if splits.split_of(i, objects.load_asset(args.assets, i).category) != "train"]
+               if splits.split_of(i, partnet.load_asset(args.assets, i).category) != "train"]
         if bad:
             raise SystemExit(f"auto_prompt_eval: error: --save: --train-ids {bad} are not "
                              "train-split objects; a scorer used in evaluation must not see "

@@ -49,9 +49,9 @@ def main(argv=None) -> None:
     from crayon_jax.data.generate import generate, plan_jobs
 
     if cfg.source == "partnet" and cfg.objects:
-        from crayon_jax.sim import objects
+        from crayon_jax.sim import partnet
 
-        have = set(objects.list_assets(a.assets))
+        have = set(partnet.list_assets(a.assets))
         if not have & set(cfg.objects):
             _cli.fail(f"--assets {a.assets}: none of the {len(cfg.objects)} objects of data "
                       f"config {cfg.name!r} is converted there; convert them with crayon-jax "

@@ -17,7 +17,7 @@ no usable record is tried again on every run. A failure is isolated per (object,
 mode): that row gets ``error`` (the text names object, joint and, for a hull no repair
 saves, the hull) and the object's other joints still run; rows also carry the scene's
 ``hull_repairs``. The samplers compile once per batch size for the whole sweep
-(``objects.surface_trials``).
+(``partnet.surface_trials``).
 """
 
 from __future__ import annotations
@@ -57,10 +57,10 @@ def main(argv=None) -> None:
 
     from crayon_jax.constants import REASONS
     from crayon_jax.eval.metrics import wilson_interval
-    from crayon_jax.sim import config, native, objects
+    from crayon_jax.sim import config, native, partnet
 
     out_path = out_dir / "gt_partnet.json"
-    ids = a.ids or objects.list_assets(a.assets)
+    ids = a.ids or partnet.list_assets(a.assets)
     done = _cached(out_dir, dict(trials=a.trials, seed=a.seed, link_hulls=a.link_hulls,
                                  parent_hulls=a.parent_hulls))
     for oid in ids:  # recomputed: forced, or the object had no usable record last time
@@ -74,7 +74,7 @@ def main(argv=None) -> None:
         if oid in done:
             continue
         try:
-            asset = objects.load_asset(a.assets, oid)
+            asset = partnet.load_asset(a.assets, oid)
         except (FileNotFoundError, ValueError) as e:  # no usable record: the object is out
             done[oid] = dict(category="?", error=f"{type(e).__name__}: {e}")
             write_atomic(out_path, json.dumps(done, indent=1).encode())
@@ -85,11 +85,11 @@ def main(argv=None) -> None:
                 row = dict(joint=j["name"], type=j["type"], mode=mode,
                            label=(j.get("semantic") or {}).get("label"))
                 try:  # one bad (object, joint) is recorded with its reason, not fatal
-                    sc = objects.object_scene(asset, j["name"], sim=proto.sim,
+                    sc = partnet.object_scene(asset, j["name"], sim=proto.sim,
                                               suction=mode == "suction")
-                    smp = objects.link_surface_samples(sc, seed=a.seed)
+                    smp = partnet.link_surface_samples(sc, seed=a.seed)
                     key = jax.random.PRNGKey(a.seed + int(oid) % 100003)
-                    tr = objects.surface_trials(key, sc, smp, a.trials)
+                    tr = partnet.surface_trials(key, sc, smp, a.trials)
                     out = native.make_native_rollout_fn(sc, proto)(tr)
                 except Exception as e:  # noqa: BLE001 - the text names object, joint, hull
                     msg = str(e)

@@ -4,7 +4,7 @@
       --mjx-ids 7236,20453 --out runs/gt_tasks/tasks.json
 
 Per object, movable joint and task (finger grasp; rotate on revolute joints only):
-1. ``--candidates`` surface-sampled primitive GT trials (objects.surface_trials, state
+1. ``--candidates`` surface-sampled primitive GT trials (partnet.surface_trials, state
    settled; rotate mixed open/close, pull_push pull) are run as primitives on native MuJoCo;
    the successful ones are the validated grasps (labelling by search, PROTOCOL.md §4); the
    first ``--keep`` are kept (rotate: half opening, half closing turns where there are
@@ -88,7 +88,7 @@ def main(argv=None) -> dict:
     from crayon_jax.constants import REASONS
     from crayon_jax.data.splits import load_splits
     from crayon_jax.eval.metrics import wilson_interval
-    from crayon_jax.sim import config, native, objects, task_gt, tasks
+    from crayon_jax.sim import config, native, partnet, task_gt, tasks
 
     task_list = _parse_ids(a.tasks)
     try:
@@ -97,7 +97,7 @@ def main(argv=None) -> dict:
         proto = config.get_preset(a.preset)
     except (ValueError, KeyError) as e:
         p.error(str(e))
-    known = set(objects.list_assets(assets))
+    known = set(partnet.list_assets(assets))
     if a.ids:
         ids = _parse_ids(a.ids)
     else:
@@ -115,10 +115,10 @@ def main(argv=None) -> dict:
     rows = []
     t_start, git = time.time(), _git_hash()  # the code this run imported, not a later HEAD
     for oid in ids:
-        asset = objects.load_asset(assets, oid)
+        asset = partnet.load_asset(assets, oid)
         for j in asset.joints:
-            sc = objects.object_scene(asset, j["name"], sim=proto.sim)
-            samples = objects.link_surface_samples(sc, seed=a.seed)
+            sc = partnet.object_scene(asset, j["name"], sim=proto.sim)
+            samples = partnet.link_surface_samples(sc, seed=a.seed)
             prim = native.make_native_rollout_fn(sc, proto)
             for task in task_list:
                 row = dict(object=oid, category=asset.category, joint=j["name"],
@@ -127,7 +127,7 @@ def main(argv=None) -> dict:
                 if task == "rotate" and sc.target_type != "hinge":
                     continue  # a slide joint has no rotation axis
                 key = jax.random.PRNGKey(a.seed + int(oid) % 100003 + 7 * len(rows))
-                cand = objects.surface_trials(key, sc, samples, a.candidates,
+                cand = partnet.surface_trials(key, sc, samples, a.candidates,
                                               task="mixed" if task == "rotate" else "pull")
                 ok = np.asarray(prim(cand).success)
                 row.update(candidates=a.candidates, grasps_ok=int(ok.sum()))

@@ -28,12 +28,12 @@ def main(argv=None) -> None:
     import numpy as np
     from mujoco.mjx._src import mesh as mjx_mesh
 
-    from crayon_jax.sim import mjx_hulls, objects
+    from crayon_jax.sim import mjx_hulls, partnet
 
-    ids = a.ids.split(",") if a.ids else objects.list_assets(a.assets)
+    ids = a.ids.split(",") if a.ids else partnet.list_assets(a.assets)
     stock, ours, bad_objects = [], [], []
     for oid in ids:
-        spec = objects.load_asset(a.assets, oid).spec()
+        spec = partnet.load_asset(a.assets, oid).spec()
         for g in spec.geoms:  # collidable, so MuJoCo builds every hull's graph
             if g.group == 3:
                 g.contype, g.conaffinity = 1, 1

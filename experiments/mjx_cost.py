@@ -78,9 +78,9 @@ def main(argv=None) -> None:
     import numpy as np
 
     from crayon_jax.assets import manifest
-    from crayon_jax.sim import config, objects, rollout, samplers
+    from crayon_jax.sim import config, partnet, rollout, samplers
 
-    ids = a.ids.split(",") if a.ids else objects.list_assets(a.assets)
+    ids = a.ids.split(",") if a.ids else partnet.list_assets(a.assets)
     if a.shuffle:
         ids = [ids[i] for i in np.random.default_rng(0).permutation(len(ids))]
     base = config.get_preset("strict")
@@ -93,13 +93,13 @@ def main(argv=None) -> None:
     rows, t_start = [], time.perf_counter()
     for k, oid in enumerate(ids):
         try:
-            asset = objects.load_asset(a.assets, oid)
+            asset = partnet.load_asset(a.assets, oid)
             if a.resume and (asset.record.get("mjx_cost") or {}).get("settings") == settings:
                 continue
             joint = asset.joints[0]["name"]
-            sc = objects.object_scene(asset, joint, sim=proto.sim)
-            trials = samplers.batch(objects.surface_trial, jax.random.PRNGKey(0), a.batch, sc,
-                                    objects.link_surface_samples(sc, n=512))
+            sc = partnet.object_scene(asset, joint, sim=proto.sim)
+            trials = samplers.batch(partnet.surface_trial, jax.random.PRNGKey(0), a.batch, sc,
+                                    partnet.link_surface_samples(sc, n=512))
             fn = rollout.make_rollout_fn(sc, proto)
             t0, c0 = time.perf_counter(), time.process_time()
             compiled = fn.jitted.lower(trials).compile()

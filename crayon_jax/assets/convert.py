@@ -33,7 +33,7 @@ from crayon_jax.names import did_you_mean
 # A scene check run on each converted object before it is installed (the stability check's
 # "mjx" part): ``check(xml_path, record) -> {"ok": bool, ...}``. The converter knows nothing of
 # the sim core (STYLE.md §5: assets/ imports numpy/trimesh/mujoco only), so the CLI passes
-# ``crayon_jax.sim.objects.check_mjx``; a module-level function, so spawned workers can run it.
+# ``crayon_jax.sim.partnet.check_mjx``; a module-level function, so spawned workers can run it.
 SceneCheck = Callable[[Path, dict], dict]
 
 

@@ -30,7 +30,7 @@ from crayon_jax.data.config import DataConfig
 from crayon_jax.data.shards import LOG_FIELDS, MAX_OBJ_Q, SCHEMA, SCHEMA_VERSION  # noqa: F401
 from crayon_jax.prompts import draw, templates, text
 from crayon_jax.sim import config as sim_config
-from crayon_jax.sim import fixtures, native, objects, rollout, samplers
+from crayon_jax.sim import fixtures, native, partnet, rollout, samplers
 from crayon_jax.sim.render import SceneRenderer
 from crayon_jax.sim.scene import Scene
 from crayon_jax.types import Camera, Outcome, Pose, Trial
@@ -64,11 +64,11 @@ def plan_jobs(cfg: DataConfig, assets_root: str | Path | None = None) -> list[Jo
         if assets_root is None or not Path(assets_root).is_dir():
             raise ValueError(f"data config {cfg.name!r} reads converted objects: pass an existing "
                              f"assets root (got {assets_root!r}; run crayon-convert first)")
-        ids = list(cfg.objects) or objects.list_assets(assets_root)
+        ids = list(cfg.objects) or partnet.list_assets(assets_root)
         table = splits.load_splits()
         for oid in ids:
             try:
-                asset = objects.load_asset(assets_root, oid)
+                asset = partnet.load_asset(assets_root, oid)
             except (FileNotFoundError, ValueError) as e:
                 print(f"skipping object {oid}: {e}")
                 continue
@@ -93,7 +93,7 @@ def job_scene(job: Job, assets_root, scale: float, suction: bool = False) -> Sce
     if job.source == "fixtures":
         return fixtures.make_fixture(job.object_id).make_scene(job.joint, scale=scale,
                                                                suction=suction)
-    return objects.object_scene(objects.load_asset(assets_root, job.object_id), job.joint,
+    return partnet.object_scene(partnet.load_asset(assets_root, job.object_id), job.joint,
                                 scale=scale, suction=suction)
 
 

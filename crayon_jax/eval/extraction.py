@@ -17,7 +17,7 @@ import numpy as np
 from crayon_jax import constants, geometry
 from crayon_jax.constants import LEVELS, STROKES
 from crayon_jax.prompts import draw, extract
-from crayon_jax.sim import objects
+from crayon_jax.sim import partnet
 from crayon_jax.sim.render import SceneRenderer
 from crayon_jax.types import Pose, tree_index
 
@@ -32,9 +32,9 @@ def render_views(assets_root, ids, views_per_object: int, seed: int):
     rng = np.random.default_rng(seed)
     out = []
     for oid in ids:
-        asset = objects.load_asset(assets_root, oid)
+        asset = partnet.load_asset(assets_root, oid)
         joint = asset.joints[rng.integers(len(asset.joints))]["name"]
-        scene = objects.object_scene(asset, joint)
+        scene = partnet.object_scene(asset, joint)
         r = SceneRenderer(scene)
         try:
             m = scene.mj_model

@@ -4,7 +4,7 @@ native MuJoCo rollouts, scoring (PROTOCOL.md §1-3)."""
 from crayon_jax.names import lazy_exports
 
 _EXPORTS = {
-    "config": "", "fixtures": "", "objects": "", "samplers": "", "plan": "", "rollout": "",
+    "config": "", "fixtures": "", "partnet": "", "samplers": "", "plan": "", "rollout": "",
     "native": "", "success": "", "tasks": "", "render": "", "scene": "", "get_preset": "config",
     "SimConfig": "config", "make_fixture": "fixtures", "make_rollout_fn": "rollout",
     "make_native_rollout_fn": "native", "make_task_rollout_fn": "tasks", "SceneRenderer": "render",

@@ -1,7 +1,7 @@
 """Ground truth of the rotate and pull_push tasks' second key-frames, from the model's joint.
 
 The first key-frame (contact pose, object state) is any primitive GT trial (fixture handles,
-``samplers.gt_trial``; surface samples, ``objects.surface_trial``); this module adds what the
+``samplers.gt_trial``; surface samples, ``partnet.surface_trial``); this module adds what the
 task needs, computed from the target joint's world axis and anchor at the trial's initial
 state (``mjx.kinematics``), as PROTOCOL.md §4 does for M.
 """

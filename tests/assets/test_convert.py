@@ -347,7 +347,7 @@ def test_unrepairable_hull_names_object_link_hull(fixture_obj, tmp_path, monkeyp
 
 
 def test_mjx_scene_check_runs_at_conversion(fixture_obj, tmp_path):
-    from crayon_jax.sim.objects import check_mjx
+    from crayon_jax.sim.partnet import check_mjx
 
     rec = convert.convert_object(fixture_obj, tmp_path / "out", FAST, scene_check=check_mjx)
     assert rec["status"] == "ok", rec["stability"]

@@ -7,7 +7,7 @@ import json
 import numpy as np
 from jax import monitoring
 
-from crayon_jax.sim import objects
+from crayon_jax.sim import partnet
 
 # A 30 x 60 x 2 cm panel.
 BOX = np.array([[x, y, z] for x in (0, 0.3) for y in (-0.3, 0.3) for z in (0, 0.02)])
@@ -15,7 +15,7 @@ BOX = np.array([[x, y, z] for x in (0, 0.3) for y in (-0.3, 0.3) for z in (0, 0.
 
 def write_hinge_asset(root, hulls, oid="deg", bare_joint=None):
     """A door on a hinge whose collision hulls are ``hulls`` (name -> points), as a converted
-    object folder (``object.xml`` + ``record.json``) that ``objects.load_asset`` reads.
+    object folder (``object.xml`` + ``record.json``) that ``partnet.load_asset`` reads.
     ``bare_joint``: also a slide joint of that name moving a link without collision hulls
     (a joint whose scene cannot be built)."""
 
@@ -49,7 +49,7 @@ def write_hinge_asset(root, hulls, oid="deg", bare_joint=None):
         rec["joints"].append(dict(name=bare_joint, type="prismatic", child_link="bare",
                                   parent_link="base"))
     (d / "record.json").write_text(json.dumps(rec))
-    return objects.load_asset(root, oid)
+    return partnet.load_asset(root, oid)
 
 
 

@@ -10,7 +10,7 @@ from synth_assets import BOX
 from synth_assets import write_hinge_asset as _write_asset
 
 from crayon_jax import convex
-from crayon_jax.sim import config, hull_budget, objects
+from crayon_jax.sim import config, hull_budget, partnet
 
 _RING = np.linspace(0, 2 * np.pi, 24, endpoint=False)
 # A flat cone 10 µm high: MuJoCo compiles it, MJX's preprocessing makes it ONE face.
@@ -78,7 +78,7 @@ def test_scene_of_degenerate_hulls_builds_and_mjx_accepts_it(tmp_path, budget):
     for suction in (False, True):
         with warnings.catch_warnings(record=True) as caught:
             warnings.simplefilter("always")
-            sc = objects.object_scene(asset, "hinge", sim=sim, suction=suction)
+            sc = partnet.object_scene(asset, "hinge", sim=sim, suction=suction)
         assert not [w for w in caught if issubclass(w.category, RuntimeWarning)], caught
         m, meshes = _paired_meshes(sc)
         assert meshes
@@ -114,7 +114,7 @@ def test_merged_hull_that_cannot_be_repaired_falls_back(tmp_path, monkeypatch):
         return real(points, *args, **kwargs)
 
     monkeypatch.setattr(hull_budget.convex, "repair_points", fail_merged)
-    sc = objects.object_scene(asset, "hinge", sim=config.SimConfig(max_link_hulls=1))
+    sc = partnet.object_scene(asset, "hinge", sim=config.SimConfig(max_link_hulls=1))
     assert sc.pair_hulls()["door"] == 3  # the budget of 1 fell back to the 3 members
     assert len(sc.hull_repairs) == 1
     assert "fell back to its 3 unmerged hulls" in sc.hull_repairs[0]
@@ -128,13 +128,13 @@ def test_unrepairable_hull_names_object_joint_and_hull(tmp_path, monkeypatch):
         raise convex.HullError("no repair")
 
     monkeypatch.setattr(hull_budget.convex, "repair_points", never)
-    with pytest.raises(objects.SceneError, match=r"object deg .*joint 'hinge'.*hull 'cap'"):
-        objects.object_scene(asset, "hinge", sim=config.SimConfig(max_link_hulls=0))
+    with pytest.raises(partnet.SceneError, match=r"object deg .*joint 'hinge'.*hull 'cap'"):
+        partnet.object_scene(asset, "hinge", sim=config.SimConfig(max_link_hulls=0))
 
 
 def test_converter_mjx_check_names_object_joint_and_hull(tmp_path, monkeypatch):
     asset = _write_asset(tmp_path, dict(cap=CAP, box=BOX + [0, 0, 0.1]))
-    res = objects.check_mjx(asset.xml_path, asset.record)
+    res = partnet.check_mjx(asset.xml_path, asset.record)
     assert res["ok"], res
     assert any("door/cap" in r for r in res["joints"]["hinge"]["hull_repairs"])
 
@@ -142,7 +142,7 @@ def test_converter_mjx_check_names_object_joint_and_hull(tmp_path, monkeypatch):
         raise convex.HullError("no repair")
 
     monkeypatch.setattr(hull_budget.convex, "repair_points", never)
-    res = objects.check_mjx(asset.xml_path, asset.record)
+    res = partnet.check_mjx(asset.xml_path, asset.record)
     assert not res["ok"]
     reason = res["joints"]["hinge"]["reason"]
     assert "object deg" in reason and "'hinge'" in reason and "hull 'cap'" in reason

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 import trimesh
 
-from crayon_jax.sim import config, hull_budget, objects
+from crayon_jax.sim import config, hull_budget, partnet
 
 
 def _cube(lo, size=1.0):
@@ -71,12 +71,12 @@ def test_budgeted_scene_of_converted_object(ci_converted):
     hulls still cover the link's original hull vertices (each within 1.5 cm of some merged hull's
     half-spaces; only the 64-vertex cap leaves vertices outside: 1.2 cm measured)."""
     root, _ = ci_converted
-    asset = objects.load_asset(root, "7221")
+    asset = partnet.load_asset(root, "7221")
     joint = asset.joints[0]["name"]
     sim = config.SimConfig()
-    full = objects.object_scene(asset, joint, sim=dataclasses.replace(
+    full = partnet.object_scene(asset, joint, sim=dataclasses.replace(
         sim, max_link_hulls=0, max_parent_hulls=0))
-    small = objects.object_scene(asset, joint, sim=dataclasses.replace(
+    small = partnet.object_scene(asset, joint, sim=dataclasses.replace(
         sim, max_link_hulls=2, max_parent_hulls=2))
     assert (full.n_pairs, small.n_pairs) == (32, 8)
     assert full.pair_hulls() == {"link_0": 8, "link_1": 8}

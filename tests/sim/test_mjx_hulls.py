@@ -11,7 +11,7 @@ import pytest
 from mujoco import mjx
 from mujoco.mjx._src import mesh as mjx_mesh
 
-from crayon_jax.sim import config, mjx_hulls, objects, rollout, samplers
+from crayon_jax.sim import config, mjx_hulls, partnet, rollout, samplers
 from crayon_jax.sim import scene as scene_lib
 
 # the converter's hulls as they are (no contact-pair budget merging them)
@@ -26,8 +26,8 @@ def test_face_normals_are_outward_on_7221(ci_converted):
     """Every hull face plane has all hull vertices behind it (to 2 mm); MJX's own preprocessing
     puts vertices up to > 0.1 m in front of some face (the cause of the missed contacts)."""
     root, _ = ci_converted
-    asset = objects.load_asset(root, "7221")
-    sc = objects.object_scene(asset, asset.joints[0]["name"], sim=ALL_HULLS)
+    asset = partnet.load_asset(root, "7221")
+    sc = partnet.object_scene(asset, asset.joints[0]["name"], sim=ALL_HULLS)
     m = sc.mj_model
     ids = _hull_ids(m)
     assert len(ids) >= 8
@@ -49,14 +49,14 @@ def test_face_normals_are_outward_on_7221(ci_converted):
 def test_shared_kernels_give_mjx_contacts(ci_converted):
     """Shared (padded, bucketed) kernels return the same contacts as MJX's per-hull kernels."""
     root, _ = ci_converted
-    asset = objects.load_asset(root, "7221")
+    asset = partnet.load_asset(root, "7221")
     joint = asset.joints[0]["name"]
-    full = objects.object_scene(asset, joint)
+    full = partnet.object_scene(asset, joint)
     # four hulls of the door and the body, with different sizes (cheap to compile both ways)
     hulls = ("link_0_hull1", "link_0_hull3", "link_0_hull7", "link_1_hull2")
     sc = scene_lib.build_scene(asset.spec(), joint, collision_geoms=hulls)
-    trials = samplers.batch(objects.surface_trial, jax.random.PRNGKey(1), 12, full,
-                            objects.link_surface_samples(full, n=256))
+    trials = samplers.batch(partnet.surface_trial, jax.random.PRNGKey(1), 12, full,
+                            partnet.link_surface_samples(full, n=256))
     sim = config.SimConfig()
 
     def grasp_qpos(tr):  # hand at contact depth: fingers and palm touch the door
@@ -104,10 +104,10 @@ def test_shared_kernels_rollout_equals_per_hull(ci_converted):
     padded hulls returned no contacts inside the loop); the hulls now enter as constants.
     """
     root, _ = ci_converted
-    asset = objects.load_asset(root, "3763")
-    sc = objects.object_scene(asset, asset.joints[0]["name"], suction=True)
-    trials = samplers.batch(objects.surface_trial, jax.random.PRNGKey(0), 4, sc,
-                            objects.link_surface_samples(sc, n=256))
+    asset = partnet.load_asset(root, "3763")
+    sc = partnet.object_scene(asset, asset.joints[0]["name"], suction=True)
+    trials = samplers.batch(partnet.surface_trial, jax.random.PRNGKey(0), 4, sc,
+                            partnet.link_surface_samples(sc, n=256))
     base = config.get_preset("strict")
     outs = []
     for k in (0, 1):  # MJX's per-hull kernels vs one shared kernel (the default)
@@ -136,8 +136,8 @@ def test_partition_meshes_is_optimal():
 def test_stack_meshes_pads_without_changing_support(ci_converted):
     """Padding repeats entries: every padded hull has the same support in any direction."""
     root, _ = ci_converted
-    asset = objects.load_asset(root, "7221")
-    sc = objects.object_scene(asset, asset.joints[0]["name"], sim=ALL_HULLS)
+    asset = partnet.load_asset(root, "7221")
+    sc = partnet.object_scene(asset, asset.joints[0]["name"], sim=ALL_HULLS)
     meshes = [sc.mjx_model._impl.mesh_convex[i] for i in _hull_ids(sc.mj_model)[:5]]
     st = mjx_hulls.stack_meshes(meshes)
     dirs = jax.random.normal(jax.random.PRNGKey(0), (32, 3))

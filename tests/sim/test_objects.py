@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 
 from crayon_jax.constants import REASONS
-from crayon_jax.sim import config, native, objects, rollout, samplers
+from crayon_jax.sim import config, native, partnet, rollout, samplers
 
 # Five CI objects of five categories, both grasp modes; 16 surface-sampled GT trials each.
 AGREE_CASES = [("3763", True), ("7221", True), ("40147", False), ("10040", False),
@@ -19,14 +19,14 @@ def backend_pairs(ci_converted):
     proto = config.get_preset("strict")
     out = []
     for oid, suction in AGREE_CASES:
-        asset = objects.load_asset(root, oid)
+        asset = partnet.load_asset(root, oid)
         joint = asset.joints[0]["name"]
-        sc = objects.object_scene(asset, joint, suction=suction)
+        sc = partnet.object_scene(asset, joint, suction=suction)
         assert sc.n_pairs > 0 and sc.target_joint == joint
-        samples = objects.link_surface_samples(sc, n=512)
+        samples = partnet.link_surface_samples(sc, n=512)
         assert samples.points.shape == (512, 3)
         np.testing.assert_allclose(np.linalg.norm(samples.normals, axis=1), 1.0, atol=1e-6)
-        trials = samplers.batch(objects.surface_trial, jax.random.PRNGKey(0), 16, sc, samples)
+        trials = samplers.batch(partnet.surface_trial, jax.random.PRNGKey(0), 16, sc, samples)
         nat = native.make_native_rollout_fn(sc, proto)(trials)
         out.append((oid, nat, rollout.make_rollout_fn(sc, proto)(trials)))
     return out
@@ -66,7 +66,7 @@ def test_object_scene_backends_agree(backend_pairs):
 def test_load_asset_errors(ci_converted, tmp_path):
     root, _ = ci_converted
     with pytest.raises(FileNotFoundError, match="run crayon-convert"):
-        objects.load_asset(tmp_path, "7221")
-    asset = objects.load_asset(root, "7221")
+        partnet.load_asset(tmp_path, "7221")
+    asset = partnet.load_asset(root, "7221")
     with pytest.raises(KeyError, match="movable joints"):
-        objects.object_scene(asset, "joint_99")
+        partnet.object_scene(asset, "joint_99")

@@ -15,14 +15,14 @@ import numpy as np
 import pytest
 
 from crayon_jax import convex
-from crayon_jax.sim import config, objects
+from crayon_jax.sim import config, partnet
 
 ASSETS = Path(__file__).resolve().parents[2] / "mjcf_assets"
 BUDGETS = range(0, 9)
 
 
 def _ids():
-    return objects.list_assets(ASSETS) if (ASSETS / "manifest.json").is_file() else []
+    return partnet.list_assets(ASSETS) if (ASSETS / "manifest.json").is_file() else []
 
 
 @pytest.mark.slow
@@ -30,14 +30,14 @@ def _ids():
 def test_every_joint_builds_under_every_budget(oid):
     if oid == "none":
         pytest.skip(f"no converted shared objects under {ASSETS} (run crayon-convert)")
-    asset = objects.load_asset(ASSETS, oid)
+    asset = partnet.load_asset(ASSETS, oid)
     repairs = []
     for j in asset.joints:
         for b in BUDGETS:
             sim = config.SimConfig(max_link_hulls=b, max_parent_hulls=b)
             with warnings.catch_warnings(record=True) as caught:
                 warnings.simplefilter("always")
-                sc = objects.object_scene(asset, j["name"], sim=sim)
+                sc = partnet.object_scene(asset, j["name"], sim=sim)
             bad = [str(w.message) for w in caught if issubclass(w.category, RuntimeWarning)]
             assert not bad, (oid, j["name"], b, bad)
             m = sc.mj_model

@@ -5,13 +5,13 @@ import numpy as np
 import pytest
 from synth_assets import BOX, count_compiles, write_hinge_asset
 
-from crayon_jax.sim import objects
+from crayon_jax.sim import partnet
 
 
 def _scene_trials(asset, scale, suction, n=16, seed=0):
-    sc = objects.object_scene(asset, "hinge", scale=scale, suction=suction)
-    smp = objects.link_surface_samples(sc, n=256, seed=seed)
-    tr = objects.surface_trials(jax.random.PRNGKey(seed), sc, smp, n, settle_steps=20)
+    sc = partnet.object_scene(asset, "hinge", scale=scale, suction=suction)
+    smp = partnet.link_surface_samples(sc, n=256, seed=seed)
+    tr = partnet.surface_trials(jax.random.PRNGKey(seed), sc, smp, n, settle_steps=20)
     return sc, jax.block_until_ready(tr)
 
 
@@ -41,12 +41,12 @@ def test_two_scenes_of_one_structure_compile_once(tmp_path):
 def test_batched_trials_equal_the_per_scene_program(tmp_path):
     """The shared program gives the trials of the per-scene one (float32 kinematics apart)."""
     asset = write_hinge_asset(tmp_path, dict(panel=BOX + [0, 0, 0.1]), oid="door")
-    sc = objects.object_scene(asset, "hinge", scale=0.9)
-    smp = objects.link_surface_samples(sc, n=256)
+    sc = partnet.object_scene(asset, "hinge", scale=0.9)
+    smp = partnet.link_surface_samples(sc, n=256)
     key = jax.random.PRNGKey(3)
-    tr = objects.surface_trials(key, sc, smp, 8, settle_steps=0)
+    tr = partnet.surface_trials(key, sc, smp, 8, settle_steps=0)
     _, kt = jax.random.split(key)
-    ref = jax.vmap(lambda k, s, q: objects.surface_trial(k, sc, smp, s, qpos=q))(
+    ref = jax.vmap(lambda k, s, q: partnet.surface_trial(k, sc, smp, s, qpos=q))(
         jax.random.split(kt, 8), tr.task_sign, tr.object_qpos)
     for a, b in zip(jax.tree_util.tree_leaves(tr), jax.tree_util.tree_leaves(ref), strict=True):
         np.testing.assert_allclose(np.asarray(a, float), np.asarray(b, float), atol=2e-6)

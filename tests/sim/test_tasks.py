@@ -236,16 +236,16 @@ def test_tasks_on_converted_objects_agree(ci_converted):
     9 of 128 candidates on mjcf_assets), GT key-frames, on both engines: success agrees on
     all but at most one trial (the >= 98 % bound is measured on more trials by
     experiments/gt_tasks.py)."""
-    from crayon_jax.sim import objects
+    from crayon_jax.sim import partnet
 
     root, _ = ci_converted
     agree, total = 0, 0
     for oid, joint, task, kind in (("7221", "joint_0", "rotate", "mixed"),
                                    ("40147", "joint_1", "pull_push", "pull")):
-        asset = objects.load_asset(root, oid)
-        sc = objects.object_scene(asset, joint)
-        smp = objects.link_surface_samples(sc, n=512)
-        cand = objects.surface_trials(jax.random.PRNGKey(3), sc, smp, 128, task=kind)
+        asset = partnet.load_asset(root, oid)
+        sc = partnet.object_scene(asset, joint)
+        smp = partnet.link_surface_samples(sc, n=512)
+        cand = partnet.surface_trials(jax.random.PRNGKey(3), sc, smp, 128, task=kind)
         ok = np.nonzero(np.asarray(native.make_native_rollout_fn(sc, PROTO)(cand).success))[0]
         assert len(ok) >= 4, (oid, len(ok))
         tt = task_gt.task_trials(sc, SIM, take(cand, ok[:8]), task)
