@@ -230,6 +230,15 @@ CONFIGS["cpu_copy"] = _cpu_variant(
         "levels a-d mixed (validation at d). Not measured yet.")
 
 
+# cpu with the copy head: stage 1 from scratch on level-(d) prompts (the Table 1 policy);
+# cpu_copy spends three quarters of its steps on levels a-c.
+CONFIGS["cpu_copy_d"] = _cpu_variant(
+    "cpu_copy_d", model_overrides={"copy_head": True},
+    doc="nice -n 5 python -m experiments.train --config cpu_copy_d --data runs/data_cpu --out "
+        "runs/train_cpu_copy_d: stage 1 of the cpu model with the copy head, from scratch, "
+        "level-(d) prompts. Not measured yet.")
+
+
 # Loss ablations of stage 1 (the paper's loss table): L_T only, L_T + L_O, all three. Variants
 # of cpu_copy (with the copy head, so that no run's contact answer rests on whether a copy
 # formed by chance); lt_lo_lp is cpu_copy under its ablation name (one run serves both).

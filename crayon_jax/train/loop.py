@@ -478,7 +478,9 @@ def train(cfg: TrainConfig, data_root: str | Path, out_dir: str | Path, log=None
         "data": data_info, "steps": int(state.step), "target_steps": cfg.steps,
         "resumed_from": resumed, "stopped": stopped,
         "epochs": round(int(state.step) / stream.batches_per_epoch, 3),
-        "train_s": round(progress["train_s"], 2), "first": progress["first"], "last": terms,
+        "train_s": round(progress["train_s"], 2), "first": progress["first"],
+        # a step between two logged ones leaves its terms on the device (Ctrl-C there)
+        "last": None if terms is None else {k: float(v) for k, v in terms.items()},
         "val": progress["val"], "train_acc": progress["train_acc"], "best": progress["best"],
         "checkpoint": str(out / checkpoint.CKPT_NAME),
         "best_checkpoint": str(out / BEST_DIR / checkpoint.CKPT_NAME)}

@@ -2,6 +2,7 @@
 model loads from its folder alone, stage 2 leaves frozen params bitwise unchanged."""
 
 import dataclasses
+import json
 
 import jax
 import numpy as np
@@ -93,6 +94,27 @@ def test_ctrl_c_saves_and_stage_2_freezes_the_base(debug_dataset, tmp_path):
         if not k.startswith("lm/head"):
             np.testing.assert_array_equal(b[k], v, err_msg=k)
     assert any(not np.array_equal(b[k], 0) for k in b if k.endswith("lora_b"))
+
+
+def test_ctrl_c_between_logged_steps_gives_a_json_summary(debug_dataset, tmp_path,
+                                                          monkeypatch):
+    """Ctrl-C while the third batch is fetched, after step 2 of a run logging every 5: the
+    summary (written as JSON by the CLI) holds plain floats, not device arrays."""
+    root, _ = debug_dataset
+    real = loop.loader.prefetch
+
+    def prefetch(it, size):
+        def gen():
+            for i, item in enumerate(real(it, size)):
+                if i == 2:
+                    raise KeyboardInterrupt
+                yield item
+        return gen()
+
+    monkeypatch.setattr(loop.loader, "prefetch", prefetch)
+    s, _ = loop.train(_cfg(log_every=5), root, tmp_path / "run", val_ids=VAL)
+    assert s["stopped"] == "interrupted" and s["steps"] == 2
+    assert json.loads(json.dumps(s))["last"] == s["last"] and set(s["last"]) >= {"total"}
 
 
 def test_load_checkpoint_model_errors_name_the_file(tmp_path):
