@@ -27,6 +27,7 @@ from _timing import compile_and_time
 from mujoco import rollout as mj_rollout
 
 from crayon_jax.sim import config, fixtures, native, rollout, samplers
+from crayon_jax.sim import plan as trial_plan
 
 
 def _device_name() -> str:
@@ -57,8 +58,8 @@ def bench_scene(fixture: str, joint: str, batches: list[int], native_n: int, rep
     trials = samplers.batch(samplers.gt_trial, jax.random.PRNGKey(7), n, sc, fx.handles[joint],
                             task="mixed")
     def _prep(tr):
-        plan = rollout.make_plan(sc, proto.sim, tr)
-        return rollout.control_sequence(sc, proto.sim, plan), rollout.initial_qpos(sc, plan)
+        plan = trial_plan.make_plan(sc, proto.sim, tr)
+        return trial_plan.control_sequence(sc, proto.sim, plan), trial_plan.initial_qpos(sc, plan)
 
     prep = jax.jit(jax.vmap(_prep))
     ctrl, qpos0 = (np.asarray(x, np.float64) for x in prep(trials))

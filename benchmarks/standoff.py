@@ -34,12 +34,12 @@ def _penetrating(scene, trials, sim) -> collections.Counter:
     import mujoco
     import numpy as np
 
-    from crayon_jax.sim import rollout
+    from crayon_jax.sim import plan as trial_plan
 
     m = scene.mj_model
     d = mujoco.MjData(m)
-    plans = jax.vmap(lambda t: rollout.make_plan(scene, sim, t))(trials)
-    q0 = np.asarray(jax.vmap(lambda p: rollout.initial_qpos(scene, p))(plans))
+    plans = jax.vmap(lambda t: trial_plan.make_plan(scene, sim, t))(trials)
+    q0 = np.asarray(jax.vmap(lambda p: trial_plan.initial_qpos(scene, p))(plans))
     name = lambda g: mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_GEOM, g) or f"geom{g}"
     pairs = collections.Counter()
     for q in q0:

@@ -30,6 +30,7 @@ from crayon_jax.eval.sweep import pad_trials
 from crayon_jax.eval.trialset import Group
 from crayon_jax.prompts import draw, text
 from crayon_jax.sim import config as sim_config
+from crayon_jax.sim import plan as trial_plan
 from crayon_jax.types import Camera, Pose, Trial, tree_index
 
 RECORD_FIELDS = ("success_<preset>", "reason_<preset>", "joint_delta_<preset>", "pred_reason",
@@ -161,7 +162,7 @@ def build_programs(group: Group, presets: tuple[str, ...], backend: str, batch_s
             compiled = lowered.compile()  # XLA compiles of several groups run in parallel
 
             def call(trials, compiled=compiled):
-                rollout.validate_trials(scene, trials)
+                trial_plan.validate_trials(scene, trials)
                 return compiled(trials)
 
             fns[preset] = call
@@ -489,7 +490,6 @@ def trial_frames(group: Group, index: int, pose: Pose, preset: str, assets_root=
     """
     import mujoco
 
-    from crayon_jax.sim import rollout
     from crayon_jax.sim.render import SceneRenderer
 
     scene = _scene_of(group, assets_root, gripper)
@@ -499,11 +499,11 @@ def trial_frames(group: Group, index: int, pose: Pose, preset: str, assets_root=
         lambda x: jnp.asarray(x, jnp.float32), pose), task_sign=jnp.asarray(t.task_sign),
         camera=Camera(K=jnp.asarray(t.camera.K), world_from_cam=jnp.asarray(
             t.camera.world_from_cam)), valid=jnp.asarray(True))
-    plan = rollout.make_plan(scene, proto.sim, trial)
-    ctrl = np.asarray(rollout.control_sequence(scene, proto.sim, plan), np.float64)
+    plan = trial_plan.make_plan(scene, proto.sim, trial)
+    ctrl = np.asarray(trial_plan.control_sequence(scene, proto.sim, plan), np.float64)
     m = scene.mj_model
     d = mujoco.MjData(m)
-    d.qpos[:] = np.asarray(rollout.initial_qpos(scene, plan))
+    d.qpos[:] = np.asarray(trial_plan.initial_qpos(scene, plan))
     mujoco.mj_forward(m, d)
     cam = Camera(K=np.asarray(t.camera.K), world_from_cam=np.asarray(t.camera.world_from_cam))
     r = SceneRenderer(scene)

@@ -67,7 +67,7 @@ class SceneRenderer:
         """Renders one view.
 
         Args:
-          qpos: full qpos ``[nq]`` (e.g. ``rollout.initial_qpos``), or object qpos
+          qpos: full qpos ``[nq]`` (e.g. ``plan.initial_qpos``), or object qpos
             ``[n_obj_q]`` (the hand is then parked out of view).
           camera: unbatched Camera.
           hide_hand: move the hand out of view (the paper's images show the object only).

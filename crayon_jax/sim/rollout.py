@@ -20,18 +20,8 @@ from flax import struct
 from mujoco import mjx
 
 from crayon_jax.sim import mjx_hulls
+from crayon_jax.sim import plan as trial_plan
 from crayon_jax.sim.config import Preset, SimConfig
-from crayon_jax.sim.plan import (  # noqa: F401  (PARK, smooth_step, weld_data: read as rollout.X)
-    PARK,
-    Plan,
-    control_sequence,
-    initial_qpos,
-    make_plan,
-    smooth_step,
-    target_index,
-    validate_trials,
-    weld_data,
-)
 from crayon_jax.sim.scene import Scene
 from crayon_jax.sim.success import Measure, score
 from crayon_jax.types import Outcome, Trial
@@ -122,8 +112,8 @@ def make_simulate(scene: Scene, sim: SimConfig, snap_steps: tuple[int, ...] = ()
         do = window & jnp.any(hit)
         b = body[i]
         h = scene.hand_body
-        row = weld_data(d.xpos[h], d.xmat[h], d.xquat[h], d.xpos[b], d.xmat[b], d.xquat[b],
-                        con.pos[i])
+        row = trial_plan.weld_data(d.xpos[h], d.xmat[h], d.xquat[h], d.xpos[b], d.xmat[b],
+                                   d.xquat[b], con.pos[i])
         eq_data = carry.eq_data.at[k[i]].set(jnp.where(do, row, carry.eq_data[k[i]]))
         eq_active = d.eq_active.at[k[i]].set(d.eq_active[k[i]] | do)
         return carry.replace(data=d.replace(eq_active=eq_active), eq_data=eq_data)
@@ -267,11 +257,12 @@ def make_rollout_fn(scene: Scene, protocol: Preset) -> CompiledRollout:
     """
     sim, rule = protocol.sim, protocol.success
     simulate = make_simulate(scene, sim)
-    ti = target_index(scene) if scene.n_obj_q else None
+    ti = trial_plan.target_index(scene) if scene.n_obj_q else None
 
     def prepare(trial: Trial):
-        plan = make_plan(scene, sim, trial)
-        return plan, control_sequence(scene, sim, plan), initial_qpos(scene, plan)
+        plan = trial_plan.make_plan(scene, sim, trial)
+        return (plan, trial_plan.control_sequence(scene, sim, plan),
+                trial_plan.initial_qpos(scene, plan))
 
     def traced(trials: Trial) -> Outcome:
         with simulation_context(sim):
@@ -282,4 +273,4 @@ def make_rollout_fn(scene: Scene, protocol: Preset) -> CompiledRollout:
                 trials, plan, meas)
 
     simulation_context(sim)  # bad settings fail here, not at the first call
-    return CompiledRollout(scene=scene, jitted=jax.jit(traced), validate=validate_trials)
+    return CompiledRollout(scene=scene, jitted=jax.jit(traced), validate=trial_plan.validate_trials)

@@ -218,7 +218,7 @@ def combine_stages(stages: list[Outcome]) -> TaskOutcome:
 
 
 def validate_task_trials(scene: Scene, tts: TaskTrial) -> int:
-    """Checks a batched TaskTrial's shapes on the host (as ``rollout.validate_trials``).
+    """Checks a batched TaskTrial's shapes on the host (as ``plan.validate_trials``).
 
     Returns:
       The batch size B.

@@ -12,6 +12,7 @@ from mujoco import mjx
 from mujoco.mjx._src import mesh as mjx_mesh
 
 from crayon_jax.sim import config, mjx_hulls, partnet, rollout, samplers
+from crayon_jax.sim import plan as trial_plan
 from crayon_jax.sim import scene as scene_lib
 
 # the converter's hulls as they are (no contact-pair budget merging them)
@@ -60,8 +61,8 @@ def test_shared_kernels_give_mjx_contacts(ci_converted):
     sim = config.SimConfig()
 
     def grasp_qpos(tr):  # hand at contact depth: fingers and palm touch the door
-        plan = rollout.make_plan(sc, sim, tr)
-        q = rollout.initial_qpos(sc, plan)
+        plan = trial_plan.make_plan(sc, sim, tr)
+        q = trial_plan.initial_qpos(sc, plan)
         return q.at[sc.hand_qadr[:3]].set(plan.grasp)
 
     qs = jax.vmap(grasp_qpos)(trials)

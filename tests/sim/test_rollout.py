@@ -156,7 +156,7 @@ def test_native_rollout_path_equals_step_loop(grasp_scenes, gt_results):
 
 
 def test_pre_clearance_starts_fingertips_at_the_stated_distance():
-    from crayon_jax.sim.rollout import make_plan
+    from crayon_jax.sim.plan import make_plan
 
     sc = fixtures.make_fixture("cabinet").make_scene("drawer_slide")
     trial = samplers.gt_trial(jax.random.PRNGKey(0), sc, fixtures.make_fixture("cabinet").handles[

@@ -10,7 +10,8 @@ import pytest
 from sim_helpers import take
 
 from crayon_jax.constants import REASON_ID, REASONS
-from crayon_jax.sim import config, fixtures, hand, native, rollout, samplers, task_gt, tasks
+from crayon_jax.sim import config, fixtures, hand, native, samplers, task_gt, tasks
+from crayon_jax.sim import plan as trial_plan
 from crayon_jax.types import Outcome
 
 PROTO = config.get_preset("strict")
@@ -55,7 +56,7 @@ def test_rotate_controls_turn_the_hand_rigidly_about_the_axis():
     t1 = take(tt, [1])
     one = jax.tree_util.tree_map(lambda x: x[0], t1)
     (plan,), ctrl, qpos0 = tasks.prepare(sc, SIM, "rotate", one)
-    prim = rollout.control_sequence(sc, SIM, plan.replace(move=jnp.zeros(3)))
+    prim = trial_plan.control_sequence(sc, SIM, plan.replace(move=jnp.zeros(3)))
     assert ctrl.shape == (SIM.total_steps, sc.mj_model.nu) == prim.shape
     np.testing.assert_array_equal(ctrl[:TM + 1], prim[:TM + 1])
     rk = one.rotation
@@ -69,7 +70,7 @@ def test_rotate_controls_turn_the_hand_rigidly_about_the_axis():
     # scored direction: the chord of P, here the door's opening or closing tangent
     d = tasks.chord(plan.contact, rk.axis, rk.pivot, rk.angle)
     np.testing.assert_allclose(plan.move_dir, d / jnp.linalg.norm(d), atol=1e-6)
-    np.testing.assert_array_equal(qpos0, rollout.initial_qpos(sc, plan))
+    np.testing.assert_array_equal(qpos0, trial_plan.initial_qpos(sc, plan))
 
 
 def mujoco_rot(axis, angle):
@@ -86,7 +87,7 @@ def test_pull_push_controls_append_a_move_and_hold():
     one = jax.tree_util.tree_map(lambda x: x[0], tt)
     (first, second), ctrl, _ = tasks.prepare(sc, SIM, "pull_push", one)
     assert ctrl.shape[0] == tasks.total_steps(SIM, "pull_push") == SIM.total_steps + 140
-    np.testing.assert_array_equal(ctrl[:SIM.total_steps], rollout.control_sequence(sc, SIM,
+    np.testing.assert_array_equal(ctrl[:SIM.total_steps], trial_plan.control_sequence(sc, SIM,
                                                                                    first))
     # drawer: M = -x (opening) then +x (closing), 0.15 m each: the hand ends at the grasp
     np.testing.assert_allclose(first.move, [-0.15, 0, 0], atol=1e-6)
