@@ -216,7 +216,10 @@ CONFIGS["cpu_mixed"] = _cpu_variant(
     warmup=50, number_init=False,
     doc="nice -n 5 python -m experiments.train --config cpu_mixed --data runs/data_cpu --out "
         "runs/train_cpu_mixed (after cpu_np_then_vp): 1,000 more steps on levels a-d mixed, "
-        "for the prompt-level study (experiments.studies level). Not measured yet.")
+        "for the prompt-level study (experiments.studies level). Measured 2026-12-18 on "
+        "cpu-2core: 17.4 min (CPU shared); closed loop (large, strict_clear) seen 0.00 / 0.29 "
+        "/ 0.10 / 0.81 at levels a / b / c / d: it copies the contact at b and d only "
+        "(RESULTS.md, Studies).")
 
 
 # Stage 1 from scratch on every prompt level with a copy head (model.vla: pointer-generator
@@ -227,7 +230,11 @@ CONFIGS["cpu_copy"] = _cpu_variant(
     "cpu_copy", level="mixed", model_overrides={"copy_head": True},
     doc="nice -n 5 python -m experiments.train --config cpu_copy --data runs/data_cpu --out "
         "runs/train_cpu_copy: stage 1 of the cpu model with the copy head, from scratch, "
-        "levels a-d mixed (validation at d). Not measured yet.")
+        "levels a-d mixed (validation at d). Measured 2026-12-18 on cpu-2core (shared with "
+        "the test suite and other jobs: 60 min training time, not a clean time): validation "
+        "contact within 5 px 100 % from step 400, z / y / M within 15 deg 61.7 / 23.8 / "
+        "50.0 %; closed loop (large, strict_clear) seen 0.09 / 0.23 / 0.21 / 0.55 at levels "
+        "a-d, contact copied at every level (RESULTS.md, The copy head).")
 
 
 # cpu with the copy head: stage 1 from scratch on level-(d) prompts (the Table 1 policy);
