@@ -243,7 +243,10 @@ CONFIGS["cpu_copy_d"] = _cpu_variant(
     "cpu_copy_d", model_overrides={"copy_head": True},
     doc="nice -n 5 python -m experiments.train --config cpu_copy_d --data runs/data_cpu --out "
         "runs/train_cpu_copy_d: stage 1 of the cpu model with the copy head, from scratch, "
-        "level-(d) prompts. Not measured yet.")
+        "level-(d) prompts. Measured 2026-12-18 on cpu-2core: 17.6 min (2,000 steps); "
+        "validation contact within 5 px 100 %, z / y / M within 15 deg 68.0 / 50.4 / 72.7 %, "
+        "all four 26.6 %; closed loop (large trial set, strict_clear, level d) 0.85 seen / "
+        "0.72 unseen (RESULTS.md, The copy head).")
 
 
 # Loss ablations of stage 1 (the paper's loss table): L_T only, L_T + L_O, all three. Variants
