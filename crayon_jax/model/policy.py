@@ -94,9 +94,30 @@ def inference_attn(cfg: ModelConfig, attn: str | None = "auto",
     return "cudnn" if backend == "gpu" and cfg.dtype in ("bfloat16", "float16") else cfg.attn_impl
 
 
+@dataclasses.dataclass(frozen=True)
+class CompiledPolicy:
+    """A VLA policy: ``policy(obs, *args)`` trims the prompt padding (when ``trim``) and runs
+    the jitted decoder on the inference params.
+
+    Attributes:
+      jitted: ``jax.jit`` function ``jitted(state, obs, *args)``, taking the observation as
+        given (untrimmed); ``jitted.lower(state, obs)`` compiles ahead of time (benchmarks),
+        and compile-count checks read it.
+      state: the inference params (LoRA folded, inference attention) passed to ``jitted``.
+      trim: cut the prompt columns that are padding in the whole batch (``trim_prompt``).
+    """
+
+    jitted: Callable
+    state: nnx.State
+    trim: bool = True
+
+    def __call__(self, obs: Observation, *args):
+        return self.jitted(self.state, trim_prompt(obs) if self.trim else obs, *args)
+
+
 def make_policy_fn(model, cfg: ModelConfig | None = None, *, stepwise: bool = False,
                    fold_lora: bool = True, trim: bool = True, attn: str | None = "auto"
-                   ) -> Callable[[Observation], PosePrediction]:
+                   ) -> CompiledPolicy:
     """Builds the policy: constrained greedy decoding of the whole answer, then parsing.
 
     The model is split once (graphdef + state) and the state is passed to a plain
@@ -114,8 +135,8 @@ def make_policy_fn(model, cfg: ModelConfig | None = None, *, stepwise: bool = Fa
         bf16 models, else the config's); the params are the same under any kernel.
 
     Returns:
-      ``policy(obs) -> PosePrediction``; ``policy.jitted(state, obs)`` and ``policy.state``
-      are exposed for lowering/benchmarks (``jitted`` takes the observation as given, untrimmed).
+      a ``CompiledPolicy``: ``policy(obs) -> PosePrediction``; ``policy.jitted(state, obs)``
+      and ``policy.state`` for lowering and benchmarks.
     """
     del cfg
     graphdef, state = _inference_split(model, fold_lora, attn)
@@ -126,12 +147,7 @@ def make_policy_fn(model, cfg: ModelConfig | None = None, *, stepwise: bool = Fa
         m = nnx.merge(graphdef, state)
         return decode.prediction_from_ids(dec(m, obs))
 
-    def policy(obs: Observation) -> PosePrediction:
-        return jitted(state, trim_prompt(obs) if trim else obs)
-
-    policy.jitted = jitted
-    policy.state = state
-    return policy
+    return CompiledPolicy(jitted=jitted, state=state, trim=trim)
 
 
 def _inference_split(model, fold_lora: bool, attn: str | None):
@@ -144,8 +160,7 @@ def _inference_split(model, fold_lora: bool, attn: str | None):
 
 
 def make_best_of_n_fn(model, n: int, temperature: float = 1.0, *, fold_lora: bool = True,
-                      trim: bool = True, attn: str | None = "auto"
-                      ) -> Callable[[Observation, jax.Array], tuple[PosePrediction, jax.Array]]:
+                      trim: bool = True, attn: str | None = "auto") -> CompiledPolicy:
     """Builds a best-of-N policy: the greedy answer plus ``n - 1`` constrained samples per
     observation, keeping the one the model itself scores highest (its log-likelihood).
 
@@ -159,7 +174,8 @@ def make_best_of_n_fn(model, n: int, temperature: float = 1.0, *, fold_lora: boo
       fold_lora, trim, attn: as ``make_policy_fn``.
 
     Returns:
-      ``policy(obs [B], key) -> (PosePrediction [B] of the kept answers, loglik [B, n])``.
+      a ``CompiledPolicy``: ``policy(obs [B], key) -> (PosePrediction [B] of the kept
+      answers, loglik [B, n])``.
     """
     if n < 1:
         raise ValueError(f"best-of-N needs n >= 1, got {n}")
@@ -180,7 +196,4 @@ def make_best_of_n_fn(model, n: int, temperature: float = 1.0, *, fold_lora: boo
         kept = jnp.take_along_axis(ids, best[:, None, None], axis=1)[:, 0]
         return decode.prediction_from_ids(kept), ll
 
-    def policy(obs: Observation, key: jax.Array):
-        return jitted(state, trim_prompt(obs) if trim else obs, key)
-
-    return policy
+    return CompiledPolicy(jitted=jitted, state=state, trim=trim)
