@@ -101,14 +101,16 @@ class VLA(nnx.Module):
         logits = self.lm["head"](h[:, logits_from:]).astype(jnp.float32)
         return logits, new, h
 
-    def _copy_mix(self, h, logits, state: DecodeState, text_start, tokens, mask, logits_from):
+    def _copy_mix(self, h, logits, state: DecodeState, key_mask, text_start, tokens,
+                  logits_from):
         """Pointer-generator mix of the head's logits with copies of earlier number tokens.
 
         Args:
           h: ``[B, T, D]`` final hidden states of the chunk; logits: ``[B, T', V]`` of its
             last ``T'`` positions (``T' = T - logits_from``, or 1 for ``-1``).
-          state: the cache before this chunk; text_start: the chunk's first text slot.
-          tokens, mask: ``[B, T]`` the chunk.
+          state: the cache before this chunk; key_mask: ``[B, M + S]`` its key mask with the
+            chunk written (``extend``'s); text_start: the chunk's first text slot.
+          tokens: ``[B, T]`` the chunk.
 
         Returns:
           ``([B, T', V]`` log-probabilities, copy_k ``[B, S, C]``, copy_ids ``[B, S]``).
@@ -124,10 +126,8 @@ class VLA(nnx.Module):
         q = self.copy["q"](hq).astype(jnp.float32)
         S = ids.shape[1]
         slot = jnp.arange(S)
-        written = jax.lax.dynamic_update_slice_in_dim(
-            state.key_mask[:, self.cfg.n_patches:], mask, text_start, axis=1)
         lo, hi = self._num_ids
-        ok = written & (ids >= lo) & (ids <= hi)  # [B, S]
+        ok = key_mask[:, self.cfg.n_patches:] & (ids >= lo) & (ids <= hi)  # [B, S]
         qpos = text_start + first + jnp.arange(T - first)  # text slot of each query row
         ok = ok[:, None, :] & (slot[None, None, :] <= qpos[None, :, None])  # [B, T', S]
         s = jnp.einsum("btc,bsc->bts", q, ck) / jnp.sqrt(float(q.shape[-1]))
@@ -202,7 +202,7 @@ class VLA(nnx.Module):
         pos = positions_from_mask(mask, state.next_pos)
         logits, kvs, h = self._run(tokens, pos, key_mask,
                                    list(zip(state.k, state.v, strict=True)), slot, logits_from)
-        logits, copy_k, copy_ids = self._copy_mix(h, logits, state, start, tokens, mask,
+        logits, copy_k, copy_ids = self._copy_mix(h, logits, state, key_mask, start, tokens,
                                                   logits_from)
         return logits, DecodeState(
             k=tuple(c[0] for c in kvs), v=tuple(c[1] for c in kvs), key_mask=key_mask,

@@ -160,10 +160,10 @@ CONFIGS["cpu"] = TrainConfig(
         "samples: 8.6, 66.8, 46.9, 57.4, 1.6 %). RESULTS.md, Training (cpu config).")
 
 
-def _cpu_variant(name: str, doc: str, **over) -> TrainConfig:
-    mo = dict(CONFIGS["cpu"].model_overrides)
+def _cpu_variant(name: str, doc: str, base: str = "cpu", **over) -> TrainConfig:
+    mo = dict(CONFIGS[base].model_overrides)
     mo.update(over.pop("model_overrides", {}))
-    return dataclasses.replace(CONFIGS["cpu"], name=name, model_overrides=tuple(mo.items()),
+    return dataclasses.replace(CONFIGS[base], name=name, model_overrides=tuple(mo.items()),
                                doc=doc, **over)
 
 
@@ -254,9 +254,8 @@ CONFIGS["cpu_copy_d"] = _cpu_variant(
 # formed by chance); lt_lo_lp is cpu_copy under its ablation name (one run serves both).
 for _name, _mo in (("lt", {"w_proj": 0.0, "w_ortho": 0.0}), ("lt_lo", {"w_proj": 0.0}),
                    ("lt_lo_lp", {})):
-    CONFIGS[_name] = dataclasses.replace(
-        CONFIGS["cpu_copy"], name=_name,
-        model_overrides=tuple({**dict(CONFIGS["cpu_copy"].model_overrides), **_mo}.items()),
+    CONFIGS[_name] = _cpu_variant(
+        _name, base="cpu_copy", model_overrides=_mo,
         doc=f"nice -n 5 python -m experiments.train --config {_name} --data runs/data_cpu "
             f"--out runs/train_{_name}: loss ablation of cpu_copy ({_mo or 'all losses'}); "
             "python -m experiments.studies losses --lt runs/train_lt --lt-lo runs/train_lt_lo "

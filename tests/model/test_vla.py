@@ -144,20 +144,28 @@ def test_finetune_step_changes_only_selected_params():
     assert any(p.endswith("adapter_gate") for p in changed)
 
 
-def test_cached_extend_matches_teacher_forcing(tiny_model):
-    obs = TINY.fake_obs(2)
+COPY = dataclasses.replace(TINY, vit_depth=1, lm_depth=1, copy_head=True)
+
+
+@pytest.mark.parametrize("cfg", [TINY, COPY], ids=["plain", "copy_head"])
+def test_cached_extend_matches_teacher_forcing(cfg):
+    model = cfg.create(jax.random.key(1))
+    obs = cfg.fake_obs(2)
     L = obs.tokens.shape[1]
-    ans = make_policy_fn(tiny_model)(obs).answer_tokens
+    ans = make_policy_fn(model)(obs).answer_tokens
+    np.testing.assert_array_equal(ans, make_policy_fn(model, stepwise=True)(obs).answer_tokens)
     seq = jnp.concatenate([obs.tokens, ans], 1)
     mask = jnp.concatenate([obs.token_mask, jnp.ones(ans.shape, bool)], 1)
-    full = tiny_model(obs.image, seq, mask)
-    state = tiny_model.init_state(obs.image, seq.shape[1])
-    lg1, state = tiny_model.extend(state, obs.tokens, obs.token_mask, 0)
-    lg2, state = tiny_model.extend(state, ans[:, :5], jnp.ones((2, 5), bool), L)
+    full = model(obs.image, seq, mask)
+    if cfg.copy_head:
+        np.testing.assert_allclose(np.exp(full).sum(-1), 1.0, atol=1e-5)  # log-probabilities
+    state = model.init_state(obs.image, seq.shape[1])
+    lg1, state = model.extend(state, obs.tokens, obs.token_mask, 0)
+    lg2, state = model.extend(state, ans[:, :5], jnp.ones((2, 5), bool), L)
     np.testing.assert_allclose(lg1[:, -1], full[:, L - 1], rtol=1e-4, atol=1e-4)
     np.testing.assert_allclose(lg2, full[:, L:L + 5], rtol=1e-4, atol=1e-4)
     # logits_from computes the same rows
-    part = tiny_model(obs.image, seq, mask, L - 1)
+    part = model(obs.image, seq, mask, L - 1)
     np.testing.assert_allclose(part, full[:, L - 1:], rtol=1e-5, atol=1e-5)
 
 
@@ -213,25 +221,6 @@ def test_merge_lora_folds_adapters():
     b = make_policy_fn(model)(obs).answer_tokens
     np.testing.assert_array_equal(a, b)
 
-
-COPY = dataclasses.replace(TINY, vit_depth=1, lm_depth=1, copy_head=True)
-
-
-def test_copy_head_cached_decode_matches_teacher_forcing():
-    model = COPY.create(jax.random.key(1))
-    obs = COPY.fake_obs(2)
-    L = obs.tokens.shape[1]
-    ans = make_policy_fn(model)(obs).answer_tokens
-    np.testing.assert_array_equal(ans, make_policy_fn(model, stepwise=True)(obs).answer_tokens)
-    seq = jnp.concatenate([obs.tokens, ans], 1)
-    mask = jnp.concatenate([obs.token_mask, jnp.ones(ans.shape, bool)], 1)
-    full = model(obs.image, seq, mask)
-    np.testing.assert_allclose(np.exp(full).sum(-1), 1.0, atol=1e-5)  # log-probabilities
-    state = model.init_state(obs.image, seq.shape[1])
-    lg1, state = model.extend(state, obs.tokens, obs.token_mask, 0)
-    lg2, state = model.extend(state, ans[:, :5], jnp.ones((2, 5), bool), L)
-    np.testing.assert_allclose(lg1[:, -1], full[:, L - 1], rtol=1e-4, atol=1e-4)
-    np.testing.assert_allclose(lg2, full[:, L:L + 5], rtol=1e-4, atol=1e-4)
 
 
 def test_copy_head_hand_worked():
