@@ -15,8 +15,9 @@ command run again goes on from the last checkpoint (``--fresh`` deletes it first
 
 ``stream`` configs (``cpu``) run ``loop.train``: the whole train split streamed from its
 shards, validation accuracy on held-out train-split objects, ``<out>/metrics.jsonl``,
-``<out>/curves.png``, ``<out>/best/ckpt.npz``; Ctrl-C saves a checkpoint first. Others run
-``loop.run`` (``n_samples`` in memory, exact answers on them).
+``<out>/best/ckpt.npz``; Ctrl-C saves a checkpoint first. Others run ``loop.run``
+(``n_samples`` in memory, exact answers on them). Both plot their logged records to
+``<out>/curves.png`` (``train.plot``).
 """
 
 from __future__ import annotations
@@ -80,13 +81,16 @@ def main(argv=None) -> None:
         (out / loop.METRICS_NAME).unlink(missing_ok=True)
         shutil.rmtree(out / loop.BEST_DIR, ignore_errors=True)
     show = _progress_log(cfg.steps, f"train {cfg.name}", enabled=not a.no_progress)
+    from crayon_jax.train.plot import plot_metrics, plot_records
+
     if cfg.stream:
         summary, _ = loop.train(cfg, a.data, out, log=show)
-        from crayon_jax.train.plot import plot_metrics
-
         plot_metrics(out / loop.METRICS_NAME, out / "curves.png")
-    else:
+    else:  # its records are the summary's history (restored with the checkpoint on resume)
         summary, _ = loop.run(cfg, a.data, ckpt_dir=out, log=show)
+        lr = loop.schedule(cfg)  # loop.run does not log it; the schedule is a pure function
+        plot_records([{**r, "lr": float(lr(r["step"]))} for r in summary["history"]],
+                     out / "curves.png")
     show.close()
     write_atomic(out / "summary.json", json.dumps(summary, indent=1).encode())
     print(json.dumps({k: v for k, v in summary.items() if k != "history"}, indent=1))

@@ -105,12 +105,16 @@ def test_gen_data_then_train_chain_at_debug_size(debug_dataset_64, tmp_path, mon
                                                  capsys):
     """The README's ``gen-data --config debug64`` -> ``train --config debug`` chain (it used
     to stop: 17 samples made, 64 needed) reads its samples; the training itself is
-    tests/model/test_overfit.py's (here stubbed, so the chain costs no compile)."""
+    tests/model/test_overfit.py's (here stubbed, so the chain costs no compile). Its curves
+    are plotted as the stream configs' are (``loop.run`` used to leave no curves.png)."""
     from crayon_jax.train import loop
 
     def run(cfg, data, ckpt_dir, log):
         raw, _ = loop.load_samples(data, cfg)  # raised on the old chain
-        return dict(config=cfg.name, batches=len(raw)), None
+        history = [{"step": n, "time_s": 0.1 * n, "total": 2.0 / n, "text": 1.0 / n,
+                    "proj": 0.5 / n, "ortho": 0.5 / n, "exact": min(n / 30, 1.0)}
+                   for n in (10, 20, 30)]  # the records loop.run logs
+        return dict(config=cfg.name, batches=len(raw), history=history), None
 
     monkeypatch.setattr(loop, "run", run)
     root, _ = debug_dataset_64
@@ -118,6 +122,7 @@ def test_gen_data_then_train_chain_at_debug_size(debug_dataset_64, tmp_path, mon
     rc = cli.main(["train", "--config", "debug", "--data", str(root), "--out", str(out)])
     _cli.PROG = None
     assert rc == 0 and '"batches": 4' in (out / "summary.json").read_text()  # 64 / 16
+    assert (out / "curves.png").stat().st_size > 1000
     capsys.readouterr()
 
 
