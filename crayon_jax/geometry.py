@@ -408,6 +408,25 @@ def axis_angle_matrix(axis: jax.Array, angle: jax.Array) -> jax.Array:
     return jnp.eye(3) + s * k + (1 - c) * (k @ k)
 
 
+def interpolate_rotation(r0: jax.Array, r1: jax.Array, a: jax.Array) -> jax.Array:
+    """Rotations ``a`` of the way from ``r0`` to ``r1`` along the shortest arc.
+
+    ``r0 exp(a log(r0^T r1))``: the relative rotation's axis-angle from its quaternion (w >= 0,
+    so the turn is at most pi), scaled by ``a``.
+
+    Args:
+      r0, r1: rotations ``[3, 3]``; a: fractions ``[...]`` (0 gives r0, 1 gives r1).
+
+    Returns:
+      ``[..., 3, 3]`` (e.g. r0 = I, r1 = 90 deg about z, a = 0.5: 45 deg about z).
+    """
+    q = mat_to_quat(r0.T @ r1)
+    s = jnp.linalg.norm(q[1:])
+    angle = 2.0 * jnp.arctan2(s, q[0])
+    axis = jnp.where(s > 1e-9, q[1:] / jnp.maximum(s, 1e-9), jnp.array([0.0, 0.0, 1.0]))
+    return r0 @ axis_angle_matrix(axis, jnp.asarray(a) * angle)
+
+
 def perturb_pose(key: jax.Array, pose: Pose, distance: float, angle: float) -> Pose:
     """A pose with its contact moved and its gripper frame tilted by fixed amounts.
 

@@ -140,12 +140,16 @@ class TaskTrial:
         of the first stage, camera, valid).
       rotation: the rotate task's second key-frame (ignored by pull then push).
       push_dir: moving direction M of the second stage of pull then push ``[..., 3]``
-        (ignored by rotate).
+        (ignored by the other tasks).
+      second: the second key-frame's contact pose of pull, re-grasp, push (``pull_regrasp_push``:
+        where the hand grasps again after letting go, and the push direction as its M;
+        ignored by the other tasks).
     """
 
     trial: Trial
     rotation: RotationKeyFrame
     push_dir: jax.Array
+    second: Pose
 
 
 @struct.dataclass

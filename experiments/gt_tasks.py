@@ -1,20 +1,23 @@
-"""Ground truth of the rotate and pull_push tasks on converted objects, MJX vs native agreement.
+"""Ground truth of the rotate and long-horizon tasks on converted objects, MJX vs native.
 
   python -m experiments.gt_tasks --assets mjcf_assets --ids 7236,101612,20453 \\
       --mjx-ids 7236,20453 --out runs/gt_tasks/tasks.json
 
-Per object, movable joint and task (finger grasp; rotate on revolute joints only):
+Per object, movable joint and task (finger grasp; rotate on revolute joints only; tasks
+rotate, pull_push = pull then push holding on, pull_regrasp_push = pull, let go, grasp again,
+push; ``sim/tasks.py``):
 1. ``--candidates`` surface-sampled primitive GT trials (partnet.surface_trials, state
-   settled; rotate mixed open/close, pull_push pull) are run as primitives on native MuJoCo;
-   the successful ones are the validated grasps (labelling by search, PROTOCOL.md §4); the
-   first ``--keep`` are kept (rotate: half opening, half closing turns where there are
-   enough; pull_push: only held grasps, |z . M| <= ``--max-approach-cos``, since a pull made
-   by pushing the part with the fingertips, approach along M, cannot be reversed by moving
-   the hand back: the hand is behind the part).
-2. Each kept grasp gets the task's GT second key-frame from the joint (``sim/task_gt.py``)
-   and runs as the task on native MuJoCo: **GT success** = the fraction of kept grasps whose
-   task succeeds (strict rule per stage, ``sim/tasks.py``). The same task on every candidate
-   (unvalidated) is reported beside it.
+   settled; rotate mixed open/close, the others pull) are run as primitives on native
+   MuJoCo; the successful ones are the validated grasps (labelling by search, PROTOCOL.md
+   §4); the first ``--keep`` are kept (rotate: half opening, half closing turns where there
+   are enough; the pull-then-push tasks: only held grasps, |z . M| <= ``--max-approach-cos``,
+   since a pull made by pushing the part with the fingertips, approach along M, cannot be
+   reversed with the same grasp: the hand is behind the part).
+2. Each kept grasp gets the task's GT second key-frame (``sim/task_gt.py``: from the joint;
+   the re-grasp pose from where the primitive run of step 1 left the part) and runs as the
+   task on native MuJoCo: **GT success** = the fraction of kept grasps whose task succeeds
+   (strict rule per stage). The same task on every candidate (unvalidated) is reported
+   beside it.
 3. For objects in ``--mjx-ids``, the first ``--mjx-trials`` kept task trials also run on MJX
    and are compared with native (success, reason per stage, |dq|).
 Writes one JSON (meta: command, date, device, git hash; rows; summary with Wilson intervals).
@@ -62,7 +65,7 @@ def main(argv=None) -> dict:
                         "--splits in the shared split file)")
     p.add_argument("--splits", default="test_seen,test_unseen",
                    help="splits used when --ids is empty")
-    p.add_argument("--tasks", default="rotate,pull_push")
+    p.add_argument("--tasks", default="rotate,pull_push,pull_regrasp_push")
     p.add_argument("--preset", default="strict")
     p.add_argument("--candidates", type=int, default=64, help="primitive GT candidates per joint")
     p.add_argument("--keep", type=int, default=16, help="validated grasps kept per joint")
@@ -129,10 +132,11 @@ def main(argv=None) -> dict:
                 key = jax.random.PRNGKey(a.seed + int(oid) % 100003 + 7 * len(rows))
                 cand = partnet.surface_trials(key, sc, samples, a.candidates,
                                               task="mixed" if task == "rotate" else "pull")
-                ok = np.asarray(prim(cand).success)
+                prim_out = prim(cand)
+                ok = np.asarray(prim_out.success)
                 row.update(candidates=a.candidates, grasps_ok=int(ok.sum()))
                 sign = np.asarray(cand.task_sign)
-                if task == "pull_push":
+                if task != "rotate":
                     # held grasps only: a pull made by pushing the part with the fingertips
                     # (approach along M) cannot be reversed by moving back (module doc)
                     z = np.asarray(cand.pose.up)
@@ -147,7 +151,9 @@ def main(argv=None) -> dict:
                     idx = np.sort(np.concatenate([half[0][:n_open],
                                                   half[1][: a.keep - n_open]]))
                 row.update(kept=len(idx), kept_open=int((sign[idx] > 0).sum()))
-                all_tt = task_gt.task_trials(sc, proto.sim, cand, task)
+                all_tt = task_gt.task_trials(  # the re-grasp's GT pose: where stage 1 left P
+                    sc, proto.sim, cand, task, first_delta=prim_out.joint_delta
+                    if task == "pull_regrasp_push" else None)
                 nat_fn = native.make_native_task_rollout_fn(sc, proto, task)
                 nat_all = nat_fn(all_tt)
                 row["unvalidated_rate"] = float(np.mean(nat_all.success))

@@ -199,3 +199,25 @@ def test_approach_perpendicular_move_direction_hand_worked(cast, dtype):
     jitted = jax.jit(geometry.move_direction)(*(jnp.asarray(x) for x in (axis, anchor, point)),
                                               jnp.array(False), jnp.float32(-1.0))
     np.testing.assert_allclose(jitted, hinge, atol=1e-7)
+
+
+def _rz(deg):
+    c, s = np.cos(np.radians(deg)), np.sin(np.radians(deg))
+    return np.array([[c, -s, 0], [s, c, 0], [0, 0, 1.0]])
+
+
+def test_interpolate_rotation_hand_worked():
+    """I to 90 deg about z: halfway is 45 deg about z; the ends are the inputs; a turn of
+    270 deg the long way round is taken as 90 deg the short way (w >= 0)."""
+    out = geometry.interpolate_rotation(jnp.eye(3), jnp.asarray(_rz(90)),
+                                        jnp.array([0.0, 0.5, 1.0]))
+    np.testing.assert_allclose(out, np.stack([np.eye(3), _rz(45), _rz(90)]), atol=1e-6)
+    # from 30 deg to -60 deg about z (= +300): a third of the way is 0 deg, not 120
+    out = geometry.interpolate_rotation(jnp.asarray(_rz(30)), jnp.asarray(_rz(-60)),
+                                        jnp.array(1 / 3))
+    np.testing.assert_allclose(out, np.eye(3), atol=1e-6)
+    # about x by 60 deg from a non-identity start: r0 @ Rx(a * 60)
+    rx = np.array([[1, 0, 0], [0, 0.5, -np.sqrt(3) / 2], [0, np.sqrt(3) / 2, 0.5]])
+    out = geometry.interpolate_rotation(jnp.asarray(_rz(30)), jnp.asarray(_rz(30) @ rx),
+                                        jnp.array(1.0))
+    np.testing.assert_allclose(out, _rz(30) @ rx, atol=1e-6)

@@ -251,7 +251,7 @@ def make_native_task_rollout_fn(scene: Scene, protocol: Preset, task: str,
 
     Args:
       scene, protocol, threads, mode: as ``make_native_rollout_fn``.
-      task: ``rotate`` or ``pull_push``.
+      task: a ``tasks.TASK_KINDS`` kind.
 
     Returns:
       ``rollout(task_trials [B]) -> TaskOutcome`` (stages ``[B, S, ...]``).

@@ -17,7 +17,7 @@ from crayon_jax.sim.config import SimConfig
 from crayon_jax.sim.samplers import joint_id, joint_move_dir, kinematics
 from crayon_jax.sim.scene import Scene
 from crayon_jax.sim.tasks import as_task_trials, check_task
-from crayon_jax.types import RotationKeyFrame, TaskTrial, Trial
+from crayon_jax.types import Pose, RotationKeyFrame, TaskTrial, Trial
 
 MAX_ANGLE = 0.4  # rad: the contact point of a 0.37 m door travels the primitive's 0.15 m
 ROOM_FRAC = 0.8  # of the way to the joint limit in the task's sign, at most
@@ -61,18 +61,58 @@ def push_dir(scene: Scene, sim: SimConfig, trial: Trial) -> jax.Array:
     return joint_move_dir(scene, d, moved, -trial.task_sign)
 
 
-def task_trials(scene: Scene, sim: SimConfig, trials: Trial, task: str) -> TaskTrial:
+def regrasp_pose(scene: Scene, trial: Trial, first_delta: jax.Array) -> Pose:
+    """GT second key-frame of pull_regrasp_push for one (unbatched) trial.
+
+    Stage 1's grasp carried rigidly by the target link from the trial's initial state to the
+    state stage 1 left it in (target joint ``+ first_delta``, the other joints unchanged):
+    P2 = T(P), z2 = R z, y2 = R y with (R, T) the link's motion, and M2 the closing direction
+    at P2 (the joint axis for a slide joint, the arc tangent for a hinge, sign -task_sign).
+
+    Args:
+      scene: the trial's scene; trial: one Trial (its pose is stage 1's).
+      first_delta: the target joint's change over stage 1 ``[]``, e.g. the primitive's
+        ``Outcome.joint_delta`` on the same trial (the task's first stage runs the
+        primitive's controls, so it ends in the same state).
+
+    Returns:
+      Pose (world frame).
+    """
+    ti = int(np.nonzero(scene.obj_qadr == scene.target_qadr)[0][0])
+    d0 = kinematics(scene, trial.object_qpos)
+    d1 = kinematics(scene, trial.object_qpos.at[ti].add(first_delta))
+    b = scene.target_body
+    rot = d1.xmat[b] @ d0.xmat[b].T
+    p2 = rot @ (trial.pose.contact - d0.xpos[b]) + d1.xpos[b]
+    return Pose(contact=p2, up=rot @ trial.pose.up, forward=rot @ trial.pose.forward,
+                move_dir=joint_move_dir(scene, d1, p2, -trial.task_sign))
+
+
+def task_trials(scene: Scene, sim: SimConfig, trials: Trial, task: str,
+                first_delta: jax.Array | None = None) -> TaskTrial:
     """GT TaskTrials ``[B]`` from batched first key-frames ``trials [B]``.
 
     Args:
       scene: the trials' scene; sim: settings (move distance); trials: batched Trial.
-      task: ``rotate`` (GT rotation, hinge joints only) or ``pull_push`` (GT push_dir).
+      task: ``rotate`` (GT rotation, hinge joints only), ``pull_push`` (GT push_dir) or
+        ``pull_regrasp_push`` (GT second pose, ``regrasp_pose``).
+      first_delta: pull_regrasp_push only: stage 1's target-joint change per trial ``[B]``
+        (the primitive's ``joint_delta`` on ``trials``).
 
     Raises:
-      ValueError: unknown task, or rotate on a slide joint.
+      ValueError: unknown task, rotate on a slide joint, or pull_regrasp_push without
+        ``first_delta``.
     """
-    if check_task(task) == "rotate":
+    kind = check_task(task)
+    if kind == "rotate":
         rot = jax.jit(jax.vmap(lambda t: rotate_keyframe(scene, t)))(trials)
         return as_task_trials(trials, rotation=rot)
+    if kind == "pull_regrasp_push":
+        if first_delta is None:
+            raise ValueError("pull_regrasp_push's GT second key-frame needs first_delta: run "
+                             "the primitive on the same trials and pass its joint_delta")
+        second = jax.jit(jax.vmap(lambda t, dq: regrasp_pose(scene, t, dq)))(
+            trials, jnp.asarray(first_delta, jnp.float32))
+        return as_task_trials(trials, second=second)
     return as_task_trials(trials, push_dir=jax.jit(jax.vmap(
         lambda t: push_dir(scene, sim, t)))(trials))

@@ -33,6 +33,20 @@ prismatic joints but 17/51 of revolute ones: the straight-line pull loses the gr
 hinges (faucet levers: no hand contact left at the end of the pull), so the push moves nothing.
 MJX and native agree on 64/65 rotate and 43/46 pull_push trials (3 of the 4 misses on box
 lid 100174, 1 on microwave door 7236).
+
+**pull_regrasp_push** (long-horizon as two key-frames, each a contact pose: the paper's
+key-frame sequence). Stage 1 is the primitive (pull, sign s); then the hand lets go and
+grasps again at the second key-frame ``TaskTrial.second`` (contact P2, z2, y2, M2) and
+moves along M2 with sign -s. After stage 1's hold step (the snapshot): release (fingers open
+over the first half of ``grasp_steps``, then still), retreat by the approach length along
+-z1 over ``approach_steps``, transit to P2's pre-contact point over ``move_steps`` (smooth
+step, the orientation along the shortest arc from stage 1's to stage 2's), approach, grasp,
+move and hold as the primitive. Stage 2 is scored from the snapshot to the end with P2 as
+the touched point, no start-collision or settle test, and the first contact of the whole
+rollout (the first contact of stage 2 alone is not recorded). Finger gripper only (a suction
+weld is attached once). Its GT second key-frame is stage 1's grasp carried by the part to
+where stage 1 left it (``task_gt.regrasp_pose``), so on a small hinge that the straight pull
+lets slip, stage 2 grasps the part where it now is instead of pushing air.
 """
 
 from __future__ import annotations
@@ -61,8 +75,8 @@ from crayon_jax.sim.scene import Scene
 from crayon_jax.sim.success import Measure, score
 from crayon_jax.types import Outcome, TaskOutcome, TaskTrial, Trial
 
-TASK_KINDS = ("rotate", "pull_push")
-N_STAGES = {"rotate": 1, "pull_push": 2}
+TASK_KINDS = ("rotate", "pull_push", "pull_regrasp_push")
+N_STAGES = {"rotate": 1, "pull_push": 2, "pull_regrasp_push": 2}
 
 
 def check_task(task: str) -> str:
@@ -77,16 +91,59 @@ def check_task(task: str) -> str:
     return task
 
 
+def regrasp_steps(sim: SimConfig) -> int:
+    """Steps of pull_regrasp_push's second stage: release, retreat, transit, approach, grasp,
+    move, hold (module doc)."""
+    return 2 * (sim.grasp_steps + sim.approach_steps + sim.move_steps) + sim.hold_steps
+
+
 def total_steps(sim: SimConfig, task: str) -> int:
-    """Physics steps of one task trial: rotate as the primitive, pull_push adds a move + hold."""
-    check_task(task)
-    return sim.total_steps + (sim.move_steps + sim.hold_steps if task == "pull_push" else 0)
+    """Physics steps of one task trial: rotate as the primitive, pull_push adds a move + hold,
+    pull_regrasp_push adds ``regrasp_steps``."""
+    extra = {"rotate": 0, "pull_push": sim.move_steps + sim.hold_steps,
+             "pull_regrasp_push": regrasp_steps(sim)}
+    return sim.total_steps + extra[check_task(task)]
 
 
 def snap_steps(sim: SimConfig, task: str) -> tuple[int, ...]:
-    """Step indices whose end state is recorded: pull_push's stage boundary (after stage 1's
-    hold step), none for rotate."""
-    return (sim.total_steps - 1,) if check_task(task) == "pull_push" else ()
+    """Step indices whose end state is recorded: the two-stage tasks' stage boundary (after
+    stage 1's hold step), none for rotate."""
+    return (sim.total_steps - 1,) if N_STAGES[check_task(task)] == 2 else ()
+
+
+def regrasp_controls(scene: Scene, sim: SimConfig, first: Plan, second: Plan,
+                     end: jax.Array) -> jax.Array:
+    """Controls of pull_regrasp_push's second stage (module doc), following stage 1's last.
+
+    Args:
+      scene: compiled scene (finger gripper); sim: settings.
+      first, second: the stages' Plans; end: stage 1's last control row ``[nu]``.
+
+    Returns:
+      ctrl ``[regrasp_steps(sim), nu]``: the hand starts at ``end``'s targets, is back by
+      ``first.pre - first.grasp`` after the retreat, at ``second.pre`` with ``second.rot``
+      after the transit, and ends at ``second.grasp + second.move`` with closed fingers.
+    """
+    n = regrasp_steps(sim)
+    t = jnp.arange(n, dtype=jnp.float32)
+    starts = np.cumsum([0, sim.grasp_steps, sim.approach_steps, sim.move_steps,
+                        sim.approach_steps, sim.grasp_steps])
+    half = max(sim.grasp_steps // 2, 1)
+    p_end = end[scene.hand_act[:3]]
+    back = p_end + (first.pre - first.grasp)
+    a_ret = jnp.clip((t - starts[1]) / sim.approach_steps, 0.0, 1.0)
+    a_tr = smooth_step(t, starts[2], sim.move_steps)
+    a_app = jnp.clip((t - starts[3]) / sim.approach_steps, 0.0, 1.0)
+    a_mov = smooth_step(t, starts[5], sim.move_steps)
+    pos = (p_end + a_ret[:, None] * (back - p_end) + a_tr[:, None] * (second.pre - back)
+           + a_app[:, None] * (second.grasp - second.pre) + a_mov[:, None] * second.move)
+    rots = geometry.interpolate_rotation(first.rot, second.rot, a_tr)
+    # continuous hinge targets from stage 1's (euler_from_rot(rots[0]) == first.euler)
+    euler = jnp.unwrap(hand_lib.euler_from_rot(rots), axis=0)
+    opened = jnp.clip(t / half, 0.0, 1.0) - jnp.clip((t - starts[4]) / half, 0.0, 1.0)
+    ctrl = jnp.zeros((n, scene.mj_model.nu))
+    ctrl = ctrl.at[:, scene.hand_act[:3]].set(pos).at[:, scene.hand_act[3:]].set(euler)
+    return ctrl.at[:, scene.finger_act].set((scene.finger_open * opened)[:, None])
 
 
 def _finite_dir(v: jax.Array) -> jax.Array:
@@ -127,8 +184,15 @@ def prepare(scene: Scene, sim: SimConfig, task: str, tt: TaskTrial
         rk = tt.rotation
         ok2 = (_finite_dir(rk.axis) & jnp.all(jnp.isfinite(rk.pivot))
                & jnp.isfinite(rk.angle))
-    else:
+    elif task == "pull_push":
         ok2 = _finite_dir(tt.push_dir)
+    else:
+        if scene.suction:
+            raise ValueError(f"scene {scene.name}: pull_regrasp_push needs the finger gripper "
+                             "(the suction weld is attached once); use pull_push")
+        second = make_plan(scene, sim, trial.replace(pose=tt.second,
+                                                     task_sign=-trial.task_sign))
+        ok2 = second.inputs_ok
     # an unusable second key-frame makes the first unusable too: make_plan then parks the hand
     contact = jnp.where(ok2, trial.pose.contact, jnp.nan)
     trial = trial.replace(pose=trial.pose.replace(contact=contact))
@@ -153,6 +217,10 @@ def prepare(scene: Scene, sim: SimConfig, task: str, tt: TaskTrial
         scored = held.replace(move_dir=geometry.normalize(jnp.where(
             jnp.linalg.norm(d) > 1e-9, d, jnp.array([0, 0, 1.0]))))
         return (scored,), ctrl, qpos0
+    if task == "pull_regrasp_push":
+        ctrl1 = control_sequence(scene, sim, first)
+        ctrl = jnp.concatenate([ctrl1, regrasp_controls(scene, sim, first, second, ctrl1[-1])])
+        return (first, second), ctrl, qpos0
     second = make_plan(scene, sim, trial.replace(
         pose=trial.pose.replace(move_dir=tt.push_dir), task_sign=-trial.task_sign))
     ctrl1 = control_sequence(scene, sim, first)
@@ -188,10 +256,12 @@ def score_task(scene: Scene, sim: SimConfig, rule: SuccessConfig, task: str, tt:
                           link_mat0=snaps.link_mat[0],
                           start_dist=jnp.array(jnp.inf, meas.start_dist.dtype),
                           settle_vel=jnp.zeros_like(meas.settle_vel))
-        # stage 2's touched point: the link point that was at P at t = 0
+        # stage 2's touched point: pull_push's hand holds on, so the link point that was at
+        # P at t = 0; pull_regrasp_push's is its own contact P2
+        p2 = first.contact + out1.touched_disp if task == "pull_push" else second.contact
         out2 = score(scene, sim, rule, trial.replace(task_sign=-trial.task_sign),
-                     second.replace(contact=first.contact + out1.touched_disp,
-                                    inputs_ok=first.inputs_ok & second.inputs_ok), m2)
+                     second.replace(contact=p2, inputs_ok=first.inputs_ok & second.inputs_ok),
+                     m2)
         stages = [out1, out2]
     return combine_stages(stages)
 
@@ -230,7 +300,9 @@ def validate_task_trials(scene: Scene, tts: TaskTrial) -> int:
     expect = {"rotation.axis": (tts.rotation.axis, (n, 3)),
               "rotation.pivot": (tts.rotation.pivot, (n, 3)),
               "rotation.angle": (tts.rotation.angle, (n,)),
-              "push_dir": (tts.push_dir, (n, 3))}
+              "push_dir": (tts.push_dir, (n, 3)),
+              **{f"second.{k}": (getattr(tts.second, k), (n, 3))
+                 for k in ("contact", "up", "forward", "move_dir")}}
     for name, (value, shape) in expect.items():
         if tuple(np.shape(value)) != shape:
             raise ValueError(f"TaskTrial.{name} has shape {tuple(np.shape(value))}, expected "
@@ -250,7 +322,7 @@ def make_task_rollout_fn(scene: Scene, protocol: Preset, task: str
     """Builds the batched MJX program of one task kind for one scene (one compile per kind).
 
     Args:
-      scene: compiled scene; protocol: preset; task: ``rotate`` or ``pull_push``.
+      scene: compiled scene; protocol: preset; task: a ``TASK_KINDS`` kind.
 
     Returns:
       ``rollout(task_trials) -> TaskOutcome``, jit-compiled (leaves ``[B, ...]`` in, ``[B, ...]``
@@ -274,19 +346,22 @@ def make_task_rollout_fn(scene: Scene, protocol: Preset, task: str
     return CompiledRollout(scene=scene, jitted=jax.jit(traced), validate=validate_task_trials)
 
 
-def as_task_trials(trials: Trial, rotation=None, push_dir=None) -> TaskTrial:
-    """Wraps batched primitive Trials ``[B]`` into TaskTrials, filling the unused key-frame.
+def as_task_trials(trials: Trial, rotation=None, push_dir=None, second=None) -> TaskTrial:
+    """Wraps batched primitive Trials ``[B]`` into TaskTrials, filling the unused key-frames.
 
     Args:
       trials: batched Trial; rotation: RotationKeyFrame ``[B]`` (rotate); push_dir ``[B, 3]``
-        (pull_push). Whichever is None is filled with zeros (ignored by the other task).
+        (pull_push); second: Pose ``[B]`` (pull_regrasp_push). Whichever is None is filled
+        with zeros (ignored by the other tasks; a zero pose is ``unparsed``).
     """
-    from crayon_jax.types import RotationKeyFrame
+    from crayon_jax.types import Pose, RotationKeyFrame
 
     n = np.shape(trials.task_sign)[0]
+    z3 = jnp.zeros((n, 3))
     if rotation is None:
-        rotation = RotationKeyFrame(axis=jnp.zeros((n, 3)), pivot=jnp.zeros((n, 3)),
-                                    angle=jnp.zeros(n))
+        rotation = RotationKeyFrame(axis=z3, pivot=z3, angle=jnp.zeros(n))
     if push_dir is None:
-        push_dir = jnp.zeros((n, 3))
-    return TaskTrial(trial=trials, rotation=rotation, push_dir=push_dir)
+        push_dir = z3
+    if second is None:
+        second = Pose(contact=z3, up=z3, forward=z3, move_dir=z3)
+    return TaskTrial(trial=trials, rotation=rotation, push_dir=push_dir, second=second)

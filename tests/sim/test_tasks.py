@@ -26,11 +26,25 @@ def _scene(fixture, joint):
 
 
 @functools.cache
-def _gt(fixture, joint, task, n, seed, kind):
+def _trials(fixture, joint, n, seed, kind):
     fx, sc = _scene(fixture, joint)
-    trials = samplers.batch(samplers.gt_trial, jax.random.PRNGKey(seed), n, sc,
-                            fx.handles[joint], task=kind)
-    return sc, task_gt.task_trials(sc, SIM, trials, task)
+    return sc, samplers.batch(samplers.gt_trial, jax.random.PRNGKey(seed), n, sc,
+                              fx.handles[joint], task=kind)
+
+
+@functools.cache
+def _first_delta(fixture, joint, n, seed, kind):
+    """The primitive's joint change on ``_trials``: where stage 1 leaves the part."""
+    sc, trials = _trials(fixture, joint, n, seed, kind)
+    return np.asarray(native.make_native_rollout_fn(sc, PROTO)(trials).joint_delta)
+
+
+@functools.cache
+def _gt(fixture, joint, task, n, seed, kind):
+    sc, trials = _trials(fixture, joint, n, seed, kind)
+    first = (_first_delta(fixture, joint, n, seed, kind) if task == "pull_regrasp_push"
+             else None)
+    return sc, task_gt.task_trials(sc, SIM, trials, task, first)
 
 
 def _reasons(codes):
@@ -95,6 +109,64 @@ def test_pull_push_controls_append_a_move_and_hold():
     np.testing.assert_allclose(ctrl[-1, sc.hand_act[:3]], first.grasp, atol=1e-6)
     assert tasks.snap_steps(SIM, "pull_push") == (SIM.total_steps - 1,)
     assert tasks.snap_steps(SIM, "rotate") == ()
+
+
+def test_regrasp_controls_let_go_back_off_and_grasp_again():
+    """pull_regrasp_push: the primitive's controls, then release (fingers open), retreat by
+    the approach length along -z1, transit to the second pre-contact point with the second
+    rotation, approach, close and move along M2."""
+    sc, tt = _gt("cabinet", "door_hinge", "pull_regrasp_push", 3, 0, "pull")
+    one = jax.tree_util.tree_map(lambda x: x[0], tt)
+    (first, second), ctrl, _ = tasks.prepare(sc, SIM, "pull_regrasp_push", one)
+    t1 = SIM.total_steps
+    assert ctrl.shape[0] == tasks.total_steps(SIM, "pull_regrasp_push") == t1 + 400
+    np.testing.assert_array_equal(ctrl[:t1], trial_plan.control_sequence(sc, SIM, first))
+    pos, fing = ctrl[:, sc.hand_act[:3]], ctrl[:, sc.finger_act[0]]
+    g, a, m = SIM.grasp_steps, SIM.approach_steps, SIM.move_steps
+    end1 = first.grasp + first.move
+    np.testing.assert_allclose(pos[t1 + g - 1], end1, atol=1e-6)  # still while letting go
+    assert float(fing[t1 - 1]) == 0.0
+    np.testing.assert_allclose(fing[t1 + g - 1], sc.finger_open, rtol=1e-6)
+    # each ramp ends on the first step of the next phase
+    np.testing.assert_allclose(pos[t1 + g + a], end1 + first.pre - first.grasp, atol=1e-6)
+    k = t1 + g + a + m  # end of the transit
+    np.testing.assert_allclose(pos[k], second.pre, atol=1e-6)
+    np.testing.assert_allclose(hand.rot_from_euler(ctrl[k, sc.hand_act[3:]]), second.rot,
+                               atol=1e-5)
+    np.testing.assert_allclose(pos[k + a], second.grasp, atol=1e-6)
+    np.testing.assert_allclose(pos[-1], second.grasp + second.move, atol=1e-6)
+    assert float(fing[-1]) == 0.0
+    # no jump in any target: the largest per-step change of the hinge targets is small
+    assert float(jnp.max(jnp.abs(jnp.diff(ctrl[:, sc.hand_act[3:]], axis=0)))) < 0.05
+
+
+def test_gt_regrasp_pose_is_the_grasp_carried_by_the_part():
+    """Door about +z: P2 is P turned by the primitive's dq about the hinge line, z and y turn
+    with it, M2 is the closing tangent at P2; drawer: P2 = P shifted along the slide."""
+    sc, tt = _gt("cabinet", "door_hinge", "pull_regrasp_push", 3, 0, "pull")
+    dq = _first_delta("cabinet", "door_hinge", 3, 0, "pull")
+    pivot = np.asarray(task_gt.task_trials(sc, SIM, tt.trial, "rotate").rotation.pivot)
+    for i in range(3):
+        r = mujoco_rot(np.array([0, 0, 1.0]), float(dq[i]))
+        p = np.asarray(tt.trial.pose.contact[i])
+        np.testing.assert_allclose(tt.second.contact[i], r @ (p - pivot[i]) + pivot[i],
+                                   atol=1e-5)
+        np.testing.assert_allclose(tt.second.up[i], r @ np.asarray(tt.trial.pose.up[i]),
+                                   atol=1e-5)
+        radial = np.asarray(tt.second.contact[i]) - pivot[i]
+        want = -np.cross([0, 0, 1.0], radial)
+        want[2] = 0
+        np.testing.assert_allclose(tt.second.move_dir[i], want / np.linalg.norm(want),
+                                   atol=1e-5)
+    sc, tt = _gt("cabinet", "drawer_slide", "pull_regrasp_push", 3, 0, "pull")
+    dq = _first_delta("cabinet", "drawer_slide", 3, 0, "pull")
+    shift = np.asarray(tt.second.contact - tt.trial.pose.contact)
+    # the drawer opens along -x (M = -x): P2 = P - dq x, same gripper frame, M2 = +x
+    np.testing.assert_allclose(shift, -dq[:, None] * np.array([[1.0, 0, 0]]), atol=1e-5)
+    np.testing.assert_allclose(tt.second.forward, tt.trial.pose.forward, atol=1e-6)
+    np.testing.assert_allclose(tt.second.move_dir, np.tile([1.0, 0, 0], (3, 1)), atol=1e-6)
+    with pytest.raises(ValueError, match="first_delta"):
+        task_gt.task_trials(sc, SIM, tt.trial, "pull_regrasp_push")
 
 
 @pytest.mark.slow
@@ -175,7 +247,10 @@ def test_unknown_task_and_bad_shapes_raise():
     pytest.param("cabinet", "door_hinge", "rotate", "mixed", marks=pytest.mark.slow),
     pytest.param("chest", "lid_hinge", "rotate", "mixed", marks=pytest.mark.slow),
     ("cabinet", "drawer_slide", "pull_push", "pull"),
-    pytest.param("cabinet", "door_hinge", "pull_push", "pull", marks=pytest.mark.slow)])
+    pytest.param("cabinet", "door_hinge", "pull_push", "pull", marks=pytest.mark.slow),
+    ("cabinet", "door_hinge", "pull_regrasp_push", "pull"),
+    pytest.param("cabinet", "drawer_slide", "pull_regrasp_push", "pull",
+                 marks=pytest.mark.slow)])
 def test_native_gt_task_success(fixture, joint, task, kind):
     """GT key-frames on handle grasps: strict task success >= 0.9 of 32 trials (native)."""
     sc, tt = _gt(fixture, joint, task, 32, 11, kind)
@@ -198,6 +273,10 @@ def test_native_bad_key_frames_are_unparsed():
     bad = tt.replace(rotation=tt.rotation.replace(axis=tt.rotation.axis.at[0].set(0.0)))
     out = native.make_native_task_rollout_fn(sc, PROTO, "rotate")(bad)
     assert _reasons(out.reason) == ["unparsed", "ok"]
+    sc, tt = _gt("cabinet", "drawer_slide", "pull_regrasp_push", 3, 0, "pull")
+    bad = tt.replace(second=tt.second.replace(up=tt.second.up.at[0].set(jnp.nan)))
+    out = native.make_native_task_rollout_fn(sc, PROTO, "pull_regrasp_push")(bad)
+    assert _reasons(out.stages.reason[0]) == ["unparsed"] * 2 and bool(out.success[1])
 
 
 def _agree(nat, mjx_out, tol):
@@ -210,7 +289,8 @@ def _agree(nat, mjx_out, tol):
 @pytest.mark.slow
 @pytest.mark.parametrize("fixture,joint,task,kind", [
     ("cabinet", "door_hinge", "rotate", "mixed"),
-    ("cabinet", "drawer_slide", "pull_push", "pull")])
+    ("cabinet", "drawer_slide", "pull_push", "pull"),
+    ("cabinet", "door_hinge", "pull_regrasp_push", "pull")])
 def test_mjx_task_matches_native(fixture, joint, task, kind):
     """The same 16 GT task trials on MJX and native MuJoCo: success and every stage's reason
     agree on all; dq within 5e-3 (the primitive's fixture bound) on >= 15 of 16 and within
