@@ -161,13 +161,25 @@ def test_move_in_stroke_plane_uses_the_prior_only_when_consistent():
     np.testing.assert_allclose(m, [1, 0, 0], atol=1e-9)
 
 
-def test_unknown_names_and_writable_out_fail_cleanly(tmp_path):
+def test_unknown_names_and_writable_out_fail_cleanly(tmp_path, capsys):
+    """``crayon-jax eval`` user errors: exit code 2 and one line (a SystemExit from
+    ``_cli.fail``, never another exception's traceback). In this process: seven fresh
+    processes cost ~20 s, and tests/test_cli.py checks the no-traceback path in one."""
+    from experiments import _cli
+    from experiments import cli as crayon
+
     with pytest.raises(ValueError, match="did you mean 'oracle'"):
         pol.make_policy("oracel")
 
     def cli(*args):
-        return subprocess.run([sys.executable, "-m", "experiments.eval", *args], cwd=ROOT,
-                              capture_output=True, text=True, timeout=120)
+        try:
+            crayon.main(["eval", *args])
+            code = 0
+        except SystemExit as e:
+            code = e.code
+        finally:
+            _cli.PROG = None
+        return subprocess.CompletedProcess(args, code, *capsys.readouterr())
 
     r = cli("--trialset", "debug", "--policy", "orcle", "--out", str(tmp_path / "o"))
     assert r.returncode == 2 and "did you mean 'oracle'" in r.stderr
