@@ -1,7 +1,7 @@
 """Answer accuracy of prompt-only predictors: how much of the 3D answer the question's 2D
 directions give, and what the image must add (stroke length, surface).
 
-  python -m experiments.answer_baselines --data runs/data_cpu
+  crayon-jax answer-baselines --data runs/data_cpu   # (python -m experiments.answer_baselines)
 
 For each held-out validation sample (``loader.val_objects``, level d) it scores, with the
 training metrics (contact within 5 px, each direction within 15 deg):
@@ -15,10 +15,11 @@ training metrics (contact within 5 px, each direction within 15 deg):
 
 from __future__ import annotations
 
-import argparse
 import json
 
 import numpy as np
+
+from experiments import _cli
 
 
 def _lift(u2: np.ndarray, c: np.ndarray) -> np.ndarray:
@@ -50,9 +51,12 @@ def collect(stream) -> dict:
 
 
 def main(argv=None) -> None:
-    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("--data", required=True)
+    p = _cli.Parser(description=__doc__.splitlines()[0].rstrip(":") + ".")
+    p.add_argument("--data", required=True, help="dataset folder of PartNet objects (crayon-jax "
+                   "gen-data --config cpu output)")
     a = p.parse_args(argv)
+    _cli.check_dir(a.data, "--data", "make one with crayon-jax gen-data --config cpu "
+                   f"--out {a.data}")
     from crayon_jax.data import loader
     from crayon_jax.train.answers import DIR_TOL_DEG, DIRECTIONS, _angle_deg
 

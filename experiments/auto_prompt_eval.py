@@ -1,6 +1,6 @@
 """Trains and evaluates the automatic-prompt scorer (prompts/auto.py) on renders.
 
-  MUJOCO_GL=egl python -m experiments.auto_prompt_eval     # ~2 min on 2 CPU cores
+  crayon-jax auto-prompt-eval     # ~2 min on 2 CPU cores (python -m experiments.auto_prompt_eval)
 
 Data: ``eval.extraction.render_views`` of converted objects and GT-style poses on the target link
 (``eval.extraction.sample_poses``: z = -n + noise, y random perpendicular to z, M from the joint).
@@ -13,10 +13,12 @@ red) the analytic "image direction of the observed normal" rule.
 
 from __future__ import annotations
 
-import argparse
 import json
+from pathlib import Path
 
 import numpy as np
+
+from experiments import _cli
 
 
 def build(views, per_view: int, seed: int):
@@ -64,18 +66,23 @@ def load_scorer(path) -> tuple[dict, dict]:
 
 
 def main(argv=None) -> None:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--assets", default="mjcf_assets")
-    ap.add_argument("--train-ids", nargs="*", default=["7221", "40147", "100243", "103498"])
-    ap.add_argument("--test-ids", nargs="*", default=["8877", "11178"])
-    ap.add_argument("--views", type=int, default=8)
-    ap.add_argument("--per-view", type=int, default=40)
-    ap.add_argument("--seed", type=int, default=0)
+    ap = _cli.Parser(description=__doc__.splitlines()[0])
+    ap.add_argument("--assets", default="mjcf_assets", help="converted objects' folder")
+    _cli.add_list(ap, "--train-ids", ["7221", "40147", "100243", "103498"],
+                  help="objects the scorer is trained on")
+    _cli.add_list(ap, "--test-ids", ["8877", "11178"], help="held-out objects it is scored on")
+    ap.add_argument("--views", type=int, default=8, help="renders per object")
+    ap.add_argument("--per-view", type=int, default=40, help="sampled poses per render")
+    ap.add_argument("--seed", type=int, default=0, help="views, poses and scorer init")
     ap.add_argument("--out", default=None, help="write the summary JSON here")
     ap.add_argument("--save", default=None,
                     help="write the trained scorer here (.npz) for the eval policy auto:<vla>; "
                     "every --train-ids object must then be of the train split")
     args = ap.parse_args(argv)
+    for flag, path in (("--out", args.out), ("--save", args.save)):
+        if path:
+            _cli.check_writable(Path(path).parent, flag)
+    _cli.check_assets(args.assets, args.train_ids + args.test_ids, "--train-ids/--test-ids")
     if args.save:
         from crayon_jax.data import splits
         from crayon_jax.sim import partnet
@@ -83,9 +90,8 @@ def main(argv=None) -> None:
         bad = [i for i in args.train_ids
                if splits.split_of(i, partnet.load_asset(args.assets, i).category) != "train"]
         if bad:
-            raise SystemExit(f"auto_prompt_eval: error: --save: --train-ids {bad} are not "
-                             "train-split objects; a scorer used in evaluation must not see "
-                             "test objects")
+            _cli.fail(f"--save: --train-ids {bad} are not train-split objects; a scorer "
+                      "used in evaluation must not see test objects")
     import jax
 
     from crayon_jax.eval.extraction import render_views

@@ -32,6 +32,12 @@ COMMANDS = {
     "web": ("prompt_web", "draw crayon prompts on renders in the browser"),
     "bench": ("sweep", "batched GT / random trial sweep on the fixtures (no data needed)"),
     "demo": ("quickstart", "the main job: Table 1 in miniature on the CPU"),
+    # research measurements behind RESULTS.md / BENCHMARKS.md numbers
+    "extract-eval": ("extract_eval", "prompt extraction round trip on renders (errors, found)"),
+    "auto-prompt-eval": ("auto_prompt_eval", "train and score the automatic-prompt scorer"),
+    "answer-baselines": ("answer_baselines", "answer accuracy of prompt-only predictors"),
+    "mjx-cost": ("mjx_cost", "MJX compile and step cost per converted object"),
+    "hull-check": ("hull_check", "collision-hull face normals: MJX's vs sim/mjx_hulls.py"),
 }
 
 

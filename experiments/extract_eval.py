@@ -1,7 +1,9 @@
 """Prompt extraction round trip on renders of converted PartNet-Mobility objects.
 
-  MUJOCO_GL=egl python -m experiments.extract_eval                  # 1,000 prompts x 4 levels
-  MUJOCO_GL=egl python -m experiments.extract_eval --n 100 --hand   # hand-drawn-style strokes
+  crayon-jax extract-eval                  # 1,000 prompts x 4 levels
+  crayon-jax extract-eval --n 100 --hand   # hand-drawn-style strokes
+
+(``python -m experiments.extract_eval`` is the same command.)
 
 For each render (one random protocol camera and object state per view) it samples prompts on
 visible pixels of the target link: P from the depth map, z = -n + U(-0.05, 0.05)^3 with n the
@@ -18,30 +20,36 @@ found-rate is reported with them. Runtime of the default on 2 CPU cores: ~10 min
 
 from __future__ import annotations
 
-import argparse
 import datetime
 import json
 import pathlib
 import time
 
-from crayon_jax.constants import LEVELS
-from crayon_jax.eval.extraction import render_views, round_trip, summarize
+from experiments import _cli
 
 DEFAULT_IDS = ("7221", "40147", "100243", "103498", "8877", "11178")
 
 
 def main(argv=None) -> None:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--assets", default="mjcf_assets")
-    ap.add_argument("--ids", nargs="*", default=list(DEFAULT_IDS))
+    ap = _cli.Parser(description=__doc__.splitlines()[0])
+    ap.add_argument("--assets", default="mjcf_assets", help="converted objects' folder")
+    _cli.add_list(ap, "--ids", DEFAULT_IDS, help="objects rendered")
     ap.add_argument("--n", type=int, default=1000, help="prompts (each drawn at 4 levels)")
     ap.add_argument("--views", type=int, default=10, help="renders per object")
-    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--seed", type=int, default=0, help="views and prompts")
     ap.add_argument("--hand", action="store_true", help="hand-drawn-style strokes")
-    ap.add_argument("--out", default="runs/extract_eval")
+    ap.add_argument("--out", default="runs/extract_eval", help="folder for the records and "
+                    "summary JSON")
     ap.add_argument("--results", default=None,
                     help="append extract_* metric lines to this results.jsonl")
     args = ap.parse_args(argv)
+    _cli.check_writable(args.out)
+    if args.results:
+        _cli.check_writable(pathlib.Path(args.results).parent, "--results")
+    _cli.check_assets(args.assets, args.ids)
+    from crayon_jax.constants import LEVELS
+    from crayon_jax.eval.extraction import render_views, round_trip, summarize
+
     t0 = time.time()
     views = render_views(args.assets, args.ids, args.views, args.seed)
     t1 = time.time()

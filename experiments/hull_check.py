@@ -1,6 +1,6 @@
 """Hull face-normal check over converted objects: MJX's preprocessing vs ``sim/mjx_hulls.py``.
 
-  python -m experiments.hull_check --assets mjcf_assets
+  crayon-jax hull-check --assets mjcf_assets        # (python -m experiments.hull_check)
 
 For every collision hull (group 3 mesh) of every converted object, the largest distance of a
 hull vertex in front of one of its face planes (``mjx_hulls.hull_face_violation``; 0 for a
@@ -11,18 +11,23 @@ wrong way, so MJX's separating-axis test can report a separation that is not the
 
 from __future__ import annotations
 
-import argparse
 import json
 import warnings
+from pathlib import Path
+
+from experiments import _cli
 
 
 def main(argv=None) -> None:
-    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("--assets", default="mjcf_assets")
-    p.add_argument("--ids", default="")
+    p = _cli.Parser(description=__doc__.splitlines()[0])
+    p.add_argument("--assets", default="mjcf_assets", help="converted objects' folder")
+    _cli.add_list(p, "--ids", help="subset of objects (default: every converted object)")
     p.add_argument("--tol", type=float, default=0.005, help="violation counted as bad (m)")
-    p.add_argument("--out", default="")
+    p.add_argument("--out", default="", help="write the results JSON (file) here")
     a = p.parse_args(argv)
+    _cli.check_dir(a.assets, "--assets", "convert objects with crayon-jax convert")
+    if a.out:
+        _cli.check_writable(Path(a.out).parent)
 
     import mujoco
     import numpy as np
@@ -30,7 +35,7 @@ def main(argv=None) -> None:
 
     from crayon_jax.sim import mjx_hulls, partnet
 
-    ids = a.ids.split(",") if a.ids else partnet.list_assets(a.assets)
+    ids = _cli.check_assets(a.assets, a.ids) if a.ids else partnet.list_assets(a.assets)
     stock, ours, bad_objects = [], [], []
     for oid in ids:
         spec = partnet.load_asset(a.assets, oid).spec()

@@ -1,7 +1,9 @@
 """MJX cost per converted object: compile time and step time of its scene with the hand.
 
-  python -m experiments.mjx_cost --assets mjcf_assets --ids 7221,40147 --batch 64
-  nice -n 15 python -m experiments.mjx_cost --resume --shuffle   # all objects, resumable
+  crayon-jax mjx-cost --assets mjcf_assets --ids 7221,40147 --batch 64
+  nice -n 15 crayon-jax mjx-cost --resume --shuffle   # all objects, resumable
+
+(``python -m experiments.mjx_cost`` is the same command.)
 
 For each object's first movable joint (finger grasp, default pair budget) the jitted batched
 trial (``rollout.make_rollout_fn``) is lowered and compiled cold: ``compile_s`` is wall clock,
@@ -16,11 +18,12 @@ the current settings, so a resumed sweep reports the whole distribution.
 
 from __future__ import annotations
 
-import argparse
 import json
 import os
 import pathlib
 import time
+
+from experiments import _cli
 
 # Bump when the measured program changes in a way that makes old numbers incomparable.
 # 3: hull normals fixed, shared hull kernels (sim/mjx_hulls.py); 4: no mjx.forward before the scan
@@ -59,18 +62,22 @@ def summarize(assets: str, settings: dict) -> dict:
 
 
 def main(argv=None) -> None:
-    p = argparse.ArgumentParser(description="MJX compile/step cost per converted object")
-    p.add_argument("--assets", default="mjcf_assets")
-    p.add_argument("--ids", default="", help="comma-separated subset (default: all ok)")
-    p.add_argument("--batch", type=int, default=64)
+    p = _cli.Parser(description="MJX compile/step cost per converted object")
+    p.add_argument("--assets", default="mjcf_assets", help="converted objects' folder (each "
+                   "object's manifest record gets its cost)")
+    _cli.add_list(p, "--ids", help="subset of objects (default: every converted object)")
+    p.add_argument("--batch", type=int, default=64, help="trials per compiled batch")
     p.add_argument("--hull-buckets", type=int, default=None,
                    help="SimConfig.hull_buckets (default: the preset's; 0 = MJX per-hull kernels)")
     p.add_argument("--shuffle", action="store_true",
                    help="visit objects in a fixed random order (a partial sweep stays unbiased)")
     p.add_argument("--resume", action="store_true",
                    help="skip objects already measured under the same settings")
-    p.add_argument("--out", default="runs/mjx_cost")
+    p.add_argument("--out", default="runs/mjx_cost", help="folder for mjx_cost.json")
     a = p.parse_args(argv)
+    _cli.check_dir(a.assets, "--assets", "convert objects with crayon-jax convert")
+    _cli.check_writable(a.out)
+    ids = _cli.check_assets(a.assets, a.ids) if a.ids else None
 
     import dataclasses
 
@@ -80,7 +87,7 @@ def main(argv=None) -> None:
     from crayon_jax.assets import manifest
     from crayon_jax.sim import config, partnet, rollout, samplers
 
-    ids = a.ids.split(",") if a.ids else partnet.list_assets(a.assets)
+    ids = ids or partnet.list_assets(a.assets)
     if a.shuffle:
         ids = [ids[i] for i in np.random.default_rng(0).permutation(len(ids))]
     base = config.get_preset("strict")

@@ -35,7 +35,8 @@ def test_top_level_help_lists_every_subcommand():
     r = _run("--help", timeout=60)
     assert r.returncode == 0, r.stderr
     for name in ("convert", "gt", "gen-data", "train", "eval", "studies", "actionability",
-                 "web", "bench", "demo"):
+                 "web", "bench", "demo", "extract-eval", "auto-prompt-eval", "answer-baselines",
+                 "mjx-cost", "hull-check"):  # the research scripts are subcommands too
         assert f"  {name} " in r.stdout
     assert r.stderr == ""
     script = Path(sys.executable).with_name("crayon-jax")  # the installed console script
@@ -157,6 +158,10 @@ def test_overrides_are_typed_and_validated():
     ("gt", "--assets", "ASSETS"),
     ("studies", "noise", "--policy", "geometric", "--trialset", "debug"),
     ("demo", "--no-vla"),
+    ("extract-eval", "--assets", "ASSETS"),
+    ("auto-prompt-eval", "--assets", "ASSETS"),  # --out is a file here: its folder is checked
+    ("mjx-cost", "--assets", "ASSETS"),
+    ("hull-check", "--assets", "ASSETS"),
 ], ids=lambda a: a[0])
 def test_unwritable_out_fails_before_any_compute(argv, tmp_path, capsys):
     """An --out under a file (unwritable even for root) is refused at once: it used to be
