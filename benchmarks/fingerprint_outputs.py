@@ -5,7 +5,8 @@
 Run from a checkout's root (a ``git worktree`` of the old commit gives the "before") with
 converted objects in ``$CRAYON_ASSETS`` (default ``mjcf_assets``); compare two OUT files key by
 key (``--compare A.json B.json``). Parts: ``trials`` (fixture GT / random / suction trials and
-their native outcomes), ``mjx`` (MJX outcomes, finger and suction), ``surface`` (PartNet
+their native outcomes), ``mjx`` (MJX outcomes, finger and suction), ``tasks`` (MJX rotate
+and pull_push TaskOutcomes, the snapshot path), ``surface`` (PartNet
 surface trials), ``extract`` (extraction round trips, ``sample_poses``, ``pose_from_prompt``,
 depth normals on renders), ``labels`` (data-label surfaces), ``data`` (the ``debug`` dataset's
 shards) and ``trialset`` (the ``debug`` eval trial set). A shard's ``meta`` holds timings, so
@@ -100,6 +101,21 @@ def mjx(out):
         out[f"mjx_out/{joint}/suction={suction}"] = digest(fn(tr))
 
 
+def tasks(out):
+    from crayon_jax.sim import config, fixtures, task_gt
+    from crayon_jax.sim import tasks as task_lib
+
+    samplers = _samplers()
+    proto = config.get_preset("strict")
+    fx = fixtures.make_fixture("cabinet")
+    s = fx.make_scene("door_hinge", scale=1.0)
+    tr = samplers.batch(samplers.gt_trial, jax.random.PRNGKey(9), 4, s, fx.handles["door_hinge"],
+                        task="mixed")
+    for task in ("rotate", "pull_push"):  # the snapshot-free and the snapshot program
+        tt = task_gt.task_trials(s, proto.sim, tr, task)
+        out[f"task_out/{task}"] = digest(task_lib.make_task_rollout_fn(s, proto, task)(tt))
+
+
 def surface(out):
     try:
         from crayon_jax.sim import partnet
@@ -190,8 +206,8 @@ def trialset(out):
     _npz_dir(out, "trialset", d)
 
 
-PARTS = dict(trials=trials, mjx=mjx, surface=surface, extract=extract, labels=labels, data=data,
-             trialset=trialset)
+PARTS = dict(trials=trials, mjx=mjx, tasks=tasks, surface=surface, extract=extract, labels=labels,
+             data=data, trialset=trialset)
 
 
 def compare(a_path, b_path) -> int:

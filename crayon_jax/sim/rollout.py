@@ -11,6 +11,7 @@ score it the same way.
 from __future__ import annotations
 
 import dataclasses
+import functools
 from collections.abc import Callable
 
 import jax
@@ -60,7 +61,21 @@ class Snapshots:
 
 
 @struct.dataclass
-class _Carry:
+class StepCarry:
+    """What the scan over a trial's steps carries (shapes per trial; batches add ``[B]``).
+
+    Attributes:
+      data: MJX state after the last step (``ctrl`` holds that step's servo targets).
+      eq_data: the model's equality data ``[neq, 11]``; suction writes a weld's row at attach.
+      first_body, first_step: body id and step of the first hand-object contact, -1 until one
+        is seen ``[]`` int32.
+      unstable: NaN or velocity blow-up seen so far ``[]`` bool.
+      settle_vel: max |object joint velocity| at the last settle step ``[]``.
+      start_dist: smallest contact signed distance at t = 0 ``[]`` float32 (inf: no contact).
+      link_pos0, link_mat0: target link pose at t = 0 ``[3]``, ``[3, 3]``.
+      snaps: snapshots (leaves ``[K, ...]``), None in programs built without snapshot steps.
+    """
+
     data: mjx.Data
     eq_data: jax.Array
     first_body: jax.Array
@@ -70,12 +85,232 @@ class _Carry:
     start_dist: jax.Array
     link_pos0: jax.Array
     link_mat0: jax.Array
-    snaps: Snapshots | None = None  # only in programs built with snapshot steps
+    snaps: Snapshots | None = None
+
+
+def weld_rows(scene: Scene) -> np.ndarray:
+    """Suction weld (equality) id of each body ``[nbody]`` int32; -1 where a body has none."""
+    rows = np.full(scene.mj_model.nbody, -1, dtype=np.int32)
+    rows[scene.weld_body] = np.arange(len(scene.weld_body))
+    return rows
+
+
+def attach_suction(scene: Scene, sim: SimConfig, d: mjx.Data, eq_data: jax.Array,
+                   t: jax.Array) -> tuple[mjx.Data, jax.Array]:
+    """Switches on the suction weld of the deepest finger contact, once, in the attach window.
+
+    The window is the approach and grasp phases (``settle_steps <= t < settle_steps +
+    approach_steps + grasp_steps``) while no weld is on yet; the weld row freezes the hand's
+    pose relative to the touched body at the contact point (``plan.weld_data``).
+
+    Args:
+      scene: suction scene; sim: phase lengths; d: state before step ``t`` (one trial);
+      eq_data: equality data ``[neq, 11]``; t: step index ``[]``.
+
+    Returns:
+      ``(d, eq_data)`` with the chosen weld active and its row written (unchanged if none).
+    """
+    ta = sim.settle_steps
+    tm = ta + sim.approach_steps + sim.grasp_steps
+    con = mjx_hulls.contacts(d)
+    body, is_finger = contact_bodies(scene, con.geom)
+    k = jnp.asarray(weld_rows(scene))[body]
+    hit = (con.dist < 0) & is_finger & (k >= 0)
+    window = (t >= ta) & (t < tm) & ~jnp.any(d.eq_active)
+    i = jnp.argmin(jnp.where(hit, con.dist, jnp.inf))
+    do = window & jnp.any(hit)
+    b = body[i]
+    h = scene.hand_body
+    row = trial_plan.weld_data(d.xpos[h], d.xmat[h], d.xquat[h], d.xpos[b], d.xmat[b],
+                               d.xquat[b], con.pos[i])
+    eq_data = eq_data.at[k[i]].set(jnp.where(do, row, eq_data[k[i]]))
+    eq_active = d.eq_active.at[k[i]].set(d.eq_active[k[i]] | do)
+    return d.replace(eq_active=eq_active), eq_data
+
+
+def first_contact(body: jax.Array, dist: jax.Array, first_body: jax.Array,
+                  first_step: jax.Array, t: jax.Array) -> tuple[jax.Array, jax.Array]:
+    """Records the first step with a penetrating contact and the body of its deepest one.
+
+    Args:
+      body: object body id per contact ``[ncon]``; dist: signed distance per contact ``[ncon]``
+        (< 0: penetrating); first_body, first_step: recorded so far ``[]`` (-1: none yet);
+      t: this step's index ``[]``.
+
+    Returns:
+      ``(first_body, first_step)``, unchanged once set or while no contact penetrates.
+    """
+    active = dist < 0
+    deepest = jnp.argmin(jnp.where(active, dist, jnp.inf))
+    new = (first_body < 0) & jnp.any(active)
+    return jnp.where(new, body[deepest], first_body), jnp.where(new, t, first_step)
+
+
+def blown_up(qpos: jax.Array, qvel: jax.Array, max_vel: float) -> jax.Array:
+    """True if ``qpos [nq]`` has a NaN/inf or any ``|qvel [nv]|`` exceeds ``max_vel`` ``[]``."""
+    return ~jnp.all(jnp.isfinite(qpos)) | jnp.any(jnp.abs(qvel) > max_vel)
+
+
+def record_snapshots(snaps: Snapshots, snap_at: jax.Array, t: jax.Array, q: jax.Array,
+                     unstable: jax.Array, link_pos: jax.Array, link_mat: jax.Array
+                     ) -> Snapshots:
+    """Writes step ``t``'s values into the snapshot slots they belong to (one trial).
+
+    The state after step s has its joint values in step s's ``qpos``, but its link pose in step
+    s + 1's ``xpos`` (``mjx.step`` runs forward() on the state it was given, then integrates):
+    so ``q`` and ``unstable`` go to slot j when ``t == snap_at[j]``, the link pose when
+    ``t == snap_at[j] + 1``.
+
+    Args:
+      snaps: leaves ``[K, ...]``; snap_at: snapshot steps ``[K]`` int32; t: step index ``[]``;
+      q: target joint value after step t ``[]``; unstable: blow-up seen up to step t ``[]``;
+      link_pos, link_mat: target link pose at step t's forward() ``[3]``, ``[3, 3]``.
+
+    Returns:
+      the updated Snapshots.
+    """
+    def sel(when, value, old):
+        return jnp.where(when.reshape((-1,) + (1,) * (old.ndim - 1)), value, old)
+
+    now, after = t == snap_at, t == snap_at + 1
+    return snaps.replace(
+        q=sel(now, q, snaps.q),
+        unstable=sel(now, unstable, snaps.unstable),
+        link_pos=sel(after, link_pos, snaps.link_pos),
+        link_mat=sel(after, link_mat, snaps.link_mat),
+    )
+
+
+def init_carry(scene: Scene, qpos0: jax.Array, u0: jax.Array, n_snaps: int = 0) -> StepCarry:
+    """The carry before step 0 of one trial.
+
+    Args:
+      scene: compiled scene; qpos0: initial state ``[nq]``; u0: first servo targets ``[nu]``;
+      n_snaps: number K of snapshot steps (0: no Snapshots carried).
+
+    Returns:
+      StepCarry with nothing recorded yet (first contact -1, start_dist inf, zero snapshots).
+    """
+    m = scene.mjx_model
+    d = mjx.make_data(m)
+    d = d.replace(qpos=qpos0, ctrl=u0)
+    k = n_snaps
+    snaps = None if not k else Snapshots(
+        q=jnp.zeros(k, d.qpos.dtype), link_pos=jnp.zeros((k, 3), d.xpos.dtype),
+        link_mat=jnp.zeros((k, 3, 3), d.xmat.dtype), unstable=jnp.zeros(k, bool))
+    return StepCarry(data=d, eq_data=m.eq_data, first_body=jnp.array(-1, jnp.int32),
+                     first_step=jnp.array(-1, jnp.int32), unstable=jnp.array(False),
+                     settle_vel=jnp.zeros(()), start_dist=jnp.array(jnp.inf, jnp.float32),
+                     link_pos0=jnp.zeros(3, d.xpos.dtype),
+                     link_mat0=jnp.zeros((3, 3), d.xmat.dtype), snaps=snaps)
+
+
+def sim_step(scene: Scene, sim: SimConfig, snap_at: jax.Array, carry: StepCarry,
+             xs: tuple[jax.Array, jax.Array]) -> tuple[StepCarry, None]:
+    """One step of one trial, the scan body: servo targets, suction attach, ``mjx.step``, then
+    the bookkeeping (first contact, blow-up, settle velocity, t = 0 values, snapshots).
+
+    Args:
+      scene, sim: as ``make_simulate``; snap_at: snapshot steps ``[K]`` int32 (used only when
+        ``carry.snaps`` is set); carry: state before the step; xs: ``(t [], ctrl [nu])``.
+
+    Returns:
+      ``(carry after the step, None)``.
+    """
+    t, u = xs
+    carry = carry.replace(data=carry.data.replace(ctrl=u))
+    model = scene.mjx_model
+    if scene.suction:
+        d, eq_data = attach_suction(scene, sim, carry.data, carry.eq_data, t)
+        carry = carry.replace(data=d, eq_data=eq_data)
+        model = model.replace(eq_data=eq_data)
+    d = mjx.step(model, carry.data)
+    con = mjx_hulls.contacts(d)
+    body, _ = contact_bodies(scene, con.geom)
+    first_body, first_step = first_contact(body, con.dist, carry.first_body, carry.first_step,
+                                           t)
+    bad = blown_up(d.qpos, d.qvel, sim.blowup_vel)
+    obj_dadr = jnp.asarray(scene.obj_dadr)
+    vel = jnp.max(jnp.abs(d.qvel[obj_dadr])) if scene.n_obj_q else jnp.zeros(())
+    # mjx.step runs forward() on the state it was given and integrates afterwards, so the
+    # contacts and link pose it returns at t = 0 are those of the initial state: no second
+    # forward pipeline (a separate mjx.forward doubled the compiled program).
+    first = t == 0
+    dist0 = jnp.min(con.dist) if con.dist.shape[0] else jnp.inf
+    tb = scene.target_body
+    snaps = carry.snaps
+    if snaps is not None:
+        snaps = record_snapshots(snaps, snap_at, t, d.qpos[scene.target_qadr],
+                                 carry.unstable | bad, d.xpos[tb], d.xmat[tb])
+    return carry.replace(
+        data=d,
+        first_body=first_body,
+        first_step=first_step,
+        unstable=carry.unstable | bad,
+        settle_vel=jnp.where(t == sim.settle_steps - 1, vel, carry.settle_vel),
+        start_dist=jnp.where(first, dist0, carry.start_dist),
+        link_pos0=jnp.where(first, d.xpos[tb], carry.link_pos0),
+        link_mat0=jnp.where(first, d.xmat[tb], carry.link_mat0),
+        snaps=snaps,
+    ), None
+
+
+def collect_measure(scene: Scene, q0: jax.Array, carry: StepCarry) -> Measure:
+    """The Measure of one trial from its final carry; ``q0 []`` is the target joint's start."""
+    d = carry.data
+    tb = scene.target_body
+    return Measure(
+        q0=q0, q_final=d.qpos[scene.target_qadr],
+        link_pos0=carry.link_pos0, link_mat0=carry.link_mat0, link_pos=d.xpos[tb],
+        link_mat=d.xmat[tb], first_body=carry.first_body, first_step=carry.first_step,
+        start_dist=carry.start_dist, settle_vel=carry.settle_vel, unstable=carry.unstable,
+    )
+
+
+def check_snap_steps(snap_steps: tuple[int, ...], n_steps: int) -> None:
+    """Raises ValueError unless every snapshot step lies in ``[0, n_steps - 1)`` (a snapshot's
+    link pose is read one step later, ``record_snapshots``)."""
+    if snap_steps and not all(0 <= s < n_steps - 1 for s in snap_steps):
+        raise ValueError(f"snapshot steps {snap_steps} must lie in [0, T - 1) for "
+                         f"T = {n_steps} steps")
+
+
+def simulate(scene: Scene, sim: SimConfig, snap_steps: tuple[int, ...], qpos0: jax.Array,
+             ctrl: jax.Array, q0: jax.Array) -> tuple[Measure, Snapshots | None]:
+    """Runs a batch of trials of one scene: ``lax.scan`` of a vmapped ``sim_step``.
+
+    Trace it under ``simulation_context(sim)`` (the hull kernels are chosen at trace time).
+
+    Args:
+      scene, sim: as ``make_simulate``; snap_steps: static snapshot steps (may be empty);
+      qpos0: initial states ``[B, nq]``; ctrl: servo targets ``[B, T, nu]``; q0: the target
+        joint's initial value the Measure reports ``[B]``.
+
+    Returns:
+      ``(Measure [B], Snapshots [B, K, ...] or None)``.
+
+    Raises:
+      ValueError: a snapshot step outside ``[0, T - 1)``.
+    """
+    check_snap_steps(snap_steps, ctrl.shape[1])
+    snap_at = jnp.asarray(snap_steps, jnp.int32)
+    # The scan runs over a vmapped step (lax.scan(vmap(step))), not vmap(lax.scan(step)):
+    # every leaf of the initial carry is batched by vmap(init), so the step is batched in one
+    # tracing pass. Under vmap(scan), JAX re-batches the body until the carry's batched-ness
+    # settles (three passes for this carry, seen with cProfile): tracing took 3.1 s instead of
+    # 2.1 s on 7221 (CPU). Both forms give bitwise-equal Outcomes (checked on 7221 and 8877).
+    batched_step = jax.vmap(functools.partial(sim_step, scene, sim, snap_at),
+                            in_axes=(0, (None, 0)))  # t shared, ctrl per trial
+    carry = jax.vmap(lambda q, u: init_carry(scene, q, u, len(snap_steps)))(qpos0, ctrl[:, 0])
+    steps = jnp.arange(ctrl.shape[1], dtype=jnp.int32)
+    carry, _ = jax.lax.scan(batched_step, carry, (steps, jnp.swapaxes(ctrl, 0, 1)))
+    return jax.vmap(functools.partial(collect_measure, scene))(q0, carry), carry.snaps
 
 
 def make_simulate(scene: Scene, sim: SimConfig, snap_steps: tuple[int, ...] = ()
-                  ) -> Callable[[jax.Array, jax.Array], tuple[Measure, Snapshots | None]]:
-    """Builds the traced MJX simulation shared by every trial program of a scene.
+                  ) -> Callable[[jax.Array, jax.Array, jax.Array],
+                                tuple[Measure, Snapshots | None]]:
+    """Binds ``simulate`` to a scene: the traced MJX simulation every trial program shares.
 
     Call the returned function inside a traced function that is entered under
     ``simulation_context(sim)`` (the hull kernels are chosen at trace time).
@@ -87,124 +322,10 @@ def make_simulate(scene: Scene, sim: SimConfig, snap_steps: tuple[int, ...] = ()
         (empty: no snapshot is carried, so the primitive program holds no extra state).
 
     Returns:
-      ``simulate(qpos0 [B, nq], ctrl [B, T, nu], q0 [B]) -> (Measure, Snapshots | None)``:
-      ``lax.scan`` over the T steps of a vmapped ``mjx.step``; ``q0`` is the target joint's
-      initial value the Measure reports; Snapshots have leaves ``[B, K, ...]``.
+      ``simulate(qpos0 [B, nq], ctrl [B, T, nu], q0 [B]) -> (Measure, Snapshots | None)``
+      (see ``simulate``); Snapshots have leaves ``[B, K, ...]``.
     """
-    m = scene.mjx_model
-    weld_of_body = np.full(scene.mj_model.nbody, -1, dtype=np.int32)
-    weld_of_body[scene.weld_body] = np.arange(len(scene.weld_body))
-    weld_of_body = jnp.asarray(weld_of_body)
-    ta = sim.settle_steps
-    tm = ta + sim.approach_steps + sim.grasp_steps
-    obj_dadr = jnp.asarray(scene.obj_dadr)
-    tb = scene.target_body
-    snap_at = jnp.asarray(snap_steps, jnp.int32)
-
-    def attach(carry: _Carry, t) -> _Carry:
-        d = carry.data
-        con = mjx_hulls.contacts(d)
-        body, is_finger = contact_bodies(scene, con.geom)
-        k = weld_of_body[body]
-        hit = (con.dist < 0) & is_finger & (k >= 0)
-        window = (t >= ta) & (t < tm) & ~jnp.any(d.eq_active)
-        i = jnp.argmin(jnp.where(hit, con.dist, jnp.inf))
-        do = window & jnp.any(hit)
-        b = body[i]
-        h = scene.hand_body
-        row = trial_plan.weld_data(d.xpos[h], d.xmat[h], d.xquat[h], d.xpos[b], d.xmat[b],
-                                   d.xquat[b], con.pos[i])
-        eq_data = carry.eq_data.at[k[i]].set(jnp.where(do, row, carry.eq_data[k[i]]))
-        eq_active = d.eq_active.at[k[i]].set(d.eq_active[k[i]] | do)
-        return carry.replace(data=d.replace(eq_active=eq_active), eq_data=eq_data)
-
-    def step(carry: _Carry, xs):
-        t, u = xs
-        carry = carry.replace(data=carry.data.replace(ctrl=u))
-        if scene.suction:
-            carry = attach(carry, t)
-            model = m.replace(eq_data=carry.eq_data)
-        else:
-            model = m
-        d = mjx.step(model, carry.data)
-        con = mjx_hulls.contacts(d)
-        body, _ = contact_bodies(scene, con.geom)
-        active = con.dist < 0
-        deepest = jnp.argmin(jnp.where(active, con.dist, jnp.inf))
-        new = (carry.first_body < 0) & jnp.any(active)
-        bad = ~jnp.all(jnp.isfinite(d.qpos)) | jnp.any(jnp.abs(d.qvel) > sim.blowup_vel)
-        vel = jnp.max(jnp.abs(d.qvel[obj_dadr])) if scene.n_obj_q else jnp.zeros(())
-        # mjx.step runs forward() on the state it was given and integrates afterwards, so the
-        # contacts and link pose it returns at t = 0 are those of the initial state: no second
-        # forward pipeline (a separate mjx.forward doubled the compiled program).
-        first = t == 0
-        dist0 = jnp.min(con.dist) if con.dist.shape[0] else jnp.inf
-        snaps = carry.snaps
-        if snaps is not None:
-            # The state after step s has its joint values in this step's d.qpos, and its link
-            # pose in the next step's d.xpos (forward() of the state it was given, see above).
-            def sel(when, value, old):
-                return jnp.where(when.reshape((-1,) + (1,) * (old.ndim - 1)), value, old)
-
-            now, after = t == snap_at, t == snap_at + 1
-            snaps = snaps.replace(
-                q=sel(now, d.qpos[scene.target_qadr], snaps.q),
-                unstable=sel(now, carry.unstable | bad, snaps.unstable),
-                link_pos=sel(after, d.xpos[tb], snaps.link_pos),
-                link_mat=sel(after, d.xmat[tb], snaps.link_mat),
-            )
-        return carry.replace(
-            data=d,
-            first_body=jnp.where(new, body[deepest], carry.first_body),
-            first_step=jnp.where(new, t, carry.first_step),
-            unstable=carry.unstable | bad,
-            settle_vel=jnp.where(t == ta - 1, vel, carry.settle_vel),
-            start_dist=jnp.where(first, dist0, carry.start_dist),
-            link_pos0=jnp.where(first, d.xpos[tb], carry.link_pos0),
-            link_mat0=jnp.where(first, d.xmat[tb], carry.link_mat0),
-            snaps=snaps,
-        ), None
-
-    def init(qpos0: jax.Array, u0: jax.Array) -> _Carry:
-        d = mjx.make_data(m)
-        d = d.replace(qpos=qpos0, ctrl=u0)
-        k = len(snap_steps)
-        snaps = None if not k else Snapshots(
-            q=jnp.zeros(k, d.qpos.dtype), link_pos=jnp.zeros((k, 3), d.xpos.dtype),
-            link_mat=jnp.zeros((k, 3, 3), d.xmat.dtype), unstable=jnp.zeros(k, bool))
-        return _Carry(data=d, eq_data=m.eq_data, first_body=jnp.array(-1, jnp.int32),
-                      first_step=jnp.array(-1, jnp.int32), unstable=jnp.array(False),
-                      settle_vel=jnp.zeros(()), start_dist=jnp.array(jnp.inf, jnp.float32),
-                      link_pos0=jnp.zeros(3, d.xpos.dtype),
-                      link_mat0=jnp.zeros((3, 3), d.xmat.dtype), snaps=snaps)
-
-    def measure(q0: jax.Array, carry: _Carry) -> Measure:
-        d = carry.data
-        return Measure(
-            q0=q0, q_final=d.qpos[scene.target_qadr],
-            link_pos0=carry.link_pos0, link_mat0=carry.link_mat0, link_pos=d.xpos[tb],
-            link_mat=d.xmat[tb], first_body=carry.first_body, first_step=carry.first_step,
-            start_dist=carry.start_dist, settle_vel=carry.settle_vel, unstable=carry.unstable,
-        )
-
-    # The scan runs over a vmapped step (lax.scan(vmap(step))), not vmap(lax.scan(step)):
-    # every leaf of the initial carry is batched by vmap(init), so the step is batched in one
-    # tracing pass. Under vmap(scan), JAX re-batches the body until the carry's batched-ness
-    # settles (three passes for this carry, seen with cProfile): tracing took 3.1 s instead of
-    # 2.1 s on 7221 (CPU). Both forms give bitwise-equal Outcomes (checked on 7221 and 8877).
-    batched_step = jax.vmap(step, in_axes=(0, (None, 0)))  # t shared, ctrl per trial
-
-    def simulate(qpos0: jax.Array, ctrl: jax.Array, q0: jax.Array
-                 ) -> tuple[Measure, Snapshots | None]:
-        if snap_steps and not all(0 <= s < ctrl.shape[1] - 1 for s in snap_steps):
-            raise ValueError(f"snapshot steps {snap_steps} must lie in [0, T - 1) for "
-                             f"T = {ctrl.shape[1]} steps")
-        carry = jax.vmap(init)(qpos0, ctrl[:, 0])
-        steps = jnp.arange(ctrl.shape[1], dtype=jnp.int32)
-        carry, _ = jax.lax.scan(batched_step, carry, (steps, jnp.swapaxes(ctrl, 0, 1)))
-        return jax.vmap(measure)(q0, carry), carry.snaps
-
-    return simulate
+    return functools.partial(simulate, scene, sim, tuple(snap_steps))
 
 
 def simulation_context(sim: SimConfig):

@@ -7,7 +7,7 @@ import pytest
 from sim_helpers import N, _compile, take
 
 from crayon_jax.constants import REASON_ID, REASONS
-from crayon_jax.sim import config, fixtures, native, samplers
+from crayon_jax.sim import config, fixtures, native, rollout, samplers
 from crayon_jax.sim import scene as scene_lib
 
 
@@ -171,3 +171,66 @@ def test_pre_clearance_starts_fingertips_at_the_stated_distance():
     default = make_plan(sc, config.get_preset("strict").sim, trial)
     np.testing.assert_allclose(np.asarray(default.pre), p - 0.15 * z, atol=1e-5)
     assert 0.1 < sc.tip_offset < 0.15  # Panda hand at scale 1.2 (~0.126 m)
+
+
+# The scan body's pieces (sim/rollout.py), each on hand-worked values.
+
+
+def test_first_contact_records_the_deepest_penetration_once():
+    body = jnp.array([3, 5, 7])
+    fb, fs = jnp.array(-1, jnp.int32), jnp.array(-1, jnp.int32)
+    # no contact penetrates (dist >= 0): nothing recorded
+    fb, fs = rollout.first_contact(body, jnp.array([0.01, 0.0, 0.2]), fb, fs, jnp.array(4))
+    assert (int(fb), int(fs)) == (-1, -1)
+    # contacts 1 and 2 penetrate; 2 is deeper (-0.005 < -0.002): body 7 at step 6
+    fb, fs = rollout.first_contact(body, jnp.array([0.01, -0.002, -0.005]), fb, fs,
+                                   jnp.array(6))
+    assert (int(fb), int(fs)) == (7, 6)
+    # a later, deeper contact on body 3 does not overwrite the first one
+    fb, fs = rollout.first_contact(body, jnp.array([-0.1, 0.0, 0.0]), fb, fs, jnp.array(9))
+    assert (int(fb), int(fs)) == (7, 6)
+
+
+def test_record_snapshots_takes_q_at_the_step_and_the_link_pose_one_step_later():
+    # snapshots after steps 2 and 5; K = 2 slots, zero-initialised
+    snap_at = jnp.array([2, 5], jnp.int32)
+    snaps = rollout.Snapshots(q=jnp.zeros(2), link_pos=jnp.zeros((2, 3)),
+                              link_mat=jnp.zeros((2, 3, 3)), unstable=jnp.zeros(2, bool))
+    for t in range(8):
+        # step t reports q = 10 t, link position (t, t, t), link matrix t I; unstable from t = 5
+        snaps = rollout.record_snapshots(snaps, snap_at, jnp.array(t), jnp.array(10.0 * t),
+                                         jnp.array(t >= 5), jnp.full(3, float(t)),
+                                         t * jnp.eye(3))
+    np.testing.assert_array_equal(snaps.q, [20.0, 50.0])  # q of steps 2 and 5
+    np.testing.assert_array_equal(snaps.unstable, [False, True])
+    np.testing.assert_array_equal(snaps.link_pos, [[3.0] * 3, [6.0] * 3])  # steps 3 and 6
+    np.testing.assert_array_equal(snaps.link_mat, [3 * np.eye(3), 6 * np.eye(3)])
+
+
+def test_blown_up_flags_nan_or_fast_joints():
+    qpos, qvel = jnp.zeros(3), jnp.array([1.0, -2.0])
+    assert not bool(rollout.blown_up(qpos, qvel, 2.0))  # |-2| is not above the bound 2
+    assert bool(rollout.blown_up(qpos, qvel, 1.5))
+    assert bool(rollout.blown_up(qpos.at[1].set(jnp.nan), qvel, 2.0))
+    assert bool(rollout.blown_up(qpos.at[0].set(jnp.inf), qvel, 2.0))
+
+
+def test_snapshot_steps_must_leave_a_step_for_the_link_pose():
+    rollout.check_snap_steps((0, 8), 10)
+    rollout.check_snap_steps((), 1)
+    for bad in ((9,), (-1,), (3, 10)):
+        with pytest.raises(ValueError, match="snapshot steps"):
+            rollout.check_snap_steps(bad, 10)
+
+
+def test_weld_rows_map_each_welded_body_to_its_equality():
+    fx = fixtures.make_fixture("cabinet")
+    sc = fx.make_scene("drawer_slide", suction=True)
+    rows = rollout.weld_rows(sc)
+    assert rows.shape == (sc.mj_model.nbody,) and rows.dtype == np.int32
+    assert len(sc.weld_body) > 0
+    np.testing.assert_array_equal(rows[sc.weld_body], np.arange(len(sc.weld_body)))
+    assert np.all(np.delete(rows, sc.weld_body) == -1)
+    # each weld row is an equality whose second body is the welded object body
+    for k, b in enumerate(sc.weld_body):
+        assert sc.mj_model.eq_obj2id[k] == b or sc.mj_model.eq_obj1id[k] == b
