@@ -63,9 +63,10 @@ def test_compare_calls_differences_only_where_intervals_part():
     assert studies.differs(_cell(30, 100), _cell(60, 100))
 
 
-def test_noise_study_command_on_fixtures(debug_trialset, tmp_path):
+def test_noise_study_command_on_fixtures(debug_trialset, tmp_path, capsys):
     """The noise study runs end to end on the debug trial set (geometric reader) and writes
-    its table, JSON and curve; a second call reuses the records."""
+    its table, JSON and curve; a second call reuses the records. The first call is a fresh
+    process as a user starts it; the second and a typo run in this process (~8 s less)."""
     root, _ = debug_trialset
     cmd = [sys.executable, "-m", "experiments.studies", "noise", "--policy", "geometric",
            "--noise", "0,40", "--trialset", "debug", "--trialset-dir", str(root),
@@ -80,8 +81,18 @@ def test_noise_study_command_on_fixtures(debug_trialset, tmp_path):
     assert n > 0 and all(row["seen"]["n"] + row["unseen"]["n"] == n for row in data["rows"])
     assert (tmp_path / "study_noise.png").stat().st_size > 0
     assert "| geometric 40 % |" in (tmp_path / "study_noise.md").read_text()
-    again = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True)
-    assert again.returncode == 0 and "0 trials run" in again.stdout
-    bad = subprocess.run(cmd[:3] + ["levle", "--policy", "geometric"], cwd=ROOT,
-                         capture_output=True, text=True)
-    assert bad.returncode == 2 and "did you mean 'level'" in bad.stderr
+    from experiments import _cli, cli
+
+    def in_process(argv):
+        try:
+            code = cli.main(["studies", *argv])
+        except SystemExit as e:
+            code = e.code
+        finally:
+            _cli.PROG = None
+        return code, *capsys.readouterr()
+
+    code, out, _ = in_process(cmd[3:])
+    assert code == 0 and "0 trials run" in out
+    code, _, err = in_process(["levle", "--policy", "geometric"])
+    assert code == 2 and "did you mean 'level'" in err
