@@ -14,7 +14,7 @@ push; ``sim/tasks.py``):
    since a pull made by pushing the part with the fingertips, approach along M, cannot be
    reversed with the same grasp: the hand is behind the part).
 2. Each kept grasp gets the task's GT second key-frame (``sim/task_gt.py``: from the joint;
-   the re-grasp pose from where the primitive run of step 1 left the part) and runs as the
+   the re-grasp pose from where the part is once the hand has let go) and runs as the
    task on native MuJoCo: **GT success** = the fraction of kept grasps whose task succeeds
    (strict rule per stage). The same task on every candidate (unvalidated) is reported
    beside it.
@@ -57,6 +57,44 @@ def _counts(names) -> dict[str, int]:
     return out
 
 
+def _search_second(key, scene, samples, prim, kept, delta, n_cand: int):
+    """pull_regrasp_push's second key-frames by search (PROTOCOL.md §4 labelling by search).
+
+    Per kept task trial: the carried grasp (``kept.second``, from ``task_gt.regrasp_pose``) if
+    it succeeds as a push primitive from the stage-boundary state (target joint + ``delta``),
+    else the first of ``n_cand`` surface-sampled poses there that does, else the carried
+    grasp. ``prim`` is the native primitive rollout of the scene.
+
+    Returns:
+      (second Pose ``[K]``, found ``[K]``: 0 carried, j > 0 the j-th sample, -1 none).
+    """
+    import jax
+    import numpy as np
+
+    from crayon_jax.sim import partnet
+
+    trial = kept.trial
+    k = len(delta)
+    ti = int(np.nonzero(scene.obj_qadr == scene.target_qadr)[0][0])
+    qb = np.array(trial.object_qpos, np.float32)
+    qb[:, ti] += np.asarray(delta, np.float32)
+    signs = -np.asarray(trial.task_sign)
+    carried = trial.replace(object_qpos=jax.numpy.asarray(qb), pose=kept.second,
+                            task_sign=jax.numpy.asarray(signs))
+    ok_c = np.asarray(prim(carried).success)
+    cands = partnet.surface_trials_at(key, scene, samples, np.repeat(qb, n_cand, 0),
+                                      np.repeat(signs, n_cand))
+    ok_s = np.asarray(prim(cands).success).reshape(k, n_cand)
+    first = np.argmax(ok_s, axis=1)
+    found = np.where(ok_c, 0, np.where(ok_s.any(1), first + 1, -1))
+    pick = np.arange(k) * n_cand + first
+    use = (found > 0)[:, None]
+    second = jax.tree_util.tree_map(
+        lambda c, s: jax.numpy.asarray(np.where(use, np.asarray(s)[pick], np.asarray(c))),
+        kept.second, cands.pose)
+    return second, found
+
+
 def main(argv=None) -> dict:
     p = _cli.Parser(description="GT success of rotate / pull_push; MJX vs native")
     p.add_argument("--assets", default="mjcf_assets", help="converted objects (crayon-convert)")
@@ -73,6 +111,13 @@ def main(argv=None) -> dict:
     p.add_argument("--mjx-trials", type=int, default=8, help="task trials per MJX scene")
     p.add_argument("--max-approach-cos", type=float, default=0.5,
                    help="pull_push: keep validated grasps with |z . M| <= this (held grasps)")
+    p.add_argument("--second", choices=("search", "carried"), default="search",
+                   help="pull_regrasp_push's second key-frame: carried = stage 1's grasp "
+                        "carried by the part to the stage boundary; search = that grasp if it "
+                        "pushes the part back as a primitive from the boundary state, else the "
+                        "first of --second-candidates surface samples there that does")
+    p.add_argument("--second-candidates", type=int, default=16,
+                   help="surface-sampled second key-frames tried per trial (--second search)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--device", default="cpu-2core", help="device label written to the JSON")
     p.add_argument("--out", default="runs/gt_tasks/tasks.json")
@@ -132,8 +177,7 @@ def main(argv=None) -> dict:
                 key = jax.random.PRNGKey(a.seed + int(oid) % 100003 + 7 * len(rows))
                 cand = partnet.surface_trials(key, sc, samples, a.candidates,
                                               task="mixed" if task == "rotate" else "pull")
-                prim_out = prim(cand)
-                ok = np.asarray(prim_out.success)
+                ok = np.asarray(prim(cand).success)
                 row.update(candidates=a.candidates, grasps_ok=int(ok.sum()))
                 sign = np.asarray(cand.task_sign)
                 if task != "rotate":
@@ -151,18 +195,28 @@ def main(argv=None) -> dict:
                     idx = np.sort(np.concatenate([half[0][:n_open],
                                                   half[1][: a.keep - n_open]]))
                 row.update(kept=len(idx), kept_open=int((sign[idx] > 0).sum()))
-                all_tt = task_gt.task_trials(  # the re-grasp's GT pose: where stage 1 left P
-                    sc, proto.sim, cand, task, first_delta=prim_out.joint_delta
-                    if task == "pull_regrasp_push" else None)
                 nat_fn = native.make_native_task_rollout_fn(sc, proto, task)
+                # the re-grasp's GT pose: stage 1's grasp where the part is after the let-go
+                fd = (np.asarray(task_gt.boundary_delta(nat_fn, cand))
+                      if task == "pull_regrasp_push" else None)
+                all_tt = task_gt.task_trials(sc, proto.sim, cand, task, first_delta=fd)
                 nat_all = nat_fn(all_tt)
                 row["unvalidated_rate"] = float(np.mean(nat_all.success))
                 if not len(idx):
                     rows.append(row)
                     continue
                 kept = jax.tree_util.tree_map(lambda x, i=idx: x[i], all_tt)
+                if task == "pull_regrasp_push" and a.second == "search":
+                    second, found = _search_second(jax.random.fold_in(key, 1), sc, samples,
+                                                   prim, kept, fd[idx], a.second_candidates)
+                    kept = kept.replace(second=second)
+                    row.update(second_carried=int((found == 0).sum()),
+                               second_searched=int((found > 0).sum()),
+                               second_none=int((found < 0).sum()))
                 nat = nat_fn(kept)
                 succ = np.asarray(nat.success)
+                if "second_none" in row:
+                    row["success_second_validated"] = int(succ[found >= 0].sum())
                 row.update(success=int(succ.sum()),
                            success_open=int(succ[sign[idx] > 0].sum()),
                            reasons=_counts(REASONS[r] for r in np.asarray(nat.reason)),
@@ -211,7 +265,10 @@ def main(argv=None) -> dict:
         mn = sum(x["trials"] for x in mj)
         n_open = sum(r.get("kept_open", 0) for r in rs)
         k_open = sum(r.get("success_open", 0) for r in rs)
-        summary[task] = dict(
+        second = {f: sum(r.get(f, 0) for r in rs) for f in
+                  ("second_carried", "second_searched", "second_none",
+                   "success_second_validated")} if task == "pull_regrasp_push" else {}
+        summary[task] = dict(**second,
             joints=len(rs), joints_with_grasp=sum(r["kept"] > 0 for r in rs), trials=n,
             gt_success=k / n if n else None, wilson95=[lo, hi],
             open=dict(success=k_open, trials=n_open),

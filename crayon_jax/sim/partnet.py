@@ -349,8 +349,26 @@ def surface_trials(key: jax.Array, scene: Scene, samples: SurfaceSamples, n: int
                          jnp.asarray(ti, jnp.int32), jnp.float32(lo_t), jnp.float32(span))
     if settle_steps:
         q, _ = settle_object_qpos(scene, np.asarray(q), steps=settle_steps)
-    q = np.asarray(q, np.float32)
-    pose, cam = _surface_batch(jax.random.split(kt, n), link_frames(scene, q),
+    return surface_trials_at(kt, scene, samples, np.asarray(q, np.float32), signs,
+                             approach_noise)
+
+
+def surface_trials_at(key: jax.Array, scene: Scene, samples: SurfaceSamples,
+                      object_qpos: np.ndarray, signs: jax.Array,
+                      approach_noise: float = 0.05) -> Trial:
+    """GT trials at given object states: one surface-sampled pose (and camera) per state.
+
+    Args:
+      key: PRNG key; scene, samples: as ``surface_trials``.
+      object_qpos: object joint values ``[B, n_obj_q]``; signs: task signs ``[B]``.
+
+    Returns:
+      Trial ``[B]`` (M in each trial's sign at its state).
+    """
+    q = np.asarray(object_qpos, np.float32)
+    n = q.shape[0]
+    signs = jnp.asarray(signs, jnp.float32)
+    pose, cam = _surface_batch(jax.random.split(key, n), link_frames(scene, q),
                                jnp.asarray(samples.points, jnp.float32),
                                jnp.asarray(samples.normals, jnp.float32),
                                jnp.asarray(scene.target_type == "slide"),

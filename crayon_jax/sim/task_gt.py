@@ -64,16 +64,15 @@ def push_dir(scene: Scene, sim: SimConfig, trial: Trial) -> jax.Array:
 def regrasp_pose(scene: Scene, trial: Trial, first_delta: jax.Array) -> Pose:
     """GT second key-frame of pull_regrasp_push for one (unbatched) trial.
 
-    Stage 1's grasp carried rigidly by the target link from the trial's initial state to the
-    state stage 1 left it in (target joint ``+ first_delta``, the other joints unchanged):
+    Stage 1's grasp carried rigidly by the target link from the trial's initial state to its
+    state at the stage boundary (target joint ``+ first_delta``, the other joints unchanged):
     P2 = T(P), z2 = R z, y2 = R y with (R, T) the link's motion, and M2 the closing direction
     at P2 (the joint axis for a slide joint, the arc tangent for a hinge, sign -task_sign).
 
     Args:
       scene: the trial's scene; trial: one Trial (its pose is stage 1's).
-      first_delta: the target joint's change over stage 1 ``[]``, e.g. the primitive's
-        ``Outcome.joint_delta`` on the same trial (the task's first stage runs the
-        primitive's controls, so it ends in the same state).
+      first_delta: the target joint's change from t = 0 to the stage boundary ``[]``
+        (``boundary_delta``).
 
     Returns:
       Pose (world frame).
@@ -88,6 +87,20 @@ def regrasp_pose(scene: Scene, trial: Trial, first_delta: jax.Array) -> Pose:
                 move_dir=joint_move_dir(scene, d1, p2, -trial.task_sign))
 
 
+def boundary_delta(run, trials: Trial) -> jax.Array:
+    """The target joint's change from t = 0 to pull_regrasp_push's stage boundary ``[B]``.
+
+    Runs the task with stage 1's pose as a placeholder second key-frame: the controls up to
+    the boundary (pull, let go, retreat) do not depend on it (``tasks`` module doc), so the
+    state there is the real one.
+
+    Args:
+      run: a pull_regrasp_push rollout for the trials' scene (``tasks.make_task_rollout_fn``
+        or ``native.make_native_task_rollout_fn``); trials: batched first key-frames.
+    """
+    return run(as_task_trials(trials, second=trials.pose)).stages.joint_delta[:, 0]
+
+
 def task_trials(scene: Scene, sim: SimConfig, trials: Trial, task: str,
                 first_delta: jax.Array | None = None) -> TaskTrial:
     """GT TaskTrials ``[B]`` from batched first key-frames ``trials [B]``.
@@ -96,8 +109,8 @@ def task_trials(scene: Scene, sim: SimConfig, trials: Trial, task: str,
       scene: the trials' scene; sim: settings (move distance); trials: batched Trial.
       task: ``rotate`` (GT rotation, hinge joints only), ``pull_push`` (GT push_dir) or
         ``pull_regrasp_push`` (GT second pose, ``regrasp_pose``).
-      first_delta: pull_regrasp_push only: stage 1's target-joint change per trial ``[B]``
-        (the primitive's ``joint_delta`` on ``trials``).
+      first_delta: pull_regrasp_push only: the target joint's change to the stage boundary
+        per trial ``[B]`` (``boundary_delta``).
 
     Raises:
       ValueError: unknown task, rotate on a slide joint, or pull_regrasp_push without
@@ -109,8 +122,8 @@ def task_trials(scene: Scene, sim: SimConfig, trials: Trial, task: str,
         return as_task_trials(trials, rotation=rot)
     if kind == "pull_regrasp_push":
         if first_delta is None:
-            raise ValueError("pull_regrasp_push's GT second key-frame needs first_delta: run "
-                             "the primitive on the same trials and pass its joint_delta")
+            raise ValueError("pull_regrasp_push's GT second key-frame needs first_delta, the "
+                             "joint's change to the stage boundary (task_gt.boundary_delta)")
         second = jax.jit(jax.vmap(lambda t, dq: regrasp_pose(scene, t, dq)))(
             trials, jnp.asarray(first_delta, jnp.float32))
         return as_task_trials(trials, second=second)

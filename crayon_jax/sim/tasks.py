@@ -41,12 +41,17 @@ moves along M2 with sign -s. After stage 1's hold step (the snapshot): release (
 over the first half of ``grasp_steps``, then still), retreat by the approach length along
 -z1 over ``approach_steps``, transit to P2's pre-contact point over ``move_steps`` (smooth
 step, the orientation along the shortest arc from stage 1's to stage 2's), approach, grasp,
-move and hold as the primitive. Stage 2 is scored from the snapshot to the end with P2 as
-the touched point, no start-collision or settle test, and the first contact of the whole
-rollout (the first contact of stage 2 alone is not recorded). Finger gripper only (a suction
-weld is attached once). Its GT second key-frame is stage 1's grasp carried by the part to
-where stage 1 left it (``task_gt.regrasp_pose``), so on a small hinge that the straight pull
-lets slip, stage 2 grasps the part where it now is instead of pushing air.
+move and hold as the primitive. The stage boundary is after the retreat (``snap_steps``:
+the hand has let go and backed off, where a second key-frame image would be taken; opening
+the fingers can kick a small part on). Stage 1 is scored from t = 0 to the boundary, stage 2
+from the boundary to the end with P2 as the touched point, no start-collision or settle test,
+and the first contact of the whole rollout (stage 2's own first contact is not recorded).
+Finger gripper only (a suction weld is attached once). Its GT second key-frame is stage 1's
+grasp carried by the part to where it is at the boundary (``task_gt.regrasp_pose``): on a
+small hinge that the straight pull lets slip, stage 2 grasps the part where it now is
+instead of pushing air. The controls up to the boundary do not depend on the second
+key-frame, so a run with any placeholder there measures that state
+(``task_gt.boundary_delta``).
 """
 
 from __future__ import annotations
@@ -106,9 +111,14 @@ def total_steps(sim: SimConfig, task: str) -> int:
 
 
 def snap_steps(sim: SimConfig, task: str) -> tuple[int, ...]:
-    """Step indices whose end state is recorded: the two-stage tasks' stage boundary (after
-    stage 1's hold step), none for rotate."""
-    return (sim.total_steps - 1,) if N_STAGES[check_task(task)] == 2 else ()
+    """Step indices whose end state is recorded, the two-stage tasks' stage boundary:
+    pull_push after stage 1's hold step, pull_regrasp_push after the retreat (the transit's
+    first step, whose control is still independent of the second key-frame); none for
+    rotate."""
+    kind = check_task(task)
+    if kind == "pull_regrasp_push":
+        return (sim.total_steps + sim.grasp_steps + sim.approach_steps,)
+    return (sim.total_steps - 1,) if kind == "pull_push" else ()
 
 
 def regrasp_controls(scene: Scene, sim: SimConfig, first: Plan, second: Plan,

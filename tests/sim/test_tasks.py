@@ -34,9 +34,10 @@ def _trials(fixture, joint, n, seed, kind):
 
 @functools.cache
 def _first_delta(fixture, joint, n, seed, kind):
-    """The primitive's joint change on ``_trials``: where stage 1 leaves the part."""
+    """The joint change of ``_trials`` up to pull_regrasp_push's stage boundary."""
     sc, trials = _trials(fixture, joint, n, seed, kind)
-    return np.asarray(native.make_native_rollout_fn(sc, PROTO)(trials).joint_delta)
+    run = native.make_native_task_rollout_fn(sc, PROTO, "pull_regrasp_push")
+    return np.asarray(task_gt.boundary_delta(run, trials))
 
 
 @functools.cache
@@ -129,6 +130,7 @@ def test_regrasp_controls_let_go_back_off_and_grasp_again():
     np.testing.assert_allclose(fing[t1 + g - 1], sc.finger_open, rtol=1e-6)
     # each ramp ends on the first step of the next phase
     np.testing.assert_allclose(pos[t1 + g + a], end1 + first.pre - first.grasp, atol=1e-6)
+    assert tasks.snap_steps(SIM, "pull_regrasp_push") == (t1 + g + a,)  # hand backed off
     k = t1 + g + a + m  # end of the transit
     np.testing.assert_allclose(pos[k], second.pre, atol=1e-6)
     np.testing.assert_allclose(hand.rot_from_euler(ctrl[k, sc.hand_act[3:]]), second.rot,
@@ -141,8 +143,9 @@ def test_regrasp_controls_let_go_back_off_and_grasp_again():
 
 
 def test_gt_regrasp_pose_is_the_grasp_carried_by_the_part():
-    """Door about +z: P2 is P turned by the primitive's dq about the hinge line, z and y turn
-    with it, M2 is the closing tangent at P2; drawer: P2 = P shifted along the slide."""
+    """Door about +z: P2 is P turned by the boundary's dq about the hinge line, z and y turn
+    with it, M2 is the closing tangent at P2; drawer: P2 = P shifted along the slide. The
+    boundary state does not depend on the second key-frame (GT or placeholder)."""
     sc, tt = _gt("cabinet", "door_hinge", "pull_regrasp_push", 3, 0, "pull")
     dq = _first_delta("cabinet", "door_hinge", 3, 0, "pull")
     pivot = np.asarray(task_gt.task_trials(sc, SIM, tt.trial, "rotate").rotation.pivot)
@@ -165,6 +168,8 @@ def test_gt_regrasp_pose_is_the_grasp_carried_by_the_part():
     np.testing.assert_allclose(shift, -dq[:, None] * np.array([[1.0, 0, 0]]), atol=1e-5)
     np.testing.assert_allclose(tt.second.forward, tt.trial.pose.forward, atol=1e-6)
     np.testing.assert_allclose(tt.second.move_dir, np.tile([1.0, 0, 0], (3, 1)), atol=1e-6)
+    again = native.make_native_task_rollout_fn(sc, PROTO, "pull_regrasp_push")(tt)
+    np.testing.assert_allclose(again.stages.joint_delta[:, 0], dq, atol=1e-9)
     with pytest.raises(ValueError, match="first_delta"):
         task_gt.task_trials(sc, SIM, tt.trial, "pull_regrasp_push")
 
