@@ -15,13 +15,9 @@ from flax import struct
 from crayon_jax import constants
 from crayon_jax.data import splits
 from crayon_jax.data.augment import Augment, augment
-from crayon_jax.data.shards import SCHEMA, SCHEMA_VERSION
+from crayon_jax.data.shards import SCHEMA_VERSION
 from crayon_jax.prompts import draw
 from crayon_jax.types import Prompt, tree_index
-
-DEFAULT_FIELDS = ("rgb", "depth", "K", "world_from_cam", "pose_world", "pose_cam", "pixel",
-                  "contact_px", "up_px", "forward_px", "move_px", "prompt_valid", "answer",
-                  "task_sign", "object_id", "category", "split")
 
 
 class Dataset:
@@ -79,16 +75,104 @@ def prompt_of(sample: dict) -> Prompt:
                   valid=sample["prompt_valid"])
 
 
-def iterate_batches(root: str | Path, batch_size: int, level: str = "d",
-                    split: str | None = None, fields: tuple[str, ...] = DEFAULT_FIELDS,
-                    shuffle: bool = True, seed: int = 0, epochs: int = 1,
-                    drop_remainder: bool = False) -> Iterator[dict]:
-    """Yields fixed-shape numpy batches.
+@struct.dataclass
+class ViewLabels:
+    """The stored view and ground truth behind each sample of a ``Batch``, beyond what
+    training reads (checks and notebooks; ``iterate_batches(..., labels=True)``).
 
-    Each batch has ``image [B, 336, 336, 3]`` uint8 (the render with the level's crayons
-    drawn), ``question [B]`` str (the level's question), ``level [B]`` str, the requested
-    ``fields`` (shapes in ``shards.SCHEMA`` with N -> B) and ``valid [B]`` bool (False for
-    padding in a last partial batch, which repeats sample 0).
+    Attributes:
+      rgb: ``[B, 336, 336, 3]`` uint8, the render with no prompt drawn.
+      depth: ``[B, 336, 336]`` float32, camera-frame z (m).
+      world_from_cam: ``[B, 4, 4]`` float32 camera pose (OpenCV axes).
+      pose_world: ``[B, 4, 3]`` float32, world frame rows contact P, z, y, M.
+      task_sign: ``[B]`` int8, +1 pull, -1 push.
+      split: ``[B]`` str, train | test_seen | test_unseen.
+    """
+
+    rgb: np.ndarray
+    depth: np.ndarray
+    world_from_cam: np.ndarray
+    pose_world: np.ndarray
+    task_sign: np.ndarray
+    split: np.ndarray
+
+
+@struct.dataclass
+class Batch:
+    """One fixed-shape host batch of B samples (numpy arrays; what ``train.step`` reads).
+
+    Attributes:
+      image: ``[B, 336, 336, 3]`` uint8, the render with the level's crayons drawn (the
+        clean render under ``visual_prompt=False``; the perturbed strokes where prompt noise
+        applied).
+      question: ``[B]`` str, the level's question (augmented: noisy 2D numbers, or the masked
+        answer); answer: ``[B]`` str, ground truth.
+      level: ``[B]`` str, prompt level of each sample ("a".."d").
+      valid: ``[B]`` bool, False for padding (a last partial batch repeats its first sample).
+      K: ``[B, 3, 3]`` float32 intrinsics.
+      pose_cam: ``[B, 4, 3]`` float32, camera frame rows contact P, z, y, M.
+      pixel: ``[B, 2]`` int32 contact pixel (row, col).
+      contact_px, up_px, forward_px, move_px: ``[B, 2]`` float32 prompt (``types.Prompt``),
+        always the clean one (L_P's target), whatever noise was drawn.
+      prompt_valid: ``[B, 4]`` bool.
+      object_id, category: ``[B]`` str.
+      index: ``[B, 2]`` int64 (shard, row) of each sample in the dataset.
+      labels: the stored views (``iterate_batches(..., labels=True)``), else None.
+    """
+
+    image: np.ndarray
+    question: np.ndarray
+    answer: np.ndarray
+    level: np.ndarray
+    valid: np.ndarray
+    K: np.ndarray
+    pose_cam: np.ndarray
+    pixel: np.ndarray
+    contact_px: np.ndarray
+    up_px: np.ndarray
+    forward_px: np.ndarray
+    move_px: np.ndarray
+    prompt_valid: np.ndarray
+    object_id: np.ndarray
+    category: np.ndarray
+    index: np.ndarray
+    labels: ViewLabels | None = None
+
+    def __getitem__(self, key: str) -> np.ndarray:
+        """Field by name, so code written for the loader dicts reads a Batch unchanged."""
+        return getattr(self, key)
+
+    def __len__(self) -> int:
+        return int(self.valid.shape[0])
+
+
+_STREAM_FIELDS = ("rgb", "answer", "K", "pose_cam", "pixel", "contact_px", "up_px",
+                  "forward_px", "move_px", "prompt_valid", "object_id", "category")
+_LABEL_FIELDS = ("rgb", "depth", "world_from_cam", "pose_world", "task_sign", "split")
+
+
+def _to_batch(c: dict, images: np.ndarray, questions: np.ndarray, levels: np.ndarray,
+              chunk: np.ndarray, n_real: int, labels: ViewLabels | None = None) -> Batch:
+    """A Batch from stacked shard columns ``c`` (``_STREAM_FIELDS``) of the samples ``chunk
+    [B, 2]`` (the first ``n_real`` real, the rest padding) and their drawn images/questions."""
+    return Batch(image=images, question=questions,
+                 answer=c["answer"], level=levels,
+                 valid=np.arange(len(chunk)) < n_real, K=c["K"].astype(np.float32),
+                 pose_cam=c["pose_cam"].astype(np.float32), pixel=c["pixel"],
+                 contact_px=c["contact_px"], up_px=c["up_px"], forward_px=c["forward_px"],
+                 move_px=c["move_px"], prompt_valid=c["prompt_valid"],
+                 object_id=c["object_id"], category=c["category"], index=chunk.copy(),
+                 labels=labels)
+
+
+def iterate_batches(root: str | Path, batch_size: int, level: str = "d",
+                    split: str | None = None, shuffle: bool = True, seed: int = 0,
+                    epochs: int = 1, drop_remainder: bool = False, labels: bool = False
+                    ) -> Iterator[Batch]:
+    """Yields fixed-shape numpy ``Batch``es (the type ``ShardStream`` yields), in one pass
+    per epoch over the samples held in memory shard by shard.
+
+    A last partial batch is padded by repeating its first sample (``valid`` False there).
 
     Args:
       root: dataset folder; batch_size: B.
@@ -97,12 +181,14 @@ def iterate_batches(root: str | Path, batch_size: int, level: str = "d",
       shuffle: sample order shuffled per epoch (seeded); seed: its seed.
       epochs: passes over the data.
       drop_remainder: drop a last partial batch instead of padding it.
+      labels: also return each sample's stored view (``Batch.labels``, a ``ViewLabels``).
+
+    Raises:
+      ValueError: unknown level, or no sample of ``split``; FileNotFoundError / ValueError:
+        as ``Dataset``.
     """
     if level not in (*constants.LEVELS, "mixed"):
         raise ValueError(f"unknown prompt level {level!r}; use a, b, c, d or mixed")
-    unknown = [f for f in fields if f not in SCHEMA]
-    if unknown:
-        raise KeyError(f"unknown dataset fields {unknown}; known: {sorted(SCHEMA)}")
     ds = Dataset(root)
     idx = ds.index(split)
     if len(idx) == 0:
@@ -127,12 +213,12 @@ def iterate_batches(root: str | Path, batch_size: int, level: str = "d",
                 if drop_remainder:
                     break
                 chunk = np.concatenate([chunk, np.repeat(chunk[:1], batch_size - n_real, 0)])
-            yield _batch(ds, chunk, level, fields, rng, n_real)
+            yield _batch(ds, chunk, level, rng, n_real, labels)
 
 
-def _batch(ds: Dataset, chunk: np.ndarray, level: str, fields, rng, n_real: int) -> dict:
-    cols = {f: [] for f in fields}
-    images, questions, levels = [], [], []
+def _batch(ds: Dataset, chunk: np.ndarray, level: str, rng, n_real: int, labels: bool
+           ) -> Batch:
+    samples, images, questions, levels = [], [], [], []
     for s, r in chunk:
         sh = ds.shard(int(s))
         sample = {k: sh[k][r] for k in sh if k not in ("meta", "n") and sh[k].ndim > 0
@@ -141,12 +227,12 @@ def _batch(ds: Dataset, chunk: np.ndarray, level: str, fields, rng, n_real: int)
         images.append(draw.draw_prompt(sample["rgb"], prompt_of(sample), lv))
         questions.append(str(sample[f"question_{lv}"]))
         levels.append(lv)
-        for f in fields:
-            cols[f].append(sample[f])
-    out = {f: np.stack(v) for f, v in cols.items()}
-    out.update(image=np.stack(images), question=np.array(questions), level=np.array(levels),
-               valid=np.arange(len(chunk)) < n_real)
-    return out
+        samples.append(sample)
+    keys = dict.fromkeys(_STREAM_FIELDS + (_LABEL_FIELDS if labels else ()))
+    c = {k: np.stack([smp[k] for smp in samples]) for k in keys}
+    view = ViewLabels(**{k: c[k] for k in _LABEL_FIELDS}) if labels else None
+    return _to_batch(c, np.stack(images), np.array(questions), np.array(levels), chunk, n_real,
+                     view)
 
 
 # -- validation split and streaming (training over a whole dataset) ---------------------------
@@ -188,57 +274,6 @@ def val_objects(split_table: dict[str, dict] | None = None,
         if len(ids) >= VAL_MIN_TRAIN_OBJECTS:
             out += sorted(ids, key=_val_order)[:max(1, round(fraction * len(ids)))]
     return tuple(sorted(out, key=lambda s: (len(s), s)))
-
-
-@struct.dataclass
-class Batch:
-    """One fixed-shape host batch of B samples (numpy arrays; what ``train.step`` reads).
-
-    Attributes:
-      image: ``[B, 336, 336, 3]`` uint8, the render with the level's crayons drawn (the
-        clean render under ``visual_prompt=False``; the perturbed strokes where prompt noise
-        applied).
-      question: ``[B]`` str, the level's question (augmented: noisy 2D numbers, or the masked
-        answer); answer: ``[B]`` str, ground truth.
-      level: ``[B]`` str, prompt level of each sample ("a".."d").
-      valid: ``[B]`` bool, False for padding (a last partial batch repeats its first sample).
-      K: ``[B, 3, 3]`` float32 intrinsics.
-      pose_cam: ``[B, 4, 3]`` float32, camera frame rows contact P, z, y, M.
-      pixel: ``[B, 2]`` int32 contact pixel (row, col).
-      contact_px, up_px, forward_px, move_px: ``[B, 2]`` float32 prompt (``types.Prompt``),
-        always the clean one (L_P's target), whatever noise was drawn.
-      prompt_valid: ``[B, 4]`` bool.
-      object_id, category: ``[B]`` str.
-      index: ``[B, 2]`` int64 (shard, row) of each sample in the dataset.
-    """
-
-    image: np.ndarray
-    question: np.ndarray
-    answer: np.ndarray
-    level: np.ndarray
-    valid: np.ndarray
-    K: np.ndarray
-    pose_cam: np.ndarray
-    pixel: np.ndarray
-    contact_px: np.ndarray
-    up_px: np.ndarray
-    forward_px: np.ndarray
-    move_px: np.ndarray
-    prompt_valid: np.ndarray
-    object_id: np.ndarray
-    category: np.ndarray
-    index: np.ndarray
-
-    def __getitem__(self, key: str) -> np.ndarray:
-        """Field by name, so code written for the loader dicts reads a Batch unchanged."""
-        return getattr(self, key)
-
-    def __len__(self) -> int:
-        return int(self.valid.shape[0])
-
-
-_STREAM_FIELDS = ("rgb", "answer", "K", "pose_cam", "pixel", "contact_px", "up_px",
-                  "forward_px", "move_px", "prompt_valid", "object_id", "category")
 
 
 class ShardStream:
@@ -407,13 +442,7 @@ class ShardStream:
                 for i, (smp, lv) in enumerate(zip(samples, levels, strict=True))])
         else:
             images = c["rgb"]
-        return Batch(image=images, question=questions,
-                     answer=c["answer"], level=np.array(levels),
-                     valid=np.arange(len(chunk)) < n_real, K=c["K"].astype(np.float32),
-                     pose_cam=c["pose_cam"].astype(np.float32), pixel=c["pixel"],
-                     contact_px=c["contact_px"], up_px=c["up_px"], forward_px=c["forward_px"],
-                     move_px=c["move_px"], prompt_valid=c["prompt_valid"],
-                     object_id=c["object_id"], category=c["category"], index=chunk.copy())
+        return _to_batch(c, images, questions, np.array(levels), chunk, n_real)
 
 
 def prefetch(iterator, size: int = 2):

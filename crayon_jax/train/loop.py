@@ -49,8 +49,8 @@ from crayon_jax.train.step import (
 )
 
 
-def load_samples(root: str | Path, cfg: TrainConfig) -> tuple[list[dict], int]:
-    """The first ``cfg.n_samples`` samples (all if 0) as loader dicts of ``cfg.batch_size``.
+def load_samples(root: str | Path, cfg: TrainConfig) -> tuple[list[loader.Batch], int]:
+    """The first ``cfg.n_samples`` samples (all if 0) as loader Batches of ``cfg.batch_size``.
 
     Returns:
       the loader batches (a last partial one padded, ``valid`` False) and the prompt length L
@@ -60,10 +60,10 @@ def load_samples(root: str | Path, cfg: TrainConfig) -> tuple[list[dict], int]:
                                  seed=cfg.seed)
     n_batches = -(-cfg.n_samples // cfg.batch_size) if cfg.n_samples else None
     raw = list(itertools.islice(its, n_batches))
-    if cfg.n_samples and sum(int(b["valid"].sum()) for b in raw) < cfg.n_samples:
+    if cfg.n_samples and sum(int(b.valid.sum()) for b in raw) < cfg.n_samples:
         raise ValueError(f"{root}: fewer than n_samples={cfg.n_samples} samples")
     tok = get_tokenizer()
-    L = max(len(tok.prompt_ids(str(q))) for b in raw for q in b["question"])
+    L = max(len(tok.prompt_ids(str(q))) for b in raw for q in b.question)
     return raw, L
 
 
@@ -174,13 +174,13 @@ def _fingerprint_fields(cfg: TrainConfig, skip: tuple[str, ...]) -> dict:
             and not (k in _LATER_FIELDS and v == defaults[k])}
 
 
-def fingerprint(cfg: TrainConfig, raw: list[dict]) -> str:
+def fingerprint(cfg: TrainConfig, raw: list[loader.Batch]) -> str:
     """Hash of what decides a run's trajectory: the config (every field but ``doc`` and
     ``ckpt_every``) and the samples (question and answer texts, in batch order). A checkpoint
     is resumed only under the same fingerprint.
     """
     qa = [[str(q), str(a)] for b in raw
-          for q, a, v in zip(b["question"], b["answer"], b["valid"], strict=True) if v]
+          for q, a, v in zip(b.question, b.answer, b.valid, strict=True) if v]
     fields = _fingerprint_fields(cfg, ("doc", "ckpt_every"))
     blob = json.dumps([fields, qa], sort_keys=True, default=str)
     return hashlib.sha256(blob.encode()).hexdigest()[:16]
@@ -252,7 +252,7 @@ def run(cfg: TrainConfig, data_root: str | Path, log=None, ckpt_dir: str | Path 
             break
     t1 = time.perf_counter()
     trained = state.model()
-    answers = [str(a) for b in raw for a, v in zip(b["answer"], b["valid"], strict=True) if v]
+    answers = [str(a) for b in raw for a, v in zip(b.answer, b.valid, strict=True) if v]
     texts, hits = exact_answers(trained, batches, answers)
     summary = {
         "config": cfg.name, "model": cfg.model, "params": params, "samples": int(hits.size),

@@ -4,7 +4,8 @@
 from __future__ import annotations
 
 import dataclasses
-from collections.abc import Callable, Mapping
+from collections.abc import Callable
+from typing import TYPE_CHECKING
 
 import jax
 import jax.numpy as jnp
@@ -19,6 +20,9 @@ from crayon_jax.model.config import ModelConfig
 from crayon_jax.model.freeze import split_trainable
 from crayon_jax.model.tokenizer import get_tokenizer
 from crayon_jax.types import Observation, Prompt
+
+if TYPE_CHECKING:  # the annotation only: step.py needs no loader at run time
+    from crayon_jax.data.loader import Batch
 
 
 @struct.dataclass
@@ -58,15 +62,15 @@ class TrainBatch:
                            token_mask=self.token_mask[:, :L])
 
 
-def batch_from_loader(batch: Mapping, max_prompt_len: int) -> TrainBatch:
-    """TrainBatch from one ``data.loader.iterate_batches`` dict (host numpy -> jnp).
+def batch_from_loader(batch: Batch, max_prompt_len: int) -> TrainBatch:
+    """TrainBatch from one ``data.loader.Batch`` (host numpy -> jnp).
 
-    Needs the keys ``image``, ``question``, ``answer``, ``level``, ``valid``, ``K``,
-    ``pose_cam`` (row 0 = contact), ``contact_px``, ``up_px``, ``forward_px``, ``move_px``
-    and ``prompt_valid``.
+    Reads ``image``, ``question``, ``answer``, ``level``, ``valid``, ``K``, ``pose_cam`` (row
+    0 = contact), ``contact_px``, ``up_px``, ``forward_px``, ``move_px`` and ``prompt_valid``
+    (by name, so any record with these fields will do).
 
     Args:
-      batch: the loader dict (B examples).
+      batch: the loader Batch (B examples).
       max_prompt_len: L, the model's fixed prompt length.
 
     Raises:

@@ -33,25 +33,80 @@ def test_debug_builds_and_loads(debug_dataset):
     assert att == sum(summary["attempt_reasons"].values()) == 3 * 4 * 8
     seen = 0
     for b in loader.iterate_batches(out, 4, level="mixed", shuffle=True, seed=1):
-        assert b["image"].shape == (4, 336, 336, 3) and b["image"].dtype == np.uint8
-        assert b["depth"].shape == (4, 336, 336) and b["pose_world"].shape == (4, 4, 3)
-        seen += int(b["valid"].sum())
-        for q, lv in zip(b["question"], b["level"], strict=True):
+        assert b.image.shape == (4, 336, 336, 3) and b.image.dtype == np.uint8
+        assert b.labels is None  # the stored views only when asked for
+        seen += int(b.valid.sum())
+        for q, lv in zip(b.question, b.level, strict=True):
             assert ("yellow" in q) == (lv == "d")
     assert seen == summary["samples"]
 
 
+# Per-sample shape and dtype of every array field of a loader.Batch, and its text fields.
+_BATCH_ARRAYS = {"image": ((336, 336, 3), np.uint8), "K": ((3, 3), np.float32),
+                 "pose_cam": ((4, 3), np.float32), "pixel": ((2,), np.int32),
+                 "contact_px": ((2,), np.float32), "up_px": ((2,), np.float32),
+                 "forward_px": ((2,), np.float32), "move_px": ((2,), np.float32),
+                 "prompt_valid": ((4,), np.bool_), "valid": ((), np.bool_),
+                 "index": ((2,), np.int64)}
+_BATCH_TEXTS = ("question", "answer", "level", "object_id", "category")
+
+
+def _check_batch(b, n):
+    """``b`` is a loader.Batch of ``n`` samples, every field of the stated shape and dtype."""
+    assert isinstance(b, loader.Batch) and len(b) == n
+    for k, (shape, dtype) in _BATCH_ARRAYS.items():
+        assert b[k].shape == (n, *shape) and b[k].dtype == dtype, k
+    for k in _BATCH_TEXTS:
+        assert b[k].shape == (n,) and b[k].dtype.kind == "U", k
+
+
+def test_iterate_batches_yields_typed_batches_like_the_stream(debug_dataset):
+    out, summary = debug_dataset
+    batches = list(loader.iterate_batches(out, 4, shuffle=False, labels=True))
+    assert len(batches) == -(-summary["samples"] // 4)
+    b = batches[0]
+    _check_batch(b, 4)
+    assert isinstance(b.labels, loader.ViewLabels)
+    lab = {"rgb": ((4, 336, 336, 3), np.uint8), "depth": ((4, 336, 336), np.float32),
+           "world_from_cam": ((4, 4, 4), np.float32), "pose_world": ((4, 4, 3), np.float32),
+           "task_sign": ((4,), np.int8)}
+    for k, (shape, dtype) in lab.items():
+        v = getattr(b.labels, k)
+        assert v.shape == shape and v.dtype == dtype, k
+    assert b.labels.split.shape == (4,) and b.labels.split.dtype.kind == "U"
+    # unshuffled: every sample once, in shard then row order; each row is the stored sample
+    ds = loader.Dataset(out)
+    every = np.concatenate([x.index for x in batches])[:summary["samples"]]
+    np.testing.assert_array_equal(every, ds.index())
+    for i, (s, r) in enumerate(b.index):
+        sh = ds.shard(int(s))
+        np.testing.assert_array_equal(b.labels.rgb[i], sh["rgb"][r])
+        np.testing.assert_array_equal(b.pose_cam[i], sh["pose_cam"][r])
+        assert b.answer[i] == sh["answer"][r]
+    # the last batch is padded with its first sample, marked invalid
+    last = batches[-1]
+    n_pad = 4 * len(batches) - summary["samples"]
+    assert int((~last.valid).sum()) == n_pad
+    for i in range(4 - n_pad, 4):
+        np.testing.assert_array_equal(last.index[i], last.index[0])
+    # the same samples in the same order with or without the stored views
+    plain = list(loader.iterate_batches(out, 4, shuffle=False))
+    for x, y in zip(plain, batches, strict=True):
+        for k in ("image", "question", "index", "level", "K"):
+            np.testing.assert_array_equal(x[k], y[k])
+
+
 def test_every_sample_reprojects_onto_its_prompt(debug_dataset):
     out, _ = debug_dataset
-    for b in loader.iterate_batches(out, 8, shuffle=False):
-        cam = Camera(K=jnp.asarray(b["K"]), world_from_cam=jnp.asarray(b["world_from_cam"]))
-        P, z, y, m = (jnp.asarray(b["pose_world"][:, i]) for i in range(4))
+    for b in loader.iterate_batches(out, 8, shuffle=False, labels=True):
+        cam = Camera(K=jnp.asarray(b.K), world_from_cam=jnp.asarray(b.labels.world_from_cam))
+        P, z, y, m = (jnp.asarray(b.labels.pose_world[:, i]) for i in range(4))
         rc, depth = geometry.project(P, cam)
         ok = b["valid"]
         assert np.all(np.abs(np.asarray(rc) - b["contact_px"])[ok] <= 1.0)
         assert np.array_equal(np.floor(np.asarray(rc))[ok].astype(int), b["pixel"][ok])
         # Depth map at the pixel agrees with the contact's depth (it was lifted from it).
-        d_map = b["depth"][np.arange(8), b["pixel"][:, 0], b["pixel"][:, 1]]
+        d_map = b.labels.depth[np.arange(8), b.pixel[:, 0], b.pixel[:, 1]]
         np.testing.assert_allclose(d_map[ok], np.asarray(depth)[ok], atol=1e-3)
         red_end, _ = geometry.project(P - 0.13 * z, cam)
         assert np.all(np.abs(np.asarray(red_end) - rc - b["up_px"])[ok] <= 1.0)
@@ -236,16 +291,8 @@ def test_shard_stream_batch_types_shapes_and_exact_restart(debug_dataset):
     st = loader.ShardStream(out, 4, level="mixed", split="train", seed=3)
     assert len(st) == summary["samples"] and st.batches_per_epoch == len(st) // 4
     b = next(st.batches())
-    assert isinstance(b, loader.Batch) and len(b) == 4
-    shapes = {"image": ((4, 336, 336, 3), np.uint8), "K": ((4, 3, 3), np.float32),
-              "pose_cam": ((4, 4, 3), np.float32), "pixel": ((4, 2), np.int32),
-              "contact_px": ((4, 2), np.float32), "up_px": ((4, 2), np.float32),
-              "prompt_valid": ((4, 4), np.bool_), "valid": ((4,), np.bool_),
-              "index": ((4, 2), np.int64)}
-    for k, (shape, dtype) in shapes.items():
-        assert b[k].shape == shape and b[k].dtype == dtype, k
-    for k in ("question", "answer", "level", "object_id", "category"):
-        assert b[k].shape == (4,) and b[k].dtype.kind == "U", k
+    _check_batch(b, 4)
+    assert b.labels is None
     for q, lv in zip(b.question, b.level, strict=True):
         assert ("yellow" in q) == (lv == "d")
     # Epoch e's order depends on (seed, e) only; batch i the same whether reached or started at.
