@@ -24,7 +24,7 @@ import jax
 import mujoco
 from mujoco import mjx
 
-from crayon_jax.sim import config, mjx_hulls, partnet
+from crayon_jax.sim import config, mjx_patch, partnet
 
 _DISABLE = {"no_contact": mujoco.mjtDisableBit.mjDSBL_CONTACT,
             "no_constraint": mujoco.mjtDisableBit.mjDSBL_CONSTRAINT}
@@ -35,7 +35,7 @@ def compile_step(mj_model: mujoco.MjModel, buckets: int, batch: int) -> dict:
     m = mjx.put_model(mj_model)
 
     def step(d):
-        with mjx_hulls.shared_hull_kernels(buckets > 0, max(buckets, 1)):
+        with mjx_patch.shared_hull_kernels(buckets > 0, max(buckets, 1)):
             return mjx.step(m, d)
 
     data = jax.vmap(lambda _: mjx.make_data(m))(jax.numpy.arange(batch))

@@ -1,7 +1,7 @@
 """Convex hulls that MuJoCo and MJX accept: degeneracy checks and repair (host numpy).
 
 A leaf module (numpy, trimesh, mujoco only) shared by the converter (``assets/``) and the
-contact-pair budget (``sim/hull_budget.py``), so both judge and repair a hull the same way.
+contact-pair budget (``sim/hull_merge.py``), so both judge and repair a hull the same way.
 
 A hull is *defective* when it has fewer than 4 distinct points, is thinner than
 ``MIN_THICKNESS / 2`` along one principal axis (planar: a cap or a sliver) or two (collinear: a

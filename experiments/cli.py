@@ -37,7 +37,7 @@ COMMANDS = {
     "auto-prompt-eval": ("auto_prompt_eval", "train and score the automatic-prompt scorer"),
     "answer-baselines": ("answer_baselines", "answer accuracy of prompt-only predictors"),
     "mjx-cost": ("mjx_cost", "MJX compile and step cost per converted object"),
-    "hull-check": ("hull_check", "collision-hull face normals: MJX's vs sim/mjx_hulls.py"),
+    "hull-check": ("hull_check", "collision-hull face normals: MJX's vs sim/mjx_patch.py"),
 }
 
 

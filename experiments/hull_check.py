@@ -1,11 +1,11 @@
-"""Hull face-normal check over converted objects: MJX's preprocessing vs ``sim/mjx_hulls.py``.
+"""Hull face-normal check over converted objects: MJX's preprocessing vs ``sim/mjx_patch.py``.
 
   crayon-jax hull-check --assets mjcf_assets        # (python -m experiments.hull_check)
 
 For every collision hull (group 3 mesh) of every converted object, the largest distance of a
-hull vertex in front of one of its face planes (``mjx_hulls.hull_face_violation``; 0 for a
+hull vertex in front of one of its face planes (``mjx_patch.hull_face_violation``; 0 for a
 valid convex hull with outward normals), once with MJX's ``mesh.convex`` and once with
-``mjx_hulls.convex_mesh``. A violation of more than a few mm means a face normal points the
+``mjx_patch.convex_mesh``. A violation of more than a few mm means a face normal points the
 wrong way, so MJX's separating-axis test can report a separation that is not there.
 """
 
@@ -33,7 +33,7 @@ def main(argv=None) -> None:
     import numpy as np
     from mujoco.mjx._src import mesh as mjx_mesh
 
-    from crayon_jax.sim import mjx_hulls, partnet
+    from crayon_jax.sim import mjx_patch, partnet
 
     ids = _cli.check_assets(a.assets, a.ids) if a.ids else partnet.list_assets(a.assets)
     stock, ours, bad_objects = [], [], []
@@ -49,8 +49,8 @@ def main(argv=None) -> None:
                            and m.geom_group[g] == 3}):
             with warnings.catch_warnings():
                 warnings.simplefilter("ignore")
-                s = mjx_hulls.hull_face_violation(mjx_mesh.convex(m, mid))
-            o = mjx_hulls.hull_face_violation(mjx_hulls.convex_mesh(m, mid))
+                s = mjx_patch.hull_face_violation(mjx_mesh.convex(m, mid))
+            o = mjx_patch.hull_face_violation(mjx_patch.convex_mesh(m, mid))
             stock.append(s)
             ours.append(o)
             n_bad += s > a.tol

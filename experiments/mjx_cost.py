@@ -26,8 +26,8 @@ import time
 from experiments import _cli
 
 # Bump when the measured program changes in a way that makes old numbers incomparable.
-# 3: hull normals fixed, shared hull kernels (sim/mjx_hulls.py); 4: no mjx.forward before the scan
-# 5: contact-pair budget (SimConfig.max_link_hulls / max_parent_hulls, sim/hull_budget.py)
+# 3: hull normals fixed, shared hull kernels (sim/mjx_patch.py); 4: no mjx.forward before the scan
+# 5: contact-pair budget (SimConfig.max_link_hulls / max_parent_hulls, sim/hull_merge.py)
 # 6: the rollout scans a vmapped step (lax.scan(vmap(step))): the step is traced once
 COST_VERSION = 6
 

@@ -140,8 +140,8 @@ LEAF_OK = {
 PRIVATE_EXTERNAL = {
     ("crayon_jax.convex", "mujoco.mjx._src.mesh"):
         "MJX's own mesh preprocessing is the acceptance test for a hull (no public API)",
-    ("crayon_jax.sim.mjx_hulls", "mujoco.mjx._src"):
-        "the hull-kernel patch (version-guarded there, tested in tests/sim/test_mjx_hulls.py)",
+    ("crayon_jax.sim.mjx_patch", "mujoco.mjx._src"):
+        "the hull-kernel patch (version-guarded there, tested in tests/sim/test_mjx_patch.py)",
 }
 
 
@@ -269,11 +269,11 @@ def test_private_library_internals_are_named():
 
 
 def test_mjx_private_fields_are_read_in_one_module():
-    """``._impl`` (MJX's private Model/Data fields) is touched only by sim/mjx_hulls.py, which
+    """``._impl`` (MJX's private Model/Data fields) is touched only by sim/mjx_patch.py, which
     version-guards it (``check_internals``); others call its accessors (``contacts``)."""
     bad = []
     for name, path in MODULES.items():
-        if name == "crayon_jax.sim.mjx_hulls":
+        if name == "crayon_jax.sim.mjx_patch":
             continue
         bad += [f"{name}:{n.lineno}" for n in ast.walk(ast.parse(path.read_text()))
                 if isinstance(n, ast.Attribute) and n.attr == "_impl"]

@@ -157,7 +157,7 @@ def build_programs(group: Group, presets: tuple[str, ...], backend: str, batch_s
             spec = jax.tree_util.tree_map(
                 lambda x: jax.ShapeDtypeStruct((batch_size, *np.shape(x)[1:]), jnp.asarray(
                     x).dtype), _pad_host(group.trials, batch_size))
-            with _TRACE_LOCK:  # tracing patches MJX's collision module-wide (mjx_hulls)
+            with _TRACE_LOCK:  # tracing patches MJX's collision module-wide (mjx_patch)
                 lowered = fn.jitted.lower(spec)
             compiled = lowered.compile()  # XLA compiles of several groups run in parallel
 

@@ -50,12 +50,12 @@ class SimConfig:
       start_penetration_tol: a hand-object distance below -tol at t=0 is a start collision (m).
       blowup_vel: any |qvel| above this (or a NaN) marks the trial unstable.
       hull_buckets: MJX only: the (primitive, hull) pairs of one geom-type pair run as at most
-        this many padded kernels (``sim/mjx_hulls.py``; same contacts; fewer kernels compile
+        this many padded kernels (``sim/mjx_patch.py``; same contacts; fewer kernels compile
         faster, more waste less padded work); 0 = MJX's own grouping, one kernel per hull.
         Default 1: under the contact-pair budget (<= 2 hulls per paired body) one padded
         kernel wastes little; on 7221 it compiled in 19.3 s instead of 26.3 s (3 buckets) on
         an H100 at no cost in step time, and 31-37% faster on the CPU (BENCHMARKS.md).
-      max_link_hulls: contact-pair budget of converted objects (``sim/hull_budget.py``): the
+      max_link_hulls: contact-pair budget of converted objects (``sim/hull_merge.py``): the
         target link's hulls (paired with every hand proxy) are merged down to at most this
         many per body; 0 = all hulls. Default 2 (and 2 below): on 30 shared objects it cut
         the median pair count from 26 to 8 with no loss of GT success (BENCHMARKS.md).

@@ -3,7 +3,7 @@
 Reads only the converter's output files (manifest records and ``object.xml``), never the
 ``assets/`` code. The contact-pair budget follows reference/mjx_probe.md: the target link's
 hulls are paired with every hand proxy, the parent link's hulls with the palm only, each merged
-down to ``SimConfig.max_link_hulls`` / ``max_parent_hulls`` hulls (``sim/hull_budget.py``).
+down to ``SimConfig.max_link_hulls`` / ``max_parent_hulls`` hulls (``sim/hull_merge.py``).
 """
 
 from __future__ import annotations
@@ -21,7 +21,7 @@ from flax import struct
 
 from crayon_jax import geometry
 from crayon_jax.sim.config import SimConfig
-from crayon_jax.sim.hull_budget import merge_link_hulls
+from crayon_jax.sim.hull_merge import merge_link_hulls
 from crayon_jax.sim.samplers import (
     draw_object_qpos,
     joint_id,
@@ -131,7 +131,7 @@ def check_mjx(xml_path: str | Path, record: dict) -> dict:
     """The converter's MJX check: builds each movable joint's scene at the default budget.
 
     Every scene (hand included, ``SimConfig()``'s contact-pair budget, grasp mode) goes
-    through ``object_scene``, so MJX's mesh preprocessing (``mjx_hulls.put_model``) sees every
+    through ``object_scene``, so MJX's mesh preprocessing (``mjx_patch.put_model``) sees every
     paired hull, merged ones included; a RuntimeWarning there (a NaN face normal) is a failure.
     Module level and picklable: ``assets.convert`` runs it in its worker processes.
 

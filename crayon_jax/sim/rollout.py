@@ -20,7 +20,7 @@ import numpy as np
 from flax import struct
 from mujoco import mjx
 
-from crayon_jax.sim import mjx_hulls
+from crayon_jax.sim import mjx_patch
 from crayon_jax.sim import plan as trial_plan
 from crayon_jax.sim.config import Preset, SimConfig
 from crayon_jax.sim.scene import Scene
@@ -112,7 +112,7 @@ def attach_suction(scene: Scene, sim: SimConfig, d: mjx.Data, eq_data: jax.Array
     """
     ta = sim.settle_steps
     tm = ta + sim.approach_steps + sim.grasp_steps
-    con = mjx_hulls.contacts(d)
+    con = mjx_patch.contacts(d)
     body, is_finger = contact_bodies(scene, con.geom)
     k = jnp.asarray(weld_rows(scene))[body]
     hit = (con.dist < 0) & is_finger & (k >= 0)
@@ -225,7 +225,7 @@ def sim_step(scene: Scene, sim: SimConfig, snap_at: jax.Array, carry: StepCarry,
         carry = carry.replace(data=d, eq_data=eq_data)
         model = model.replace(eq_data=eq_data)
     d = mjx.step(model, carry.data)
-    con = mjx_hulls.contacts(d)
+    con = mjx_patch.contacts(d)
     body, _ = contact_bodies(scene, con.geom)
     first_body, first_step = first_contact(body, con.dist, carry.first_body, carry.first_step,
                                            t)
@@ -337,7 +337,7 @@ def simulation_context(sim: SimConfig):
     if sim.hull_buckets < 0:
         raise ValueError(f"hull_buckets must be >= 0 (0 = MJX's per-hull kernels), got "
                          f"{sim.hull_buckets}")
-    return mjx_hulls.shared_hull_kernels(sim.hull_buckets > 0, max(sim.hull_buckets, 1))
+    return mjx_patch.shared_hull_kernels(sim.hull_buckets > 0, max(sim.hull_buckets, 1))
 
 
 @dataclasses.dataclass(frozen=True, eq=False)  # identity hash: a Scene holds arrays

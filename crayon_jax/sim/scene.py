@@ -9,7 +9,7 @@ import numpy as np
 from mujoco import mjx
 
 from crayon_jax.sim import hand as hand_lib
-from crayon_jax.sim import mjx_hulls
+from crayon_jax.sim import mjx_patch
 from crayon_jax.sim.config import SimConfig
 
 # Weld eq_data: [anchor on body2 (3), anchor on body1 (3), relative quat (4), torquescale, 1];
@@ -69,7 +69,7 @@ class Scene:
     Attributes:
       name: label, e.g. ``cabinet/drawer_slide@1.00``.
       mj_model: compiled MuJoCo model; mjx_model: the same on the device (hull face normals
-        from ``mjx_hulls.convex_mesh``).
+        from ``mjx_patch.convex_mesh``).
       scale: object scale s; suction: suction mode.
       target_joint: name; target_qadr / target_dadr: its qpos / dof address; target_body: id of
         its child body; target_range ``[2]``; target_type: ``hinge`` or ``slide``.
@@ -93,7 +93,7 @@ class Scene:
         backend reads first contacts from these sensors out of ``mujoco.rollout``.
       sensor_body ``[n_sensor]``: object body id of each contact sensor.
       hull_repairs: one line per paired hull that the contact-pair budget repaired or merge
-        it fell back from (``sim/hull_budget.py``); empty when every hull was fine.
+        it fell back from (``sim/hull_merge.py``); empty when every hull was fine.
     """
 
     name: str
@@ -301,7 +301,7 @@ def _index_scene(m, spec, target_joint, scale, suction, weld_bodies, name, hand)
     return Scene(
         name=name,
         mj_model=m,
-        mjx_model=mjx_hulls.put_model(m),
+        mjx_model=mjx_patch.put_model(m),
         scale=float(scale),
         suction=suction,
         target_joint=target_joint,

@@ -10,7 +10,7 @@ from synth_assets import BOX
 from synth_assets import write_hinge_asset as _write_asset
 
 from crayon_jax import convex
-from crayon_jax.sim import config, hull_budget, partnet
+from crayon_jax.sim import config, hull_merge, partnet
 
 _RING = np.linspace(0, 2 * np.pi, 24, endpoint=False)
 # A flat cone 10 µm high: MuJoCo compiles it, MJX's preprocessing makes it ONE face.
@@ -113,7 +113,7 @@ def test_merged_hull_that_cannot_be_repaired_falls_back(tmp_path, monkeypatch):
             raise convex.HullError("forced for the test")
         return real(points, *args, **kwargs)
 
-    monkeypatch.setattr(hull_budget.convex, "repair_points", fail_merged)
+    monkeypatch.setattr(hull_merge.convex, "repair_points", fail_merged)
     sc = partnet.object_scene(asset, "hinge", sim=config.SimConfig(max_link_hulls=1))
     assert sc.pair_hulls()["door"] == 3  # the budget of 1 fell back to the 3 members
     assert len(sc.hull_repairs) == 1
@@ -127,7 +127,7 @@ def test_unrepairable_hull_names_object_joint_and_hull(tmp_path, monkeypatch):
     def never(points, *args, **kwargs):
         raise convex.HullError("no repair")
 
-    monkeypatch.setattr(hull_budget.convex, "repair_points", never)
+    monkeypatch.setattr(hull_merge.convex, "repair_points", never)
     with pytest.raises(partnet.SceneError, match=r"object deg .*joint 'hinge'.*hull 'cap'"):
         partnet.object_scene(asset, "hinge", sim=config.SimConfig(max_link_hulls=0))
 
@@ -141,7 +141,7 @@ def test_converter_mjx_check_names_object_joint_and_hull(tmp_path, monkeypatch):
     def never(points, *args, **kwargs):
         raise convex.HullError("no repair")
 
-    monkeypatch.setattr(hull_budget.convex, "repair_points", never)
+    monkeypatch.setattr(hull_merge.convex, "repair_points", never)
     res = partnet.check_mjx(asset.xml_path, asset.record)
     assert not res["ok"]
     reason = res["joints"]["hinge"]["reason"]

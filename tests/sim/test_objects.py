@@ -41,7 +41,7 @@ def test_object_scene_backends_agree(backend_pairs):
       hulls), and within 0.05 on >= 90% of all trials (failed pushes that slip along a part
       are chaotic: measured up to 0.5 on 40147).
 
-    7221 is included on purpose: before ``sim/mjx_hulls.py`` fixed MJX's hull normals, MJX
+    7221 is included on purpose: before ``sim/mjx_patch.py`` fixed MJX's hull normals, MJX
     missed finger penetrations there at t=0 (6 of 16 trials differed).
     """
     succ, reason, dq, both_ok = [], [], [], []

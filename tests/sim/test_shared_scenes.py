@@ -2,7 +2,7 @@
 backends (issue 21 acceptance; slow: ~165 joints x 9 budgets, ~20 min on 2 CPU cores).
 
 "Builds on both backends": ``object_scene`` succeeds; MJX's model of it is made
-(``mjx_hulls.put_model``, run by ``build_scene``) with no RuntimeWarning, and every paired hull
+(``mjx_patch.put_model``, run by ``build_scene``) with no RuntimeWarning, and every paired hull
 passes ``convex``'s checks (so MJX's preprocessing accepted it); the native model steps with
 finite state. Needs the converted shared objects (``mjcf_assets/``); skipped without them.
 """

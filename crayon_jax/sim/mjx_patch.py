@@ -1,4 +1,6 @@
-"""MJX convex-hull collision for converted objects: correct face normals, one kernel per type.
+"""Patches of MJX's convex-hull collision (the one module using MJX internals, version-guarded).
+
+For converted objects: correct face normals, one kernel per type.
 
 Two problems of mujoco-mjx 3.17.0 with the converter's hulls (measured on 7221, 2026-12-13):
 
@@ -64,7 +66,7 @@ def check_internals() -> list[str]:
     problems = []
     have = importlib.metadata.version("mujoco-mjx")
     if have != MJX_VERSION:
-        problems.append(f"mujoco-mjx {have} is installed; sim/mjx_hulls.py was verified on "
+        problems.append(f"mujoco-mjx {have} is installed; sim/mjx_patch.py was verified on "
                         f"{MJX_VERSION}")
     for mod, names in _NEEDS.items():
         problems += [f"{mod.__name__}.{n} is gone" for n in names if not hasattr(mod, n)]
@@ -353,10 +355,10 @@ def _guard() -> None:
         _CHECKED = check_internals()
         missing = [p for p in _CHECKED if not p.startswith("mujoco-mjx ")]
         if missing:
-            raise RuntimeError("sim/mjx_hulls.py cannot patch this MJX (set SimConfig."
+            raise RuntimeError("sim/mjx_patch.py cannot patch this MJX (set SimConfig."
                                "hull_buckets = 0 for MJX's own collision): " + "; ".join(missing))
         if _CHECKED:
-            warnings.warn(_CHECKED[0] + "; run tests/sim/test_mjx_hulls.py", stacklevel=3)
+            warnings.warn(_CHECKED[0] + "; run tests/sim/test_mjx_patch.py", stacklevel=3)
 
 
 @contextlib.contextmanager

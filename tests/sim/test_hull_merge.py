@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 import trimesh
 
-from crayon_jax.sim import config, hull_budget, partnet
+from crayon_jax.sim import config, hull_merge, partnet
 
 
 def _cube(lo, size=1.0):
@@ -17,18 +17,18 @@ def _cube(lo, size=1.0):
 def test_merge_groups_hand_worked():
     # cubes 0 and 1 touch (their union's hull adds no volume); 2 is far; 3 overlaps 2
     hulls = [_cube([0, 0, 0]), _cube([1, 0, 0]), _cube([5, 5, 5]), _cube([5.5, 5, 5])]
-    assert hull_budget.merge_groups(hulls, 4) == [[0], [1], [2], [3]]
-    assert hull_budget.merge_groups(hulls, 2) == [[0, 1], [2, 3]]
-    assert hull_budget.merge_groups(hulls, 1) == [[0, 1, 2, 3]]
+    assert hull_merge.merge_groups(hulls, 4) == [[0], [1], [2], [3]]
+    assert hull_merge.merge_groups(hulls, 2) == [[0, 1], [2, 3]]
+    assert hull_merge.merge_groups(hulls, 1) == [[0, 1, 2, 3]]
     with pytest.raises(ValueError, match="cap"):
-        hull_budget.merge_groups(hulls, 0)
+        hull_merge.merge_groups(hulls, 0)
 
 
 def test_hull_points_caps_vertices_inside_hull():
     rng = np.random.default_rng(0)
     pts = rng.normal(size=(2000, 3))
     pts /= np.linalg.norm(pts, axis=1, keepdims=True)  # all on the hull: 2000 hull vertices
-    v = hull_budget.hull_points(pts, 64)
+    v = hull_merge.hull_points(pts, 64)
     assert 4 <= len(v) <= 64
     assert np.all(np.linalg.norm(v, axis=1) <= 1 + 1e-9)  # a subset of the sphere's points
     # axis extremes are kept, so the capped hull spans the full extent
@@ -49,9 +49,9 @@ def _spec_with_cubes(n):
 def test_merge_link_hulls_replaces_geoms_in_place():
     spec = _spec_with_cubes(4)
     names = tuple(f"g{i}" for i in range(4))
-    assert hull_budget.merge_link_hulls(spec, names, 0).geoms == names  # 0 = no budget
-    assert hull_budget.merge_link_hulls(spec, names, 4).geoms == names
-    new = hull_budget.merge_link_hulls(spec, names, 2, "b")
+    assert hull_merge.merge_link_hulls(spec, names, 0).geoms == names  # 0 = no budget
+    assert hull_merge.merge_link_hulls(spec, names, 4).geoms == names
+    new = hull_merge.merge_link_hulls(spec, names, 2, "b")
     # ties (every adjacent pair adds no volume) go to the first pair: {0, 1, 2} and {3}
     assert new.geoms == ("link_b0", "g3")
     assert new.repairs == ()  # cubes: nothing to repair

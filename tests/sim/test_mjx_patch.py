@@ -1,4 +1,4 @@
-"""MJX hull collision fixes (sim/mjx_hulls.py): outward face normals, shared kernels, buckets."""
+"""MJX hull collision fixes (sim/mjx_patch.py): outward face normals, shared kernels, buckets."""
 
 import dataclasses
 import itertools
@@ -11,7 +11,7 @@ import pytest
 from mujoco import mjx
 from mujoco.mjx._src import mesh as mjx_mesh
 
-from crayon_jax.sim import config, mjx_hulls, partnet, rollout, samplers
+from crayon_jax.sim import config, mjx_patch, partnet, rollout, samplers
 from crayon_jax.sim import plan as trial_plan
 from crayon_jax.sim import scene as scene_lib
 
@@ -32,14 +32,14 @@ def test_face_normals_are_outward_on_7221(ci_converted):
     m = sc.mj_model
     ids = _hull_ids(m)
     assert len(ids) >= 8
-    ours = [mjx_hulls.hull_face_violation(mjx_hulls.convex_mesh(m, i)) for i in ids]
+    ours = [mjx_patch.hull_face_violation(mjx_patch.convex_mesh(m, i)) for i in ids]
     assert max(ours) < 2e-3, ours
     with pytest.warns(UserWarning, match="coplanar face"):
-        stock = [mjx_hulls.hull_face_violation(mjx_mesh.convex(m, i)) for i in ids]
+        stock = [mjx_patch.hull_face_violation(mjx_mesh.convex(m, i)) for i in ids]
     assert max(stock) > 0.1, ("MJX's hull normals look fixed upstream; "
-                              f"sim/mjx_hulls.convex_mesh may be unnecessary now: {stock}")
+                              f"sim/mjx_patch.convex_mesh may be unnecessary now: {stock}")
     # the scene's MJX model carries the corrected hulls
-    got = [mjx_hulls.hull_face_violation(sc.mjx_model._impl.mesh_convex[i]) for i in ids]
+    got = [mjx_patch.hull_face_violation(sc.mjx_model._impl.mesh_convex[i]) for i in ids]
     np.testing.assert_allclose(got, ours)
 
 
@@ -70,7 +70,7 @@ def test_shared_kernels_give_mjx_contacts(ci_converted):
 
     def contacts(shared):
         def f(q):  # mjx.forward looks collision_driver.collision up at trace time
-            with mjx_hulls.shared_hull_kernels(shared, buckets=2):
+            with mjx_patch.shared_hull_kernels(shared, buckets=2):
                 d = mjx.forward(m, mjx.make_data(m).replace(qpos=q))
             c = d._impl.contact
             return c.dist, c.pos, c.geom
@@ -127,7 +127,7 @@ def test_partition_meshes_is_optimal():
     for _ in range(20):
         costs = rng.integers(10, 300, rng.integers(1, 8))
         for k in (1, 2, 3):
-            part = np.array(mjx_hulls.partition_meshes([int(c) for c in costs], k))
+            part = np.array(mjx_patch.partition_meshes([int(c) for c in costs], k))
             assert len(set(part)) <= k
             best = min(_padded_work(np.array(p), costs)
                        for p in itertools.product(range(k), repeat=len(costs)))
@@ -140,7 +140,7 @@ def test_stack_meshes_pads_without_changing_support(ci_converted):
     asset = partnet.load_asset(root, "7221")
     sc = partnet.object_scene(asset, asset.joints[0]["name"], sim=ALL_HULLS)
     meshes = [sc.mjx_model._impl.mesh_convex[i] for i in _hull_ids(sc.mj_model)[:5]]
-    st = mjx_hulls.stack_meshes(meshes)
+    st = mjx_patch.stack_meshes(meshes)
     dirs = jax.random.normal(jax.random.PRNGKey(0), (32, 3))
     for j, c in enumerate(meshes):
         np.testing.assert_allclose(jnp.max(st.vert[j] @ dirs.T, axis=0),
@@ -152,19 +152,19 @@ def test_stack_meshes_pads_without_changing_support(ci_converted):
 
 def test_mjx_internals_are_those_the_patch_was_written_for():
     """Fails loudly on an MJX upgrade: re-run this file's tests on the new MJX, then bump
-    ``mjx_hulls.MJX_VERSION`` (and the pyproject pin) together."""
-    assert mjx_hulls.check_internals() == []
+    ``mjx_patch.MJX_VERSION`` (and the pyproject pin) together."""
+    assert mjx_patch.check_internals() == []
 
 
 def test_guard_names_a_missing_internal(monkeypatch):
     from mujoco.mjx._src import collision_driver
 
     monkeypatch.delattr(collision_driver, "_contact_groups")
-    monkeypatch.setattr(mjx_hulls, "_CHECKED", None)
-    assert mjx_hulls.check_internals() == [
+    monkeypatch.setattr(mjx_patch, "_CHECKED", None)
+    assert mjx_patch.check_internals() == [
         "mujoco.mjx._src.collision_driver._contact_groups is gone"]
     with pytest.raises(RuntimeError, match="_contact_groups is gone"):
-        with mjx_hulls.shared_hull_kernels():
+        with mjx_patch.shared_hull_kernels():
             pass
-    assert collision_driver.collision is mjx_hulls._STOCK_COLLISION  # nothing was patched
-    monkeypatch.setattr(mjx_hulls, "_CHECKED", None)
+    assert collision_driver.collision is mjx_patch._STOCK_COLLISION  # nothing was patched
+    monkeypatch.setattr(mjx_patch, "_CHECKED", None)
