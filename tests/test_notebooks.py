@@ -1,7 +1,8 @@
-"""The notebooks: stored clean, and run top to bottom under a real Jupyter kernel (slow)."""
+"""The notebooks: stored clean, and run top to bottom under a real Jupyter kernel."""
 
 import json
 import os
+import shutil
 from pathlib import Path
 
 import pytest
@@ -25,12 +26,39 @@ def test_notebooks_found_and_clean():
         assert "'runs/" not in _script(nb) and "'../shared" not in _script(nb), nb.name
 
 
-@pytest.mark.slow
+# What a notebook finds in the runs folder that the suite's session fixtures already built
+# (the same named configs, so the notebook's build call resumes them): (fixture, folder).
+# In the default suite these are built anyway for tests/data, tests/eval and tests/model, so
+# the notebooks do not build them twice (~50 s on 2 cores); their build code is tested there.
+_SEEDS = {"03_prompts": ("debug_dataset", "data_debug"), "04_policy": ("debug_dataset",
+          "data_debug"), "05_eval": ("debug_trialset", "nb05/trialset")}
+
+
+@pytest.fixture(scope="module")
+def module_runs(tmp_path_factory):
+    """One ``CRAYON_JAX_RUNS`` for the module's notebooks, run in order as a user runs them
+    (04 resumes 03's dataset)."""
+    return tmp_path_factory.mktemp("nb_runs")
+
+
+@pytest.fixture
+def runs(module_runs, request):
+    """``module_runs`` holding this notebook's ``_SEEDS`` entry (copied, at set-up)."""
+    stem = request.node.callspec.params["nb"].stem
+    if stem in _SEEDS:
+        fixture, folder = _SEEDS[stem]
+        if not (module_runs / folder).exists():
+            shutil.copytree(request.getfixturevalue(fixture)[0], module_runs / folder)
+    return module_runs
+
+
 @pytest.mark.parametrize("nb", NOTEBOOKS, ids=lambda p: p.stem)
-def test_notebook_runs_under_a_kernel(nb, tmp_path, monkeypatch):
+def test_notebook_runs_under_a_kernel(nb, runs, tmp_path, monkeypatch):
     """Executed by nbclient in an IPython kernel, from a working folder that is neither the
     checkout nor beside ``shared/`` (notebooks used to find ``../shared`` and ``runs/`` from
-    it); outputs go to a fresh ``CRAYON_JAX_RUNS``; at least one picture is shown."""
+    it); outputs go to ``CRAYON_JAX_RUNS`` (a fresh folder for the module); at least one
+    picture is shown. The five took 242 s of calls on 2 CPU cores shared with other jobs
+    (load ~5; 01 24 s, 02 87 s, 03 13 s, 04 73 s, 05 45 s), 03-05 reading seeded data."""
     nbclient = pytest.importorskip("nbclient")
     nbformat = pytest.importorskip("nbformat")
     if nb.stem.startswith("01") and not (ROOT.parent / "shared" / "partnet_mobility").is_dir():
@@ -39,7 +67,7 @@ def test_notebook_runs_under_a_kernel(nb, tmp_path, monkeypatch):
         pytest.skip("the notebooks render: needs libEGL (.ci/setup installs it)")
     work = tmp_path / "elsewhere"
     work.mkdir()
-    monkeypatch.setenv("CRAYON_JAX_RUNS", str(tmp_path / "runs"))
+    monkeypatch.setenv("CRAYON_JAX_RUNS", str(runs))
     monkeypatch.setenv("PYTHONPATH", str(ROOT))
     monkeypatch.delenv("MPLBACKEND", raising=False)  # the kernel's inline backend shows figures
     book = nbformat.read(nb, as_version=4)
