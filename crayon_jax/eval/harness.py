@@ -56,7 +56,8 @@ def object_mask(seg: np.ndarray) -> np.ndarray:
 GRIPPERS = ("finger", "suction")
 
 
-def _scene_of(group: Group, assets_root, gripper: str = "finger"):
+def scene_of(group: Group, assets_root, gripper: str = "finger"):
+    """The Scene of a stored group (its object, joint and scale) with the given gripper."""
     if gripper not in GRIPPERS:
         raise ValueError(f"unknown gripper {gripper!r}; expected one of {GRIPPERS}")
     job = generate.Job(group.index, group.source, group.object_id, group.category, group.joint,
@@ -148,7 +149,7 @@ def build_programs(group: Group, presets: tuple[str, ...], backend: str, batch_s
     from crayon_jax.sim import native, rollout
 
     t0 = time.perf_counter()
-    scene = _scene_of(group, assets_root, gripper)
+    scene = scene_of(group, assets_root, gripper)
     fns = {}
     for preset in presets:
         proto = sim_config.get_preset(preset)
@@ -193,7 +194,7 @@ def run_rollouts(programs: Programs, trials: Trial, batch_size: int) -> dict[str
     return outs
 
 
-def _safe_pose(ans: pol.Answer) -> Pose:
+def safe_pose(ans: pol.Answer) -> Pose:
     """NaN answers become a finite dummy pose (the rollout parks non-finite poses anyway; the
     prediction-stage reason overrides the outcome)."""
     return jax.tree_util.tree_map(lambda x: np.nan_to_num(np.asarray(x, np.float32), nan=0.0),
@@ -253,7 +254,7 @@ def evaluate_group(group: Group, policies: dict[str, pol.Policy], levels: tuple[
     t = group.trials
     k = len(todo)
     rep = lambda x: np.concatenate([np.asarray(x)] * k)
-    poses = [_safe_pose(a) for a in answers]
+    poses = [safe_pose(a) for a in answers]
     trials = Trial(object_qpos=rep(t.object_qpos),
                    pose=jax.tree_util.tree_map(lambda *xs: np.concatenate(xs), *poses),
                    task_sign=rep(t.task_sign),
@@ -452,7 +453,7 @@ def sample_grid(groups: list[Group], out_dir: str | Path, path: str | Path, asse
                                                                      str(r["level"])))
         rs = [r for r in rs if len(r["pred_px"])]
         cols = max(cols, len(rs))
-        scene = _scene_of(g, assets_root)
+        scene = scene_of(g, assets_root)
         renders = render_group(scene, g)
         cache = {}
         for v in range(min(views, g.n)):
@@ -492,7 +493,7 @@ def trial_frames(group: Group, index: int, pose: Pose, preset: str, assets_root=
 
     from crayon_jax.sim.render import SceneRenderer
 
-    scene = _scene_of(group, assets_root, gripper)
+    scene = scene_of(group, assets_root, gripper)
     proto = sim_config.get_preset(preset)
     t = tree_index(group.trials, index)
     trial = Trial(object_qpos=jnp.asarray(t.object_qpos), pose=jax.tree_util.tree_map(
@@ -554,7 +555,7 @@ def score_candidates(groups: list[Group], out_dir: str | Path, scorer, *, level:
         recs = by_key.get(f"{g.object_id}/{g.joint}", [])
         if not recs or not g.n:
             continue
-        view = make_view(g, render_group(_scene_of(g, assets_root), g), level)
+        view = make_view(g, render_group(scene_of(g, assets_root), g), level)
         cands: list[list[tuple]] = [[] for _ in range(g.n)]
         for r in recs:
             for v in range(min(g.n, len(r["pred_pose"]))):

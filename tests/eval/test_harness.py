@@ -245,7 +245,7 @@ def test_model_policies_text_only_and_best_of_n(swept):
 
     groups, _, _ = swept
     g = next(g for g in groups if g.n)
-    view = harness.make_view(g, harness.render_group(harness._scene_of(g, None), g), "d")
+    view = harness.make_view(g, harness.render_group(harness.scene_of(g, None), g), "d")
     model = mc.get_config("tiny").create(jax.random.key(0))  # its answers read the image
     load = lambda d: model  # noqa: E731
     key = jax.random.key(0)
@@ -278,7 +278,7 @@ def test_auto_policy_prompts_from_the_part_mask(swept):
 
     groups, _, _ = swept
     g = next(g for g in groups if g.n)
-    view = harness.make_view(g, harness.render_group(harness._scene_of(g, None), g), "a")
+    view = harness.make_view(g, harness.render_group(harness.scene_of(g, None), g), "a")
     assert view.part_mask.any(axis=(1, 2)).all()
     assert not np.array_equal(view.part_mask, view.object_mask)  # the part, not the object
     seen = {}
@@ -324,7 +324,7 @@ def test_noise_policy_turns_the_strokes_by_the_stated_angle(swept):
 
     groups, _, _ = swept
     g = next(g for g in groups if g.n)
-    view = harness.make_view(g, harness.render_group(harness._scene_of(g, None), g), "d")
+    view = harness.make_view(g, harness.render_group(harness.scene_of(g, None), g), "d")
     seen = []
 
     def spy(v, key):

@@ -1,0 +1,81 @@
+"""Closed-loop long-horizon task (two key-frames) on fixture handle grasps (native, CPU)."""
+
+import os
+
+import jax
+import numpy as np
+import pytest
+
+from crayon_jax.constants import REASON_ID
+from crayon_jax.eval import harness, task_eval, trialset
+from crayon_jax.eval import policies as pol
+from crayon_jax.sim import config, fixtures, native, samplers, task_gt
+
+
+def _handle_group(index, fixture, joint, n, seed):
+    """A trial-set group of the fixture's handle GT pulls (pulled straight back, z . M ~ -1)."""
+    fx = fixtures.make_fixture(fixture)
+    sc = fx.make_scene(joint)
+    tr = samplers.batch(samplers.gt_trial, jax.random.PRNGKey(seed), n, sc, fx.handles[joint],
+                        task="pull")
+    return trialset.Group(index=index, object_id=fixture, category="StorageFurniture",
+                          joint=joint, split="test_seen", source="fixtures", scale=sc.scale,
+                          trials=jax.tree_util.tree_map(np.asarray, tr),
+                          robust_frac=np.ones(n), view=np.arange(n))
+
+
+@pytest.fixture(scope="module")
+def task_swept(tmp_path_factory):
+    if os.environ.get("MUJOCO_GL") not in ("egl", "osmesa"):
+        pytest.skip("the key-frames are rendered: needs libEGL (.ci/setup installs it)")
+    groups = task_eval.held_groups([_handle_group(0, "cabinet", "door_hinge", 4, 1),
+                                    _handle_group(1, "cabinet", "drawer_slide", 4, 2)])
+    out = tmp_path_factory.mktemp("task_eval")
+    pols = {p: pol.make_policy(p) for p in ("oracle", "random")}
+    n = task_eval.run(groups, pols, level="d", preset="strict", out_dir=out, progress=False)
+    return groups, pols, out, n
+
+
+def test_every_trial_gets_both_stages_and_oracle_beats_random(task_swept):
+    groups, pols, out, n = task_swept
+    assert n == sum(g.n > 0 for g in groups) * len(pols) == 4
+    assert [g.n for g in groups] == [4, 4]  # none pushes with the fingertips
+    recs = task_eval.load_records(out)
+    rows = {(r["policy"], r["split"]): r for r in task_eval.summarize(recs)}
+    total = sum(g.n for g in groups)
+    for p in pols:
+        got = sum(r["trials"] for (q, _), r in rows.items() if q == p)
+        assert got == total  # nothing dropped
+    oracle = sum(r["success"] for (q, _), r in rows.items() if q == "oracle")
+    rand = sum(r["success"] for (q, _), r in rows.items() if q == "random")
+    # GT prompts at both key-frames: the fixtures' handles pull and push back
+    assert oracle >= 0.8 * total and rand <= 0.2 * total, (oracle, rand, total)
+    for r in recs:
+        st = np.asarray(r["stage_success"], bool)
+        np.testing.assert_array_equal(np.asarray(r["success"], bool), st.all(1))
+        # a failed stage has a reason, a passed one "ok"
+        assert np.all((np.asarray(r["stage_reason"]) == REASON_ID["ok"]) == st)
+    # a rerun finds every record and runs nothing
+    assert task_eval.run(groups, pols, level="d", preset="strict", out_dir=out,
+                         progress=False) == 0
+    assert "| oracle | d |" in task_eval.markdown(task_eval.summarize(recs))
+
+
+def test_second_key_frame_is_the_gt_grasp_where_the_part_is(task_swept):
+    """The oracle's second key-frame is the GT grasp carried to the boundary state; the
+    boundary state of the full run equals that of the placeholder run."""
+    groups, _, out, _ = task_swept
+    g = next(g for g in groups if g.n)
+    scene = harness.scene_of(g, None)
+    proto = config.get_preset("strict")
+    run = native.make_native_task_rollout_fn(scene, proto, task_eval.TASK)
+    rec = next(r for r in task_eval.load_records(out)
+               if r["policy"] == "oracle" and r["group"] == g.index)
+    delta = np.asarray(task_gt.boundary_delta(run, g.trials))
+    np.testing.assert_allclose(rec["boundary_delta"], delta, atol=1e-6)
+    np.testing.assert_allclose(np.asarray(rec["joint_delta"])[:, 0], delta, atol=1e-6)
+    # stage 2 reverses stage 1 where both succeeded
+    dq = np.asarray(rec["joint_delta"])
+    ok = np.asarray(rec["success"], bool)
+    sign = np.asarray(g.trials.task_sign)
+    assert np.all(dq[ok, 0] * sign[ok] > 0) and np.all(dq[ok, 1] * sign[ok] < 0)
