@@ -79,3 +79,17 @@ def test_second_key_frame_is_the_gt_grasp_where_the_part_is(task_swept):
     ok = np.asarray(rec["success"], bool)
     sign = np.asarray(g.trials.task_sign)
     assert np.all(dq[ok, 0] * sign[ok] > 0) and np.all(dq[ok, 1] * sign[ok] < 0)
+
+
+def test_command_checks_its_inputs_first(tmp_path, capsys):
+    from experiments import task_eval as cmd
+
+    with pytest.raises(SystemExit) as e:
+        cmd.main(["--trialset-dir", str(tmp_path / "none"), "--out", str(tmp_path / "o")])
+    assert e.value.code == 2 and "not a built trial set" in capsys.readouterr().err
+    (tmp_path / "ts").mkdir()
+    (tmp_path / "ts" / "config.json").write_text("{}")
+    with pytest.raises(SystemExit) as e:
+        cmd.main(["--trialset-dir", str(tmp_path / "ts"), "--policy", "orcale",
+                  "--out", str(tmp_path / "o")])
+    assert e.value.code == 2 and "did you mean 'oracle'" in capsys.readouterr().err

@@ -1,0 +1,97 @@
+"""Closed-loop long-horizon task (pull, let go, grasp again, push) as a two key-frame sequence.
+
+  crayon-jax eval-tasks --trialset-dir .trialset_large --assets mjcf_assets \\
+      --policy oracle,geometric,vla:runs/cpu_copy_d --level d --out runs/eval_tasks
+
+Reads a built eval trial set (``crayon-jax eval --trialset ...`` builds one), keeps the trials
+whose GT pose does not push with the fingertips (``eval.task_eval.held_groups``), and runs
+every policy through both key-frames (``eval/task_eval.py``) on native MuJoCo, resumable per
+(policy, group). Writes into ``--out``: ``table_tasks.md`` and ``rows_tasks.json`` (per split:
+trials, task and per-stage success with Wilson 95 % intervals, failure reasons) and the
+records under ``task_records/``.
+"""
+
+from __future__ import annotations
+
+import datetime
+import json
+import platform
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+from experiments import _cli
+from experiments._env import write_atomic
+
+
+def main(argv=None) -> dict:
+    p = _cli.Parser(description="long-horizon task (two key-frames) in closed loop")
+    p.add_argument("--trialset-dir", required=True, help="a built eval trial set folder")
+    p.add_argument("--assets", default="mjcf_assets",
+                   help="converted objects (for partnet trial sets)")
+    p.add_argument("--policy", default="oracle,geometric,random",
+                   help="comma list of policy specs (as crayon-jax eval)")
+    p.add_argument("--level", default="d", choices=("a", "b", "c", "d"), help="prompt level")
+    p.add_argument("--preset", default="strict_clear", help="scoring preset")
+    p.add_argument("--ids", default="", help="only these object ids (comma list)")
+    p.add_argument("--splits", default="test_seen,test_unseen", help="only these splits")
+    p.add_argument("--max-groups", type=int, default=0, help="at most this many groups (0: all)")
+    p.add_argument("--batch", type=int, default=32, help="VLA rows per call")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--device", default="cpu-2core", help="device label written to the output")
+    p.add_argument("--out", default="runs/eval_tasks")
+    a = p.parse_args(argv)
+    out = _cli.check_writable(a.out)
+    ts_dir = Path(a.trialset_dir)
+    if not (ts_dir / "config.json").is_file():
+        _cli.fail(f"--trialset-dir {ts_dir}: not a built trial set (no config.json); build one "
+                  "with crayon-jax eval --trialset NAME")
+
+    from crayon_jax.eval import policies as pol
+    from crayon_jax.eval import task_eval, trialset
+    from crayon_jax.sim import config
+    from experiments.eval import load_vla
+
+    try:
+        config.get_preset(a.preset)
+        policies = {s: pol.make_policy(s, load_model=load_vla, batch_size=a.batch)
+                    for s in _cli.split_list(a.policy)}
+    except (KeyError, ValueError) as e:
+        _cli.fail(str(e))
+    groups = trialset.load(ts_dir)
+    ids, splits = set(_cli.split_list(a.ids)), set(_cli.split_list(a.splits))
+    groups = [g for g in groups if (not ids or g.object_id in ids) and g.split in splits]
+    if a.max_groups:
+        groups = groups[: a.max_groups]
+    if not groups:
+        _cli.fail(f"no group of {ts_dir} matches --ids {a.ids!r} --splits {a.splits!r}")
+    held = task_eval.held_groups(groups)
+    t0 = time.time()
+    ran = task_eval.run(held, policies, level=a.level, preset=a.preset, out_dir=out,
+                        assets_root=a.assets, seed=a.seed)
+    keep = {g.index for g in held}
+    recs = [r for r in task_eval.load_records(out)
+            if r["group"] in keep and r["policy"] in policies and r["level"] == a.level]
+    rows = task_eval.summarize(recs)
+    try:
+        git = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True,
+                             text=True, check=True).stdout.strip()
+    except (OSError, subprocess.CalledProcessError):
+        git = "unknown"
+    meta = dict(command="crayon-jax eval-tasks " + " ".join(sys.argv[2:] if argv is None
+                                                              else argv),
+                date=datetime.date.today().isoformat(), device=a.device, host=platform.node(),
+                git=git, preset=a.preset, level=a.level, groups=len(held),
+                trials_in_groups=sum(g.n for g in groups), trials_held=sum(g.n for g in held),
+                runs=ran, wall_s=round(time.time() - t0))
+    write_atomic(out / "rows_tasks.json", json.dumps(dict(meta=meta, rows=rows), indent=1)
+                 .encode())
+    table = task_eval.markdown(rows)
+    write_atomic(out / "table_tasks.md", table.encode())
+    print(table, end="")
+    return dict(meta=meta, rows=rows)
+
+
+if __name__ == "__main__":
+    main()
