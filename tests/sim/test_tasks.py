@@ -112,11 +112,14 @@ def test_pull_push_controls_append_a_move_and_hold():
     assert tasks.snap_steps(SIM, "rotate") == ()
 
 
+DOOR_REGRASP = ("cabinet", "door_hinge", "pull_regrasp_push", 32, 11, "pull")
+
+
 def test_regrasp_controls_let_go_back_off_and_grasp_again():
     """pull_regrasp_push: the primitive's controls, then release (fingers open), retreat by
     the approach length along -z1, transit to the second pre-contact point with the second
     rotation, approach, close and move along M2."""
-    sc, tt = _gt("cabinet", "door_hinge", "pull_regrasp_push", 3, 0, "pull")
+    sc, tt = _gt(*DOOR_REGRASP)  # shared with the GT tests below (one boundary run)
     one = jax.tree_util.tree_map(lambda x: x[0], tt)
     (first, second), ctrl, _ = tasks.prepare(sc, SIM, "pull_regrasp_push", one)
     t1 = SIM.total_steps
@@ -146,8 +149,8 @@ def test_gt_regrasp_pose_is_the_grasp_carried_by_the_part():
     """Door about +z: P2 is P turned by the boundary's dq about the hinge line, z and y turn
     with it, M2 is the closing tangent at P2; drawer: P2 = P shifted along the slide. The
     boundary state does not depend on the second key-frame (GT or placeholder)."""
-    sc, tt = _gt("cabinet", "door_hinge", "pull_regrasp_push", 3, 0, "pull")
-    dq = _first_delta("cabinet", "door_hinge", 3, 0, "pull")
+    sc, tt = _gt(*DOOR_REGRASP)
+    dq = _first_delta("cabinet", "door_hinge", *DOOR_REGRASP[3:])
     pivot = np.asarray(task_gt.task_trials(sc, SIM, tt.trial, "rotate").rotation.pivot)
     for i in range(3):
         r = mujoco_rot(np.array([0, 0, 1.0]), float(dq[i]))
