@@ -67,6 +67,11 @@ def main(argv=None) -> dict:
     if not groups:
         _cli.fail(f"no group of {ts_dir} matches --ids {a.ids!r} --splits {a.splits!r}")
     held = task_eval.held_groups(groups)
+    try:  # the code this run imports, read before the run (HEAD may move during it)
+        git = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True,
+                             text=True, check=True).stdout.strip()
+    except (OSError, subprocess.CalledProcessError):
+        git = "unknown"
     t0 = time.time()
     ran = task_eval.run(held, policies, level=a.level, preset=a.preset, out_dir=out,
                         assets_root=a.assets, seed=a.seed)
@@ -74,11 +79,6 @@ def main(argv=None) -> dict:
     recs = [r for r in task_eval.load_records(out)
             if r["group"] in keep and r["policy"] in policies and r["level"] == a.level]
     rows = task_eval.summarize(recs)
-    try:
-        git = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True,
-                             text=True, check=True).stdout.strip()
-    except (OSError, subprocess.CalledProcessError):
-        git = "unknown"
     meta = dict(command="crayon-jax eval-tasks " + " ".join(sys.argv[2:] if argv is None
                                                               else argv),
                 date=datetime.date.today().isoformat(), device=a.device, host=platform.node(),
