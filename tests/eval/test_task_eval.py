@@ -28,8 +28,8 @@ def _handle_group(index, fixture, joint, n, seed):
 def task_swept(tmp_path_factory):
     if os.environ.get("MUJOCO_GL") not in ("egl", "osmesa"):
         pytest.skip("the key-frames are rendered: needs libEGL (.ci/setup installs it)")
-    groups = task_eval.held_groups([_handle_group(0, "cabinet", "door_hinge", 4, 1),
-                                    _handle_group(1, "cabinet", "drawer_slide", 4, 2)])
+    # one hinge group (a drawer's re-grasp is covered by tests/sim/test_tasks.py, slow)
+    groups = task_eval.held_groups([_handle_group(0, "cabinet", "door_hinge", 6, 1)])
     out = tmp_path_factory.mktemp("task_eval")
     pols = {p: pol.make_policy(p) for p in ("oracle", "random")}
     n = task_eval.run(groups, pols, level="d", preset="strict", out_dir=out, progress=False)
@@ -38,8 +38,8 @@ def task_swept(tmp_path_factory):
 
 def test_every_trial_gets_both_stages_and_oracle_beats_random(task_swept):
     groups, pols, out, n = task_swept
-    assert n == sum(g.n > 0 for g in groups) * len(pols) == 4
-    assert [g.n for g in groups] == [4, 4]  # none pushes with the fingertips
+    assert n == sum(g.n > 0 for g in groups) * len(pols) == 2
+    assert [g.n for g in groups] == [6]  # none pushes with the fingertips
     recs = task_eval.load_records(out)
     rows = {(r["policy"], r["split"]): r for r in task_eval.summarize(recs)}
     total = sum(g.n for g in groups)
