@@ -19,6 +19,8 @@ are.
 
 from __future__ import annotations
 
+import contextlib
+import io
 import warnings
 
 import mujoco
@@ -74,7 +76,10 @@ def mesh_defect(m: mujoco.MjModel, mesh_id: int) -> str | None:
       ValueError: MuJoCo built no hull for the mesh (no geom of it collides or is paired);
         ``points_defect`` checks such a mesh's points instead.
     """
-    from mujoco.mjx._src import mesh as mjx_mesh  # pinned mujoco-mjx (pyproject)
+    # pinned mujoco-mjx (pyproject); its first import prints "Failed to import warp" lines
+    # (the optional Warp backend, never used), once per process: a converter worker's
+    with contextlib.redirect_stdout(io.StringIO()):
+        from mujoco.mjx._src import mesh as mjx_mesh
 
     if m.mesh_graphadr[mesh_id] < 0:
         raise ValueError(f"mesh {mesh_id} has no convex hull in this model (no geom of it "

@@ -116,6 +116,16 @@ def quiet_imports() -> None:
             print(line)
 
 
+def check_mjx_quietly(xml_path, record) -> dict:
+    """``crayon_jax.sim.partnet.check_mjx`` with MJX imported quietly first: the converter runs
+    it in spawned workers, each of which imports MJX afresh (a module-level function, so it
+    pickles)."""
+    quiet_imports()
+    from crayon_jax.sim.partnet import check_mjx
+
+    return check_mjx(xml_path, record)
+
+
 # -- shared flag forms ----------------------------------------------------------------------
 
 

@@ -66,7 +66,7 @@ def main(argv=None) -> int:
     )
     scene_check = None
     if not a.no_mjx_check:
-        from crayon_jax.sim.partnet import check_mjx as scene_check
+        scene_check = _cli.check_mjx_quietly
     man = convert.convert_dataset(
         a.dataset_root,
         a.out,

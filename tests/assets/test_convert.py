@@ -391,3 +391,13 @@ def test_interrupted_run_leaves_no_temp_folder(tmp_path, make_obj, monkeypatch):
     with pytest.raises(KeyboardInterrupt):
         convert.convert_dataset(ds, out, cfg, workers=1, progress=False)
     assert not list(out.glob(".tmp_*"))
+
+
+def test_convert_command_starts_quietly(tmp_path, make_obj):
+    """A converting run, MJX scene check on, prints no MJX "Failed to import warp" lines (its
+    spawned workers import MJX afresh: the hull check and the scene check used to print them)."""
+    ds, out = tmp_path / "ds", tmp_path / "out"
+    make_obj(ds, "7001")
+    r = _cli(ds, "--out", out, "--method", "parts")
+    assert r.returncode == 0, r.stderr
+    assert "warp" not in r.stdout + r.stderr, r.stdout + r.stderr
