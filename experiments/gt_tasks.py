@@ -71,13 +71,11 @@ def _search_second(key, scene, samples, prim, kept, delta, n_cand: int):
     import jax
     import numpy as np
 
-    from crayon_jax.sim import partnet
+    from crayon_jax.sim import partnet, task_gt
 
     trial = kept.trial
     k = len(delta)
-    ti = int(np.nonzero(scene.obj_qadr == scene.target_qadr)[0][0])
-    qb = np.array(trial.object_qpos, np.float32)
-    qb[:, ti] += np.asarray(delta, np.float32)
+    qb = task_gt.boundary_qpos(scene, trial.object_qpos, delta)
     signs = -np.asarray(trial.task_sign)
     carried = trial.replace(object_qpos=jax.numpy.asarray(qb), pose=kept.second,
                             task_sign=jax.numpy.asarray(signs))

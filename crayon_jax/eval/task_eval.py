@@ -66,10 +66,10 @@ def record_path(out_dir: Path, spec: str, level: str, index: int) -> Path:
     return Path(out_dir) / "task_records" / harness.slug(spec) / level / f"group_{index:05d}.json"
 
 
-def _answer(policy: pol.Policy, group: Group, scene, level: str, key) -> tuple[pol.Answer, dict]:
-    renders = harness.render_group(scene, group)
-    view = harness.make_view(group, renders, level)
-    return policy(view, key), renders
+def _answer(policy: pol.Policy, group: Group, scene, level: str, key) -> pol.Answer:
+    """The policy's answers on the group's views rendered and prompted at ``level``."""
+    view = harness.make_view(group, harness.render_group(scene, group), level)
+    return policy(view, key)
 
 
 def evaluate_task_group(group: Group, policy: pol.Policy, level: str, scene, sim, run,
@@ -91,17 +91,15 @@ def evaluate_task_group(group: Group, policy: pol.Policy, level: str, scene, sim
 
     t = group.trials
     k1, k2 = jax.random.split(key)
-    a1, _ = _answer(policy, group, scene, level, k1)
+    a1 = _answer(policy, group, scene, level, k1)
     first = t.replace(pose=harness.safe_pose(a1))
     delta = np.asarray(task_gt.boundary_delta(run, first))
     gt2 = task_gt.task_trials(scene, sim, t, TASK, first_delta=delta).second
-    ti = int(np.nonzero(scene.obj_qadr == scene.target_qadr)[0][0])
-    qb = np.array(t.object_qpos, np.float32)
-    qb[:, ti] += delta
     g2 = dataclasses.replace(group, trials=t.replace(
-        object_qpos=qb, pose=jax.tree_util.tree_map(np.asarray, gt2),
+        object_qpos=task_gt.boundary_qpos(scene, t.object_qpos, delta),
+        pose=jax.tree_util.tree_map(np.asarray, gt2),
         task_sign=-np.asarray(t.task_sign)))
-    a2, _ = _answer(policy, g2, scene, level, k2)
+    a2 = _answer(policy, g2, scene, level, k2)
     out = run(tasks.as_task_trials(first, second=harness.safe_pose(a2)))
     pred = np.stack([np.asarray(a1.reason), np.asarray(a2.reason)], 1).astype(np.int32)
     reason = np.where(pred != 0, pred, np.asarray(out.stages.reason))

@@ -14,6 +14,7 @@ import numpy as np
 
 from crayon_jax import geometry
 from crayon_jax.sim.config import SimConfig
+from crayon_jax.sim.plan import target_index
 from crayon_jax.sim.samplers import joint_id, joint_move_dir, kinematics
 from crayon_jax.sim.scene import Scene
 from crayon_jax.sim.tasks import as_task_trials, check_task
@@ -40,8 +41,7 @@ def rotate_keyframe(scene: Scene, trial: Trial, max_angle: float = MAX_ANGLE,
                          f"{scene.target_joint!r} is a {scene.target_type}")
     d = kinematics(scene, trial.object_qpos)
     jid = joint_id(scene, scene.target_qadr)
-    ti = int(np.nonzero(scene.obj_qadr == scene.target_qadr)[0][0])
-    q = trial.object_qpos[ti]
+    q = trial.object_qpos[target_index(scene)]
     lo, hi = (float(v) for v in scene.target_range)
     room = jnp.where(trial.task_sign > 0, hi - q, q - lo)
     angle = trial.task_sign * jnp.minimum(max_angle, room_frac * jnp.maximum(room, 0.0))
@@ -77,14 +77,22 @@ def regrasp_pose(scene: Scene, trial: Trial, first_delta: jax.Array) -> Pose:
     Returns:
       Pose (world frame).
     """
-    ti = int(np.nonzero(scene.obj_qadr == scene.target_qadr)[0][0])
     d0 = kinematics(scene, trial.object_qpos)
-    d1 = kinematics(scene, trial.object_qpos.at[ti].add(first_delta))
+    d1 = kinematics(scene, trial.object_qpos.at[target_index(scene)].add(first_delta))
     b = scene.target_body
     rot = d1.xmat[b] @ d0.xmat[b].T
     p2 = rot @ (trial.pose.contact - d0.xpos[b]) + d1.xpos[b]
     return Pose(contact=p2, up=rot @ trial.pose.up, forward=rot @ trial.pose.forward,
                 move_dir=joint_move_dir(scene, d1, p2, -trial.task_sign))
+
+
+def boundary_qpos(scene: Scene, object_qpos, delta) -> np.ndarray:
+    """Object joint values at pull_regrasp_push's stage boundary (host): ``object_qpos [B,
+    n_obj_q]`` with the target joint moved by ``delta [B]`` (``boundary_delta``), the others
+    unchanged, float32."""
+    q = np.array(object_qpos, np.float32)
+    q[:, target_index(scene)] += np.asarray(delta, np.float32)
+    return q
 
 
 def boundary_delta(run, trials: Trial) -> jax.Array:
