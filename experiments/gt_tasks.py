@@ -10,9 +10,10 @@ push; ``sim/tasks.py``):
    settled; rotate mixed open/close, the others pull) are run as primitives on native
    MuJoCo; the successful ones are the validated grasps (labelling by search, PROTOCOL.md
    §4); the first ``--keep`` are kept (rotate: half opening, half closing turns where there
-   are enough; the pull-then-push tasks: only held grasps, |z . M| <= ``--max-approach-cos``,
-   since a pull made by pushing the part with the fingertips, approach along M, cannot be
-   reversed with the same grasp: the hand is behind the part).
+   are enough; the pull-then-push tasks: only held grasps, unit(z) . M <=
+   ``--max-approach-cos`` (``task_gt.held_grasp``), since a pull made by pushing the part
+   with the fingertips, approach along M, cannot be reversed with the same grasp: the hand
+   is behind the part; a grasp pulled straight back, z . M near -1, is kept).
 2. Each kept grasp gets the task's GT second key-frame (``sim/task_gt.py``: from the joint;
    the re-grasp pose from where the part is once the hand has let go) and runs as the
    task on native MuJoCo: **GT success** = the fraction of kept grasps whose task succeeds
@@ -57,42 +58,6 @@ def _counts(names) -> dict[str, int]:
     return out
 
 
-def _search_second(key, scene, samples, prim, kept, delta, n_cand: int):
-    """pull_regrasp_push's second key-frames by search (PROTOCOL.md §4 labelling by search).
-
-    Per kept task trial: the carried grasp (``kept.second``, from ``task_gt.regrasp_pose``) if
-    it succeeds as a push primitive from the stage-boundary state (target joint + ``delta``),
-    else the first of ``n_cand`` surface-sampled poses there that does, else the carried
-    grasp. ``prim`` is the native primitive rollout of the scene.
-
-    Returns:
-      (second Pose ``[K]``, found ``[K]``: 0 carried, j > 0 the j-th sample, -1 none).
-    """
-    import jax
-    import numpy as np
-
-    from crayon_jax.sim import partnet, task_gt
-
-    trial = kept.trial
-    k = len(delta)
-    qb = task_gt.boundary_qpos(scene, trial.object_qpos, delta)
-    signs = -np.asarray(trial.task_sign)
-    carried = trial.replace(object_qpos=jax.numpy.asarray(qb), pose=kept.second,
-                            task_sign=jax.numpy.asarray(signs))
-    ok_c = np.asarray(prim(carried).success)
-    cands = partnet.surface_trials_at(key, scene, samples, np.repeat(qb, n_cand, 0),
-                                      np.repeat(signs, n_cand))
-    ok_s = np.asarray(prim(cands).success).reshape(k, n_cand)
-    first = np.argmax(ok_s, axis=1)
-    found = np.where(ok_c, 0, np.where(ok_s.any(1), first + 1, -1))
-    pick = np.arange(k) * n_cand + first
-    use = (found > 0)[:, None]
-    second = jax.tree_util.tree_map(
-        lambda c, s: jax.numpy.asarray(np.where(use, np.asarray(s)[pick], np.asarray(c))),
-        kept.second, cands.pose)
-    return second, found
-
-
 def main(argv=None) -> dict:
     p = _cli.Parser(description="GT success of rotate / pull_push; MJX vs native")
     p.add_argument("--assets", default="mjcf_assets", help="converted objects (crayon-convert)")
@@ -108,13 +73,14 @@ def main(argv=None) -> dict:
     p.add_argument("--mjx-ids", default="", help="objects also run on MJX (comma-separated)")
     p.add_argument("--mjx-trials", type=int, default=8, help="task trials per MJX scene")
     p.add_argument("--max-approach-cos", type=float, default=0.5,
-                   help="pull_push: keep validated grasps with |z . M| <= this (held grasps)")
+                   help="pull_push, pull_regrasp_push: keep validated grasps with "
+                        "unit(z) . M <= this (held grasps, task_gt.held_grasp)")
     p.add_argument("--second", choices=("search", "carried"), default="search",
                    help="pull_regrasp_push's second key-frame: carried = stage 1's grasp "
                         "carried by the part to the stage boundary; search = that grasp if it "
                         "pushes the part back as a primitive from the boundary state, else the "
                         "first of --second-candidates surface samples there that does")
-    p.add_argument("--second-candidates", type=int, default=16,
+    p.add_argument("--second-candidates", type=int, default=64,
                    help="surface-sampled second key-frames tried per trial (--second search)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--device", default="cpu-2core", help="device label written to the JSON")
@@ -181,11 +147,9 @@ def main(argv=None) -> dict:
                 if task != "rotate":
                     # held grasps only: a pull made by pushing the part with the fingertips
                     # (approach along M) cannot be reversed by moving back (module doc)
-                    z = np.asarray(cand.pose.up)
-                    z = z / np.linalg.norm(z, axis=1, keepdims=True)
-                    held = np.abs(np.sum(z * np.asarray(cand.pose.move_dir), 1))
-                    row["grasps_ok_not_held"] = int((ok & (held > a.max_approach_cos)).sum())
-                    ok = ok & (held <= a.max_approach_cos)
+                    held = task_gt.held_grasp(cand.pose, a.max_approach_cos)
+                    row["grasps_ok_not_held"] = int((ok & ~held).sum())
+                    ok = ok & held
                     idx = np.nonzero(ok)[0][: a.keep]
                 else:  # open and close turns in equal shares where the grasps allow
                     half = [np.nonzero(ok & (sign == s))[0] for s in (1.0, -1.0)]
@@ -205,9 +169,11 @@ def main(argv=None) -> dict:
                     continue
                 kept = jax.tree_util.tree_map(lambda x, i=idx: x[i], all_tt)
                 if task == "pull_regrasp_push" and a.second == "search":
-                    second, found = _search_second(jax.random.fold_in(key, 1), sc, samples,
-                                                   prim, kept, fd[idx], a.second_candidates)
-                    kept = kept.replace(second=second)
+                    second, found = task_gt.search_second(
+                        jax.random.fold_in(key, 1), sc, samples, prim, kept.trial,
+                        kept.second, fd[idx], a.second_candidates)
+                    kept = kept.replace(second=jax.tree_util.tree_map(jax.numpy.asarray,
+                                                                      second))
                     row.update(second_carried=int((found == 0).sum()),
                                second_searched=int((found > 0).sum()),
                                second_none=int((found < 0).sum()))

@@ -38,6 +38,12 @@ def main(argv=None) -> dict:
     p.add_argument("--splits", default="test_seen,test_unseen", help="only these splits")
     p.add_argument("--max-groups", type=int, default=0, help="at most this many groups (0: all)")
     p.add_argument("--batch", type=int, default=32, help="VLA rows per call")
+    p.add_argument("--second", choices=("search", "carried"), default="search",
+                   help="key-frame 2's GT prompt: the stage-1 GT grasp carried to the "
+                        "boundary state (carried), or that grasp if it pushes the part back "
+                        "there, else the first surface sample that does (search)")
+    p.add_argument("--second-candidates", type=int, default=16,
+                   help="surface samples tried per trial by --second search")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--device", default="cpu-2core", help="device label written to the output")
     p.add_argument("--out", default="runs/eval_tasks")
@@ -73,16 +79,21 @@ def main(argv=None) -> dict:
     except (OSError, subprocess.CalledProcessError):
         git = "unknown"
     t0 = time.time()
-    ran = task_eval.run(held, policies, level=a.level, preset=a.preset, out_dir=out,
-                        assets_root=a.assets, seed=a.seed)
+    try:
+        ran = task_eval.run(held, policies, level=a.level, preset=a.preset, out_dir=out,
+                            assets_root=a.assets, seed=a.seed, second=a.second,
+                            second_candidates=a.second_candidates)
+    except ValueError as e:  # --second search on a trial set without mesh hulls
+        _cli.fail(f"{e}; use --second carried for fixture trial sets")
     keep = {g.index for g in held}
     recs = [r for r in task_eval.load_records(out)
-            if r["group"] in keep and r["policy"] in policies and r["level"] == a.level]
+            if r["group"] in keep and r["policy"] in policies and r["level"] == a.level
+            and r.get("second", "carried") == a.second]
     rows = task_eval.summarize(recs)
     meta = dict(command="crayon-jax eval-tasks " + " ".join(sys.argv[2:] if argv is None
                                                               else argv),
                 date=datetime.date.today().isoformat(), device=a.device, host=platform.node(),
-                git=git, preset=a.preset, level=a.level, groups=len(held),
+                git=git, preset=a.preset, level=a.level, second=a.second, groups=len(held),
                 trials_in_groups=sum(g.n for g in groups), trials_held=sum(g.n for g in held),
                 runs=ran, wall_s=round(time.time() - t0))
     write_atomic(out / "rows_tasks.json", json.dumps(dict(meta=meta, rows=rows), indent=1)

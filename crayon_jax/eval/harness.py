@@ -194,6 +194,16 @@ def run_rollouts(programs: Programs, trials: Trial, batch_size: int) -> dict[str
     return outs
 
 
+def policy_key(seed: int, group_index: int, spec: str, level: str) -> jax.Array:
+    """The PRNG key a policy answers a group with.
+
+    Keyed by (group, spec, level), not by the position in a sweep's to-do list: a resumed
+    sweep, or one with other policies beside, draws the same random answers.
+    """
+    key = jax.random.fold_in(jax.random.PRNGKey(seed), group_index)
+    return jax.random.fold_in(key, zlib.crc32(f"{spec}|{level}".encode()) & 0x7FFFFFFF)
+
+
 def safe_pose(ans: pol.Answer) -> Pose:
     """NaN answers become a finite dummy pose (the rollout parks non-finite poses anyway; the
     prediction-stage reason overrides the outcome)."""
@@ -241,15 +251,11 @@ def evaluate_group(group: Group, policies: dict[str, pol.Policy], levels: tuple[
     info.update(rendered=True, render_s=time.perf_counter() - t0)
     views = {}
     answers = []
-    key = jax.random.fold_in(jax.random.PRNGKey(seed), group.index)
     t1 = time.perf_counter()
     for spec, lv in todo:
         if lv not in views:
             views[lv] = make_view(group, renders, lv)
-        # keyed by (spec, level), not by the position in ``todo``: a resumed sweep, or one with
-        # other policies beside, draws the same random answers
-        answers.append(policies[spec](views[lv], jax.random.fold_in(
-            key, zlib.crc32(f"{spec}|{lv}".encode()) & 0x7FFFFFFF)))
+        answers.append(policies[spec](views[lv], policy_key(seed, group.index, spec, lv)))
     info["policy_s"] = time.perf_counter() - t1
     t = group.trials
     k = len(todo)

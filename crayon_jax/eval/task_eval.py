@@ -11,8 +11,11 @@ prompt level and that step's question:
    depend on the second key-frame, so this is the state the full rollout reaches too
    (``task_gt.boundary_delta``).
 3. Key-frame 2: the scene rendered at that state from the same camera; its GT pose is the
-   trial's GT grasp carried by the part to that state (``task_gt.regrasp_pose``), asked with
-   the reversed sign -> policy -> pose 2.
+   trial's GT grasp carried by the part to that state (``task_gt.regrasp_pose``) and, with
+   ``second="search"`` (default), validated there: kept if it pushes the part back as a
+   primitive, else replaced by the first of 16 surface samples that does
+   (``task_gt.search_second``, the labelling by search that made key-frame 1's GT), asked
+   with the reversed sign -> policy -> pose 2.
 4. The task runs with both poses -> ``TaskOutcome``; success = both stages (strict rule per
    stage). A prediction-stage failure (``unparsed``, ``off_object``, ``no_depth``) of either
    key-frame fails the trial with that reason; nothing is dropped.
@@ -20,17 +23,15 @@ prompt level and that step's question:
 The trials are the trial set's GT poses that do not move the part by pushing it with the
 fingertips (``held_groups``: unit(z) . M <= 0.5): such a stage 1 (approach along M) cannot
 be reversed with the same grasp, while a pull straight back from a grasp (z . M near -1, a
-handle) is reversed by pushing. (``experiments/gt_tasks.py`` keeps |z . M| <= 0.5, which also
-drops those pull-backs.) Records are written per
-(policy, level, group) as JSON, atomically; a rerun skips finished ones. ``summarize`` pools
-them per split with Wilson 95 % intervals.
+handle) is reversed by pushing; ``experiments/gt_tasks.py`` keeps the same grasps. Records
+are written per (policy, level, group) as JSON, atomically; a rerun skips finished ones.
+``summarize`` pools them per split with Wilson 95 % intervals.
 """
 
 from __future__ import annotations
 
 import dataclasses
 import json
-import zlib
 from pathlib import Path
 
 import jax
@@ -42,28 +43,29 @@ from crayon_jax.eval import harness
 from crayon_jax.eval import policies as pol
 from crayon_jax.eval.metrics import wilson_interval
 from crayon_jax.eval.trialset import Group
+from crayon_jax.sim import task_gt
 
 TASK = "pull_regrasp_push"
-MAX_APPROACH_COS = 0.5
 
 
-def held_groups(groups: list[Group], max_cos: float = MAX_APPROACH_COS) -> list[Group]:
+def held_groups(groups: list[Group], max_cos: float = task_gt.MAX_APPROACH_COS
+                ) -> list[Group]:
     """The groups with only their GT poses that do not push with the fingertips
-    (unit(z) . M <= ``max_cos``, module doc), same order."""
+    (``task_gt.held_grasp``: unit(z) . M <= ``max_cos``), same order."""
     out = []
     for g in groups:
-        up = np.asarray(g.trials.pose.up, np.float64)
-        up = up / np.maximum(np.linalg.norm(up, axis=1, keepdims=True), 1e-12)
-        keep = np.sum(up * np.asarray(g.trials.pose.move_dir), 1) <= max_cos
+        keep = task_gt.held_grasp(g.trials.pose, max_cos)
         out.append(dataclasses.replace(
             g, trials=jax.tree_util.tree_map(lambda x, k=keep: np.asarray(x)[k], g.trials),
             robust_frac=np.asarray(g.robust_frac)[keep], view=np.asarray(g.view)[keep]))
     return out
 
 
-def record_path(out_dir: Path, spec: str, level: str, index: int) -> Path:
-    """Where the task records of (policy, level, group) live."""
-    return Path(out_dir) / "task_records" / harness.slug(spec) / level / f"group_{index:05d}.json"
+def record_path(out_dir: Path, spec: str, level: str, index: int, second: str = "search"
+                ) -> Path:
+    """Where the task records of (policy, level, group) live, per key-frame-2 GT mode."""
+    return (Path(out_dir) / "task_records" / second / harness.slug(spec) / level
+            / f"group_{index:05d}.json")
 
 
 def _answer(policy: pol.Policy, group: Group, scene, level: str, key) -> pol.Answer:
@@ -72,29 +74,40 @@ def _answer(policy: pol.Policy, group: Group, scene, level: str, key) -> pol.Ans
     return policy(view, key)
 
 
+SECOND_MODES = ("search", "carried")
+SECOND_CANDIDATES = 16  # surface samples tried per trial by the key-frame-2 GT search
+
+
 def evaluate_task_group(group: Group, policy: pol.Policy, level: str, scene, sim, run,
-                        key: jax.Array) -> dict:
+                        key: jax.Array, search=None) -> dict:
     """Both key-frames of every trial of one group (module doc), scored.
 
     Args:
       group: a stored trial-set group (its trials are key-frame 1); policy: a Policy;
       level: prompt level; scene: the group's finger-gripper Scene; sim: the preset's
       SimConfig; run: the scene's ``native.make_native_task_rollout_fn(scene, preset,
-      TASK)``; key: PRNG key.
+      TASK)``; key: PRNG key; search: ``None`` (key-frame 2's GT = the carried grasp) or
+      ``(prim, samples, n_cand)`` for ``task_gt.search_second`` (the scene's native primitive
+      rollout, its target link's surface samples, candidates per trial).
 
     Returns:
       host arrays: ``success [N]``, ``stage_success [N, 2]``, ``stage_reason [N, 2]`` (int,
       prediction-stage reasons override), ``joint_delta [N, 2]``, ``boundary_delta [N]``,
-      ``pred_reason [N, 2]``.
+      ``pred_reason [N, 2]``, ``second_found [N]`` (``task_gt.search_second``; 0 with no
+      search).
     """
-    from crayon_jax.sim import task_gt, tasks
+    from crayon_jax.sim import tasks
 
     t = group.trials
-    k1, k2 = jax.random.split(key)
+    k1, k2, k3 = jax.random.split(key, 3)
     a1 = _answer(policy, group, scene, level, k1)
     first = t.replace(pose=harness.safe_pose(a1))
     delta = np.asarray(task_gt.boundary_delta(run, first))
     gt2 = task_gt.task_trials(scene, sim, t, TASK, first_delta=delta).second
+    found = np.zeros(len(delta), np.int32)
+    if search is not None:
+        prim, samples, n_cand = search
+        gt2, found = task_gt.search_second(k3, scene, samples, prim, t, gt2, delta, n_cand)
     g2 = dataclasses.replace(group, trials=t.replace(
         object_qpos=task_gt.boundary_qpos(scene, t.object_qpos, delta),
         pose=jax.tree_util.tree_map(np.asarray, gt2),
@@ -106,35 +119,50 @@ def evaluate_task_group(group: Group, policy: pol.Policy, level: str, scene, sim
     stage_ok = np.asarray(out.stages.success) & (pred == 0)
     return dict(success=stage_ok.all(1), stage_success=stage_ok, stage_reason=reason,
                 joint_delta=np.asarray(out.stages.joint_delta), boundary_delta=delta,
-                pred_reason=pred)
+                pred_reason=pred, second_found=found)
 
 
 def run(groups: list[Group], policies: dict[str, pol.Policy], *, level: str, preset: str,
-        out_dir: str | Path, assets_root=None, seed: int = 0, progress: bool = True) -> int:
+        out_dir: str | Path, assets_root=None, seed: int = 0, second: str = "search",
+        second_candidates: int = SECOND_CANDIDATES, progress: bool = True) -> int:
     """Evaluates every (policy, group) that has no record yet; returns how many it ran.
 
     Each group's scene and task program are built once for all policies; records are JSON
-    files (``record_path``) written atomically.
-    """
-    from crayon_jax.sim import config, native
+    files (``record_path``) written atomically. ``second``: key-frame 2's GT prompt is the
+    stage-1 GT grasp carried to the boundary state (``carried``) or, with ``search``, that
+    grasp if it pushes the part back there, else the first of ``second_candidates`` surface
+    samples that does (``task_gt.search_second``; the scene's target link needs mesh hulls,
+    as converted objects have).
 
+    Raises:
+      ValueError: unknown ``second``, or ``search`` on a scene without mesh hulls.
+    """
+    from crayon_jax.sim import config, native, partnet
+
+    if second not in SECOND_MODES:
+        raise ValueError(f"second={second!r}: use one of {', '.join(SECOND_MODES)}")
     out_dir = Path(out_dir)
     proto = config.get_preset(preset)
     done = 0
     for gi, g in enumerate(groups):
-        todo = [s for s in policies if not record_path(out_dir, s, level, g.index).is_file()]
+        todo = [s for s in policies
+                if not record_path(out_dir, s, level, g.index, second).is_file()]
         if not todo or g.n == 0:
             continue
         scene = harness.scene_of(g, assets_root)
         task_run = native.make_native_task_rollout_fn(scene, proto, TASK)
+        search = None
+        if second == "search":
+            search = (native.make_native_rollout_fn(scene, proto),
+                      partnet.link_surface_samples(scene, seed=seed), second_candidates)
         for spec in todo:
-            key = jax.random.fold_in(jax.random.PRNGKey(seed), zlib.crc32(
-                f"{spec}|{level}|{g.index}".encode()) & 0x7FFFFFFF)
-            r = evaluate_task_group(g, policies[spec], level, scene, proto.sim, task_run, key)
-            rec = dict(policy=spec, level=level, preset=preset, task=TASK, group=g.index,
-                       object=g.object_id, category=g.category, joint=g.joint, split=g.split,
-                       **{k: np.asarray(v).tolist() for k, v in r.items()})
-            fileio.write_json(record_path(out_dir, spec, level, g.index), rec)
+            key = harness.policy_key(seed, g.index, spec, level)
+            r = evaluate_task_group(g, policies[spec], level, scene, proto.sim, task_run, key,
+                                    search=search)
+            rec = dict(policy=spec, level=level, preset=preset, task=TASK, second=second,
+                       group=g.index, object=g.object_id, category=g.category, joint=g.joint,
+                       split=g.split, **{k: np.asarray(v).tolist() for k, v in r.items()})
+            fileio.write_json(record_path(out_dir, spec, level, g.index, second), rec)
             done += 1
         if progress:
             print(f"[{gi + 1}/{len(groups)}] {g.object_id} {g.category} {g.joint}: "
@@ -145,7 +173,7 @@ def run(groups: list[Group], policies: dict[str, pol.Policy], *, level: str, pre
 def load_records(out_dir: str | Path) -> list[dict]:
     """Every task record under ``out_dir``."""
     return [json.loads(p.read_text()) for p in
-            sorted((Path(out_dir) / "task_records").glob("*/*/group_*.json"))]
+            sorted((Path(out_dir) / "task_records").glob("*/*/*/group_*.json"))]
 
 
 def summarize(records: list[dict]) -> list[dict]:
@@ -153,9 +181,10 @@ def summarize(records: list[dict]) -> list[dict]:
     95 % intervals, and the reasons of failed trials (first failed stage's)."""
     rows: dict[tuple, dict] = {}
     for r in records:
-        key = (r["policy"], r["level"], r["split"])
-        row = rows.setdefault(key, dict(policy=key[0], level=key[1], split=key[2], trials=0,
-                                        success=0, stage1=0, stage2=0, reasons={}))
+        key = (r["policy"], r["level"], r["split"], r.get("second", "carried"))
+        row = rows.setdefault(key, dict(policy=key[0], level=key[1], split=key[2],
+                                        second=key[3], trials=0, success=0, stage1=0,
+                                        stage2=0, reasons={}))
         succ = np.asarray(r["success"], bool)
         st = np.asarray(r["stage_success"], bool).reshape(-1, 2)
         reason = np.asarray(r["stage_reason"]).reshape(-1, 2)
@@ -174,18 +203,19 @@ def summarize(records: list[dict]) -> list[dict]:
             row[f + "_rate"] = row[f] / n if n else None
             row[f + "_wilson95"] = list(wilson_interval(row[f], n))
         out.append(row)
-    return sorted(out, key=lambda r: (r["split"], r["policy"], r["level"]))
+    return sorted(out, key=lambda r: (r["split"], r["policy"], r["level"], r["second"]))
 
 
 def markdown(rows: list[dict]) -> str:
     """The summary as a markdown table."""
-    lines = ["| split | policy | level | trials | task success [95 %] | stage 1 | stage 2 | "
-             "failures |", "|---|---|---|---|---|---|---|---|"]
+    lines = ["| split | policy | level | key-frame 2 GT | trials | task success [95 %] | "
+             "stage 1 | stage 2 | failures |", "|---|---|---|---|---|---|---|---|---|"]
     for r in rows:
         lo, hi = r["success_wilson95"]
         reasons = ", ".join(f"{k} {v}" for k, v in sorted(r["reasons"].items(),
                                                          key=lambda kv: -kv[1]))
-        lines.append(f"| {r['split']} | {r['policy']} | {r['level']} | {r['trials']} | "
+        lines.append(f"| {r['split']} | {r['policy']} | {r['level']} | {r['second']} | "
+                     f"{r['trials']} | "
                      f"{r['success_rate']:.2f} [{lo:.2f}, {hi:.2f}] | {r['stage1_rate']:.2f} | "
                      f"{r['stage2_rate']:.2f} | {reasons} |")
     return "\n".join(lines) + "\n"

@@ -30,6 +30,7 @@ from crayon_jax.sim.plan import (
     control_sequence,
     initial_qpos,
     make_plan,
+    target_index,
     validate_trials,
     weld_data,
 )
@@ -232,7 +233,7 @@ def make_native_rollout_fn(scene: Scene, protocol: Preset, threads: int | None =
     def finish(trial, plan, meas):
         return score(scene, sim, rule, trial, plan, meas)
 
-    ti = int(np.nonzero(scene.obj_qadr == scene.target_qadr)[0][0])
+    ti = target_index(scene)
 
     def rollout(trials: Trial) -> Outcome:
         validate_trials(scene, trials)

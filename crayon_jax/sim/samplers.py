@@ -13,6 +13,7 @@ from mujoco import mjx
 
 from crayon_jax import geometry
 from crayon_jax.sim.fixtures import HandleInfo
+from crayon_jax.sim.plan import target_index
 from crayon_jax.sim.scene import Scene
 from crayon_jax.types import Pose, Trial
 
@@ -42,7 +43,7 @@ def qpos_bounds(scene: Scene) -> tuple[np.ndarray, int, float, float]:
     m = scene.mj_model
     lo = np.array([m.jnt_range[joint_id(scene, a)][0] for a in scene.obj_qadr])
     lo_t, hi_t = scene.target_range
-    ti = int(np.nonzero(scene.obj_qadr == scene.target_qadr)[0][0])
+    ti = target_index(scene)
     return lo, ti, float(lo_t), float(hi_t - lo_t)
 
 

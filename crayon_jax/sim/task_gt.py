@@ -24,6 +24,28 @@ MAX_ANGLE = 0.4  # rad: the contact point of a 0.37 m door travels the primitive
 ROOM_FRAC = 0.8  # of the way to the joint limit in the task's sign, at most
 
 
+MAX_APPROACH_COS = 0.5  # held grasps: unit(z) . M at most this (``held_grasp``)
+
+
+def held_grasp(pose: Pose, max_cos: float = MAX_APPROACH_COS) -> np.ndarray:
+    """Which contact poses hold the part rather than push it with the fingertips.
+
+    A pull made by pushing the part with the fingertips (approach z along M, unit(z) . M
+    near 1: the hand is behind the part) cannot be reversed with the same grasp; a grasp
+    pulled straight back (z . M near -1, a handle) or sideways is.
+
+    Args:
+      pose: contact poses ``[N]`` (``up`` = approach z, ``move_dir`` = M).
+      max_cos: largest unit(z) . M kept.
+
+    Returns:
+      bool ``[N]``: unit(z) . M <= ``max_cos``.
+    """
+    z = np.asarray(pose.up, np.float64).reshape(-1, 3)
+    z = z / np.maximum(np.linalg.norm(z, axis=1, keepdims=True), 1e-12)
+    return np.sum(z * np.asarray(pose.move_dir, np.float64).reshape(-1, 3), 1) <= max_cos
+
+
 def rotate_keyframe(scene: Scene, trial: Trial, max_angle: float = MAX_ANGLE,
                     room_frac: float = ROOM_FRAC) -> RotationKeyFrame:
     """GT rotation of one (unbatched) trial: about the target hinge, in the task's sign.
@@ -107,6 +129,50 @@ def boundary_delta(run, trials: Trial) -> jax.Array:
         or ``native.make_native_task_rollout_fn``); trials: batched first key-frames.
     """
     return run(as_task_trials(trials, second=trials.pose)).stages.joint_delta[:, 0]
+
+
+def search_second(key: jax.Array, scene: Scene, samples, prim, trials: Trial, carried: Pose,
+                  delta, n_cand: int) -> tuple[Pose, np.ndarray]:
+    """pull_regrasp_push's second key-frames by search (PROTOCOL.md §4 labelling by search).
+
+    Per trial: the carried grasp (``carried``, from ``regrasp_pose``) if it succeeds as a
+    push primitive from the stage-boundary state (target joint + ``delta``, reversed sign),
+    else the first of ``n_cand`` surface-sampled poses there that does, else the carried
+    grasp.
+
+    Args:
+      key: PRNG key; scene: the trials' scene; samples: its target link's
+        ``partnet.SurfaceSamples``; prim: the scene's native primitive rollout
+        (``native.make_native_rollout_fn``); trials: first key-frames ``[K]`` (their object
+        state at t = 0 and task sign); carried: carried grasps ``[K]``; delta: joint change
+        to the boundary ``[K]`` (``boundary_delta``); n_cand: surface samples per trial.
+
+    Returns:
+      (second Pose ``[K]`` as host arrays, found ``[K]``: 0 the carried grasp, j > 0 the j-th
+      sample, -1 none).
+    """
+    from crayon_jax.sim import partnet
+
+    qb = boundary_qpos(scene, trials.object_qpos, delta)
+    signs = -np.asarray(trials.task_sign, np.float32)
+    carried = jax.tree_util.tree_map(np.asarray, carried)
+    ok_c = np.asarray(prim(trials.replace(object_qpos=jnp.asarray(qb), pose=carried,
+                                          task_sign=jnp.asarray(signs))).success)
+    found = np.where(ok_c, 0, -1)
+    miss = np.nonzero(~ok_c)[0]  # only these are searched
+    if n_cand < 1 or not len(miss):
+        return carried, found
+    cands = partnet.surface_trials_at(key, scene, samples, np.repeat(qb[miss], n_cand, 0),
+                                      np.repeat(signs[miss], n_cand))
+    ok_s = np.asarray(prim(cands).success).reshape(len(miss), n_cand)
+    hit = ok_s.any(1)
+    found[miss[hit]] = np.argmax(ok_s[hit], axis=1) + 1
+    pick = np.arange(len(miss))[hit] * n_cand + found[miss[hit]] - 1
+    second = jax.tree_util.tree_map(np.copy, carried)
+    for c, s in zip(jax.tree_util.tree_leaves(second), jax.tree_util.tree_leaves(cands.pose),
+                    strict=True):
+        c[miss[hit]] = np.asarray(s)[pick]
+    return second, found
 
 
 def task_trials(scene: Scene, sim: SimConfig, trials: Trial, task: str,

@@ -32,7 +32,11 @@ def task_swept(tmp_path_factory):
     groups = task_eval.held_groups([_handle_group(0, "cabinet", "door_hinge", 6, 1)])
     out = tmp_path_factory.mktemp("task_eval")
     pols = {p: pol.make_policy(p) for p in ("oracle", "random")}
-    n = task_eval.run(groups, pols, level="d", preset="strict", out_dir=out, progress=False)
+    # fixture boxes have no mesh hulls to search key-frame 2 on: the carried GT grasp
+    with pytest.raises(ValueError, match="no mesh hulls"):
+        task_eval.run(groups, pols, level="d", preset="strict", out_dir=out, progress=False)
+    n = task_eval.run(groups, pols, level="d", preset="strict", out_dir=out, progress=False,
+                      second="carried")
     return groups, pols, out, n
 
 
@@ -57,8 +61,10 @@ def test_every_trial_gets_both_stages_and_oracle_beats_random(task_swept):
         assert np.all((np.asarray(r["stage_reason"]) == REASON_ID["ok"]) == st)
     # a rerun finds every record and runs nothing
     assert task_eval.run(groups, pols, level="d", preset="strict", out_dir=out,
-                         progress=False) == 0
-    assert "| oracle | d |" in task_eval.markdown(task_eval.summarize(recs))
+                         progress=False, second="carried") == 0
+    assert "| oracle | d | carried |" in task_eval.markdown(task_eval.summarize(recs))
+    with pytest.raises(ValueError, match="second='nearest'"):
+        task_eval.run(groups, pols, level="d", preset="strict", out_dir=out, second="nearest")
 
 
 def test_second_key_frame_is_the_gt_grasp_where_the_part_is(task_swept):

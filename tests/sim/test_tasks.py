@@ -12,7 +12,7 @@ from sim_helpers import take
 from crayon_jax.constants import REASON_ID, REASONS
 from crayon_jax.sim import config, fixtures, hand, native, samplers, task_gt, tasks
 from crayon_jax.sim import plan as trial_plan
-from crayon_jax.types import Outcome
+from crayon_jax.types import Outcome, Pose
 
 PROTO = config.get_preset("strict")
 SIM = PROTO.sim
@@ -229,6 +229,18 @@ def _stage(success, reason):
                    settled=jnp.array(True), valid=jnp.array(True))
 
 
+def test_held_grasp_hand_worked():
+    """unit(z) . M <= 0.5 holds: behind the part (z = M) no, pulled back (z = -M) or
+    sideways yes; z need not be unit; cos 0.49 kept, 0.51 not."""
+    z = np.array([[0, 0, 2], [0, 0, -1], [1, 0, 0], [1, 1, 0],
+                  [0.49, np.sqrt(1 - 0.49 ** 2), 0], [0.51, np.sqrt(1 - 0.51 ** 2), 0]])
+    m = np.array([[0, 0, 1], [0, 0, 1], [0, 1, 0], [1, 0, 0], [1, 0, 0], [1, 0, 0]], float)
+    pose = Pose(contact=np.zeros((6, 3)), up=z, forward=np.zeros((6, 3)), move_dir=m)
+    np.testing.assert_array_equal(task_gt.held_grasp(pose),
+                                  [False, True, True, False, True, False])
+    np.testing.assert_array_equal(task_gt.held_grasp(pose, max_cos=1.0), [True] * 6)
+
+
 def test_combine_stages_reports_the_first_failure():
     ok, bad1, bad2 = _stage(True, "ok"), _stage(False, "no_motion"), _stage(False,
                                                                            "wrong_direction")
@@ -344,6 +356,44 @@ def test_tasks_on_converted_objects_agree(ci_converted):
         agree, total = agree + int(succ.sum()), total + len(succ)
         assert np.asarray(nat.success).any(), (oid, _reasons(nat.stages.reason))
     assert agree >= total - 1 and total >= 12, (agree, total)
+
+
+def test_search_second_keeps_the_carried_grasp_or_finds_one_that_pushes_back(ci_converted):
+    """task_gt.search_second on microwave 7221's door: the carried grasp where it pushes
+    back from the boundary state (found 0), else a surface sample that does (found j > 0,
+    rerun here as a primitive: it succeeds), else the carried grasp (found -1)."""
+    from crayon_jax.sim import partnet
+
+    root, _ = ci_converted
+    sc = partnet.object_scene(partnet.load_asset(root, "7221"), "joint_0")
+    smp = partnet.link_surface_samples(sc, n=512)
+    prim = native.make_native_rollout_fn(sc, PROTO)
+    cand = partnet.surface_trials(jax.random.PRNGKey(3), sc, smp, 64, task="pull")
+    ok = np.nonzero(np.asarray(prim(cand).success))[0][:4]
+    assert len(ok) >= 3, len(ok)
+    first = take(cand, ok)
+    run = native.make_native_task_rollout_fn(sc, PROTO, "pull_regrasp_push")
+    delta = np.asarray(task_gt.boundary_delta(run, first))
+    assert np.all(delta > 0.02), delta  # the door was pulled open
+    carried = task_gt.task_trials(sc, SIM, first, "pull_regrasp_push", first_delta=delta).second
+    qb = task_gt.boundary_qpos(sc, first.object_qpos, delta)
+    back = lambda pose: np.asarray(prim(first.replace(  # noqa: E731
+        object_qpos=jnp.asarray(qb), pose=jax.tree_util.tree_map(jnp.asarray, pose),
+        task_sign=-first.task_sign)).success)
+    second, found = task_gt.search_second(jax.random.PRNGKey(1), sc, smp, prim, first,
+                                          carried, delta, 16)
+    ok_c = back(carried)
+    np.testing.assert_array_equal(found == 0, ok_c)
+    np.testing.assert_array_equal(back(second)[found >= 0], True)
+    # carried grasps 0.5 m off the part never push: every trial is searched
+    off = carried.replace(contact=np.asarray(carried.contact) + [0.0, 0.0, 0.5])
+    second, found = task_gt.search_second(jax.random.PRNGKey(1), sc, smp, prim, first,
+                                          off, delta, 16)
+    assert np.all(found != 0) and np.any(found > 0), found
+    s_ok = back(second)
+    np.testing.assert_array_equal(s_ok, found > 0)
+    np.testing.assert_array_equal(np.asarray(second.contact)[found < 0],
+                                  np.asarray(off.contact)[found < 0])
 
 
 def test_native_task_step_loop_equals_rollout_path():
