@@ -420,11 +420,51 @@ def interpolate_rotation(r0: jax.Array, r1: jax.Array, a: jax.Array) -> jax.Arra
     Returns:
       ``[..., 3, 3]`` (e.g. r0 = I, r1 = 90 deg about z, a = 0.5: 45 deg about z).
     """
-    q = mat_to_quat(r0.T @ r1)
+    axis, angle = rotation_axis_angle(r0.T @ r1)
+    return r0 @ axis_angle_matrix(axis, jnp.asarray(a) * angle)
+
+
+def rotation_axis_angle(rot: jax.Array) -> tuple[jax.Array, jax.Array]:
+    """Axis and angle of a rotation ``[3, 3]``: unit axis ``[3]``, angle in [0, pi] ``[]``.
+
+    From its quaternion (w >= 0); the axis is +z where the angle is ~0 (any axis would do).
+    """
+    q = mat_to_quat(rot)
     s = jnp.linalg.norm(q[1:])
     angle = 2.0 * jnp.arctan2(s, q[0])
     axis = jnp.where(s > 1e-9, q[1:] / jnp.maximum(s, 1e-9), jnp.array([0.0, 0.0, 1.0]))
-    return r0 @ axis_angle_matrix(axis, jnp.asarray(a) * angle)
+    return axis, angle
+
+
+def rotation_between_poses(p1: jax.Array, z1: jax.Array, y1: jax.Array, p2: jax.Array,
+                           z2: jax.Array, y2: jax.Array) -> tuple[jax.Array, jax.Array,
+                                                                  jax.Array]:
+    """The rigid turn that takes gripper pose 1 to gripper pose 2 (one pose pair).
+
+    The hand frames are ``gripper_rotation(z, y)``; the turn is ``R = R2 R1^T`` (so
+    ``R R1 = R2``) about a line through ``pivot``: ``R (p1 - pivot) + pivot = p2`` solved in
+    the least-squares sense, since only the part of ``p2 - R p1`` across the axis can come
+    from a turn (the part along it is dropped). The pivot returned is the axis point nearest
+    ``p1``; where the angle is below 1e-4 rad the axis is undetermined and the pivot is p1.
+
+    Args:
+      p1, z1, y1: contact point, approach z and finger axis y of pose 1 ``[3]`` (world).
+      p2, z2, y2: the same of pose 2 ``[3]``.
+
+    Returns:
+      (unit axis ``[3]``, pivot ``[3]``, angle ``[]`` in [0, pi], right-handed about axis).
+    """
+    r1, _ = gripper_rotation(z1, y1)
+    r2, _ = gripper_rotation(z2, y2)
+    rot = r2 @ r1.T
+    axis, angle = rotation_axis_angle(rot)
+    # (I - R) c = p2 - R p1: (I - R) is invertible across the axis; along it, c is free
+    a = jnp.eye(3) - rot
+    b = p2 - rot @ p1
+    c = jnp.linalg.pinv(a, rtol=1e-6) @ b
+    c = c + axis * jnp.dot(p1 - c, axis)
+    turned = angle > 1e-4
+    return axis, jnp.where(turned, c, p1), angle
 
 
 def perturb_pose(key: jax.Array, pose: Pose, distance: float, angle: float) -> Pose:

@@ -13,7 +13,10 @@ push; ``sim/tasks.py``):
    are enough; the pull-then-push tasks: only held grasps, unit(z) . M <=
    ``--max-approach-cos`` (``task_gt.held_grasp``), since a pull made by pushing the part
    with the fingertips, approach along M, cannot be reversed with the same grasp: the hand
-   is behind the part; a grasp pulled straight back, z . M near -1, is kept).
+   is behind the part; a grasp pulled straight back, z . M near -1, is kept;
+   pull_regrasp_push with ``--stage1 task``, the default: only grasps whose stage 1 alone,
+   pull then let go and back off, also succeeds, since that is key-frame 1's step: a lid
+   pulled open falls shut when let go).
 2. Each kept grasp gets the task's GT second key-frame (``sim/task_gt.py``: from the joint;
    the re-grasp pose from where the part is once the hand has let go) and runs as the
    task on native MuJoCo: **GT success** = the fraction of kept grasps whose task succeeds
@@ -80,6 +83,10 @@ def main(argv=None) -> dict:
                         "carried by the part to the stage boundary; search = that grasp if it "
                         "pushes the part back as a primitive from the boundary state, else the "
                         "first of --second-candidates surface samples there that does")
+    p.add_argument("--stage1", choices=("task", "primitive"), default="task",
+                   help="pull_regrasp_push's first key-frame GT: validated as the task's own "
+                        "stage 1 (pull, let go, back off: a lid that falls shut when let go "
+                        "fails it) as well as the primitive (task), or as the primitive only")
     p.add_argument("--second-candidates", type=int, default=64,
                    help="surface-sampled second key-frames tried per trial (--second search)")
     p.add_argument("--seed", type=int, default=0)
@@ -144,6 +151,17 @@ def main(argv=None) -> dict:
                 ok = np.asarray(prim(cand).success)
                 row.update(candidates=a.candidates, grasps_ok=int(ok.sum()))
                 sign = np.asarray(cand.task_sign)
+                nat_fn = native.make_native_task_rollout_fn(sc, proto, task)
+                fd = None
+                if task == "pull_regrasp_push":
+                    # stage 1 alone; the re-grasp's GT pose is its grasp where the part is
+                    # after the let-go
+                    s1 = task_gt.first_stage(nat_fn, cand)
+                    fd = np.asarray(s1.joint_delta)
+                    s1_ok = np.asarray(s1.success)
+                    row["grasps_ok_stage1_failed"] = int((ok & ~s1_ok).sum())
+                    if a.stage1 == "task":
+                        ok = ok & s1_ok
                 if task != "rotate":
                     # held grasps only: a pull made by pushing the part with the fingertips
                     # (approach along M) cannot be reversed by moving back (module doc)
@@ -157,10 +175,6 @@ def main(argv=None) -> dict:
                     idx = np.sort(np.concatenate([half[0][:n_open],
                                                   half[1][: a.keep - n_open]]))
                 row.update(kept=len(idx), kept_open=int((sign[idx] > 0).sum()))
-                nat_fn = native.make_native_task_rollout_fn(sc, proto, task)
-                # the re-grasp's GT pose: stage 1's grasp where the part is after the let-go
-                fd = (np.asarray(task_gt.boundary_delta(nat_fn, cand))
-                      if task == "pull_regrasp_push" else None)
                 all_tt = task_gt.task_trials(sc, proto.sim, cand, task, first_delta=fd)
                 nat_all = nat_fn(all_tt)
                 row["unvalidated_rate"] = float(np.mean(nat_all.success))
@@ -231,7 +245,8 @@ def main(argv=None) -> dict:
         k_open = sum(r.get("success_open", 0) for r in rs)
         second = {f: sum(r.get(f, 0) for r in rs) for f in
                   ("second_carried", "second_searched", "second_none",
-                   "success_second_validated")} if task == "pull_regrasp_push" else {}
+                   "success_second_validated", "grasps_ok_stage1_failed")
+                  } if task == "pull_regrasp_push" else {}
         summary[task] = dict(**second,
             joints=len(rs), joints_with_grasp=sum(r["kept"] > 0 for r in rs), trials=n,
             gt_success=k / n if n else None, wilson95=[lo, hi],

@@ -1,14 +1,15 @@
-"""Closed-loop long-horizon task (pull, let go, grasp again, push) as a two key-frame sequence.
+"""Closed-loop multi-key-frame tasks: long-horizon (pull, let go, grasp again, push) or rotate.
 
   crayon-jax eval-tasks --trialset-dir .trialset_large --assets mjcf_assets \\
       --policy oracle,geometric,vla:runs/cpu_copy_d --level d --out runs/eval_tasks
 
 Reads a built eval trial set (``crayon-jax eval --trialset ...`` builds one), keeps the trials
-whose GT pose does not push with the fingertips (``eval.task_eval.held_groups``), and runs
-every policy through both key-frames (``eval/task_eval.py``) on native MuJoCo, resumable per
-(policy, group). Writes into ``--out``: ``table_tasks.md`` and ``rows_tasks.json`` (per split:
-trials, task and per-stage success with Wilson 95 % intervals, failure reasons) and the
-records under ``task_records/``.
+whose GT pose does not push with the fingertips (``eval.task_eval.held_groups``; ``--task
+rotate``: every trial of a hinge joint), and runs every policy through both key-frames
+(``eval/task_eval.py``) on native MuJoCo, resumable per (task, policy, group). Writes into
+``--out``: ``table_<task>.md`` and ``rows_<task>.json`` (per split: trials, task and
+per-stage success with Wilson 95 % intervals, failure reasons) and the records under
+``task_records/``.
 """
 
 from __future__ import annotations
@@ -38,6 +39,11 @@ def main(argv=None) -> dict:
     p.add_argument("--splits", default="test_seen,test_unseen", help="only these splits")
     p.add_argument("--max-groups", type=int, default=0, help="at most this many groups (0: all)")
     p.add_argument("--batch", type=int, default=32, help="VLA rows per call")
+    p.add_argument("--task", choices=("pull_regrasp_push", "rotate"),
+                   default="pull_regrasp_push",
+                   help="pull_regrasp_push (held GT grasps only) or rotate (hinge joints: "
+                        "key-frame 2 = the part turned by the GT angle, the turn = the one "
+                        "between the two answered poses)")
     p.add_argument("--second", choices=("search", "carried"), default="search",
                    help="key-frame 2's GT prompt: the stage-1 GT grasp carried to the "
                         "boundary state (carried), or that grasp if it pushes the part back "
@@ -72,7 +78,8 @@ def main(argv=None) -> dict:
         groups = groups[: a.max_groups]
     if not groups:
         _cli.fail(f"no group of {ts_dir} matches --ids {a.ids!r} --splits {a.splits!r}")
-    held = task_eval.held_groups(groups)
+    # rotate turns with the grasp (no reversal): every GT pose of a hinge group is a trial
+    held = groups if a.task == "rotate" else task_eval.held_groups(groups)
     try:  # the code this run imports, read before the run (HEAD may move during it)
         git = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True,
                              text=True, check=True).stdout.strip()
@@ -82,24 +89,26 @@ def main(argv=None) -> dict:
     try:
         ran = task_eval.run(held, policies, level=a.level, preset=a.preset, out_dir=out,
                             assets_root=a.assets, seed=a.seed, second=a.second,
-                            second_candidates=a.second_candidates)
+                            second_candidates=a.second_candidates, task=a.task)
     except ValueError as e:  # --second search on a trial set without mesh hulls
         _cli.fail(f"{e}; use --second carried for fixture trial sets")
     keep = {g.index for g in held}
     recs = [r for r in task_eval.load_records(out)
             if r["group"] in keep and r["policy"] in policies and r["level"] == a.level
-            and r.get("second", "carried") == a.second]
+            and r.get("task") == a.task
+            and r.get("second", "carried") == ("carried" if a.task == "rotate" else a.second)]
     rows = task_eval.summarize(recs)
     meta = dict(command="crayon-jax eval-tasks " + " ".join(sys.argv[2:] if argv is None
                                                               else argv),
                 date=datetime.date.today().isoformat(), device=a.device, host=platform.node(),
-                git=git, preset=a.preset, level=a.level, second=a.second, groups=len(held),
+                git=git, preset=a.preset, level=a.level, task=a.task, second=a.second,
+                groups=len(held),
                 trials_in_groups=sum(g.n for g in groups), trials_held=sum(g.n for g in held),
                 runs=ran, wall_s=round(time.time() - t0))
-    write_atomic(out / "rows_tasks.json", json.dumps(dict(meta=meta, rows=rows), indent=1)
+    write_atomic(out / f"rows_{a.task}.json", json.dumps(dict(meta=meta, rows=rows), indent=1)
                  .encode())
     table = task_eval.markdown(rows)
-    write_atomic(out / "table_tasks.md", table.encode())
+    write_atomic(out / f"table_{a.task}.md", table.encode())
     print(table, end="")
     return dict(meta=meta, rows=rows)
 

@@ -221,3 +221,34 @@ def test_interpolate_rotation_hand_worked():
     out = geometry.interpolate_rotation(jnp.asarray(_rz(30)), jnp.asarray(_rz(30) @ rx),
                                         jnp.array(1.0))
     np.testing.assert_allclose(out, _rz(30) @ rx, atol=1e-6)
+
+
+def test_rotation_between_poses_hand_worked():
+    """Two gripper poses -> the turn between them (axis, pivot nearest p1, angle)."""
+    f = lambda *v: jnp.asarray(v, jnp.float32)  # noqa: E731
+    # a quarter turn about +z through the origin: (1, 0, 0) facing -x -> (0, 1, 0) facing -y
+    ax, pv, an = geometry.rotation_between_poses(f(1, 0, 0), f(-1, 0, 0), f(0, 0, 1),
+                                                 f(0, 1, 0), f(0, -1, 0), f(0, 0, 1))
+    np.testing.assert_allclose(ax, [0, 0, 1], atol=1e-6)
+    np.testing.assert_allclose(pv, [0, 0, 0], atol=1e-6)
+    np.testing.assert_allclose(an, np.pi / 2, atol=1e-6)
+    # -0.3 rad about +x through (1, 1, 0.5), i.e. 0.3 rad about -x: the contact 0.2 m from
+    # the axis along +y goes to (1, 1 + 0.2 cos 0.3, 0.5 - 0.2 sin 0.3); z = -z_w turns to
+    # (0, -sin 0.3, -cos 0.3), y = +x stays
+    c, s = np.cos(0.3), np.sin(0.3)
+    p2, z2 = f(1, 1 + 0.2 * c, 0.5 - 0.2 * s), f(0, -s, -c)
+    ax, pv, an = geometry.rotation_between_poses(f(1, 1.2, 0.5), f(0, 0, -1), f(1, 0, 0),
+                                                 p2, z2, f(1, 0, 0))
+    np.testing.assert_allclose(ax, [-1, 0, 0], atol=1e-6)
+    np.testing.assert_allclose(pv, [1, 1, 0.5], atol=1e-5)
+    np.testing.assert_allclose(an, 0.3, atol=1e-6)
+    # a slide along the axis is not a turn: dropped, the same axis, pivot and angle
+    ax2, pv2, an2 = geometry.rotation_between_poses(f(1, 1.2, 0.5), f(0, 0, -1), f(1, 0, 0),
+                                                    p2 + f(0.05, 0, 0), z2, f(1, 0, 0))
+    np.testing.assert_allclose(np.stack([ax2, pv2]), np.stack([ax, pv]), atol=1e-5)
+    np.testing.assert_allclose(an2, an, atol=1e-6)
+    # no turn: angle 0, pivot = p1
+    ax, pv, an = geometry.rotation_between_poses(f(1, 2, 3), f(0, 0, -1), f(1, 0, 0),
+                                                 f(1, 2, 3.1), f(0, 0, -1), f(1, 0, 0))
+    np.testing.assert_allclose(an, 0.0, atol=1e-6)
+    np.testing.assert_allclose(pv, [1, 2, 3], atol=1e-6)

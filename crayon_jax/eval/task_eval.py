@@ -35,17 +35,20 @@ import json
 from pathlib import Path
 
 import jax
+import jax.numpy as jnp
 import numpy as np
 
-from crayon_jax import fileio
+from crayon_jax import fileio, geometry
 from crayon_jax.constants import REASON_ID, REASONS
 from crayon_jax.eval import harness
 from crayon_jax.eval import policies as pol
 from crayon_jax.eval.metrics import wilson_interval
 from crayon_jax.eval.trialset import Group
 from crayon_jax.sim import task_gt
+from crayon_jax.types import Pose, RotationKeyFrame
 
 TASK = "pull_regrasp_push"
+TASKS = ("pull_regrasp_push", "rotate")
 
 
 def held_groups(groups: list[Group], max_cos: float = task_gt.MAX_APPROACH_COS
@@ -61,10 +64,11 @@ def held_groups(groups: list[Group], max_cos: float = task_gt.MAX_APPROACH_COS
     return out
 
 
-def record_path(out_dir: Path, spec: str, level: str, index: int, second: str = "search"
-                ) -> Path:
-    """Where the task records of (policy, level, group) live, per key-frame-2 GT mode."""
-    return (Path(out_dir) / "task_records" / second / harness.slug(spec) / level
+def record_path(out_dir: Path, spec: str, level: str, index: int, second: str = "search",
+                task: str = TASK) -> Path:
+    """Where the task records of (policy, level, group) live, per task and key-frame-2 GT
+    mode (rotate: always ``carried``)."""
+    return (Path(out_dir) / "task_records" / task / second / harness.slug(spec) / level
             / f"group_{index:05d}.json")
 
 
@@ -122,10 +126,91 @@ def evaluate_task_group(group: Group, policy: pol.Policy, level: str, scene, sim
                 pred_reason=pred, second_found=found)
 
 
+@jax.jit
+@jax.vmap
+def _turns(a: Pose, b: Pose) -> RotationKeyFrame:
+    turns = [geometry.rotation_between_poses(a.contact, a.up, a.forward, b.contact, b.up,
+                                             sy * b.forward) for sy in (1.0, -1.0)]
+    flip = turns[1][2] < turns[0][2]
+    return RotationKeyFrame(*(jnp.where(flip, y, x) for x, y in zip(*turns, strict=True)))
+
+
+def predicted_rotation(p1: Pose, p2: Pose) -> RotationKeyFrame:
+    """The rotate task's turn from two answered key-frame poses ``[N]``.
+
+    ``geometry.rotation_between_poses`` per trial, with pose 2's finger axis y taken in
+    whichever sign gives the smaller turn (a parallel gripper is the same grasp with y and
+    -y; the answers need not agree on it).
+    """
+    f = lambda p: jax.tree_util.tree_map(lambda x: jnp.asarray(x, jnp.float32), p)  # noqa: E731
+    return _turns(f(p1), f(p2))
+
+
+def evaluate_rotate_group(group: Group, policy: pol.Policy, level: str, scene, sim, run,
+                          key: jax.Array) -> dict:
+    """Both key-frames of the rotate task on every trial of one hinge group, scored.
+
+    Key-frame 1 is the trial set's view; key-frame 2 is the scene rendered with the part
+    turned by the GT angle (``task_gt.rotate_keyframe``: about the hinge, in the trial's
+    sign, at most 0.4 rad) and the trial's GT grasp carried there (``task_gt.carried_pose``)
+    drawn as its prompt: the end-effector pose after the rotation, the paper's second
+    key-frame. The policy answers both; the turn between its two poses
+    (``predicted_rotation``) runs as the rotate task from pose 1.
+
+    Args:
+      as ``evaluate_task_group``, with ``run`` the scene's native ``rotate`` task rollout.
+
+    Returns:
+      host arrays: ``success [N]``, ``stage_success [N, 1]``, ``stage_reason [N, 1]``,
+      ``joint_delta [N, 1]``, ``pred_reason [N, 2]``, and the predicted turn against the GT
+      one: ``axis_err_deg [N]`` (between axes, after aligning their signs with the angles'),
+      ``angle_err [N]`` (rad, signed turn about the GT axis), ``pivot_err [N]`` (distance of
+      the predicted pivot from the GT hinge line, m).
+    """
+    from crayon_jax.sim import tasks
+
+    t = group.trials
+    k1, k2 = jax.random.split(key)
+    a1 = _answer(policy, group, scene, level, k1)
+    gt = task_gt.task_trials(scene, sim, t, "rotate").rotation
+    angle = np.asarray(gt.angle)
+    sign = np.asarray(t.task_sign)
+    pose2 = jax.jit(jax.vmap(lambda tr, d, sg: task_gt.carried_pose(scene, tr, d, sg)))(
+        t, jnp.asarray(angle), jnp.asarray(sign))
+    g2 = dataclasses.replace(group, trials=t.replace(
+        object_qpos=task_gt.boundary_qpos(scene, t.object_qpos, angle),
+        pose=jax.tree_util.tree_map(np.asarray, pose2)))
+    a2 = _answer(policy, g2, scene, level, k2)
+    p1, p2 = harness.safe_pose(a1), harness.safe_pose(a2)
+    rot = predicted_rotation(p1, p2)
+    out = run(tasks.as_task_trials(t.replace(pose=p1), rotation=rot))
+    pred = np.stack([np.asarray(a1.reason), np.asarray(a2.reason)], 1).astype(np.int32)
+    worst = np.where(pred[:, 0] != 0, pred[:, 0], pred[:, 1])[:, None]
+    reason = np.where(worst != 0, worst, np.asarray(out.stages.reason))
+    stage_ok = np.asarray(out.stages.success) & (worst == 0)
+    # the predicted turn against the GT one, both as signed turns about the GT axis
+    g_axis = np.asarray(gt.axis, np.float64)
+    g_axis /= np.linalg.norm(g_axis, axis=1, keepdims=True)
+    p_axis, p_ang = np.asarray(rot.axis, np.float64), np.asarray(rot.angle, np.float64)
+    along = np.sign(np.sum(p_axis * g_axis, 1) + 1e-12)
+    cos = np.clip(np.abs(np.sum(p_axis * g_axis, 1)), 0.0, 1.0)
+    rel = np.asarray(rot.pivot, np.float64) - np.asarray(gt.pivot, np.float64)
+    off = rel - np.sum(rel * g_axis, 1, keepdims=True) * g_axis
+    return dict(success=stage_ok.all(1), stage_success=stage_ok, stage_reason=reason,
+                joint_delta=np.asarray(out.stages.joint_delta), pred_reason=pred,
+                axis_err_deg=np.degrees(np.arccos(cos)), angle_err=along * p_ang - angle,
+                pivot_err=np.linalg.norm(off, axis=1))
+
+
 def run(groups: list[Group], policies: dict[str, pol.Policy], *, level: str, preset: str,
         out_dir: str | Path, assets_root=None, seed: int = 0, second: str = "search",
-        second_candidates: int = SECOND_CANDIDATES, progress: bool = True) -> int:
+        second_candidates: int = SECOND_CANDIDATES, task: str = TASK,
+        progress: bool = True) -> int:
     """Evaluates every (policy, group) that has no record yet; returns how many it ran.
+
+    ``task``: ``pull_regrasp_push`` (``evaluate_task_group``) or ``rotate``
+    (``evaluate_rotate_group``; groups whose target joint is not a hinge are skipped, and
+    ``second`` does not apply: it is recorded as ``carried``).
 
     Each group's scene and task program are built once for all policies; records are JSON
     files (``record_path``) written atomically. ``second``: key-frame 2's GT prompt is the
@@ -135,34 +220,45 @@ def run(groups: list[Group], policies: dict[str, pol.Policy], *, level: str, pre
     as converted objects have).
 
     Raises:
-      ValueError: unknown ``second``, or ``search`` on a scene without mesh hulls.
+      ValueError: unknown ``task`` or ``second``, or ``search`` on a scene without mesh
+        hulls.
     """
     from crayon_jax.sim import config, native, partnet
 
+    if task not in TASKS:
+        raise ValueError(f"task={task!r}: use one of {', '.join(TASKS)}")
     if second not in SECOND_MODES:
         raise ValueError(f"second={second!r}: use one of {', '.join(SECOND_MODES)}")
+    if task == "rotate":
+        second = "carried"
     out_dir = Path(out_dir)
     proto = config.get_preset(preset)
     done = 0
     for gi, g in enumerate(groups):
         todo = [s for s in policies
-                if not record_path(out_dir, s, level, g.index, second).is_file()]
+                if not record_path(out_dir, s, level, g.index, second, task).is_file()]
         if not todo or g.n == 0:
             continue
         scene = harness.scene_of(g, assets_root)
-        task_run = native.make_native_task_rollout_fn(scene, proto, TASK)
+        if task == "rotate" and scene.target_type != "hinge":
+            continue  # a slide joint has no rotation axis
+        task_run = native.make_native_task_rollout_fn(scene, proto, task)
         search = None
         if second == "search":
             search = (native.make_native_rollout_fn(scene, proto),
                       partnet.link_surface_samples(scene, seed=seed), second_candidates)
         for spec in todo:
             key = harness.policy_key(seed, g.index, spec, level)
-            r = evaluate_task_group(g, policies[spec], level, scene, proto.sim, task_run, key,
-                                    search=search)
-            rec = dict(policy=spec, level=level, preset=preset, task=TASK, second=second,
+            if task == "rotate":
+                r = evaluate_rotate_group(g, policies[spec], level, scene, proto.sim,
+                                          task_run, key)
+            else:
+                r = evaluate_task_group(g, policies[spec], level, scene, proto.sim, task_run,
+                                        key, search=search)
+            rec = dict(policy=spec, level=level, preset=preset, task=task, second=second,
                        group=g.index, object=g.object_id, category=g.category, joint=g.joint,
                        split=g.split, **{k: np.asarray(v).tolist() for k, v in r.items()})
-            fileio.write_json(record_path(out_dir, spec, level, g.index, second), rec)
+            fileio.write_json(record_path(out_dir, spec, level, g.index, second, task), rec)
             done += 1
         if progress:
             print(f"[{gi + 1}/{len(groups)}] {g.object_id} {g.category} {g.joint}: "
@@ -173,7 +269,7 @@ def run(groups: list[Group], policies: dict[str, pol.Policy], *, level: str, pre
 def load_records(out_dir: str | Path) -> list[dict]:
     """Every task record under ``out_dir``."""
     return [json.loads(p.read_text()) for p in
-            sorted((Path(out_dir) / "task_records").glob("*/*/*/group_*.json"))]
+            sorted((Path(out_dir) / "task_records").glob("*/*/*/*/group_*.json"))]
 
 
 def summarize(records: list[dict]) -> list[dict]:
@@ -181,41 +277,46 @@ def summarize(records: list[dict]) -> list[dict]:
     95 % intervals, and the reasons of failed trials (first failed stage's)."""
     rows: dict[tuple, dict] = {}
     for r in records:
-        key = (r["policy"], r["level"], r["split"], r.get("second", "carried"))
-        row = rows.setdefault(key, dict(policy=key[0], level=key[1], split=key[2],
-                                        second=key[3], trials=0, success=0, stage1=0,
-                                        stage2=0, reasons={}))
+        key = (r.get("task", TASK), r["policy"], r["level"], r["split"],
+               r.get("second", "carried"))
+        row = rows.setdefault(key, dict(task=key[0], policy=key[1], level=key[2],
+                                        split=key[3], second=key[4], trials=0, success=0,
+                                        stage1=0, stage2=0, reasons={}))
         succ = np.asarray(r["success"], bool)
-        st = np.asarray(r["stage_success"], bool).reshape(-1, 2)
-        reason = np.asarray(r["stage_reason"]).reshape(-1, 2)
+        st = np.asarray(r["stage_success"], bool).reshape(len(succ), -1)
+        reason = np.asarray(r["stage_reason"]).reshape(len(succ), -1)
         row["trials"] += len(succ)
         row["success"] += int(succ.sum())
         row["stage1"] += int(st[:, 0].sum())
-        row["stage2"] += int(st[:, 1].sum())
+        row["stage2"] += int(st[:, -1].sum()) if st.shape[1] > 1 else 0
+        row["stages"] = st.shape[1]
         for i in np.nonzero(~succ)[0]:
-            name = REASONS[int(reason[i, 0] if reason[i, 0] != REASON_ID["ok"]
-                               else reason[i, 1])]
+            bad = np.nonzero(reason[i] != REASON_ID["ok"])[0]
+            name = REASONS[int(reason[i, bad[0]] if len(bad) else reason[i, 0])]
             row["reasons"][name] = row["reasons"].get(name, 0) + 1
     out = []
     for row in rows.values():
         n = row["trials"]
         for f in ("success", "stage1", "stage2"):
-            row[f + "_rate"] = row[f] / n if n else None
+            row[f + "_rate"] = row[f] / n if n and (f != "stage2" or row["stages"] > 1) \
+                else None
             row[f + "_wilson95"] = list(wilson_interval(row[f], n))
         out.append(row)
-    return sorted(out, key=lambda r: (r["split"], r["policy"], r["level"], r["second"]))
+    return sorted(out, key=lambda r: (r["task"], r["split"], r["policy"], r["level"],
+                                      r["second"]))
 
 
 def markdown(rows: list[dict]) -> str:
     """The summary as a markdown table."""
-    lines = ["| split | policy | level | key-frame 2 GT | trials | task success [95 %] | "
-             "stage 1 | stage 2 | failures |", "|---|---|---|---|---|---|---|---|---|"]
+    lines = ["| task | split | policy | level | key-frame 2 GT | trials | task success [95 %] "
+             "| stage 1 | stage 2 | failures |", "|---|---|---|---|---|---|---|---|---|---|"]
     for r in rows:
         lo, hi = r["success_wilson95"]
         reasons = ", ".join(f"{k} {v}" for k, v in sorted(r["reasons"].items(),
                                                          key=lambda kv: -kv[1]))
-        lines.append(f"| {r['split']} | {r['policy']} | {r['level']} | {r['second']} | "
-                     f"{r['trials']} | "
+        st2 = "-" if r["stage2_rate"] is None else f"{r['stage2_rate']:.2f}"
+        lines.append(f"| {r['task']} | {r['split']} | {r['policy']} | {r['level']} | "
+                     f"{r['second']} | {r['trials']} | "
                      f"{r['success_rate']:.2f} [{lo:.2f}, {hi:.2f}] | {r['stage1_rate']:.2f} | "
-                     f"{r['stage2_rate']:.2f} | {reasons} |")
+                     f"{st2} | {reasons} |")
     return "\n".join(lines) + "\n"

@@ -83,13 +83,36 @@ def push_dir(scene: Scene, sim: SimConfig, trial: Trial) -> jax.Array:
     return joint_move_dir(scene, d, moved, -trial.task_sign)
 
 
+def carried_pose(scene: Scene, trial: Trial, delta: jax.Array, sign: jax.Array) -> Pose:
+    """A trial's grasp carried rigidly by the target link when its joint moves by ``delta``.
+
+    For one (unbatched) trial: from its initial state to the state with the target joint
+    ``+ delta`` (the other joints unchanged), P2 = T(P), z2 = R z, y2 = R y with (R, T) the
+    link's motion, and M2 the joint's moving direction at P2 in ``sign`` (the joint axis for
+    a slide joint, the arc tangent for a hinge).
+
+    Args:
+      scene: the trial's scene; trial: one Trial (its pose is the grasp).
+      delta: the target joint's change ``[]``; sign: M2's joint sign ``[]`` (+1 opens).
+
+    Returns:
+      Pose (world frame).
+    """
+    d0 = kinematics(scene, trial.object_qpos)
+    d1 = kinematics(scene, trial.object_qpos.at[target_index(scene)].add(delta))
+    b = scene.target_body
+    rot = d1.xmat[b] @ d0.xmat[b].T
+    p2 = rot @ (trial.pose.contact - d0.xpos[b]) + d1.xpos[b]
+    return Pose(contact=p2, up=rot @ trial.pose.up, forward=rot @ trial.pose.forward,
+                move_dir=joint_move_dir(scene, d1, p2, sign))
+
+
 def regrasp_pose(scene: Scene, trial: Trial, first_delta: jax.Array) -> Pose:
     """GT second key-frame of pull_regrasp_push for one (unbatched) trial.
 
-    Stage 1's grasp carried rigidly by the target link from the trial's initial state to its
-    state at the stage boundary (target joint ``+ first_delta``, the other joints unchanged):
-    P2 = T(P), z2 = R z, y2 = R y with (R, T) the link's motion, and M2 the closing direction
-    at P2 (the joint axis for a slide joint, the arc tangent for a hinge, sign -task_sign).
+    Stage 1's grasp carried by the target link to its state at the stage boundary (target
+    joint ``+ first_delta``; ``carried_pose``), with M2 the closing direction there (sign
+    -task_sign).
 
     Args:
       scene: the trial's scene; trial: one Trial (its pose is stage 1's).
@@ -99,13 +122,7 @@ def regrasp_pose(scene: Scene, trial: Trial, first_delta: jax.Array) -> Pose:
     Returns:
       Pose (world frame).
     """
-    d0 = kinematics(scene, trial.object_qpos)
-    d1 = kinematics(scene, trial.object_qpos.at[target_index(scene)].add(first_delta))
-    b = scene.target_body
-    rot = d1.xmat[b] @ d0.xmat[b].T
-    p2 = rot @ (trial.pose.contact - d0.xpos[b]) + d1.xpos[b]
-    return Pose(contact=p2, up=rot @ trial.pose.up, forward=rot @ trial.pose.forward,
-                move_dir=joint_move_dir(scene, d1, p2, -trial.task_sign))
+    return carried_pose(scene, trial, first_delta, -trial.task_sign)
 
 
 def boundary_qpos(scene: Scene, object_qpos, delta) -> np.ndarray:
@@ -117,18 +134,25 @@ def boundary_qpos(scene: Scene, object_qpos, delta) -> np.ndarray:
     return q
 
 
-def boundary_delta(run, trials: Trial) -> jax.Array:
-    """The target joint's change from t = 0 to pull_regrasp_push's stage boundary ``[B]``.
+def first_stage(run, trials: Trial):
+    """pull_regrasp_push's stage 1 (pull, let go, back off) alone: its ``Outcome`` ``[B]``.
 
     Runs the task with stage 1's pose as a placeholder second key-frame: the controls up to
-    the boundary (pull, let go, retreat) do not depend on it (``tasks`` module doc), so the
-    state there is the real one.
+    the stage boundary do not depend on it (``tasks`` module doc), so stage 1's score and the
+    state at the boundary are the real ones.
 
     Args:
       run: a pull_regrasp_push rollout for the trials' scene (``tasks.make_task_rollout_fn``
         or ``native.make_native_task_rollout_fn``); trials: batched first key-frames.
     """
-    return run(as_task_trials(trials, second=trials.pose)).stages.joint_delta[:, 0]
+    stages = run(as_task_trials(trials, second=trials.pose)).stages
+    return jax.tree_util.tree_map(lambda x: x[:, 0], stages)
+
+
+def boundary_delta(run, trials: Trial) -> jax.Array:
+    """The target joint's change from t = 0 to pull_regrasp_push's stage boundary ``[B]``
+    (``first_stage``'s joint_delta)."""
+    return first_stage(run, trials).joint_delta
 
 
 def search_second(key: jax.Array, scene: Scene, samples, prim, trials: Trial, carried: Pose,

@@ -87,6 +87,28 @@ def test_second_key_frame_is_the_gt_grasp_where_the_part_is(task_swept):
     assert np.all(dq[ok, 0] * sign[ok] > 0) and np.all(dq[ok, 1] * sign[ok] < 0)
 
 
+def test_rotate_closed_loop_oracle_recovers_the_hinge_turn(task_swept, tmp_path):
+    """Rotate in closed loop on the door group: the oracle's two answered poses (GT grasp,
+    and it carried through the GT turn to the rendered key-frame 2) give back the hinge's
+    turn (axis, pivot line, angle) and open the door; random answers do not."""
+    groups, pols, _, _ = task_swept
+    n = task_eval.run(groups, pols, level="d", preset="strict", out_dir=tmp_path,
+                      progress=False, task="rotate")
+    assert n == 2
+    recs = {r["policy"]: r for r in task_eval.load_records(tmp_path)}
+    assert {r["task"] for r in recs.values()} == {"rotate"}
+    o = recs["oracle"]
+    assert np.asarray(o["stage_success"]).shape == (6, 1)
+    np.testing.assert_array_less(o["axis_err_deg"], 0.5)
+    np.testing.assert_array_less(np.abs(o["angle_err"]), 0.01)
+    np.testing.assert_array_less(o["pivot_err"], 0.005)
+    rows = {r["policy"]: r for r in task_eval.summarize(list(recs.values()))}
+    assert rows["oracle"]["success"] >= 5 and rows["random"]["success"] <= 1, rows
+    assert rows["oracle"]["stage2_rate"] is None  # one stage
+    assert "| rotate | test_seen | oracle | d | carried | 6 |" in task_eval.markdown(
+        list(rows.values()))
+
+
 def test_command_checks_its_inputs_first(tmp_path, capsys):
     from experiments import task_eval as cmd
 
