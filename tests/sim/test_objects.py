@@ -8,17 +8,18 @@ from crayon_jax.constants import REASONS
 from crayon_jax.sim import config, native, partnet, rollout, samplers
 
 # Five CI objects of five categories, both grasp modes; 16 surface-sampled GT trials each.
+# The default suite runs the first three (both grasp modes, 7221's hull normals); all five
+# run in the slow target.
 AGREE_CASES = [("3763", True), ("7221", True), ("40147", False), ("10040", False),
                ("11700", False)]
+DEFAULT_CASES = 3
 
 
-@pytest.fixture(scope="module")
-def backend_pairs(ci_converted):
-    """(object, native Outcome, MJX Outcome) for AGREE_CASES (same trials on both engines)."""
-    root, _ = ci_converted
+def _backend_pairs(root, cases):
+    """(object, native Outcome, MJX Outcome) per case (the same trials on both engines)."""
     proto = config.get_preset("strict")
     out = []
-    for oid, suction in AGREE_CASES:
+    for oid, suction in cases:
         asset = partnet.load_asset(root, oid)
         joint = asset.joints[0]["name"]
         sc = partnet.object_scene(asset, joint, suction=suction)
@@ -32,8 +33,8 @@ def backend_pairs(ci_converted):
     return out
 
 
-def test_object_scene_backends_agree(backend_pairs):
-    """MJX and native MuJoCo on the same trials of 5 converted objects (80 trials):
+def _check_agreement(backend_pairs):
+    """MJX and native MuJoCo on the same trials of converted objects (16 per object):
 
     - success agrees on >= 98% of trials (pooled), the reason code on >= 95%;
     - final joint position (dq): within 0.02 (rad or m) on every trial both engines score a
@@ -59,8 +60,19 @@ def test_object_scene_backends_agree(backend_pairs):
     both_ok = np.concatenate(both_ok)
     assert succ.mean() >= 0.98, succ.mean()
     assert reason.mean() >= 0.95, reason.mean()
-    assert both_ok.size >= 20 and np.all(both_ok <= 0.02), both_ok
+    assert both_ok.size >= 4 * len(backend_pairs) and np.all(both_ok <= 0.02), both_ok
     assert np.mean(dq <= 0.05) >= 0.9, np.sort(dq)
+
+
+def test_object_scene_backends_agree(ci_converted):
+    """``_check_agreement`` on the first DEFAULT_CASES objects (48 trials)."""
+    _check_agreement(_backend_pairs(ci_converted[0], AGREE_CASES[:DEFAULT_CASES]))
+
+
+@pytest.mark.slow
+def test_object_scene_backends_agree_all_five(ci_converted):
+    """``_check_agreement`` on all five objects (80 trials)."""
+    _check_agreement(_backend_pairs(ci_converted[0], AGREE_CASES))
 
 
 def test_load_asset_errors(ci_converted, tmp_path):
