@@ -76,4 +76,8 @@ def test_notebook_runs_under_a_kernel(nb, runs, tmp_path, monkeypatch):
     images = [o for c in book.cells if c.cell_type == "code" for o in c.get("outputs", [])
               if "image/png" in o.get("data", {})]
     assert images, f"{nb.name} showed no picture"
+    if nb.stem == "04_policy":  # the tiny model memorised its 16 samples (64: test_overfit)
+        text = "".join(o.get("text", "") for c in book.cells if c.cell_type == "code"
+                       for o in c.get("outputs", []))
+        assert "exact answers 1.00" in text, text[-2000:]
     assert not list(work.iterdir()), f"{nb.name} wrote into its working folder"

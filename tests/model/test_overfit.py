@@ -10,10 +10,13 @@ the ground truth. So it covers loader -> tokenizer -> model -> losses -> decodin
 
 import math
 
+import pytest
+
 from crayon_jax.train import loop
 from crayon_jax.train.config import get_config
 
 
+@pytest.mark.slow  # the default suite memorises 16 samples in notebooks/04 (test_notebooks)
 def test_tiny_overfits_64_debug_samples(debug_dataset_64):
     root, _ = debug_dataset_64
     cfg = get_config("debug")
