@@ -27,7 +27,7 @@ COMMANDS = {
     "gen-data": ("gen_data", "generate (or resume) a training dataset from a named config"),
     "train": ("train", "train a named config on a dataset (resumes from its checkpoint)"),
     "eval": ("eval", "closed-loop evaluation of policies: the paper's Table 1"),
-    "eval-tasks": ("task_eval", "closed-loop long-horizon task: pull, let go, grasp, push"),
+    "eval-tasks": ("task_eval", "closed-loop tasks: pull, let go, grasp, push; or rotate"),
     "studies": ("studies", "the paper's studies (levels, losses, noise, gripper, auto)"),
     "actionability": ("actionability", "per-pixel GT success map of one object"),
     "web": ("prompt_web", "draw crayon prompts on renders in the browser"),

@@ -90,8 +90,11 @@ def main(argv=None) -> dict:
         ran = task_eval.run(held, policies, level=a.level, preset=a.preset, out_dir=out,
                             assets_root=a.assets, seed=a.seed, second=a.second,
                             second_candidates=a.second_candidates, task=a.task)
-    except ValueError as e:  # --second search on a trial set without mesh hulls
-        _cli.fail(f"{e}; use --second carried for fixture trial sets")
+    except ValueError as e:
+        if "mesh hulls" not in str(e):
+            raise
+        _cli.fail(f"{e}; --second search needs converted objects: use --second carried for "
+                  "fixture trial sets")
     keep = {g.index for g in held}
     recs = [r for r in task_eval.load_records(out)
             if r["group"] in keep and r["policy"] in policies and r["level"] == a.level

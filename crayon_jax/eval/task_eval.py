@@ -1,4 +1,4 @@
-"""Closed-loop evaluation of the long-horizon task as a key-frame sequence (issue 18).
+"""Closed-loop evaluation of the long-horizon and rotate tasks as key-frame sequences (issue 18).
 
 The task is ``pull_regrasp_push`` (``sim/tasks.py``): pull in the trial's sign s, let go,
 back off, grasp again, push in sign -s, in one rollout. A policy sees two key-frames, as in
@@ -17,8 +17,15 @@ prompt level and that step's question:
    (``task_gt.search_second``, the labelling by search that made key-frame 1's GT), asked
    with the reversed sign -> policy -> pose 2.
 4. The task runs with both poses -> ``TaskOutcome``; success = both stages (strict rule per
-   stage). A prediction-stage failure (``unparsed``, ``off_object``, ``no_depth``) of either
-   key-frame fails the trial with that reason; nothing is dropped.
+   stage). A trial whose key-frame 2 GT contact is outside the camera image cannot be
+   prompted there: it is recorded (``kf2_in_view`` False) and not counted, and ``summarize``
+   reports how many (the search only accepts in-view samples). A prediction-stage failure
+   (``unparsed``, ``off_object``, ``no_depth``) of either key-frame fails the trial with that
+   reason; nothing else is left out.
+
+**rotate** (``task="rotate"``, ``evaluate_rotate_group``): key-frame 2 is the part turned by
+the GT angle with the GT grasp carried there, and the turn between the two answered poses
+runs as the rotate task (``predicted_rotation``).
 
 The trials are the trial set's GT poses that do not move the part by pushing it with the
 fingertips (``held_groups``: unit(z) . M <= 0.5): such a stage 1 (approach along M) cannot
@@ -45,7 +52,7 @@ from crayon_jax.eval import policies as pol
 from crayon_jax.eval.metrics import wilson_interval
 from crayon_jax.eval.trialset import Group
 from crayon_jax.sim import task_gt
-from crayon_jax.types import Pose, RotationKeyFrame
+from crayon_jax.types import Camera, Pose, RotationKeyFrame
 
 TASK = "pull_regrasp_push"
 TASKS = ("pull_regrasp_push", "rotate")
@@ -70,6 +77,33 @@ def record_path(out_dir: Path, spec: str, level: str, index: int, second: str = 
     mode (rotate: always ``carried``)."""
     return (Path(out_dir) / "task_records" / task / second / harness.slug(spec) / level
             / f"group_{index:05d}.json")
+
+
+def in_view(group: Group, pose: Pose, rows=None) -> np.ndarray:
+    """Whether each pose's contact is inside the image of its trial's camera (in front of it),
+    so its prompt can be drawn and asked: ``bool [M]`` for poses ``[M]`` of trials ``rows``
+    (default: one pose per trial of the group)."""
+    from crayon_jax.prompts import draw
+
+    cam = jax.tree_util.tree_map(np.asarray, group.trials.camera)
+    if rows is not None:
+        cam = jax.tree_util.tree_map(lambda x: x[np.asarray(rows)], cam)
+    cam = Camera(K=jnp.asarray(cam.K), world_from_cam=jnp.asarray(cam.world_from_cam))
+    pose = jax.tree_util.tree_map(lambda x: jnp.asarray(x, jnp.float32), pose)
+    return np.asarray(draw.prompt_from_pose(pose, cam).valid[..., 0])
+
+
+def _second_view(group: Group, qpos, pose: Pose, sign) -> tuple[Group, np.ndarray]:
+    """Key-frame 2's group (object state ``qpos``, GT ``pose``, task ``sign``) and which
+    trials can be prompted there (``in_view``); the others get key-frame 1's GT pose as a
+    placeholder prompt and are excluded from the scores."""
+    t = group.trials
+    pose = jax.tree_util.tree_map(np.asarray, pose)
+    ok = in_view(group, pose)
+    pose = jax.tree_util.tree_map(lambda a, b: np.where(ok[:, None], a, np.asarray(b)), pose,
+                                  t.pose)
+    return dataclasses.replace(group, trials=t.replace(
+        object_qpos=qpos, pose=pose, task_sign=np.asarray(sign))), ok
 
 
 def _answer(policy: pol.Policy, group: Group, scene, level: str, key) -> pol.Answer:
@@ -111,11 +145,11 @@ def evaluate_task_group(group: Group, policy: pol.Policy, level: str, scene, sim
     found = np.zeros(len(delta), np.int32)
     if search is not None:
         prim, samples, n_cand = search
-        gt2, found = task_gt.search_second(k3, scene, samples, prim, t, gt2, delta, n_cand)
-    g2 = dataclasses.replace(group, trials=t.replace(
-        object_qpos=task_gt.boundary_qpos(scene, t.object_qpos, delta),
-        pose=jax.tree_util.tree_map(np.asarray, gt2),
-        task_sign=-np.asarray(t.task_sign)))
+        gt2, found = task_gt.search_second(
+            k3, scene, samples, prim, t, gt2, delta, n_cand,
+            accept=lambda pose, rows: in_view(group, pose, rows))
+    g2, seen = _second_view(group, task_gt.boundary_qpos(scene, t.object_qpos, delta), gt2,
+                            -np.asarray(t.task_sign))
     a2 = _answer(policy, g2, scene, level, k2)
     out = run(tasks.as_task_trials(first, second=harness.safe_pose(a2)))
     pred = np.stack([np.asarray(a1.reason), np.asarray(a2.reason)], 1).astype(np.int32)
@@ -123,7 +157,7 @@ def evaluate_task_group(group: Group, policy: pol.Policy, level: str, scene, sim
     stage_ok = np.asarray(out.stages.success) & (pred == 0)
     return dict(success=stage_ok.all(1), stage_success=stage_ok, stage_reason=reason,
                 joint_delta=np.asarray(out.stages.joint_delta), boundary_delta=delta,
-                pred_reason=pred, second_found=found)
+                pred_reason=pred, second_found=found, kf2_in_view=seen)
 
 
 @jax.jit
@@ -177,9 +211,8 @@ def evaluate_rotate_group(group: Group, policy: pol.Policy, level: str, scene, s
     sign = np.asarray(t.task_sign)
     pose2 = jax.jit(jax.vmap(lambda tr, d, sg: task_gt.carried_pose(scene, tr, d, sg)))(
         t, jnp.asarray(angle), jnp.asarray(sign))
-    g2 = dataclasses.replace(group, trials=t.replace(
-        object_qpos=task_gt.boundary_qpos(scene, t.object_qpos, angle),
-        pose=jax.tree_util.tree_map(np.asarray, pose2)))
+    g2, seen = _second_view(group, task_gt.boundary_qpos(scene, t.object_qpos, angle), pose2,
+                            sign)
     a2 = _answer(policy, g2, scene, level, k2)
     p1, p2 = harness.safe_pose(a1), harness.safe_pose(a2)
     rot = predicted_rotation(p1, p2)
@@ -199,7 +232,7 @@ def evaluate_rotate_group(group: Group, policy: pol.Policy, level: str, scene, s
     return dict(success=stage_ok.all(1), stage_success=stage_ok, stage_reason=reason,
                 joint_delta=np.asarray(out.stages.joint_delta), pred_reason=pred,
                 axis_err_deg=np.degrees(np.arccos(cos)), angle_err=along * p_ang - angle,
-                pivot_err=np.linalg.norm(off, axis=1))
+                pivot_err=np.linalg.norm(off, axis=1), kf2_in_view=seen)
 
 
 def run(groups: list[Group], policies: dict[str, pol.Policy], *, level: str, preset: str,
@@ -285,6 +318,10 @@ def summarize(records: list[dict]) -> list[dict]:
         succ = np.asarray(r["success"], bool)
         st = np.asarray(r["stage_success"], bool).reshape(len(succ), -1)
         reason = np.asarray(r["stage_reason"]).reshape(len(succ), -1)
+        keep = np.asarray(r.get("kf2_in_view", np.ones(len(succ), bool)), bool)
+        row["excluded_kf2_out_of_view"] = (row.get("excluded_kf2_out_of_view", 0)
+                                           + int((~keep).sum()))
+        succ, st, reason = succ[keep], st[keep], reason[keep]
         row["trials"] += len(succ)
         row["success"] += int(succ.sum())
         row["stage1"] += int(st[:, 0].sum())
@@ -314,6 +351,8 @@ def markdown(rows: list[dict]) -> str:
         lo, hi = r["success_wilson95"]
         reasons = ", ".join(f"{k} {v}" for k, v in sorted(r["reasons"].items(),
                                                          key=lambda kv: -kv[1]))
+        if r.get("excluded_kf2_out_of_view"):
+            reasons += f" (not counted: {r['excluded_kf2_out_of_view']} key-frame 2 out of view)"
         st2 = "-" if r["stage2_rate"] is None else f"{r['stage2_rate']:.2f}"
         lines.append(f"| {r['task']} | {r['split']} | {r['policy']} | {r['level']} | "
                      f"{r['second']} | {r['trials']} | "

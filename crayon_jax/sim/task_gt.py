@@ -156,7 +156,7 @@ def boundary_delta(run, trials: Trial) -> jax.Array:
 
 
 def search_second(key: jax.Array, scene: Scene, samples, prim, trials: Trial, carried: Pose,
-                  delta, n_cand: int) -> tuple[Pose, np.ndarray]:
+                  delta, n_cand: int, accept=None) -> tuple[Pose, np.ndarray]:
     """pull_regrasp_push's second key-frames by search (PROTOCOL.md §4 labelling by search).
 
     Per trial: the carried grasp (``carried``, from ``regrasp_pose``) if it succeeds as a
@@ -170,6 +170,8 @@ def search_second(key: jax.Array, scene: Scene, samples, prim, trials: Trial, ca
         (``native.make_native_rollout_fn``); trials: first key-frames ``[K]`` (their object
         state at t = 0 and task sign); carried: carried grasps ``[K]``; delta: joint change
         to the boundary ``[K]`` (``boundary_delta``); n_cand: surface samples per trial.
+      accept: optional ``accept(poses [M], rows [M]) -> bool [M]``, a further test of a
+        second key-frame for trial ``rows`` (e.g. its contact in the trial's camera view).
 
     Returns:
       (second Pose ``[K]`` as host arrays, found ``[K]``: 0 the carried grasp, j > 0 the j-th
@@ -182,13 +184,18 @@ def search_second(key: jax.Array, scene: Scene, samples, prim, trials: Trial, ca
     carried = jax.tree_util.tree_map(np.asarray, carried)
     ok_c = np.asarray(prim(trials.replace(object_qpos=jnp.asarray(qb), pose=carried,
                                           task_sign=jnp.asarray(signs))).success)
+    if accept is not None:
+        ok_c = ok_c & np.asarray(accept(carried, np.arange(len(ok_c))), bool)
     found = np.where(ok_c, 0, -1)
     miss = np.nonzero(~ok_c)[0]  # only these are searched
     if n_cand < 1 or not len(miss):
         return carried, found
     cands = partnet.surface_trials_at(key, scene, samples, np.repeat(qb[miss], n_cand, 0),
                                       np.repeat(signs[miss], n_cand))
-    ok_s = np.asarray(prim(cands).success).reshape(len(miss), n_cand)
+    ok_s = np.asarray(prim(cands).success)
+    if accept is not None:
+        ok_s = ok_s & np.asarray(accept(cands.pose, np.repeat(miss, n_cand)), bool)
+    ok_s = ok_s.reshape(len(miss), n_cand)
     hit = ok_s.any(1)
     found[miss[hit]] = np.argmax(ok_s[hit], axis=1) + 1
     pick = np.arange(len(miss))[hit] * n_cand + found[miss[hit]] - 1

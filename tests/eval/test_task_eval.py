@@ -109,6 +109,32 @@ def test_rotate_closed_loop_oracle_recovers_the_hinge_turn(task_swept, tmp_path)
         list(rows.values()))
 
 
+def test_key_frame_2_out_of_view_is_recorded_and_not_counted():
+    """A key-frame 2 GT contact outside the camera image cannot be prompted: in_view says so,
+    _second_view puts key-frame 1's GT pose there as a placeholder, summarize leaves the trial
+    out and reports it."""
+    g = _handle_group(0, "cabinet", "door_hinge", 3, 1)
+    t = g.trials
+    assert task_eval.in_view(g, t.pose).all()
+    far = t.pose.replace(contact=np.asarray(t.pose.contact) + np.array([[0, 0, 0], [0, 0, 0],
+                                                                         [50.0, 0, 0]]))
+    np.testing.assert_array_equal(task_eval.in_view(g, far), [True, True, False])
+    # rows pick each pose's camera: the same cameras in another order give the same answer
+    np.testing.assert_array_equal(task_eval.in_view(g, far, rows=[0, 1, 2]), [True, True, False])
+    g2, ok = task_eval._second_view(g, np.asarray(t.object_qpos), far, -np.asarray(t.task_sign))
+    np.testing.assert_array_equal(ok, [True, True, False])
+    np.testing.assert_array_equal(g2.trials.pose.contact[2], np.asarray(t.pose.contact)[2])
+    np.testing.assert_array_equal(g2.trials.pose.contact[:2], np.asarray(far.contact)[:2])
+    rec = dict(policy="oracle", level="d", split="test_seen", task="rotate", second="carried",
+               success=[True, False, False], stage_success=[[True], [False], [False]],
+               stage_reason=[[REASON_ID["ok"]], [REASON_ID["no_motion"]],
+                             [REASON_ID["no_motion"]]], kf2_in_view=[True, True, False])
+    (row,) = task_eval.summarize([rec])
+    assert row["trials"] == 2 and row["success"] == 1 and row["excluded_kf2_out_of_view"] == 1
+    assert row["reasons"] == {"no_motion": 1}
+    assert "1 key-frame 2 out of view" in task_eval.markdown([row])
+
+
 def test_command_checks_its_inputs_first(tmp_path, capsys):
     from experiments import task_eval as cmd
 

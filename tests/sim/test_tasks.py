@@ -394,6 +394,11 @@ def test_search_second_keeps_the_carried_grasp_or_finds_one_that_pushes_back(ci_
     np.testing.assert_array_equal(s_ok, found > 0)
     np.testing.assert_array_equal(np.asarray(second.contact)[found < 0],
                                   np.asarray(off.contact)[found < 0])
+    # a further test (accept) that no pose passes: nothing is found, the carried grasp stays
+    second, found = task_gt.search_second(jax.random.PRNGKey(1), sc, smp, prim, first, carried,
+                                          delta, 16, accept=lambda p, rows: rows < 0)
+    np.testing.assert_array_equal(found, -1)
+    np.testing.assert_array_equal(second.contact, np.asarray(carried.contact))
 
 
 def test_native_task_step_loop_equals_rollout_path():
