@@ -104,7 +104,8 @@ def main(argv=None) -> dict:
     meta = dict(command="crayon-jax eval-tasks " + " ".join(sys.argv[2:] if argv is None
                                                               else argv),
                 date=datetime.date.today().isoformat(), device=a.device, host=platform.node(),
-                git=git, preset=a.preset, level=a.level, task=a.task, second=a.second,
+                git=git, preset=a.preset, level=a.level, task=a.task,
+                second="carried" if a.task == "rotate" else a.second,
                 groups=len(held),
                 trials_in_groups=sum(g.n for g in groups), trials_held=sum(g.n for g in held),
                 runs=ran, wall_s=round(time.time() - t0))
