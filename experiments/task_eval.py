@@ -99,7 +99,9 @@ def main(argv=None) -> dict:
     recs = [r for r in task_eval.load_records(out)
             if r["group"] in keep and r["policy"] in policies and r["level"] == a.level
             and r.get("task") == a.task
-            and r.get("second", "carried") == ("carried" if a.task == "rotate" else a.second)]
+            and r.get("second", "carried") == ("carried" if a.task == "rotate" else
+                                               task_eval.second_label(a.second,
+                                                                      a.second_candidates))]
     rows = task_eval.summarize(recs)
     meta = dict(command="crayon-jax eval-tasks " + " ".join(sys.argv[2:] if argv is None
                                                               else argv),

@@ -56,6 +56,8 @@ from crayon_jax.types import Camera, Pose, RotationKeyFrame
 
 TASK = "pull_regrasp_push"
 TASKS = ("pull_regrasp_push", "rotate")
+SECOND_MODES = ("search", "carried")
+SECOND_CANDIDATES = 16  # surface samples tried per trial by the key-frame-2 GT search
 
 
 def held_groups(groups: list[Group], max_cos: float = task_gt.MAX_APPROACH_COS
@@ -71,10 +73,15 @@ def held_groups(groups: list[Group], max_cos: float = task_gt.MAX_APPROACH_COS
     return out
 
 
-def record_path(out_dir: Path, spec: str, level: str, index: int, second: str = "search",
+def second_label(second: str, candidates: int = SECOND_CANDIDATES) -> str:
+    """Key-frame 2's GT mode as records name it: ``carried`` or ``search-<candidates>``."""
+    return second if second == "carried" else f"{second}-{candidates}"
+
+
+def record_path(out_dir: Path, spec: str, level: str, index: int, second: str = "search-16",
                 task: str = TASK) -> Path:
     """Where the task records of (policy, level, group) live, per task and key-frame-2 GT
-    mode (rotate: always ``carried``)."""
+    mode (``second_label``; rotate: always ``carried``)."""
     return (Path(out_dir) / "task_records" / task / second / harness.slug(spec) / level
             / f"group_{index:05d}.json")
 
@@ -112,8 +119,6 @@ def _answer(policy: pol.Policy, group: Group, scene, level: str, key) -> pol.Ans
     return policy(view, key)
 
 
-SECOND_MODES = ("search", "carried")
-SECOND_CANDIDATES = 16  # surface samples tried per trial by the key-frame-2 GT search
 
 
 def evaluate_task_group(group: Group, policy: pol.Policy, level: str, scene, sim, run,
@@ -264,12 +269,13 @@ def run(groups: list[Group], policies: dict[str, pol.Policy], *, level: str, pre
         raise ValueError(f"second={second!r}: use one of {', '.join(SECOND_MODES)}")
     if task == "rotate":
         second = "carried"
+    mode = second_label(second, second_candidates)  # records are keyed by it
     out_dir = Path(out_dir)
     proto = config.get_preset(preset)
     done = 0
     for gi, g in enumerate(groups):
         todo = [s for s in policies
-                if not record_path(out_dir, s, level, g.index, second, task).is_file()]
+                if not record_path(out_dir, s, level, g.index, mode, task).is_file()]
         if not todo or g.n == 0:
             continue
         scene = harness.scene_of(g, assets_root)
@@ -288,10 +294,10 @@ def run(groups: list[Group], policies: dict[str, pol.Policy], *, level: str, pre
             else:
                 r = evaluate_task_group(g, policies[spec], level, scene, proto.sim, task_run,
                                         key, search=search)
-            rec = dict(policy=spec, level=level, preset=preset, task=task, second=second,
+            rec = dict(policy=spec, level=level, preset=preset, task=task, second=mode,
                        group=g.index, object=g.object_id, category=g.category, joint=g.joint,
                        split=g.split, **{k: np.asarray(v).tolist() for k, v in r.items()})
-            fileio.write_json(record_path(out_dir, spec, level, g.index, second, task), rec)
+            fileio.write_json(record_path(out_dir, spec, level, g.index, mode, task), rec)
             done += 1
         if progress:
             print(f"[{gi + 1}/{len(groups)}] {g.object_id} {g.category} {g.joint}: "
