@@ -213,8 +213,26 @@ def batch_sharding(mesh: Mesh) -> NamedSharding:
     return NamedSharding(mesh, PartitionSpec(DATA_AXIS))
 
 
+def put_global(tree, sharding: NamedSharding):
+    """``jax.device_put(tree, sharding)``, also for a mesh that spans processes.
+
+    With several processes (``jax.distributed``, one per host) every process holds the same
+    host values of the whole tree (the same seeds, the same data order) and gives the shards
+    its own devices hold (``jax.make_array_from_callback``); no bytes cross hosts here.
+    """
+    if jax.process_count() == 1:
+        return jax.device_put(tree, sharding)
+
+    def one(x):
+        x = np.asarray(x)
+        return jax.make_array_from_callback(x.shape, sharding, lambda idx: x[idx])
+
+    return jax.tree_util.tree_map(one, tree)
+
+
 def shard_batch(batch: TrainBatch, mesh: Mesh) -> TrainBatch:
-    """``batch`` placed with its B examples split over the mesh (every leaf is ``[B, ...]``).
+    """``batch`` placed with its B examples split over the mesh (every leaf is ``[B, ...]``;
+    on a mesh spanning processes each process passes the whole global batch, ``put_global``).
 
     Raises:
       ValueError: B not divisible by the number of devices.
@@ -223,7 +241,7 @@ def shard_batch(batch: TrainBatch, mesh: Mesh) -> TrainBatch:
     if B % n:
         raise ValueError(f"batch of {B} does not split over {n} devices; use a batch size "
                          f"divisible by {n}")
-    return jax.device_put(batch, batch_sharding(mesh))
+    return put_global(batch, batch_sharding(mesh))
 
 
 def make_train_step(model, tx: optax.GradientTransformation, *, weights: LossWeights,
@@ -273,4 +291,4 @@ def make_train_step(model, tx: optax.GradientTransformation, *, weights: LossWei
         return jax.jit(step), state
     rep = replicated(mesh)
     return (jax.jit(step, in_shardings=(rep, batch_sharding(mesh)), out_shardings=(rep, rep)),
-            jax.device_put(state, rep))
+            put_global(state, rep))

@@ -10,6 +10,8 @@ import subprocess
 import sys
 from pathlib import Path
 
+import pytest
+
 # Float32 sums over the batch run in another order once split over devices (per-device
 # partial sums, then an all-reduce). Measured on cpu-2core (4 fake devices, tiny model, 2
 # SGD steps at lr 0.1): losses 4.9e-7 relative, params 1.2e-7 absolute (params ~1). The
@@ -18,6 +20,13 @@ from pathlib import Path
 LOSS_RTOL = 1e-5
 PARAM_ATOL = 1e-6
 N_DEV = 4
+
+
+def _host(x):
+    """A (replicated) array's value on this process, also where the array spans processes."""
+    import numpy as np
+
+    return np.asarray(x if x.is_fully_addressable else x.addressable_data(0))
 
 
 def _compare() -> dict:
@@ -70,18 +79,19 @@ def _compare() -> dict:
         terms = []
         for _ in range(2):
             state, t = step(state, b)
-            terms.append({k: float(v) for k, v in t.items()})
+            terms.append({k: float(_host(v)) for k, v in t.items()})
         return state, terms, b
 
     ref, ref_terms, _ = run(None)
     many, many_terms, sb = run(data_mesh())
-    leaves = lambda s: [np.asarray(x) for x in jax.tree_util.tree_leaves(s.trainable)]  # noqa: E731
+    leaves = lambda s: [_host(x) for x in jax.tree_util.tree_leaves(s.trainable)]  # noqa: E731
     diff = lambda a, b: max(float(np.max(np.abs(x - y))) for x, y in  # noqa: E731
                             zip(leaves(a), leaves(b), strict=True))
     rel = lambda a, b: max(abs(x[k] - y[k]) / max(abs(x[k]), 1e-12)  # noqa: E731
                            for x, y in zip(a, b, strict=True) for k in x)
     p = jax.tree_util.tree_leaves(many.trainable)[0]
     return {"param_diff_4dev": diff(ref, many), "loss_rel_4dev": rel(ref_terms, many_terms),
+            "processes": jax.process_count(), "process": jax.process_index(),
             "batch_devices": len(sb.image.sharding.device_set),
             "batch_shard_rows": int(sb.image.addressable_shards[0].data.shape[0]),
             "params_replicated": bool(p.sharding.is_fully_replicated),
@@ -102,5 +112,40 @@ def test_sharded_step_on_4_fake_devices_equals_one_device():
     assert r["param_diff_4dev"] < PARAM_ATOL, r
 
 
+@pytest.mark.slow
+def test_two_processes_over_loopback_equal_one_device():
+    """The same step on a mesh spanning 2 processes x 2 fake CPU devices (``jax.distributed``
+    over 127.0.0.1, gloo collectives; each process is a "host") equals the one-device step
+    within the 4-device tolerances, and both processes log the same losses."""
+    import socket
+
+    root = Path(__file__).resolve().parents[2]
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    env = dict(os.environ, XLA_FLAGS=f"--xla_force_host_platform_device_count={N_DEV // 2}",
+               JAX_PLATFORMS="cpu", PYTHONPATH=str(root))
+    procs = [subprocess.Popen([sys.executable, __file__, str(i), str(port)], env=env,
+                              cwd=root, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                              text=True) for i in range(2)]
+    outs = [p.communicate(timeout=600) for p in procs]
+    for p, (_, err) in zip(procs, outs, strict=True):
+        assert p.returncode == 0, err[-3000:]
+    rs = [json.loads(o.strip().splitlines()[-1]) for o, _ in outs]
+    assert [r["process"] for r in rs] == [0, 1] and rs[0]["processes"] == 2, rs
+    for r in rs:
+        assert r["batch_devices"] == N_DEV and r["batch_shard_rows"] == 8 // N_DEV, r
+        assert r["params_replicated"] and r["param_devices"] == N_DEV, r
+        assert r["loss_rel_4dev"] < LOSS_RTOL, r
+        assert r["param_diff_4dev"] < PARAM_ATOL, r
+    assert rs[0]["losses"] == rs[1]["losses"]
+
+
 if __name__ == "__main__":
+    if len(sys.argv) == 3:  # one of two processes ("hosts") on the loopback address
+        import jax
+
+        jax.config.update("jax_cpu_collectives_implementation", "gloo")
+        jax.distributed.initialize(coordinator_address=f"127.0.0.1:{sys.argv[2]}",
+                                   num_processes=2, process_id=int(sys.argv[1]))
     print(json.dumps(_compare()))
