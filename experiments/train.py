@@ -58,7 +58,17 @@ def main(argv=None) -> None:
     p.add_argument("--fresh", action="store_true", help="delete <out>'s checkpoints and "
                    "metrics and start over")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.add_argument("--coordinator", default=None,
+                   help="HOST:PORT of process 0: train as one of --num-processes processes "
+                        "(one per host, jax.distributed), the mesh spanning all their devices; "
+                        "every process runs the same command with its --process-id and reads "
+                        "the same --data; process 0 writes --out")
+    p.add_argument("--num-processes", type=int, default=1, help="with --coordinator")
+    p.add_argument("--process-id", type=int, default=0, help="with --coordinator: 0..N-1")
     a = p.parse_args(argv)
+    if a.coordinator and not 0 <= a.process_id < a.num_processes:
+        p.error(f"--process-id {a.process_id} is not in 0..{a.num_processes - 1} "
+                f"(--num-processes {a.num_processes})")
     over = _cli.overrides(tc.TrainConfig, a.set, "train config", steps=a.steps,
                           warmup=a.warmup, seed=a.seed, level=a.level,
                           ckpt_every=a.ckpt_every, val_every=a.val_every,
@@ -73,10 +83,22 @@ def main(argv=None) -> None:
     signal.signal(signal.SIGINT, signal.default_int_handler)
     signal.signal(signal.SIGTERM, signal.default_int_handler)
     enable_compile_cache()  # $CRAYON_JAX_COMPILE_CACHE=off disables it
+    writer = True
+    if a.coordinator:
+        import jax
+
+        # CPU collectives across processes (GPUs use NCCL; set before any computation)
+        jax.config.update("jax_cpu_collectives_implementation", "gloo")
+        jax.distributed.initialize(coordinator_address=a.coordinator,
+                                   num_processes=a.num_processes, process_id=a.process_id)
+        writer = jax.process_index() == 0
+        if not cfg.stream:
+            _cli.fail(f"--coordinator: train config {cfg.name!r} trains in memory; only "
+                      "streaming configs (cpu, paper_*) run across processes")
 
     from crayon_jax.train import checkpoint, loop
 
-    if a.fresh:
+    if a.fresh and writer:
         (out / checkpoint.CKPT_NAME).unlink(missing_ok=True)
         (out / loop.METRICS_NAME).unlink(missing_ok=True)
         shutil.rmtree(out / loop.BEST_DIR, ignore_errors=True)
@@ -85,6 +107,9 @@ def main(argv=None) -> None:
 
     if cfg.stream:
         summary, _ = loop.train(cfg, a.data, out, log=show)
+        if not writer:
+            show.close()
+            return
         plot_metrics(out / loop.METRICS_NAME, out / "curves.png")
     else:  # its records are the summary's history (restored with the checkpoint on resume)
         summary, _ = loop.run(cfg, a.data, ckpt_dir=out, log=show)

@@ -43,7 +43,10 @@ from crayon_jax.train.step import (
     TrainBatch,
     batch_from_loader,
     data_mesh,
+    host,
+    host_tree,
     make_train_step,
+    put_global,
     replicated,
     shard_batch,
 )
@@ -404,10 +407,21 @@ def train(cfg: TrainConfig, data_root: str | Path, out_dir: str | Path, log=None
     progress = {"history": [], "first": None, "last": {}, "train_s": 0.0, "best": None,
                 "val": None, "train_acc": None}
     state, progress = _resume(out, state, fp, progress)
-    state = jax.device_put(state, replicated(mesh))  # restored leaves sit on one device
-    resumed = int(state.step)
+    state = put_global(state, replicated(mesh))  # restored leaves sit on one device
+    resumed = int(host(state.step))
     metrics_path = out / METRICS_NAME
-    _write_jsonl(metrics_path, progress["history"])  # drop records after the checkpoint
+    # several processes (jax.distributed, one per host): all compute, process 0 writes
+    writer = jax.process_index() == 0
+    if writer:
+        _write_jsonl(metrics_path, progress["history"])  # drop records after the checkpoint
+
+    def local(st):
+        """The state with this process's copy of every leaf (for decoding and saving)."""
+        return st if jax.process_count() == 1 else host_tree(st)
+
+    def save(folder) -> None:
+        if writer:
+            checkpoint.save(folder, local(state), meta())
 
     def meta():
         return {"fingerprint": fp, "progress": progress, "config": cfg.name, "prompt_len": L,
@@ -416,7 +430,7 @@ def train(cfg: TrainConfig, data_root: str | Path, out_dir: str | Path, log=None
 
     val_batches = val_stream.take(cfg.val_samples)
     tr_batches = tr_eval.take(cfg.val_samples)
-    score = make_scorer(state.model())
+    score = make_scorer(local(state).model())
     sched = schedule(cfg)
     t0 = time.perf_counter()
     spent = lambda: progress["train_s"] + time.perf_counter() - t0  # noqa: E731
@@ -424,7 +438,7 @@ def train(cfg: TrainConfig, data_root: str | Path, out_dir: str | Path, log=None
     terms = progress["last"]
 
     def validate(n: int, rec: dict) -> None:
-        model = state.model()
+        model = local(state).model()
         v, a = score(model, val_batches), score(model, tr_batches)
         rec.update({f"val_{k}": x for k, x in v.items()})
         rec.update({f"trainacc_{k}": x for k, x in a.items()})
@@ -432,19 +446,19 @@ def train(cfg: TrainConfig, data_root: str | Path, out_dir: str | Path, log=None
         best = progress["best"]
         if best is None or v["all_acc"] > best["all_acc"]:
             progress["best"] = {"step": n, **v}
-            checkpoint.save(out / BEST_DIR, state, meta())
+            save(out / BEST_DIR)
 
     batches = loader.prefetch(((b, shard_batch(batch_from_loader(b, L), mesh)) for b in
                                stream.batches(start=resumed, stop=cfg.steps)), size=3)
     try:
         for _, tb in batches:
             state, terms = step(state, tb)
-            n = int(state.step)
+            n = int(host(state.step))
             last = n == cfg.steps
             over = cfg.max_minutes > 0 and spent() >= 60 * cfg.max_minutes
             if n % cfg.log_every == 0 or last or over or (cfg.val_every
                                                           and n % cfg.val_every == 0):
-                terms = {k: float(v) for k, v in terms.items()}
+                terms = {k: float(host(v)) for k, v in terms.items()}
                 if progress["first"] is None:
                     progress["first"] = terms
                 progress["last"] = terms
@@ -453,35 +467,37 @@ def train(cfg: TrainConfig, data_root: str | Path, out_dir: str | Path, log=None
                 if (cfg.val_every and n % cfg.val_every == 0) or last or over:
                     validate(n, rec)
                 progress["history"].append(rec)
-                with open(metrics_path, "a") as f:
-                    f.write(json.dumps(rec) + "\n")
+                if writer:
+                    with open(metrics_path, "a") as f:
+                        f.write(json.dumps(rec) + "\n")
                 if log is not None:
                     log(rec)
             if last or over or n % cfg.ckpt_every == 0:
                 progress["train_s"], t0 = spent(), time.perf_counter()
-                checkpoint.save(out, state, meta())
+                save(out)
             if over and not last:
                 stopped = "max_minutes"
                 break
     except KeyboardInterrupt:
         stopped = "interrupted"
         progress["train_s"], t0 = spent(), time.perf_counter()
-        checkpoint.save(out, state, meta())
+        save(out)
     finally:
         batches.close()
+    n_done = int(host(state.step))
     summary = {
         "config": cfg.name, "model": cfg.model, "model_config": dataclasses.asdict(mcfg),
         "devices": mesh.size, "visual_prompt": cfg.visual_prompt,
         "augment": dataclasses.asdict(cfg.augment()),
         "params": sum(int(x.size) for x in jax.tree_util.tree_leaves(
-            nnx.state(state.model(), nnx.Param))),
-        "data": data_info, "steps": int(state.step), "target_steps": cfg.steps,
-        "resumed_from": resumed, "stopped": stopped,
-        "epochs": round(int(state.step) / stream.batches_per_epoch, 3),
+            nnx.state(local(state).model(), nnx.Param))),
+        "data": data_info, "steps": n_done, "target_steps": cfg.steps,
+        "resumed_from": resumed, "stopped": stopped, "processes": jax.process_count(),
+        "epochs": round(n_done / stream.batches_per_epoch, 3),
         "train_s": round(progress["train_s"], 2), "first": progress["first"],
         # a step between two logged ones leaves its terms on the device (Ctrl-C there)
-        "last": None if terms is None else {k: float(v) for k, v in terms.items()},
+        "last": None if terms is None else {k: float(host(v)) for k, v in terms.items()},
         "val": progress["val"], "train_acc": progress["train_acc"], "best": progress["best"],
         "checkpoint": str(out / checkpoint.CKPT_NAME),
         "best_checkpoint": str(out / BEST_DIR / checkpoint.CKPT_NAME)}
-    return summary, state.model()
+    return summary, local(state).model()

@@ -213,6 +213,19 @@ def batch_sharding(mesh: Mesh) -> NamedSharding:
     return NamedSharding(mesh, PartitionSpec(DATA_AXIS))
 
 
+def host(x) -> np.ndarray:
+    """An array's value on this process: the whole array, or for one that spans processes
+    (replicated: params, optimizer state, logged terms) this process's copy."""
+    if isinstance(x, jax.Array) and not x.is_fully_addressable:
+        x = x.addressable_data(0)
+    return np.asarray(x)
+
+
+def host_tree(tree):
+    """``host`` on every leaf (a TrainState keeps its static graphdef)."""
+    return jax.tree_util.tree_map(host, tree)
+
+
 def put_global(tree, sharding: NamedSharding):
     """``jax.device_put(tree, sharding)``, also for a mesh that spans processes.
 
@@ -224,7 +237,7 @@ def put_global(tree, sharding: NamedSharding):
         return jax.device_put(tree, sharding)
 
     def one(x):
-        x = np.asarray(x)
+        x = host(x)  # a replicated leaf already placed: its copy here
         return jax.make_array_from_callback(x.shape, sharding, lambda idx: x[idx])
 
     return jax.tree_util.tree_map(one, tree)

@@ -117,21 +117,7 @@ def test_two_processes_over_loopback_equal_one_device():
     """The same step on a mesh spanning 2 processes x 2 fake CPU devices (``jax.distributed``
     over 127.0.0.1, gloo collectives; each process is a "host") equals the one-device step
     within the 4-device tolerances, and both processes log the same losses."""
-    import socket
-
-    root = Path(__file__).resolve().parents[2]
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        port = s.getsockname()[1]
-    env = dict(os.environ, XLA_FLAGS=f"--xla_force_host_platform_device_count={N_DEV // 2}",
-               JAX_PLATFORMS="cpu", PYTHONPATH=str(root))
-    procs = [subprocess.Popen([sys.executable, __file__, str(i), str(port)], env=env,
-                              cwd=root, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                              text=True) for i in range(2)]
-    outs = [p.communicate(timeout=600) for p in procs]
-    for p, (_, err) in zip(procs, outs, strict=True):
-        assert p.returncode == 0, err[-3000:]
-    rs = [json.loads(o.strip().splitlines()[-1]) for o, _ in outs]
+    rs = _two_processes()
     assert [r["process"] for r in rs] == [0, 1] and rs[0]["processes"] == 2, rs
     for r in rs:
         assert r["batch_devices"] == N_DEV and r["batch_shard_rows"] == 8 // N_DEV, r
@@ -141,11 +127,80 @@ def test_two_processes_over_loopback_equal_one_device():
     assert rs[0]["losses"] == rs[1]["losses"]
 
 
+def _train_cfg():
+    from crayon_jax.train.config import get_config
+
+    return get_config("cpu", model="tiny", steps=4, warmup=1, batch_size=4, log_every=1,
+                      ckpt_every=2, val_every=0, val_samples=4, max_minutes=0.0)
+
+
+def _train(root: str, out: str) -> dict:
+    """loop.train of ``_train_cfg`` on the debug dataset (chest held out): its summary."""
+    from crayon_jax.train import loop
+
+    summary, _ = loop.train(_train_cfg(), root, out, val_ids=("chest",))
+    return summary
+
+
+def _free_port() -> int:
+    import socket
+
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def _two_processes(*args) -> list[dict]:
+    """This file as a script in 2 processes x N_DEV / 2 fake CPU devices over the loopback
+    address; each one's last stdout line as JSON."""
+    root = Path(__file__).resolve().parents[2]
+    port = str(_free_port())
+    env = dict(os.environ, XLA_FLAGS=f"--xla_force_host_platform_device_count={N_DEV // 2}",
+               JAX_PLATFORMS="cpu", PYTHONPATH=str(root))
+    procs = [subprocess.Popen([sys.executable, __file__, str(i), port, *args], env=env,
+                              cwd=root, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                              text=True) for i in range(2)]
+    outs = [p.communicate(timeout=600) for p in procs]
+    for p, (_, err) in zip(procs, outs, strict=True):
+        assert p.returncode == 0, err[-3000:]
+    return [json.loads(o.strip().splitlines()[-1]) for o, _ in outs]
+
+
+@pytest.mark.slow
+def test_train_loop_across_two_processes_equals_one_process(debug_dataset, tmp_path):
+    """loop.train (streamed debug data, 4 steps, checkpoints) across 2 processes x 2 devices
+    logs the losses of the one-process, one-device run within the step tolerance; process 0
+    alone writes the run folder, which then resumes in one process."""
+    from crayon_jax.train import checkpoint, loop
+    from crayon_jax.train.plot import read_metrics
+
+    root, _ = debug_dataset
+    ref = _train(str(root), str(tmp_path / "one"))
+    rs = _two_processes("train", str(root), str(tmp_path / "two"))
+    assert [r["processes"] for r in rs] == [2, 2] and rs[0]["devices"] == N_DEV
+    for r in rs:
+        assert r["steps"] == ref["steps"] == 4
+        for k, v in ref["last"].items():
+            assert abs(r["last"][k] - v) <= LOSS_RTOL * max(abs(v), 1.0), (k, r["last"], v)
+    a = read_metrics(tmp_path / "one" / loop.METRICS_NAME)
+    b = read_metrics(tmp_path / "two" / loop.METRICS_NAME)
+    assert [r["step"] for r in a] == [r["step"] for r in b] == [1, 2, 3, 4]
+    for x, y in zip(a, b, strict=True):
+        assert abs(x["total"] - y["total"]) <= LOSS_RTOL * abs(x["total"]), (x, y)
+    assert checkpoint.read_meta(tmp_path / "two")["progress"]["history"][-1]["step"] == 4
+    # the 2-process folder is an ordinary run folder: one process finds it finished
+    again, _ = loop.train(_train_cfg(), root, tmp_path / "two", val_ids=("chest",))
+    assert again["resumed_from"] == 4 and again["steps"] == 4
+
+
 if __name__ == "__main__":
-    if len(sys.argv) == 3:  # one of two processes ("hosts") on the loopback address
+    if len(sys.argv) >= 3:  # one of two processes ("hosts") on the loopback address
         import jax
 
         jax.config.update("jax_cpu_collectives_implementation", "gloo")
         jax.distributed.initialize(coordinator_address=f"127.0.0.1:{sys.argv[2]}",
                                    num_processes=2, process_id=int(sys.argv[1]))
-    print(json.dumps(_compare()))
+    if sys.argv[3:4] == ["train"]:
+        print(json.dumps(_train(sys.argv[4], sys.argv[5])))
+    else:
+        print(json.dumps(_compare()))
