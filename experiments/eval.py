@@ -159,11 +159,28 @@ def parse_args(argv=None) -> argparse.Namespace:
                    "python -m experiments.auto_prompt_eval --save FILE)")
     p.add_argument("--no-media", action="store_true",
                    help="skip the image grid and rollout frame strips")
+    p.add_argument("--shard", default="0/1",
+                   help="I/N: evaluate only the trial-set groups with index %% N == I (one "
+                        "share per host or process; copy the hosts' records/ into one --out "
+                        "and rerun there for the whole table: nothing runs twice)")
     return p.parse_args(argv)
+
+
+def parse_shard(text: str) -> tuple[int, int]:
+    """``--shard I/N`` as ``(I, N)``; SystemExit (one line, code 2) unless 0 <= I < N."""
+    i, _, n = text.partition("/")
+    try:
+        i, n = int(i), int(n)
+    except ValueError:
+        i, n = -1, 0
+    if not 0 <= i < n:
+        _fail(f"--shard {text!r}: use I/N with 0 <= I < N, e.g. 0/2 and 1/2 on two hosts")
+    return i, n
 
 
 def main(argv=None) -> None:
     a = parse_args(argv)
+    shard, n_shards = parse_shard(a.shard)
     enable_compile_cache()
     from crayon_jax.eval import harness, report, trialset
     from crayon_jax.eval import policies as pol
@@ -254,6 +271,7 @@ def main(argv=None) -> None:
         if missing:
             _fail(f"--only-ids: {sorted(missing)} not in trial set {ts_dir}")
         groups = [g for g in groups if g.object_id in only]
+    groups = [g for g in groups if g.index % n_shards == shard]
     backend = resolve_backend(a.backend)
     stats = harness.run(groups, policies, levels=levels, presets=presets, out_dir=out,
                         assets_root=a.assets, backend=backend, batch_size=a.batch, seed=a.seed,

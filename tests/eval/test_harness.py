@@ -188,6 +188,9 @@ def test_unknown_names_and_writable_out_fail_cleanly(tmp_path, capsys):
     assert r.returncode == 2 and "--split 'unsen'" in r.stderr
     r = cli("--level", "e", "--out", str(tmp_path / "o"))
     assert r.returncode == 2 and "--level" in r.stderr
+    for bad in ("2/2", "1", "a/b"):
+        r = cli("--shard", bad, "--out", str(tmp_path / "o"))
+        assert r.returncode == 2 and f"--shard {bad!r}" in r.stderr, r.stderr
     r = cli("--assets", str(tmp_path / "none"), "--out", str(tmp_path / "o"))
     assert r.returncode == 2 and "no such folder" in r.stderr
     r = cli("--trialset", "debug", "--policy", f"vla:{tmp_path / 'nockpt'}",
