@@ -42,3 +42,7 @@ COLORS = {  # RGB, exact (no antialiasing)
     "forward": (0, 128, 0),
     "move": (255, 255, 0),
 }
+
+# surface samples tried per trial by the closed loop's key-frame-2 GT search
+# (``task_gt.search_second``; ``crayon-jax eval-tasks --second-candidates``)
+SECOND_CANDIDATES = 16

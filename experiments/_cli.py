@@ -186,6 +186,19 @@ def add_choice(p: argparse.ArgumentParser, flag: str, names: Iterable[str], defa
                    metavar="{" + ",".join(names) + "}", help=help, **kwargs)
 
 
+def add_second(p: argparse.ArgumentParser, candidates: int) -> None:
+    """``--second {search,carried}`` and ``--second-candidates N``: how the long-horizon
+    task's key-frame 2 GT is made (``sim/task_gt.py``; gt-tasks and eval-tasks)."""
+    add_choice(p, "--second", ("search", "carried"), "search",
+               help="pull_regrasp_push's key-frame 2 GT: carried = stage 1's GT grasp carried "
+                    "by the part to the stage boundary; search = that grasp if it pushes the "
+                    "part back as a primitive from the boundary state, else the first of "
+                    "--second-candidates surface samples there that does",
+               what="key-frame 2 GT mode")
+    p.add_argument("--second-candidates", type=int, default=candidates,
+                   help="surface samples tried per trial by --second search")
+
+
 def add_config(p: argparse.ArgumentParser, configs: dict, default: str, what: str,
                flag: str = "--config") -> None:
     """``--config NAME`` over a dict of named configs, each listed with its doc in ``--help``."""

@@ -78,17 +78,11 @@ def main(argv=None) -> dict:
     p.add_argument("--max-approach-cos", type=float, default=0.5,
                    help="pull_push, pull_regrasp_push: keep validated grasps with "
                         "unit(z) . M <= this (held grasps, task_gt.held_grasp)")
-    p.add_argument("--second", choices=("search", "carried"), default="search",
-                   help="pull_regrasp_push's second key-frame: carried = stage 1's grasp "
-                        "carried by the part to the stage boundary; search = that grasp if it "
-                        "pushes the part back as a primitive from the boundary state, else the "
-                        "first of --second-candidates surface samples there that does")
+    _cli.add_second(p, 64)
     p.add_argument("--stage1", choices=("task", "primitive"), default="task",
                    help="pull_regrasp_push's first key-frame GT: validated as the task's own "
                         "stage 1 (pull, let go, back off: a lid that falls shut when let go "
                         "fails it) as well as the primitive (task), or as the primitive only")
-    p.add_argument("--second-candidates", type=int, default=64,
-                   help="surface-sampled second key-frames tried per trial (--second search)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--device", default="cpu-2core", help="device label written to the JSON")
     p.add_argument("--out", default="runs/gt_tasks/tasks.json")

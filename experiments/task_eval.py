@@ -44,12 +44,9 @@ def main(argv=None) -> dict:
                    help="pull_regrasp_push (held GT grasps only) or rotate (hinge joints: "
                         "key-frame 2 = the part turned by the GT angle, the turn = the one "
                         "between the two answered poses)")
-    p.add_argument("--second", choices=("search", "carried"), default="search",
-                   help="key-frame 2's GT prompt: the stage-1 GT grasp carried to the "
-                        "boundary state (carried), or that grasp if it pushes the part back "
-                        "there, else the first surface sample that does (search)")
-    p.add_argument("--second-candidates", type=int, default=16,
-                   help="surface samples tried per trial by --second search")
+    from crayon_jax.constants import SECOND_CANDIDATES
+
+    _cli.add_second(p, SECOND_CANDIDATES)
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--device", default="cpu-2core", help="device label written to the output")
     p.add_argument("--out", default="runs/eval_tasks")

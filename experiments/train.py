@@ -62,7 +62,8 @@ def main(argv=None) -> None:
                    help="HOST:PORT of process 0: train as one of --num-processes processes "
                         "(one per host, jax.distributed), the mesh spanning all their devices; "
                         "every process runs the same command with its --process-id and reads "
-                        "the same --data; process 0 writes --out")
+                        "the same --data; process 0 writes --out, which must be a folder all "
+                        "hosts share (a resume checks that every process sees its step)")
     p.add_argument("--num-processes", type=int, default=1, help="with --coordinator")
     p.add_argument("--process-id", type=int, default=0, help="with --coordinator: 0..N-1")
     a = p.parse_args(argv)
@@ -85,16 +86,12 @@ def main(argv=None) -> None:
     enable_compile_cache()  # $CRAYON_JAX_COMPILE_CACHE=off disables it
     writer = True
     if a.coordinator:
-        import jax
-
-        # CPU collectives across processes (GPUs use NCCL; set before any computation)
-        jax.config.update("jax_cpu_collectives_implementation", "gloo")
-        jax.distributed.initialize(coordinator_address=a.coordinator,
-                                   num_processes=a.num_processes, process_id=a.process_id)
-        writer = jax.process_index() == 0
         if not cfg.stream:
             _cli.fail(f"--coordinator: train config {cfg.name!r} trains in memory; only "
                       "streaming configs (cpu, paper_*) run across processes")
+        from crayon_jax.train.step import init_distributed
+
+        writer = init_distributed(a.coordinator, a.num_processes, a.process_id)
 
     from crayon_jax.train import checkpoint, loop
 
@@ -102,17 +99,24 @@ def main(argv=None) -> None:
         (out / checkpoint.CKPT_NAME).unlink(missing_ok=True)
         (out / loop.METRICS_NAME).unlink(missing_ok=True)
         shutil.rmtree(out / loop.BEST_DIR, ignore_errors=True)
+    if a.coordinator:  # nobody reads --out before process 0 has cleared it
+        from jax.experimental import multihost_utils
+
+        multihost_utils.sync_global_devices("train --fresh")
     show = _progress_log(cfg.steps, f"train {cfg.name}", enabled=not a.no_progress)
     from crayon_jax.train.plot import plot_metrics, plot_records
+    from crayon_jax.train.step import ProcessMismatchError
 
     if cfg.stream:
-        summary, _ = loop.train(cfg, a.data, out, log=show)
+        with _cli.user_errors("--out", checkpoint.CheckpointError, ProcessMismatchError):
+            summary, _ = loop.train(cfg, a.data, out, log=show)
         if not writer:
             show.close()
             return
         plot_metrics(out / loop.METRICS_NAME, out / "curves.png")
     else:  # its records are the summary's history (restored with the checkpoint on resume)
-        summary, _ = loop.run(cfg, a.data, ckpt_dir=out, log=show)
+        with _cli.user_errors("--out", checkpoint.CheckpointError):
+            summary, _ = loop.run(cfg, a.data, ckpt_dir=out, log=show)
         lr = loop.schedule(cfg)  # loop.run does not log it; the schedule is a pure function
         plot_records([{**r, "lr": float(lr(r["step"]))} for r in summary["history"]],
                      out / "curves.png")

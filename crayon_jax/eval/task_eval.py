@@ -46,7 +46,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from crayon_jax import fileio, geometry
-from crayon_jax.constants import REASON_ID, REASONS
+from crayon_jax.constants import REASON_ID, REASONS, SECOND_CANDIDATES
 from crayon_jax.eval import harness
 from crayon_jax.eval import policies as pol
 from crayon_jax.eval.metrics import wilson_interval
@@ -57,7 +57,6 @@ from crayon_jax.types import Camera, Pose, RotationKeyFrame
 TASK = "pull_regrasp_push"
 TASKS = ("pull_regrasp_push", "rotate")
 SECOND_MODES = ("search", "carried")
-SECOND_CANDIDATES = 16  # surface samples tried per trial by the key-frame-2 GT search
 
 
 def held_groups(groups: list[Group], max_cos: float = task_gt.MAX_APPROACH_COS
@@ -113,16 +112,14 @@ def _second_view(group: Group, qpos, pose: Pose, sign) -> tuple[Group, np.ndarra
         object_qpos=qpos, pose=pose, task_sign=np.asarray(sign))), ok
 
 
-def _answer(policy: pol.Policy, group: Group, scene, level: str, key) -> pol.Answer:
-    """The policy's answers on the group's views rendered and prompted at ``level``."""
-    view = harness.make_view(group, harness.render_group(scene, group), level)
-    return policy(view, key)
-
-
+def _answer(policy: pol.Policy, group: Group, renders: dict, level: str, key) -> pol.Answer:
+    """The policy's answers on the group's views (``renders``: ``harness.render_group``)
+    prompted at ``level``."""
+    return policy(harness.make_view(group, renders, level), key)
 
 
 def evaluate_task_group(group: Group, policy: pol.Policy, level: str, scene, sim, run,
-                        key: jax.Array, search=None) -> dict:
+                        key: jax.Array, search=None, frames: dict | None = None) -> dict:
     """Both key-frames of every trial of one group (module doc), scored.
 
     Args:
@@ -131,7 +128,9 @@ def evaluate_task_group(group: Group, policy: pol.Policy, level: str, scene, sim
       SimConfig; run: the scene's ``native.make_native_task_rollout_fn(scene, preset,
       TASK)``; key: PRNG key; search: ``None`` (key-frame 2's GT = the carried grasp) or
       ``(prim, samples, n_cand)`` for ``task_gt.search_second`` (the scene's native primitive
-      rollout, its target link's surface samples, candidates per trial).
+      rollout, its target link's surface samples, candidates per trial); frames: key-frame
+      1's renders (``harness.render_group``; rendered here when None; ``run`` renders them
+      once for every policy).
 
     Returns:
       host arrays: ``success [N]``, ``stage_success [N, 2]``, ``stage_reason [N, 2]`` (int,
@@ -143,7 +142,8 @@ def evaluate_task_group(group: Group, policy: pol.Policy, level: str, scene, sim
 
     t = group.trials
     k1, k2, k3 = jax.random.split(key, 3)
-    a1 = _answer(policy, group, scene, level, k1)
+    frames = harness.render_group(scene, group) if frames is None else frames
+    a1 = _answer(policy, group, frames, level, k1)
     first = t.replace(pose=harness.safe_pose(a1))
     delta = np.asarray(task_gt.boundary_delta(run, first))
     gt2 = task_gt.task_trials(scene, sim, t, TASK, first_delta=delta).second
@@ -155,7 +155,7 @@ def evaluate_task_group(group: Group, policy: pol.Policy, level: str, scene, sim
             accept=lambda pose, rows: in_view(group, pose, rows))
     g2, seen = _second_view(group, task_gt.boundary_qpos(scene, t.object_qpos, delta), gt2,
                             -np.asarray(t.task_sign))
-    a2 = _answer(policy, g2, scene, level, k2)
+    a2 = _answer(policy, g2, harness.render_group(scene, g2), level, k2)
     out = run(tasks.as_task_trials(first, second=harness.safe_pose(a2)))
     pred = np.stack([np.asarray(a1.reason), np.asarray(a2.reason)], 1).astype(np.int32)
     reason = np.where(pred != 0, pred, np.asarray(out.stages.reason))
@@ -185,19 +185,54 @@ def predicted_rotation(p1: Pose, p2: Pose) -> RotationKeyFrame:
     return _turns(f(p1), f(p2))
 
 
-def evaluate_rotate_group(group: Group, policy: pol.Policy, level: str, scene, sim, run,
-                          key: jax.Array) -> dict:
-    """Both key-frames of the rotate task on every trial of one hinge group, scored.
+@dataclasses.dataclass(frozen=True)
+class RotateFrames:
+    """The policy-independent part of one hinge group's rotate evaluation (``rotate_frames``).
+
+    Attributes:
+      gt: the GT turn ``RotationKeyFrame [N]`` (``task_gt.task_trials``); first: key-frame 1's
+      renders; second: key-frame 2's group (part turned, the carried GT grasp as its pose);
+      second_renders: its renders; in_view: ``bool [N]``, key-frame 2's GT contact in the image.
+    """
+
+    gt: RotationKeyFrame
+    first: dict
+    second: Group
+    second_renders: dict
+    in_view: np.ndarray
+
+
+def rotate_frames(group: Group, scene, sim) -> RotateFrames:
+    """Both key-frames of the rotate task on one hinge group, rendered once for all policies.
 
     Key-frame 1 is the trial set's view; key-frame 2 is the scene rendered with the part
     turned by the GT angle (``task_gt.rotate_keyframe``: about the hinge, in the trial's
     sign, at most 0.4 rad) and the trial's GT grasp carried there (``task_gt.carried_pose``)
     drawn as its prompt: the end-effector pose after the rotation, the paper's second
-    key-frame. The policy answers both; the turn between its two poses
+    key-frame.
+    """
+    t = group.trials
+    gt = task_gt.task_trials(scene, sim, t, "rotate").rotation
+    angle = np.asarray(gt.angle)
+    sign = np.asarray(t.task_sign)
+    pose2 = jax.jit(jax.vmap(lambda tr, d, sg: task_gt.carried_pose(scene, tr, d, sg)))(
+        t, jnp.asarray(angle), jnp.asarray(sign))
+    g2, seen = _second_view(group, task_gt.boundary_qpos(scene, t.object_qpos, angle), pose2,
+                            sign)
+    return RotateFrames(gt=gt, first=harness.render_group(scene, group), second=g2,
+                        second_renders=harness.render_group(scene, g2), in_view=seen)
+
+
+def evaluate_rotate_group(group: Group, policy: pol.Policy, level: str, scene, sim, run,
+                          key: jax.Array, frames: RotateFrames | None = None) -> dict:
+    """Both key-frames of the rotate task on every trial of one hinge group, scored.
+
+    The policy answers both key-frames (``rotate_frames``); the turn between its two poses
     (``predicted_rotation``) runs as the rotate task from pose 1.
 
     Args:
-      as ``evaluate_task_group``, with ``run`` the scene's native ``rotate`` task rollout.
+      as ``evaluate_task_group``, with ``run`` the scene's native ``rotate`` task rollout and
+      ``frames`` the group's ``rotate_frames`` (made here when None).
 
     Returns:
       host arrays: ``success [N]``, ``stage_success [N, 1]``, ``stage_reason [N, 1]``,
@@ -209,16 +244,11 @@ def evaluate_rotate_group(group: Group, policy: pol.Policy, level: str, scene, s
     from crayon_jax.sim import tasks
 
     t = group.trials
+    fr = rotate_frames(group, scene, sim) if frames is None else frames
     k1, k2 = jax.random.split(key)
-    a1 = _answer(policy, group, scene, level, k1)
-    gt = task_gt.task_trials(scene, sim, t, "rotate").rotation
-    angle = np.asarray(gt.angle)
-    sign = np.asarray(t.task_sign)
-    pose2 = jax.jit(jax.vmap(lambda tr, d, sg: task_gt.carried_pose(scene, tr, d, sg)))(
-        t, jnp.asarray(angle), jnp.asarray(sign))
-    g2, seen = _second_view(group, task_gt.boundary_qpos(scene, t.object_qpos, angle), pose2,
-                            sign)
-    a2 = _answer(policy, g2, scene, level, k2)
+    a1 = _answer(policy, group, fr.first, level, k1)
+    a2 = _answer(policy, fr.second, fr.second_renders, level, k2)
+    gt, angle, seen = fr.gt, np.asarray(fr.gt.angle), fr.in_view
     p1, p2 = harness.safe_pose(a1), harness.safe_pose(a2)
     rot = predicted_rotation(p1, p2)
     out = run(tasks.as_task_trials(t.replace(pose=p1), rotation=rot))
@@ -250,7 +280,8 @@ def run(groups: list[Group], policies: dict[str, pol.Policy], *, level: str, pre
     (``evaluate_rotate_group``; groups whose target joint is not a hinge are skipped, and
     ``second`` does not apply: it is recorded as ``carried``).
 
-    Each group's scene and task program are built once for all policies; records are JSON
+    Each group's scene, task program and policy-independent renders (key-frame 1; rotate's
+    key-frame 2 too) are made once for all policies; records are JSON
     files (``record_path``) written atomically. ``second``: key-frame 2's GT prompt is the
     stage-1 GT grasp carried to the boundary state (``carried``) or, with ``search``, that
     grasp if it pushes the part back there, else the first of ``second_candidates`` surface
@@ -282,7 +313,11 @@ def run(groups: list[Group], policies: dict[str, pol.Policy], *, level: str, pre
         if task == "rotate" and scene.target_type != "hinge":
             continue  # a slide joint has no rotation axis
         task_run = native.make_native_task_rollout_fn(scene, proto, task)
-        search = None
+        search, frames = None, None
+        if task == "rotate":
+            frames = rotate_frames(g, scene, proto.sim)
+        else:
+            frames = harness.render_group(scene, g)
         if second == "search":
             search = (native.make_native_rollout_fn(scene, proto),
                       partnet.link_surface_samples(scene, seed=seed), second_candidates)
@@ -290,10 +325,10 @@ def run(groups: list[Group], policies: dict[str, pol.Policy], *, level: str, pre
             key = harness.policy_key(seed, g.index, spec, level)
             if task == "rotate":
                 r = evaluate_rotate_group(g, policies[spec], level, scene, proto.sim,
-                                          task_run, key)
+                                          task_run, key, frames=frames)
             else:
                 r = evaluate_task_group(g, policies[spec], level, scene, proto.sim, task_run,
-                                        key, search=search)
+                                        key, search=search, frames=frames)
             rec = dict(policy=spec, level=level, preset=preset, task=task, second=mode,
                        group=g.index, object=g.object_id, category=g.category, joint=g.joint,
                        split=g.split, **{k: np.asarray(v).tolist() for k, v in r.items()})

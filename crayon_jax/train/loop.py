@@ -42,7 +42,9 @@ from crayon_jax.train.step import (
     LossWeights,
     TrainBatch,
     batch_from_loader,
+    check_same,
     data_mesh,
+    from_writer,
     host,
     host_tree,
     make_train_step,
@@ -409,6 +411,9 @@ def train(cfg: TrainConfig, data_root: str | Path, out_dir: str | Path, log=None
     state, progress = _resume(out, state, fp, progress)
     state = put_global(state, replicated(mesh))  # restored leaves sit on one device
     resumed = int(host(state.step))
+    # several processes read the checkpoint each from its own path: it must be one folder
+    check_same(resumed, f"the step resumed from {out} (every process needs the same run "
+               "folder: put --out on a filesystem all hosts share)")
     metrics_path = out / METRICS_NAME
     # several processes (jax.distributed, one per host): all compute, process 0 writes
     writer = jax.process_index() == 0
@@ -455,7 +460,8 @@ def train(cfg: TrainConfig, data_root: str | Path, out_dir: str | Path, log=None
             state, terms = step(state, tb)
             n = int(host(state.step))
             last = n == cfg.steps
-            over = cfg.max_minutes > 0 and spent() >= 60 * cfg.max_minutes
+            # the wall-time cap as process 0 sees it (processes stop at the same step)
+            over = bool(from_writer(cfg.max_minutes > 0 and spent() >= 60 * cfg.max_minutes))
             if n % cfg.log_every == 0 or last or over or (cfg.val_every
                                                           and n % cfg.val_every == 0):
                 terms = {k: float(host(v)) for k, v in terms.items()}

@@ -226,6 +226,49 @@ def host_tree(tree):
     return jax.tree_util.tree_map(host, tree)
 
 
+def init_distributed(coordinator: str, num_processes: int, process_id: int) -> bool:
+    """Joins a ``jax.distributed`` job of ``num_processes`` processes (one per host) whose
+    process 0 listens at ``coordinator`` (``HOST:PORT``); call before any computation.
+
+    On CPUs the collectives across processes run over gloo (GPUs use NCCL). Returns whether
+    this process is the writer (process 0): every process computes, one writes.
+    """
+    jax.config.update("jax_cpu_collectives_implementation", "gloo")
+    jax.distributed.initialize(coordinator_address=coordinator, num_processes=num_processes,
+                               process_id=process_id)
+    return jax.process_index() == 0
+
+
+def from_writer(x):
+    """``x`` as process 0 holds it, on every process (a decision the processes must share:
+    a wall-time cap, a stop); ``x`` itself with one process. ``x``: a host scalar or array."""
+    if jax.process_count() == 1:
+        return x
+    from jax.experimental import multihost_utils
+
+    return np.asarray(multihost_utils.broadcast_one_to_all(np.asarray(x)))
+
+
+class ProcessMismatchError(ValueError):
+    """Processes of one ``jax.distributed`` job disagree on what they must share."""
+
+
+def check_same(value: int, what: str) -> None:
+    """Raises unless every process holds the same integer ``value`` (no-op with one).
+
+    Raises:
+      ProcessMismatchError: naming ``what`` and each process's value.
+    """
+    if jax.process_count() == 1:
+        return
+    from jax.experimental import multihost_utils
+
+    got = np.asarray(multihost_utils.process_allgather(np.int64(value))).ravel()
+    if (got != got[0]).any():
+        raise ProcessMismatchError(f"{what} differs across processes: "
+                         + ", ".join(f"process {i}: {int(v)}" for i, v in enumerate(got)))
+
+
 def put_global(tree, sharding: NamedSharding):
     """``jax.device_put(tree, sharding)``, also for a mesh that spans processes.
 

@@ -193,14 +193,38 @@ def test_train_loop_across_two_processes_equals_one_process(debug_dataset, tmp_p
     assert again["resumed_from"] == 4 and again["steps"] == 4
 
 
+@pytest.mark.slow
+def test_processes_on_different_run_folders_are_refused(debug_dataset, tmp_path):
+    """A resume across processes that do not share ``--out`` (process 0 finds a checkpoint at
+    step 4, process 1 an empty folder) stops on both with one error naming the steps, rather
+    than stepping out of lockstep."""
+    root, _ = debug_dataset
+    _train(str(root), str(tmp_path / "done"))
+    rs = _two_processes("train_split", str(root), str(tmp_path / "done"),
+                        str(tmp_path / "empty"))
+    for r in rs:
+        assert "process 0: 4, process 1: 0" in r["error"] and "share" in r["error"], r
+
+
+def _train_split(root: str, out0: str, out1: str) -> dict:
+    import jax
+
+    from crayon_jax.train.step import ProcessMismatchError
+
+    try:
+        return _train(root, out0 if jax.process_index() == 0 else out1)
+    except ProcessMismatchError as e:
+        return {"error": str(e)}
+
+
 if __name__ == "__main__":
     if len(sys.argv) >= 3:  # one of two processes ("hosts") on the loopback address
-        import jax
+        from crayon_jax.train.step import init_distributed
 
-        jax.config.update("jax_cpu_collectives_implementation", "gloo")
-        jax.distributed.initialize(coordinator_address=f"127.0.0.1:{sys.argv[2]}",
-                                   num_processes=2, process_id=int(sys.argv[1]))
+        init_distributed(f"127.0.0.1:{sys.argv[2]}", 2, int(sys.argv[1]))
     if sys.argv[3:4] == ["train"]:
         print(json.dumps(_train(sys.argv[4], sys.argv[5])))
+    elif sys.argv[3:4] == ["train_split"]:
+        print(json.dumps(_train_split(*sys.argv[4:7])))
     else:
         print(json.dumps(_compare()))
