@@ -9,7 +9,8 @@ rotate``: every trial of a hinge joint), and runs every policy through both key-
 (``eval/task_eval.py``) on native MuJoCo, resumable per (task, policy, group). Writes into
 ``--out``: ``table_<task>.md`` and ``rows_<task>.json`` (per split: trials, task and
 per-stage success with Wilson 95 % intervals, failure reasons) and the records under
-``task_records/``.
+``task_records/`` (each group's task GT under ``task_gt/``). By default only trials whose
+task GT succeeds are scored (``--count feasible``; ``--count all`` scores every one).
 """
 
 from __future__ import annotations
@@ -47,6 +48,11 @@ def main(argv=None) -> dict:
     from crayon_jax.constants import SECOND_CANDIDATES
 
     _cli.add_second(p, SECOND_CANDIDATES)
+    _cli.add_choice(p, "--count", ("feasible", "all"), "feasible",
+                    help="feasible: score only trials whose task GT (the oracle's key-frames) "
+                         "does the task, as the primitive trial set holds GT-validated poses; "
+                         "all: every held trial (the others are recorded either way)",
+                    what="trials counted")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--device", default="cpu-2core", help="device label written to the output")
     p.add_argument("--out", default="runs/eval_tasks")
@@ -99,12 +105,12 @@ def main(argv=None) -> dict:
             and r.get("second", "carried") == ("carried" if a.task == "rotate" else
                                                task_eval.second_label(a.second,
                                                                       a.second_candidates))]
-    rows = task_eval.summarize(recs)
+    rows = task_eval.summarize(recs, count=a.count)
     meta = dict(command="crayon-jax eval-tasks " + " ".join(sys.argv[2:] if argv is None
                                                               else argv),
                 date=datetime.date.today().isoformat(), device=a.device, host=platform.node(),
                 git=git, preset=a.preset, level=a.level, task=a.task,
-                second="carried" if a.task == "rotate" else a.second,
+                second="carried" if a.task == "rotate" else a.second, count=a.count,
                 groups=len(held),
                 trials_in_groups=sum(g.n for g in groups), trials_held=sum(g.n for g in held),
                 runs=ran, wall_s=round(time.time() - t0))

@@ -27,6 +27,16 @@ prompt level and that step's question:
 the GT angle with the GT grasp carried there, and the turn between the two answered poses
 runs as the rotate task (``predicted_rotation``).
 
+**Which trials count** (``summarize(count=...)``): a trial-set GT pose was validated as a
+primitive, not as the task. Let go part-way, a lid that is not in balance falls on (joint
+damping 10, no stiffness: PROTOCOL.md section 1), so some trials have no GT key-frame
+sequence that does the task. Per group, the task's GT (the ``oracle`` policy: the GT pose at
+key-frame 1, the GT of key-frame 2 at the state it leaves, with the same PRNG key) runs
+once (``gt_path``, policy-independent); every record carries its ``gt_success``, and
+``count="feasible"`` (default) scores only the trials whose GT does the task, as the
+primitive trial set holds only GT-validated poses; ``"all"`` scores every trial. On the
+feasible trials the oracle succeeds by definition; the feasible share is the GT's rate.
+
 The trials are the trial set's GT poses that do not move the part by pushing it with the
 fingertips (``held_groups``: unit(z) . M <= 0.5): such a stage 1 (approach along M) cannot
 be reversed with the same grasp, while a pull straight back from a grasp (z . M near -1, a
@@ -83,6 +93,20 @@ def record_path(out_dir: Path, spec: str, level: str, index: int, second: str = 
     mode (``second_label``; rotate: always ``carried``)."""
     return (Path(out_dir) / "task_records" / task / second / harness.slug(spec) / level
             / f"group_{index:05d}.json")
+
+
+GT_SPEC = "oracle"  # the task's GT key-frames are the oracle policy's answers
+# a record's fields that are not a result (the rest is ``_evaluate``'s output)
+_META = ("policy", "level", "preset", "task", "second", "group", "object", "category",
+         "joint", "split", "gt_success")
+COUNTS = ("feasible", "all")
+
+
+def gt_path(out_dir: Path, level: str, index: int, second: str = "search-16",
+            task: str = TASK) -> Path:
+    """Where a group's task GT record lives (the oracle's run, ``gt_success`` of the
+    records); beside ``task_records``, so ``load_records`` does not list it as a policy."""
+    return (Path(out_dir) / "task_gt" / task / second / level / f"group_{index:05d}.json")
 
 
 def in_view(group: Group, pose: Pose, rows=None) -> np.ndarray:
@@ -270,6 +294,24 @@ def evaluate_rotate_group(group: Group, policy: pol.Policy, level: str, scene, s
                 pivot_err=np.linalg.norm(off, axis=1), kf2_in_view=seen)
 
 
+def _gt_ok(gt: dict) -> np.ndarray:
+    """``bool [N]``: the trials whose task GT succeeds with key-frame 2 in view."""
+    ok = np.asarray(gt["success"], bool)
+    return ok & np.asarray(gt.get("kf2_in_view", np.ones(len(ok), bool)), bool)
+
+
+def _evaluate(spec: str, policy: pol.Policy, *, task: str, group: Group, level: str, scene,
+              sim, run, seed: int, search, frames) -> dict:
+    """One policy's task results on one group (JSON-ready lists), keyed by its spec."""
+    key = harness.policy_key(seed, group.index, spec, level)
+    if task == "rotate":
+        r = evaluate_rotate_group(group, policy, level, scene, sim, run, key, frames=frames)
+    else:
+        r = evaluate_task_group(group, policy, level, scene, sim, run, key, search=search,
+                                frames=frames)
+    return {k: np.asarray(v).tolist() for k, v in r.items()}
+
+
 def run(groups: list[Group], policies: dict[str, pol.Policy], *, level: str, preset: str,
         out_dir: str | Path, assets_root=None, seed: int = 0, second: str = "search",
         second_candidates: int = SECOND_CANDIDATES, task: str = TASK,
@@ -280,7 +322,9 @@ def run(groups: list[Group], policies: dict[str, pol.Policy], *, level: str, pre
     (``evaluate_rotate_group``; groups whose target joint is not a hinge are skipped, and
     ``second`` does not apply: it is recorded as ``carried``).
 
-    Each group's scene, task program and policy-independent renders (key-frame 1; rotate's
+    Each group's task GT (``gt_path``: the oracle's run, written once) gives every record
+    its ``gt_success`` (module doc, "Which trials count"). Each group's scene, task program
+    and policy-independent renders (key-frame 1; rotate's
     key-frame 2 too) are made once for all policies; records are JSON
     files (``record_path``) written atomically. ``second``: key-frame 2's GT prompt is the
     stage-1 GT grasp carried to the boundary state (``carried``) or, with ``search``, that
@@ -307,6 +351,11 @@ def run(groups: list[Group], policies: dict[str, pol.Policy], *, level: str, pre
     for gi, g in enumerate(groups):
         todo = [s for s in policies
                 if not record_path(out_dir, s, level, g.index, mode, task).is_file()]
+        gt_file = gt_path(out_dir, level, g.index, mode, task)
+        oracle_file = record_path(out_dir, GT_SPEC, level, g.index, mode, task)
+        if not gt_file.is_file() and oracle_file.is_file():  # a folder from before task_gt/
+            rec = json.loads(oracle_file.read_text())
+            fileio.write_json(gt_file, {k: v for k, v in rec.items() if k not in _META})
         if not todo or g.n == 0:
             continue
         scene = harness.scene_of(g, assets_root)
@@ -321,17 +370,20 @@ def run(groups: list[Group], policies: dict[str, pol.Policy], *, level: str, pre
         if second == "search":
             search = (native.make_native_rollout_fn(scene, proto),
                       partnet.link_surface_samples(scene, seed=seed), second_candidates)
+        ctx = dict(task=task, group=g, level=level, scene=scene, sim=proto.sim, run=task_run,
+                   seed=seed, search=search, frames=frames)
+        if gt_file.is_file():
+            gt = json.loads(gt_file.read_text())
+        else:
+            gt = _evaluate(GT_SPEC, pol.make_policy(GT_SPEC), **ctx)
+            fileio.write_json(gt_file, gt)
+        gt_ok = _gt_ok(gt)
         for spec in todo:
-            key = harness.policy_key(seed, g.index, spec, level)
-            if task == "rotate":
-                r = evaluate_rotate_group(g, policies[spec], level, scene, proto.sim,
-                                          task_run, key, frames=frames)
-            else:
-                r = evaluate_task_group(g, policies[spec], level, scene, proto.sim, task_run,
-                                        key, search=search, frames=frames)
+            # the oracle's run is the GT's (same answers, same key)
+            r = gt if spec == GT_SPEC else _evaluate(spec, policies[spec], **ctx)
             rec = dict(policy=spec, level=level, preset=preset, task=task, second=mode,
                        group=g.index, object=g.object_id, category=g.category, joint=g.joint,
-                       split=g.split, **{k: np.asarray(v).tolist() for k, v in r.items()})
+                       split=g.split, **r, gt_success=gt_ok.tolist())
             fileio.write_json(record_path(out_dir, spec, level, g.index, mode, task), rec)
             done += 1
         if progress:
@@ -341,14 +393,34 @@ def run(groups: list[Group], policies: dict[str, pol.Policy], *, level: str, pre
 
 
 def load_records(out_dir: str | Path) -> list[dict]:
-    """Every task record under ``out_dir``."""
-    return [json.loads(p.read_text()) for p in
-            sorted((Path(out_dir) / "task_records").glob("*/*/*/*/group_*.json"))]
+    """Every task record under ``out_dir``; one written before its group's task GT gets
+    ``gt_success`` from it (``gt_path``) where that exists."""
+    out = []
+    for p in sorted((Path(out_dir) / "task_records").glob("*/*/*/*/group_*.json")):
+        r = json.loads(p.read_text())
+        gt = gt_path(out_dir, r["level"], r["group"], r.get("second", "carried"),
+                     r.get("task", TASK))
+        if "gt_success" not in r and gt.is_file():
+            g = json.loads(gt.read_text())
+            r["gt_success"] = _gt_ok(g).tolist()
+        out.append(r)
+    return out
 
 
-def summarize(records: list[dict]) -> list[dict]:
+def summarize(records: list[dict], count: str = "feasible") -> list[dict]:
     """Rows per (policy, level, split): trials, task success and each stage's, with Wilson
-    95 % intervals, and the reasons of failed trials (first failed stage's)."""
+    95 % intervals, and the reasons of failed trials (first failed stage's).
+
+    ``count``: ``feasible`` scores only trials whose task GT succeeds (``gt_success``;
+    records without it count every trial), ``all`` every trial; key-frame 2 out of view is
+    never counted. Rows report what they left out (``excluded_gt_failed``,
+    ``excluded_kf2_out_of_view``).
+
+    Raises:
+      ValueError: unknown ``count``.
+    """
+    if count not in COUNTS:
+        raise ValueError(f"count={count!r}: use one of {', '.join(COUNTS)}")
     rows: dict[tuple, dict] = {}
     for r in records:
         key = (r.get("task", TASK), r["policy"], r["level"], r["split"],
@@ -359,9 +431,16 @@ def summarize(records: list[dict]) -> list[dict]:
         succ = np.asarray(r["success"], bool)
         st = np.asarray(r["stage_success"], bool).reshape(len(succ), -1)
         reason = np.asarray(r["stage_reason"]).reshape(len(succ), -1)
+        row["count"] = count
         keep = np.asarray(r.get("kf2_in_view", np.ones(len(succ), bool)), bool)
+        feasible = np.ones(len(succ), bool)
+        if count == "feasible" and "gt_success" in r:
+            feasible = np.asarray(r["gt_success"], bool)
+        row["excluded_gt_failed"] = row.get("excluded_gt_failed", 0) + int(
+            (~feasible).sum())
         row["excluded_kf2_out_of_view"] = (row.get("excluded_kf2_out_of_view", 0)
-                                           + int((~keep).sum()))
+                                           + int((feasible & ~keep).sum()))
+        keep = keep & feasible
         succ, st, reason = succ[keep], st[keep], reason[keep]
         row["trials"] += len(succ)
         row["success"] += int(succ.sum())
@@ -392,8 +471,11 @@ def markdown(rows: list[dict]) -> str:
         lo, hi = r["success_wilson95"]
         reasons = ", ".join(f"{k} {v}" for k, v in sorted(r["reasons"].items(),
                                                          key=lambda kv: -kv[1]))
-        if r.get("excluded_kf2_out_of_view"):
-            reasons += f" (not counted: {r['excluded_kf2_out_of_view']} key-frame 2 out of view)"
+        left = [f"{r[k]} {what}" for k, what in (
+            ("excluded_gt_failed", "whose task GT fails"),
+            ("excluded_kf2_out_of_view", "key-frame 2 out of view")) if r.get(k)]
+        if left:
+            reasons += f" (not counted: {', '.join(left)})"
         st2 = "-" if r["stage2_rate"] is None else f"{r['stage2_rate']:.2f}"
         lines.append(f"| {r['task']} | {r['split']} | {r['policy']} | {r['level']} | "
                      f"{r['second']} | {r['trials']} | "

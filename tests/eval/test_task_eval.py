@@ -1,5 +1,6 @@
 """Closed-loop long-horizon task (two key-frames) on fixture handle grasps (native, CPU)."""
 
+import json
 import os
 
 import jax
@@ -63,6 +64,13 @@ def test_every_trial_gets_both_stages_and_oracle_beats_random(task_swept):
     assert task_eval.run(groups, pols, level="d", preset="strict", out_dir=out,
                          progress=False, second="carried") == 0
     assert "| oracle | d | carried |" in task_eval.markdown(task_eval.summarize(recs))
+    # the task GT ran once per group (the oracle's record is it) and every record carries it
+    gt = task_eval.gt_path(out, "d", groups[0].index, "carried")
+    assert gt.is_file()
+    ok = [r["gt_success"] for r in recs]
+    assert ok[0] == ok[1] == next(r["success"] for r in recs if r["policy"] == "oracle")
+    with pytest.raises(ValueError, match="count='most'"):
+        task_eval.summarize(recs, count="most")
     with pytest.raises(ValueError, match="second='nearest'"):
         task_eval.run(groups, pols, level="d", preset="strict", out_dir=out, second="nearest")
 
@@ -133,6 +141,36 @@ def test_key_frame_2_out_of_view_is_recorded_and_not_counted():
     assert row["trials"] == 2 and row["success"] == 1 and row["excluded_kf2_out_of_view"] == 1
     assert row["reasons"] == {"no_motion": 1}
     assert "1 key-frame 2 out of view" in task_eval.markdown([row])
+
+
+def test_only_trials_whose_task_gt_succeeds_count_by_default(tmp_path):
+    """summarize(count="feasible") leaves out trials whose task GT fails (a lid that falls
+    on when let go has no GT key-frames that do the task) and says how many; count="all"
+    scores them. A record written before the group's GT gets it from task_gt/ when read."""
+    ok, no = REASON_ID["ok"], REASON_ID["wrong_direction"]
+    base = dict(level="d", split="test_unseen", task=task_eval.TASK, second="search-16",
+                group=3)
+    gt = dict(success=[True, True, False, False], kf2_in_view=[True, False, True, True])
+    rec = dict(base, policy="geometric", success=[True, False, False, True],
+               stage_success=[[True, True], [True, False], [True, False], [True, True]],
+               stage_reason=[[ok, ok], [ok, no], [ok, no], [ok, ok]],
+               kf2_in_view=[True, True, True, False])
+    path = task_eval.record_path(tmp_path, "geometric", "d", 3, "search-16")
+    path.parent.mkdir(parents=True)
+    path.write_text(json.dumps(rec))
+    (row,) = task_eval.summarize(task_eval.load_records(tmp_path))
+    assert row["trials"] == 3 and row["excluded_gt_failed"] == 0  # no GT yet: all count
+    g = task_eval.gt_path(tmp_path, "d", 3, "search-16")
+    g.parent.mkdir(parents=True)
+    g.write_text(json.dumps(gt))
+    recs = task_eval.load_records(tmp_path)
+    assert recs[0]["gt_success"] == [True, False, False, False]  # GT success, in view
+    (row,) = task_eval.summarize(recs)
+    assert (row["trials"], row["success"], row["excluded_gt_failed"]) == (1, 1, 3)
+    assert "(not counted: 3 whose task GT fails)" in task_eval.markdown([row])
+    (row,) = task_eval.summarize(recs, count="all")
+    assert (row["trials"], row["success"], row["excluded_kf2_out_of_view"]) == (3, 1, 1)
+    assert row["reasons"] == {"wrong_direction": 2}
 
 
 def test_command_checks_its_inputs_first(tmp_path, capsys):
