@@ -294,7 +294,7 @@ def evaluate_rotate_group(group: Group, policy: pol.Policy, level: str, scene, s
                 pivot_err=np.linalg.norm(off, axis=1), kf2_in_view=seen)
 
 
-def _gt_ok(gt: dict) -> np.ndarray:
+def gt_feasible(gt: dict) -> np.ndarray:
     """``bool [N]``: the trials whose task GT succeeds with key-frame 2 in view."""
     ok = np.asarray(gt["success"], bool)
     return ok & np.asarray(gt.get("kf2_in_view", np.ones(len(ok), bool)), bool)
@@ -377,7 +377,7 @@ def run(groups: list[Group], policies: dict[str, pol.Policy], *, level: str, pre
         else:
             gt = _evaluate(GT_SPEC, pol.make_policy(GT_SPEC), **ctx)
             fileio.write_json(gt_file, gt)
-        gt_ok = _gt_ok(gt)
+        gt_ok = gt_feasible(gt)
         for spec in todo:
             # the oracle's run is the GT's (same answers, same key)
             r = gt if spec == GT_SPEC else _evaluate(spec, policies[spec], **ctx)
@@ -402,7 +402,7 @@ def load_records(out_dir: str | Path) -> list[dict]:
                      r.get("task", TASK))
         if "gt_success" not in r and gt.is_file():
             g = json.loads(gt.read_text())
-            r["gt_success"] = _gt_ok(g).tolist()
+            r["gt_success"] = gt_feasible(g).tolist()
         out.append(r)
     return out
 
@@ -475,7 +475,7 @@ def markdown(rows: list[dict]) -> str:
             ("excluded_gt_failed", "whose task GT fails"),
             ("excluded_kf2_out_of_view", "key-frame 2 out of view")) if r.get(k)]
         if left:
-            reasons += f" (not counted: {', '.join(left)})"
+            reasons = " ".join(filter(None, [reasons, f"(not counted: {', '.join(left)})"]))
         st2 = "-" if r["stage2_rate"] is None else f"{r['stage2_rate']:.2f}"
         lines.append(f"| {r['task']} | {r['split']} | {r['policy']} | {r['level']} | "
                      f"{r['second']} | {r['trials']} | "
