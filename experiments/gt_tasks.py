@@ -61,6 +61,23 @@ def _counts(names) -> dict[str, int]:
     return out
 
 
+def _own_second(scene, run, tt, found):
+    """``tt`` (pull_regrasp_push TaskTrials ``[m]``) with each carried key-frame 2
+    (``found == 0``) carried instead by the joint change of ``run``'s own stage 1."""
+    import jax
+    import numpy as np
+
+    from crayon_jax.sim import task_gt
+
+    fd = task_gt.boundary_delta(run, tt.trial)
+    own = jax.jit(jax.vmap(lambda t, dq: task_gt.regrasp_pose(scene, t, dq)))(tt.trial, fd)
+    keep = jax.numpy.asarray(np.asarray(found) == 0)
+    second = jax.tree_util.tree_map(
+        lambda a, b: jax.numpy.where(keep.reshape((-1,) + (1,) * (a.ndim - 1)), a, b),
+        own, tt.second)
+    return tt.replace(second=second)
+
+
 def main(argv=None) -> dict:
     p = _cli.Parser(description="GT success of rotate / pull_push; MJX vs native")
     p.add_argument("--assets", default="mjcf_assets", help="converted objects (crayon-convert)")
@@ -199,7 +216,8 @@ def main(argv=None) -> dict:
                     m = min(a.mjx_trials, len(idx))
                     sub = jax.tree_util.tree_map(lambda x, m=m: x[:m], kept)
                     t0 = time.time()
-                    mj = tasks.make_task_rollout_fn(sc, proto, task)(sub)
+                    mj_fn = tasks.make_task_rollout_fn(sc, proto, task)
+                    mj = mj_fn(sub)
                     jax.block_until_ready(mj.success)
                     nsub = jax.tree_util.tree_map(lambda x, m=m: x[:m], nat)
                     s_m, s_n = np.asarray(mj.success), np.asarray(nsub.success)
@@ -213,7 +231,25 @@ def main(argv=None) -> dict:
                                                       == np.asarray(nsub.stages.reason),
                                                       axis=1).sum()),
                         max_dq_diff_both_ok=float(dq[both].max()) if both.any() else None,
-                        max_dq_diff=float(dq.max()))
+                        max_dq_diff=float(dq.max()),
+                        # where the backends disagree: each one's stage reasons and motion
+                        mismatch=[dict(trial=int(i), native=[REASONS[int(r)] for r in
+                                                             np.asarray(nsub.stages.reason)[i]],
+                                       mjx=[REASONS[int(r)] for r in
+                                            np.asarray(mj.stages.reason)[i]],
+                                       dq_native=np.asarray(nsub.stages.joint_delta)[i]
+                                       .round(4).tolist(),
+                                       dq_mjx=np.asarray(mj.stages.joint_delta)[i]
+                                       .round(4).tolist())
+                                  for i in np.nonzero(s_m != s_n)[0]])
+                    if task == "pull_regrasp_push":
+                        # key-frame 2 carried to where MJX's own stage 1 left the part (the
+                        # closed loop renders that state); searched samples stay as they are
+                        own = _own_second(sc, mj_fn, sub, found[:m] if "second_none" in row
+                                          else np.zeros(m, int))
+                        s_o = np.asarray(mj_fn(own).success)
+                        row["mjx"].update(success_agree_own_kf2=int((s_o == s_n).sum()),
+                                          success_mjx_own_kf2=int(s_o.sum()))
                 rows.append(row)
                 print(f"{oid} {asset.category} {j['name']} {task}: grasps {row['grasps_ok']}/"
                       f"{a.candidates}, GT {row['success']}/{row['kept']}"
@@ -254,6 +290,9 @@ def main(argv=None) -> dict:
                      success_agree=(sum(x["success_agree"] for x in mj) / mn) if mn else None,
                      stage_reason_agree=(sum(x["stage_reason_agree"] for x in mj) / mn)
                      if mn else None,
+                     **({"success_agree_own_kf2": sum(x["success_agree_own_kf2"] for x in mj)
+                         / mn} if mn and all("success_agree_own_kf2" in x for x in mj)
+                        else {}),
                      max_dq_diff_both_ok=max((x["max_dq_diff_both_ok"] or 0.0) for x in mj)
                      if mj else None))
     result = dict(
