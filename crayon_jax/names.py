@@ -16,6 +16,24 @@ def did_you_mean(name: str, known: Iterable[str]) -> str:
     return f"; did you mean {close[0]!r}?" if close else ""
 
 
+def pick(table: dict, name: str, what: str, **overrides):
+    """``table[name]`` (a named config or preset), with dataclass fields replaced by
+    ``overrides``.
+
+    Raises:
+      KeyError: ``name`` is not in ``table`` (naming ``what``, with a did-you-mean and the
+        known names).
+    """
+    if name not in table:
+        raise KeyError(f"unknown {what} {name!r}{did_you_mean(name, table)} "
+                       f"known: {sorted(table)}")
+    if not overrides:
+        return table[name]
+    import dataclasses
+
+    return dataclasses.replace(table[name], **overrides)
+
+
 def lazy_exports(package: str, exports: dict[str, str]):
     """A package's public names, imported on first use (PEP 562), so ``import crayon_jax``
     stays cheap (no JAX, MuJoCo or Flax until a name is used).

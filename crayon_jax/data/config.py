@@ -5,7 +5,7 @@ from __future__ import annotations
 import dataclasses
 
 from crayon_jax.data import splits
-from crayon_jax.names import did_you_mean
+from crayon_jax.names import pick
 
 
 @dataclasses.dataclass(frozen=True)
@@ -123,7 +123,4 @@ def get_config(name: str, **overrides) -> DataConfig:
     Raises:
       KeyError: unknown name (with a did-you-mean suggestion).
     """
-    if name not in CONFIGS:
-        raise KeyError(f"unknown data config {name!r}{did_you_mean(name, CONFIGS)} "
-                       f"known: {sorted(CONFIGS)}")
-    return dataclasses.replace(CONFIGS[name], **overrides)
+    return pick(CONFIGS, name, "data config", **overrides)

@@ -28,7 +28,7 @@ import numpy as np
 from crayon_jax import geometry
 from crayon_jax.data import generate
 from crayon_jax.data.config import DataConfig
-from crayon_jax.names import did_you_mean
+from crayon_jax.names import pick
 from crayon_jax.sim import config as sim_config
 from crayon_jax.types import Camera, Outcome, Pose, Trial
 
@@ -127,10 +127,7 @@ def get_config(name: str, **overrides) -> TrialSetConfig:
     Raises:
       KeyError: unknown name (with a did-you-mean suggestion).
     """
-    if name not in CONFIGS:
-        raise KeyError(f"unknown trial-set config {name!r}{did_you_mean(name, CONFIGS)} "
-                       f"known: {sorted(CONFIGS)}")
-    return dataclasses.replace(CONFIGS[name], **overrides)
+    return pick(CONFIGS, name, "trial-set config", **overrides)
 
 
 def plan_groups(cfg: TrialSetConfig, assets_root=None) -> list[generate.Job]:
@@ -239,16 +236,16 @@ def build_group(job: generate.Job, cfg: TrialSetConfig, assets_root, backend: st
                     status[v] = "not_robust"
     t = prep.trials
     sel = np.array(kept_rows, int)
-    pick = (lambda x: np.asarray(x)[sel]) if len(sel) else None
+    kept = (lambda x: np.asarray(x)[sel]) if len(sel) else None
     n_q = prep.scene.n_obj_q
     if len(sel):
-        pose = np.stack([pick(getattr(t.pose, f)) for f in ("contact", "up", "forward",
+        pose = np.stack([kept(getattr(t.pose, f)) for f in ("contact", "up", "forward",
                                                           "move_dir")], 1)
-        arrays = dict(object_qpos=pick(t.object_qpos).astype(np.float32),
-                      K=pick(t.camera.K).astype(np.float32),
-                      world_from_cam=pick(t.camera.world_from_cam).astype(np.float32),
+        arrays = dict(object_qpos=kept(t.object_qpos).astype(np.float32),
+                      K=kept(t.camera.K).astype(np.float32),
+                      world_from_cam=kept(t.camera.world_from_cam).astype(np.float32),
                       pose_world=pose.astype(np.float32),
-                      task_sign=pick(t.task_sign).astype(np.float32),
+                      task_sign=kept(t.task_sign).astype(np.float32),
                       view=prep.cand_view[sel].astype(np.int16))
     else:
         arrays = dict(object_qpos=np.zeros((0, n_q), np.float32), K=np.zeros((0, 3, 3), np.float32),

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import dataclasses
 
-from crayon_jax.names import did_you_mean
+from crayon_jax.names import pick
 
 BACKENDS = ("auto", "mjx", "native")
 
@@ -150,7 +150,4 @@ def get_preset(name: str) -> Preset:
     Raises:
       KeyError: unknown preset name.
     """
-    if name not in PRESETS:
-        raise KeyError(f"unknown protocol preset {name!r}{did_you_mean(name, PRESETS)} "
-                       f"known: {sorted(PRESETS)}")
-    return PRESETS[name]
+    return pick(PRESETS, name, "protocol preset")

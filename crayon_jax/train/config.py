@@ -7,7 +7,7 @@ import dataclasses
 from crayon_jax import overrides
 from crayon_jax.data.loader import Augment
 from crayon_jax.model import config as mc
-from crayon_jax.names import did_you_mean
+from crayon_jax.names import pick
 
 
 @dataclasses.dataclass(frozen=True)
@@ -331,7 +331,4 @@ def get_config(name: str, **overrides) -> TrainConfig:
     Raises:
       KeyError: unknown name.
     """
-    if name not in CONFIGS:
-        raise KeyError(f"unknown train config {name!r}{did_you_mean(name, CONFIGS)} "
-                       f"known: {sorted(CONFIGS)}")
-    return dataclasses.replace(CONFIGS[name], **overrides)
+    return pick(CONFIGS, name, "train config", **overrides)
