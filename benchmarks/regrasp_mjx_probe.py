@@ -1,0 +1,81 @@
+"""Where MJX and native MuJoCo part on pull_regrasp_push trials: the re-grasp push replayed
+as a plain primitive from the stage-boundary state.
+
+Selects the object joint's kept trials as ``experiments/gt_tasks.py`` does (surface pulls
+that the native primitive and the task's stage 1 validate, held grasps, the first 16), runs
+the task on both engines, and for the trials where success differs replays stage 2 alone:
+the push primitive from the boundary state (each engine's own stage-1 motion, or native's),
+with the carried key-frame 2, on both engines, printing each one's reason, joint motion and
+first hand-object contact (body, step).
+
+  python benchmarks/regrasp_mjx_probe.py --assets mjcf_assets --id 23511 --joint joint_0 \\
+      > benchmarks/raw/regrasp_mjx_probe_cpu_DATE.log
+"""
+
+from __future__ import annotations
+
+import argparse
+import subprocess
+
+import jax
+import numpy as np
+
+
+def main(argv=None) -> None:
+    from crayon_jax.constants import REASONS
+    from crayon_jax.sim import config, native, partnet, rollout, task_gt, tasks
+
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.add_argument("--assets", default="mjcf_assets")
+    p.add_argument("--id", required=True)
+    p.add_argument("--joint", required=True)
+    p.add_argument("--preset", default="strict")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--keep", type=int, default=16)
+    a = p.parse_args(argv)
+    git = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True,
+                         text=True).stdout.strip()
+    print(f"code {git}; object {a.id} {a.joint}; preset {a.preset}")
+    proto = config.get_preset(a.preset)
+    sc = partnet.object_scene(partnet.load_asset(a.assets, a.id), a.joint, sim=proto.sim)
+    samples = partnet.link_surface_samples(sc, seed=a.seed)
+    prim = native.make_native_rollout_fn(sc, proto)
+    # gt_tasks' key for the first row of a run
+    cand = partnet.surface_trials(jax.random.PRNGKey(a.seed + int(a.id) % 100003), sc,
+                                  samples, 64, task="pull")
+    nat_fn = native.make_native_task_rollout_fn(sc, proto, "pull_regrasp_push")
+    s1 = task_gt.first_stage(nat_fn, cand)
+    ok = (np.asarray(prim(cand).success) & np.asarray(s1.success)
+          & task_gt.held_grasp(cand.pose, task_gt.MAX_APPROACH_COS))
+    idx = np.nonzero(ok)[0][: a.keep]
+    first = jax.tree_util.tree_map(lambda x: x[idx], cand)
+    fd = np.asarray(s1.joint_delta)[idx]
+    mj_fn = tasks.make_task_rollout_fn(sc, proto, "pull_regrasp_push")
+    fd_m = np.asarray(task_gt.boundary_delta(mj_fn, first))
+    print("stage-1 joint change, native:", fd.round(4).tolist())
+    print("stage-1 joint change, MJX:   ", fd_m.round(4).tolist())
+    tt = task_gt.task_trials(sc, proto.sim, first, "pull_regrasp_push", first_delta=fd)
+    bad = np.nonzero(np.asarray(nat_fn(tt).success) != np.asarray(mj_fn(tt).success))[0]
+    print(f"task success differs on trials {bad.tolist()} of {len(idx)}")
+    mj_prim = rollout.make_rollout_fn(sc, proto)
+    signs = jax.numpy.asarray(-np.asarray(first.task_sign, np.float32))
+    carry = jax.jit(jax.vmap(lambda t, d: task_gt.regrasp_pose(sc, t, d)))
+    for name, delta in (("native's boundary", fd), ("MJX's boundary", fd_m)):
+        qb = task_gt.boundary_qpos(sc, first.object_qpos, delta)
+        tr = first.replace(object_qpos=jax.numpy.asarray(qb),
+                           pose=carry(first, jax.numpy.asarray(delta)), task_sign=signs)
+        on, om = prim(tr), mj_prim(tr)
+        agree = int((np.asarray(on.success) == np.asarray(om.success)).sum())
+        print(f"push primitive from {name}: engines agree on {agree}/{len(idx)}")
+        for i in bad:
+            print(f"  trial {i}: native {_one(on, i, REASONS)} | MJX {_one(om, i, REASONS)}")
+
+
+def _one(out, i: int, reasons) -> str:
+    """Trial ``i`` of an Outcome: reason, joint motion, first hand-object contact."""
+    return (f"{reasons[int(out.reason[i])]} dq {float(out.joint_delta[i]):.4f} first contact "
+            f"body {int(out.first_contact_body[i])} step {int(out.first_contact_step[i])}")
+
+
+if __name__ == "__main__":
+    main()
