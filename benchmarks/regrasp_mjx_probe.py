@@ -69,6 +69,16 @@ def main(argv=None) -> None:
         print(f"push primitive from {name}: engines agree on {agree}/{len(idx)}")
         for i in bad:
             print(f"  trial {i}: native {_one(on, i, REASONS)} | MJX {_one(om, i, REASONS)}")
+    # the same pulls started further out: where does each engine's part stop?
+    some = jax.tree_util.tree_map(lambda x: x[:4], cand)
+    for d in (0.0, 0.05, 0.10):
+        qs = task_gt.boundary_qpos(sc, some.object_qpos, np.full(4, d))
+        tr = some.replace(object_qpos=jax.numpy.asarray(qs))
+        on, om = prim(tr), mj_prim(tr)
+        end = lambda o: (np.asarray(o.joint_init) + np.asarray(o.joint_delta)).round(4)  # noqa: E731
+        start = np.asarray(on.joint_init).round(4)
+        print(f"candidates 0-3 pulled from initial + {d}: start {start} end native {end(on)} "
+              f"MJX {end(om)}")
 
 
 def _one(out, i: int, reasons) -> str:
