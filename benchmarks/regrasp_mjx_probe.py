@@ -20,10 +20,12 @@ import subprocess
 import jax
 import numpy as np
 
+from crayon_jax.sim import rollout
+
 
 def main(argv=None) -> None:
     from crayon_jax.constants import REASONS
-    from crayon_jax.sim import config, native, partnet, rollout, task_gt, tasks
+    from crayon_jax.sim import config, native, partnet, task_gt, tasks
 
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--assets", default="mjcf_assets")
@@ -79,6 +81,34 @@ def main(argv=None) -> None:
         start = np.asarray(on.joint_init).round(4)
         print(f"candidates 0-3 pulled from initial + {d}: start {start} end native {end(on)} "
               f"MJX {end(om)}")
+    _static_contacts(sc, proto.sim)
+
+
+def _static_contacts(sc, sim) -> None:
+    """Penetrating contacts (dist < 0) of the object alone (hand parked) at target-joint values
+    0.10-0.30, on both engines: a part that collides with its own body shows here."""
+    import mujoco
+    from mujoco import mjx
+
+    from crayon_jax.sim.native import PARK
+
+    m = sc.native_model
+    name = lambda g: mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_GEOM, int(g))  # noqa: E731
+    with rollout.simulation_context(sim):
+        fwd = jax.jit(lambda d: mjx.forward(sc.mjx_model, d))
+        for q in (0.10, 0.14, 0.155, 0.16, 0.18, 0.22, 0.30):
+            d = mujoco.MjData(m)
+            d.qpos[:] = m.qpos0
+            d.qpos[sc.target_qadr] = q
+            d.qpos[sc.hand_qadr[:3]] = PARK * sc.scale
+            mujoco.mj_forward(m, d)
+            nat = sorted({(name(c.geom1), name(c.geom2)) for c in d.contact[: d.ncon]
+                          if c.dist < 0})
+            con = fwd(mjx.put_data(m, d))._impl.contact
+            dist, geom = np.asarray(con.dist), np.asarray(con.geom)
+            mj = sorted({(name(g[0]), name(g[1])) for g, x in zip(geom, dist, strict=True)
+                         if x < 0})
+            print(f"object alone at q = {q}: penetrating pairs native {nat} MJX {mj}")
 
 
 def _one(out, i: int, reasons) -> str:
