@@ -82,6 +82,50 @@ def main(argv=None) -> None:
         print(f"candidates 0-3 pulled from initial + {d}: start {start} end native {end(on)} "
               f"MJX {end(om)}")
     _static_contacts(sc, proto.sim)
+    _grip(sc, proto.sim, jax.tree_util.tree_map(lambda x: x[2], cand), 0.05)
+
+
+def _grip(sc, sim, trial, dq: float) -> None:
+    """One pull (``trial``, started ``dq`` further out) stepped on both engines with the same
+    controls: the target joint every 20 steps, and at step 150 the hand-object contacts of
+    each finger pad (how many penetrate, and MJX's contact slots' distances)."""
+    import collections
+
+    import mujoco
+    from mujoco import mjx
+
+    from crayon_jax.sim import mjx_patch
+    from crayon_jax.sim.plan import control_sequence, initial_qpos, make_plan
+
+    trial = trial.replace(object_qpos=trial.object_qpos + dq)
+    plan = make_plan(sc, sim, trial)
+    ctrl = np.asarray(control_sequence(sc, sim, plan), np.float64)
+    q0 = np.asarray(initial_qpos(sc, plan), np.float64)
+    m = sc.native_model
+    name = lambda g: mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_GEOM, int(g))  # noqa: E731
+    d = mujoco.MjData(m)
+    d.qpos[:] = q0
+    with rollout.simulation_context(sim):
+        step = jax.jit(lambda dd, u: mjx.step(sc.mjx_model, dd.replace(ctrl=u)))
+        dx = mjx.put_data(m, d)
+        for k in range(ctrl.shape[0]):
+            d.ctrl[:] = ctrl[k]
+            mujoco.mj_step(m, d)
+            dx = step(dx, jax.numpy.asarray(ctrl[k]))
+            if k % 20 == 0 or k == ctrl.shape[0] - 1:
+                print(f"grip step {k}: joint native {d.qpos[sc.target_qadr]:.4f} MJX "
+                      f"{float(dx.qpos[sc.target_qadr]):.4f}")
+            if k == 150:
+                nat = collections.Counter((name(c.geom1), name(c.geom2))
+                                          for c in d.contact[: d.ncon] if c.dist < 0)
+                con = mjx_patch.contacts(dx)
+                dist, geom = np.asarray(con.dist), np.asarray(con.geom)
+                pads = collections.defaultdict(list)
+                for g, x in zip(geom, dist, strict=True):
+                    if "pad" in name(g[0]) + name(g[1]):
+                        pads[(name(g[0]), name(g[1]))].append(round(float(x), 4))
+                print(f"grip step 150: penetrating contacts native {dict(nat)}")
+                print(f"grip step 150: MJX pad contact slots (dist, m) {dict(pads)}")
 
 
 def _static_contacts(sc, sim) -> None:
