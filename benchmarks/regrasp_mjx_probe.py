@@ -126,6 +126,10 @@ def _grip(sc, sim, trial, dq: float) -> None:
                         pads[(name(g[0]), name(g[1]))].append(round(float(x), 4))
                 print(f"grip step 150: penetrating contacts native {dict(nat)}")
                 print(f"grip step 150: MJX pad contact slots (dist, m) {dict(pads)}")
+                for pad in ("finger_left_pad", "finger_right_pad"):
+                    both = [_pad_hull(sc, dx, pad, "link_0_linkhull0", e) for e in (True, False)]
+                    print(f"grip step 150: MJX {pad} vs link_0_linkhull0 narrow phase: "
+                          f"with edge axes {both[0]}, face axes only {both[1]}")
 
 
 def _static_contacts(sc, sim) -> None:
@@ -134,6 +138,7 @@ def _static_contacts(sc, sim) -> None:
     import mujoco
     from mujoco import mjx
 
+    from crayon_jax.sim import mjx_patch
     from crayon_jax.sim.native import PARK
 
     m = sc.native_model
@@ -148,11 +153,39 @@ def _static_contacts(sc, sim) -> None:
             mujoco.mj_forward(m, d)
             nat = sorted({(name(c.geom1), name(c.geom2)) for c in d.contact[: d.ncon]
                           if c.dist < 0})
-            con = fwd(mjx.put_data(m, d))._impl.contact
+            con = mjx_patch.contacts(fwd(mjx.put_data(m, d)))
             dist, geom = np.asarray(con.dist), np.asarray(con.geom)
             mj = sorted({(name(g[0]), name(g[1])) for g, x in zip(geom, dist, strict=True)
                          if x < 0})
             print(f"object alone at q = {q}: penetrating pairs native {nat} MJX {mj}")
+
+
+def _pad_hull(sc, dx, pad: str, hull: str, edge_axes: bool) -> list[float]:
+    """MJX's box-hull narrow phase (``collision_convex._convex_convex``, as the batched
+    kernels of ``sim/mjx_patch.py`` call it) for one pad and one hull at state ``dx``: its 4
+    contact slots' distances (1.0 = empty). ``edge_axes=False`` gives both shapes one
+    degenerate edge, so no edge axis can win: the face-clipping manifold alone."""
+    from mujoco.mjx._src import collision_convex as cc
+    from mujoco.mjx._src import mesh as mjx_mesh
+    from mujoco.mjx._src.collision_types import ConvexInfo, GeomInfo
+
+    m = sc.native_model
+    gb, gh = m.geom(pad).id, m.geom(hull).id
+    impl = sc.mjx_model._impl
+    # box() expects a batch of geoms (as the patch's kernels pass it): a batch of one
+    box = mjx_mesh.box(GeomInfo(dx.geom_xpos[gb][None], dx.geom_xmat[gb][None],
+                                sc.mjx_model.geom_size[gb][None]))
+    box = box.replace(**{k: getattr(box, k)[0] for k in ("pos", "mat", "size", "vert",
+                                                         "face")})
+    mesh = impl.mesh_convex[int(m.geom_dataid[gh])]
+    cvx = ConvexInfo(dx.geom_xpos[gh], dx.geom_xmat[gh], sc.mjx_model.geom_size[gh],
+                     **vars(mesh))
+    if not edge_axes:
+        one = lambda c: c.replace(edge=np.zeros((1, 2), np.int32),  # noqa: E731
+                                  edge_face_normal=np.zeros((1, 2, 3), np.float32))
+        box, cvx = one(box), one(cvx)
+    dist, _, _ = cc._convex_convex(box, cvx)  # noqa: SLF001
+    return [round(float(x), 4) for x in np.asarray(dist)]
 
 
 def _one(out, i: int, reasons) -> str:
