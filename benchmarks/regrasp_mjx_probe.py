@@ -34,11 +34,19 @@ def main(argv=None) -> None:
     p.add_argument("--preset", default="strict")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--keep", type=int, default=16)
+    p.add_argument("--mjx-line-contacts", action="store_true",
+                   help="MJX with SimConfig.mjx_line_contacts (mjx_patch.edge_as_points)")
     a = p.parse_args(argv)
     git = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True,
                          text=True).stdout.strip()
-    print(f"code {git}; object {a.id} {a.joint}; preset {a.preset}")
+    print(f"code {git}; object {a.id} {a.joint}; preset {a.preset}; "
+          f"mjx_line_contacts {a.mjx_line_contacts}")
     proto = config.get_preset(a.preset)
+    if a.mjx_line_contacts:
+        import dataclasses
+
+        proto = dataclasses.replace(proto, sim=dataclasses.replace(proto.sim,
+                                                                   mjx_line_contacts=True))
     sc = partnet.object_scene(partnet.load_asset(a.assets, a.id), a.joint, sim=proto.sim)
     samples = partnet.link_surface_samples(sc, seed=a.seed)
     prim = native.make_native_rollout_fn(sc, proto)

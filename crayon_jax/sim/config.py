@@ -60,6 +60,12 @@ class SimConfig:
         many per body; 0 = all hulls. Default 2 (and 2 below): on 30 shared objects it cut
         the median pair count from 26 to 8 with no loss of GT success (BENCHMARKS.md).
       max_parent_hulls: the same for the parent link's hulls (paired with the palm only).
+      mjx_line_contacts: MJX only, with hull_buckets >= 1: a box-hull edge contact (MJX
+        gives one point where a finger pad lies along a handle's edge, native MuJoCo a patch)
+        becomes up to 4 points along the line it touches (``mjx_patch.edge_as_points``: the
+        box tilted +-0.02 rad across the normal). Off by default: every number measured so
+        far is without it. On 23511's drawer it lifted MJX-native agreement of the
+        long-horizon task from 14/16 to 15/16 (RESULTS.md); not yet measured elsewhere.
     """
 
     timestep: float = 0.004
@@ -81,6 +87,7 @@ class SimConfig:
     hull_buckets: int = 1
     max_link_hulls: int = 2
     max_parent_hulls: int = 2
+    mjx_line_contacts: bool = False
 
     @property
     def total_steps(self) -> int:

@@ -212,9 +212,63 @@ def _cap_cvx(cap, cvx):
     return dist, pos, jax.vmap(_math.make_frame)(n)
 
 
+_LINE = [False]  # box-hull edge contacts as 4 points (edge_as_points); set while tracing
+LINE_TILT = 0.02  # rad: edge_as_points' tilt of the box
+
+
 def _cvx_cvx(c1, c2):
     dist, pos, n = _cc._convex_convex(c1, c2)  # noqa: SLF001
+    if _LINE[0]:
+        dist, pos = edge_as_points(c1, c2, dist, pos, n)
     return dist, pos, jax.vmap(_math.make_frame)(n)
+
+
+def _tilt(axis, angle):
+    """Rotation matrix of ``angle`` about unit ``axis`` (Rodrigues)."""
+    k = jp.array([[0.0, -axis[2], axis[1]], [axis[2], 0.0, -axis[0]],
+                  [-axis[1], axis[0], 0.0]])
+    return jp.eye(3) + jp.sin(angle) * k + (1.0 - jp.cos(angle)) * (k @ k)
+
+
+def edge_as_points(c1, c2, dist, pos, n, min_sep: float = 1e-3):
+    """MJX's one-point edge contact spread along the line where the shapes touch.
+
+    MJX's box-hull narrow phase (``collision_convex._convex_convex``) gives a face contact
+    as a clipped patch of up to 4 points but an edge contact (its separating-axis test
+    picked an edge pair) as one point, ``dist = [d, 1, 1, 1]`` (1: an empty slot). Where a
+    finger pad lies along a handle's edge (a line contact) it then holds the handle at one
+    point per finger, and the handle slips through (native MuJoCo holds it:
+    ``benchmarks/regrasp_mjx_probe.py``). Here the box ``c1`` is tilted by +-``LINE_TILT``
+    about the two axes across the contact normal and the narrow phase run again: a tilt
+    moves the contact to one end of the line. Slot 0 keeps the untilted point; each tilt's
+    point more than ``min_sep`` from the points kept before it fills the next slot, at the
+    untilted depth ``d``; the rest stay empty, so a point contact stays one point. Face
+    contacts pass unchanged.
+
+    Args:
+      c1: the box (``mesh.box`` info); c2: the hull; dist ``[4]``, pos ``[4, 3]``, n
+        ``[4, 3]``: ``_convex_convex(c1, c2)``'s output; min_sep: metres.
+
+    Returns:
+      ``(dist [4], pos [4, 3])``.
+    """
+    edge = (dist[0] < 1.0) & jp.all(dist[1:] >= 1.0)
+    frame = _math.make_frame(n[0])  # n: [4, 3], one normal per slot
+    kept_pos, kept_ok = [pos[0]], [jp.array(True)]
+    for axis, sgn in ((frame[1], 1.0), (frame[1], -1.0), (frame[2], 1.0), (frame[2], -1.0)):
+        d_t, p_t, _ = _cc._convex_convex(  # noqa: SLF001
+            c1.replace(mat=_tilt(axis, sgn * LINE_TILT) @ c1.mat), c2)
+        far = jp.all(jp.array([~ok | (jp.linalg.norm(p_t[0] - q) > min_sep)
+                               for q, ok in zip(kept_pos, kept_ok, strict=True)]))
+        kept_pos.append(p_t[0])
+        kept_ok.append((d_t[0] < 1.0) & far)
+    # the first 3 accepted tilt points fill slots 1-3 in order
+    ok = jp.stack(kept_ok[1:])
+    order = jp.argsort(~ok, stable=True)[:3]
+    cand = jp.stack(kept_pos[1:])
+    slot_pos = jp.concatenate([pos[:1], cand[order]])
+    slot_dist = jp.concatenate([dist[:1], jp.where(ok[order], dist[0], 1.0)])
+    return jp.where(edge, slot_dist, dist), jp.where(edge, slot_pos, pos)
 
 
 def _sph_cvx(s, c):
@@ -362,7 +416,7 @@ def _guard() -> None:
 
 
 @contextlib.contextmanager
-def shared_hull_kernels(enabled: bool = True, buckets: int = 1):
+def shared_hull_kernels(enabled: bool = True, buckets: int = 1, line_contacts: bool = False):
     """While active, MJX's forward pass (``mjx.step``) traces ``collision`` instead of MJX's.
 
     Use around tracing (``jit(...).lower`` or the first call); compiled programs keep whatever
@@ -371,14 +425,15 @@ def shared_hull_kernels(enabled: bool = True, buckets: int = 1):
     Args:
       enabled: False leaves MJX's own collision in place.
       buckets: kernels per geom-type pair (1: fastest compile; more: less padded work).
+      line_contacts: box-hull edge contacts as 4 points (``edge_as_points``).
     """
     if not enabled:
         yield
         return
     _guard()
-    _cd.collision, old = collision, _BUCKETS[0]
-    _BUCKETS[0] = int(buckets)
+    _cd.collision, old, old_line = collision, _BUCKETS[0], _LINE[0]
+    _BUCKETS[0], _LINE[0] = int(buckets), bool(line_contacts)
     try:
         yield
     finally:
-        _cd.collision, _BUCKETS[0] = _STOCK_COLLISION, old
+        _cd.collision, _BUCKETS[0], _LINE[0] = _STOCK_COLLISION, old, old_line

@@ -337,7 +337,8 @@ def simulation_context(sim: SimConfig):
     if sim.hull_buckets < 0:
         raise ValueError(f"hull_buckets must be >= 0 (0 = MJX's per-hull kernels), got "
                          f"{sim.hull_buckets}")
-    return mjx_patch.shared_hull_kernels(sim.hull_buckets > 0, max(sim.hull_buckets, 1))
+    return mjx_patch.shared_hull_kernels(sim.hull_buckets > 0, max(sim.hull_buckets, 1),
+                                         line_contacts=sim.mjx_line_contacts)
 
 
 @dataclasses.dataclass(frozen=True, eq=False)  # identity hash: a Scene holds arrays

@@ -168,3 +168,67 @@ def test_guard_names_a_missing_internal(monkeypatch):
             pass
     assert collision_driver.collision is mjx_patch._STOCK_COLLISION  # nothing was patched
     monkeypatch.setattr(mjx_patch, "_CHECKED", None)
+
+
+def _ridge_pair(qpos):
+    """MJX's box-hull narrow phase inputs for a 2 x 6 cm pad (box) at free-joint ``qpos``
+    over a 10 cm bar hull turned 45 deg about its long x axis (a ridge along x at the top),
+    and the model, data."""
+    from mujoco.mjx._src.collision_types import ConvexInfo, GeomInfo
+
+    v = np.array([[x, y, z] for x in (-0.05, 0.05) for y in (-0.01, 0.01)
+                  for z in (-0.01, 0.01)])
+    xml = f"""<mujoco><asset><mesh name="bar" vertex="{' '.join(map(str, v.ravel()))}"/>
+    </asset><worldbody><geom name="hull" type="mesh" mesh="bar" euler="45 0 0"/>
+    <body><freejoint/><geom name="pad" type="box" size="0.01 0.03 0.002"/></body>
+    </worldbody></mujoco>"""
+    m = mujoco.MjModel.from_xml_string(xml)
+    d = mujoco.MjData(m)
+    d.qpos[:7] = qpos
+    mujoco.mj_forward(m, d)
+    gb, gh = m.geom("pad").id, m.geom("hull").id
+    box = mjx_mesh.box(GeomInfo(d.geom_xpos[gb][None], d.geom_xmat[gb].reshape(1, 3, 3),
+                                m.geom_size[gb][None]))  # a batch of one, as the kernels pass
+    box = box.replace(**{k: getattr(box, k)[0] for k in ("pos", "mat", "size", "vert", "face")})
+    hull = ConvexInfo(d.geom_xpos[gh], d.geom_xmat[gh].reshape(3, 3), m.geom_size[gh],
+                      **vars(mjx_patch.convex_mesh(m, int(m.geom_dataid[gh]))))
+    return box, hull
+
+
+def test_edge_contacts_become_the_line_they_touch_along():
+    """A pad lying (tilted 0.05 rad) across a ridge touches it along a 2 cm line; MJX's
+    narrow phase gives one point (an edge contact: slots 1-3 empty). ``edge_as_points``
+    adds the line's other end (2 points, 2 cm apart along the ridge, same depth); a pad
+    crossing the ridge at a point stays one point; a face contact passes unchanged."""
+    from mujoco.mjx._src import collision_convex as mjx_cc
+
+    along = [0.00231, -0.00976, 0.01564, 0.99944, 0.00538, -0.02317, 0.02339]
+    cross = [0.00536, -7e-05, 0.01564, 0.99152, -0.00091, -0.07058, -0.10912]
+    for qpos, n_pts in ((along, 2), (cross, 1)):
+        box, hull = _ridge_pair(qpos)
+        dist, pos, n = mjx_cc._convex_convex(box, hull)
+        dist = np.asarray(dist)
+        assert dist[0] < 0 and np.all(dist[1:] == 1.0), dist  # MJX: one point
+        d2, p2 = (np.asarray(x) for x in mjx_patch.edge_as_points(box, hull, dist, pos, n))
+        assert np.all(d2[:n_pts] == dist[0]) and np.all(d2[n_pts:] == 1.0), d2
+        np.testing.assert_array_equal(p2[0], np.asarray(pos)[0])
+        if n_pts == 2:
+            assert abs(p2[1, 0] - p2[0, 0]) > 0.015 and np.all(np.abs(p2[:2, 1]) < 1e-3), p2
+    # flat on a face of the bar (not turned): MJX clips a patch, left as it is
+    box, hull = _ridge_pair([0.0, 0.0, 0.0115, 1.0, 0.0, 0.0, 0.0])
+    hull = hull.replace(mat=np.eye(3))
+    dist, pos, n = mjx_cc._convex_convex(box, hull)
+    assert np.sum(np.asarray(dist) < 0) == 4
+    d2, p2 = mjx_patch.edge_as_points(box, hull, dist, pos, n)
+    np.testing.assert_array_equal(d2, dist)
+    np.testing.assert_array_equal(p2, pos)
+
+
+def test_line_contacts_are_switched_on_while_tracing_only():
+    sim = dataclasses.replace(config.SimConfig(), mjx_line_contacts=True)
+    assert not mjx_patch._LINE[0]
+    with rollout.simulation_context(sim):
+        assert mjx_patch._LINE[0]
+    assert not mjx_patch._LINE[0]
+    with rollout.simulation_context(config.SimConfig()):
+        assert not mjx_patch._LINE[0]
