@@ -46,3 +46,5 @@ COLORS = {  # RGB, exact (no antialiasing)
 # surface samples tried per trial by the closed loop's key-frame-2 GT search
 # (``task_gt.search_second``; ``crayon-jax eval-tasks --second-candidates``)
 SECOND_CANDIDATES = 16
+SECOND_MODES = ("search", "carried")  # how key-frame 2's GT is made (``--second``)
+TASK_COUNTS = ("feasible", "all")  # which task trials are scored (``eval-tasks --count``)

@@ -189,7 +189,9 @@ def add_choice(p: argparse.ArgumentParser, flag: str, names: Iterable[str], defa
 def add_second(p: argparse.ArgumentParser, candidates: int) -> None:
     """``--second {search,carried}`` and ``--second-candidates N``: how the long-horizon
     task's key-frame 2 GT is made (``sim/task_gt.py``; gt-tasks and eval-tasks)."""
-    add_choice(p, "--second", ("search", "carried"), "search",
+    from crayon_jax.constants import SECOND_MODES
+
+    add_choice(p, "--second", SECOND_MODES, SECOND_MODES[0],
                help="pull_regrasp_push's key-frame 2 GT: carried = stage 1's GT grasp carried "
                     "by the part to the stage boundary; search = that grasp if it pushes the "
                     "part back as a primitive from the boundary state, else the first of "

@@ -45,10 +45,10 @@ def main(argv=None) -> dict:
                    help="pull_regrasp_push (held GT grasps only) or rotate (hinge joints: "
                         "key-frame 2 = the part turned by the GT angle, the turn = the one "
                         "between the two answered poses)")
-    from crayon_jax.constants import SECOND_CANDIDATES
+    from crayon_jax.constants import SECOND_CANDIDATES, TASK_COUNTS
 
     _cli.add_second(p, SECOND_CANDIDATES)
-    _cli.add_choice(p, "--count", ("feasible", "all"), "feasible",
+    _cli.add_choice(p, "--count", TASK_COUNTS, TASK_COUNTS[0],
                     help="feasible: score only trials whose task GT (the oracle's key-frames) "
                          "does the task, as the primitive trial set holds GT-validated poses; "
                          "all: every held trial (the others are recorded either way)",

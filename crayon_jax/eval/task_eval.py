@@ -56,7 +56,13 @@ import jax.numpy as jnp
 import numpy as np
 
 from crayon_jax import fileio, geometry
-from crayon_jax.constants import REASON_ID, REASONS, SECOND_CANDIDATES
+from crayon_jax.constants import (
+    REASON_ID,
+    REASONS,
+    SECOND_CANDIDATES,
+    SECOND_MODES,
+    TASK_COUNTS,
+)
 from crayon_jax.eval import harness
 from crayon_jax.eval import policies as pol
 from crayon_jax.eval.metrics import wilson_interval
@@ -66,7 +72,6 @@ from crayon_jax.types import Camera, Pose, RotationKeyFrame
 
 TASK = "pull_regrasp_push"
 TASKS = ("pull_regrasp_push", "rotate")
-SECOND_MODES = ("search", "carried")
 
 
 def held_groups(groups: list[Group], max_cos: float = task_gt.MAX_APPROACH_COS
@@ -99,7 +104,6 @@ GT_SPEC = "oracle"  # the task's GT key-frames are the oracle policy's answers
 # a record's fields that are not a result (the rest is ``_evaluate``'s output)
 _META = ("policy", "level", "preset", "task", "second", "group", "object", "category",
          "joint", "split", "gt_success")
-COUNTS = ("feasible", "all")
 
 
 def gt_path(out_dir: Path, level: str, index: int, second: str = "search-16",
@@ -395,14 +399,15 @@ def run(groups: list[Group], policies: dict[str, pol.Policy], *, level: str, pre
 def load_records(out_dir: str | Path) -> list[dict]:
     """Every task record under ``out_dir``; one written before its group's task GT gets
     ``gt_success`` from it (``gt_path``) where that exists."""
-    out = []
+    out, gts = [], {}  # each group's GT read once, whatever the number of policies
     for p in sorted((Path(out_dir) / "task_records").glob("*/*/*/*/group_*.json")):
         r = json.loads(p.read_text())
         gt = gt_path(out_dir, r["level"], r["group"], r.get("second", "carried"),
                      r.get("task", TASK))
         if "gt_success" not in r and gt.is_file():
-            g = json.loads(gt.read_text())
-            r["gt_success"] = gt_feasible(g).tolist()
+            if gt not in gts:
+                gts[gt] = gt_feasible(json.loads(gt.read_text())).tolist()
+            r["gt_success"] = gts[gt]
         out.append(r)
     return out
 
@@ -419,8 +424,8 @@ def summarize(records: list[dict], count: str = "feasible") -> list[dict]:
     Raises:
       ValueError: unknown ``count``.
     """
-    if count not in COUNTS:
-        raise ValueError(f"count={count!r}: use one of {', '.join(COUNTS)}")
+    if count not in TASK_COUNTS:
+        raise ValueError(f"count={count!r}: use one of {', '.join(TASK_COUNTS)}")
     rows: dict[tuple, dict] = {}
     for r in records:
         key = (r.get("task", TASK), r["policy"], r["level"], r["split"],

@@ -43,6 +43,8 @@ from mujoco.mjx._src import mesh as _mesh
 from mujoco.mjx._src.collision_types import ConvexInfo, GeomInfo
 from mujoco.mjx._src.types import ConvexMesh, GeomType
 
+from crayon_jax.geometry import axis_angle_matrix
+
 # The one module that reaches into MJX's private internals (the import-rule test names it; the
 # converter's hull check in crayon_jax/convex.py reads only mesh.convex). Written and verified
 # against this mujoco-mjx (pyproject pins it); ``check_internals`` lists what it relies on.
@@ -212,7 +214,7 @@ def _cap_cvx(cap, cvx):
     return dist, pos, jax.vmap(_math.make_frame)(n)
 
 
-_LINE = [False]  # box-hull edge contacts as 4 points (edge_as_points); set while tracing
+_LINE = [False]  # edge contacts spread along their line (edge_as_points); set while tracing
 LINE_TILT = 0.02  # rad: edge_as_points' tilt of the box
 
 
@@ -221,13 +223,6 @@ def _cvx_cvx(c1, c2):
     if _LINE[0]:
         dist, pos = edge_as_points(c1, c2, dist, pos, n)
     return dist, pos, jax.vmap(_math.make_frame)(n)
-
-
-def _tilt(axis, angle):
-    """Rotation matrix of ``angle`` about unit ``axis`` (Rodrigues)."""
-    k = jp.array([[0.0, -axis[2], axis[1]], [axis[2], 0.0, -axis[0]],
-                  [-axis[1], axis[0], 0.0]])
-    return jp.eye(3) + jp.sin(angle) * k + (1.0 - jp.cos(angle)) * (k @ k)
 
 
 def edge_as_points(c1, c2, dist, pos, n, min_sep: float = 1e-3):
@@ -257,7 +252,7 @@ def edge_as_points(c1, c2, dist, pos, n, min_sep: float = 1e-3):
     kept_pos, kept_ok = [pos[0]], [jp.array(True)]
     for axis, sgn in ((frame[1], 1.0), (frame[1], -1.0), (frame[2], 1.0), (frame[2], -1.0)):
         d_t, p_t, _ = _cc._convex_convex(  # noqa: SLF001
-            c1.replace(mat=_tilt(axis, sgn * LINE_TILT) @ c1.mat), c2)
+            c1.replace(mat=axis_angle_matrix(axis, jp.asarray(sgn * LINE_TILT)) @ c1.mat), c2)
         far = jp.all(jp.array([~ok | (jp.linalg.norm(p_t[0] - q) > min_sep)
                                for q, ok in zip(kept_pos, kept_ok, strict=True)]))
         kept_pos.append(p_t[0])
@@ -425,7 +420,7 @@ def shared_hull_kernels(enabled: bool = True, buckets: int = 1, line_contacts: b
     Args:
       enabled: False leaves MJX's own collision in place.
       buckets: kernels per geom-type pair (1: fastest compile; more: less padded work).
-      line_contacts: box-hull edge contacts as 4 points (``edge_as_points``).
+      line_contacts: box-hull edge contacts spread along their line (``edge_as_points``).
     """
     if not enabled:
         yield
