@@ -4,6 +4,7 @@ Usage:
   python benchmarks/bench_partnet.py --assets mjcf_assets --ids 7221,40147 --batch 16384
   ... --hull-buckets 1,0 --variant-ids 7221   # also MJX's per-hull kernels (0) on 7221
   ... --budgets 2:2,0:0                       # pair budgets (link:parent hulls; 0:0 = all)
+  ... --mjx-line-contacts                      # SimConfig.mjx_line_contacts on every variant
 
 Per object (first movable joint, finger grasp, strict preset, surface-sampled GT trials):
 MJX compile time and trials/s at ``--batch``; native backend (``mujoco.rollout`` + contact
@@ -32,11 +33,14 @@ from crayon_jax.sim import config, native, partnet, rollout, samplers
 
 
 def bench_object(assets: str, oid: str, batch: int, native_n: int, repeats: int,
-                 buckets: list[int], budgets: list[tuple[int, int]]) -> dict:
+                 buckets: list[int], budgets: list[tuple[int, int]],
+                 line_contacts: bool = False) -> dict:
     """One object: MJX compile/throughput per variant, native throughput, agreement."""
     asset = partnet.load_asset(assets, oid)
     joint = asset.joints[0]["name"]
     base = config.get_preset("strict")
+    base = dataclasses.replace(base, sim=dataclasses.replace(base.sim,
+                                                             mjx_line_contacts=line_contacts))
     runs = [(buckets[0], budgets[0])] + [(k, budgets[0]) for k in buckets[1:]] + [
         (buckets[0], b) for b in budgets[1:]]
     variants = []
@@ -70,7 +74,8 @@ def bench_object(assets: str, oid: str, batch: int, native_n: int, repeats: int,
     row = dict(
         object=oid, category=asset.category, joint=joint, pairs=sc.n_pairs, batch=batch,
         hull_buckets=head["hull_buckets"], max_link_hulls=head["max_link_hulls"],
-        max_parent_hulls=head["max_parent_hulls"], compile_s=head["compile_s"], run_s=head["run_s"],
+        max_parent_hulls=head["max_parent_hulls"], mjx_line_contacts=line_contacts,
+        compile_s=head["compile_s"], run_s=head["run_s"],
         mjx_trials_per_s=head["mjx_trials_per_s"], variants=variants,
         native_n=n, native_trials_per_s=n / native_s,
         mjx_success=float(np.mean(mj.success)), native_success=float(np.mean(nat.success)),
@@ -97,6 +102,8 @@ def main():
                         "the preset's)")
     p.add_argument("--variant-ids", default="",
                    help="objects on which the other variants run too (default: all)")
+    p.add_argument("--mjx-line-contacts", action="store_true",
+                   help="SimConfig.mjx_line_contacts (mjx_patch.edge_as_points) on MJX")
     p.add_argument("--out", default="")
     a = p.parse_args()
     dev = jax.devices()[0]
@@ -113,7 +120,8 @@ def main():
             every = vids is None or oid in vids
             res["rows"].append(bench_object(a.assets, oid, a.batch, a.native_n, a.repeats,
                                             buckets if every else buckets[:1],
-                                            budgets if every else budgets[:1]))
+                                            budgets if every else budgets[:1],
+                                            a.mjx_line_contacts))
         except Exception as e:  # one bad object is reported, not fatal
             print(json.dumps(dict(object=oid, error=f"{type(e).__name__}: {e}")), flush=True)
         _summarize(res)

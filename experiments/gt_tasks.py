@@ -101,16 +101,22 @@ def main(argv=None) -> dict:
                         "stage 1 (pull, let go, back off: a lid that falls shut when let go "
                         "fails it) as well as the primitive (task), or as the primitive only")
     p.add_argument("--seed", type=int, default=0)
+    _cli.add_set(p, "SimConfig (both backends)", "mjx_line_contacts=true iterations=8")
     p.add_argument("--device", default="cpu-2core", help="device label written to the JSON")
     p.add_argument("--out", default="runs/gt_tasks/tasks.json")
     a = p.parse_args(argv)
     for name in ("candidates", "keep", "mjx_trials"):
         if getattr(a, name) < 1:
             p.error(f"--{name.replace('_', '-')} must be >= 1, got {getattr(a, name)}")
+    from crayon_jax.sim import config
+
+    sim_over = _cli.overrides(config.SimConfig, a.set, "sim config")
     _cli.check_writable(pathlib.Path(a.out).parent)
     assets = pathlib.Path(a.assets)
     if not assets.is_dir():
         p.error(f"--assets {assets} is not a folder; convert the dataset first (crayon-convert)")
+
+    import dataclasses
 
     import jax
     import numpy as np
@@ -118,7 +124,7 @@ def main(argv=None) -> dict:
     from crayon_jax.constants import REASONS
     from crayon_jax.data.splits import load_splits
     from crayon_jax.eval.metrics import wilson_interval
-    from crayon_jax.sim import config, native, partnet, task_gt, tasks
+    from crayon_jax.sim import native, partnet, task_gt, tasks
 
     task_list = _parse_ids(a.tasks)
     try:
@@ -127,6 +133,8 @@ def main(argv=None) -> dict:
         proto = config.get_preset(a.preset)
     except (ValueError, KeyError) as e:
         p.error(str(e))
+    if sim_over:
+        proto = dataclasses.replace(proto, sim=dataclasses.replace(proto.sim, **sim_over))
     known = set(partnet.list_assets(assets))
     if a.ids:
         ids = _parse_ids(a.ids)

@@ -77,6 +77,7 @@ def test_user_errors_are_one_line_with_a_suggestion(capsys, tmp_path):
         (("train", "--data", "x", "--level", "mixd"), "did you mean 'mixed'?"),
         (("gen-data", "--backend", "mjc"), "did you mean 'mjx'?"),
         (("eval", "--level", "e"), "--level 'e': unknown prompt level"),
+        (("gt-tasks", "--set", "mjx_line_contact=true"), "did you mean 'mjx_line_contacts'?"),
         (("eval", "--trialset", "debgu"), "did you mean 'debug'?"),
         (("studies", "nosie"), "did you mean 'noise'?"),
         (("train", "--data", str(tmp_path / "nodata")), "nodata: no such folder"),

@@ -170,11 +170,10 @@ def _cpu_variant(name: str, doc: str, base: str = "cpu", **over) -> TrainConfig:
 # Stage 2 (the paper's method): adapters (LoRA r=4 on the LM projections, 4 zero-gated prompt
 # tokens in both LM layers) and the LM head trained on the frozen stage-1 base, paper loss
 # weights.
+CPU_ADAPTERS = {"lora_rank": 4, "adapter_len": 4, "w_text": 0.4, "w_proj": 0.3, "w_ortho": 0.3}
 CONFIGS["cpu_adapt"] = _cpu_variant(
     "cpu_adapt", trainable=mc.TRAIN_ADAPTERS, init_from="runs/train_cpu", steps=300, lr=2e-3,
-    warmup=20, number_init=False,
-    model_overrides={"lora_rank": 4, "adapter_len": 4, "w_text": 0.4, "w_proj": 0.3,
-                     "w_ortho": 0.3},
+    warmup=20, number_init=False, model_overrides=CPU_ADAPTERS,
     doc="nice -n 5 python -m experiments.train --config cpu_adapt --data runs/data_cpu --out "
         "runs/train_cpu_adapt (after cpu): stage 2 on the cpu base, 300 steps in 2.7 min on "
         "cpu-2core (2026-12-17); validation contact 8.6 %, z / y / moving 69.9 / 40.6 / "
@@ -247,6 +246,18 @@ CONFIGS["cpu_copy_d"] = _cpu_variant(
         "validation contact within 5 px 100 %, z / y / M within 15 deg 68.0 / 50.4 / 72.7 %, "
         "all four 26.6 %; closed loop (large trial set, strict_clear, level d) 0.85 seen / "
         "0.72 unseen (RESULTS.md, The copy head).")
+
+
+# Stage 2 (the paper's method) on the Table 1 base: cpu_adapt's adapters and loss weights on the
+# frozen cpu_copy_d (copy head kept).
+CONFIGS["cpu_copy_d_adapt"] = _cpu_variant(
+    "cpu_copy_d_adapt", base="cpu_copy_d", trainable=mc.TRAIN_ADAPTERS,
+    init_from="runs/train_cpu_copy_d", steps=1000, lr=2e-3, warmup=20, number_init=False,
+    model_overrides=CPU_ADAPTERS,
+    doc="nice -n 5 python -m experiments.train --config cpu_copy_d_adapt --data runs/data_cpu "
+        "--out runs/train_cpu_copy_d_adapt (after cpu_copy_d): stage 2, LoRA r4 + 4 prompt "
+        "tokens + LM head on the frozen cpu_copy_d, 0.4 L_T + 0.3 L_P + 0.3 L_O, 1,000 "
+        "steps. Not run yet.")
 
 
 # Loss ablations of stage 1 (the paper's loss table): L_T only, L_T + L_O, all three. Variants

@@ -63,3 +63,15 @@ def test_paper_small_runs_a_step_on_the_cpu(debug_dataset, tmp_path):
     summary, _ = loop.train(cfg, root, tmp_path / "ps", val_ids=("chest",))
     assert summary["steps"] == 1 and summary["model_config"]["dtype"] == "bfloat16"
     assert all(v == v for v in summary["last"].values())  # finite (no NaN)
+
+
+def test_cpu_copy_d_adapt_is_stage_2_of_cpu_copy_d():
+    s1, s2 = CONFIGS["cpu_copy_d"], CONFIGS["cpu_copy_d_adapt"]
+    assert _diff(s2, s1) == {"name", "doc", "trainable", "init_from", "steps", "lr", "warmup",
+                             "number_init", "model_overrides"}
+    assert s2.trainable == mc.TRAIN_ADAPTERS and s2.init_from == "runs/train_cpu_copy_d"
+    m1, m2 = s1.model_config(), s2.model_config()
+    assert m1.copy_head and m2.copy_head  # the base's copy head is kept
+    assert (m1.lora_rank, m1.adapter_len, m2.lora_rank, m2.adapter_len) == (0, 0, 4, 4)
+    w = LossWeights.from_config(m2)
+    assert (w.text, w.proj, w.ortho) == (0.4, 0.3, 0.3)
