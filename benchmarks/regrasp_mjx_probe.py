@@ -174,17 +174,14 @@ def _pad_hull(sc, dx, pad: str, hull: str, edge_axes: bool) -> list[float]:
     contact slots' distances (1.0 = empty). ``edge_axes=False`` gives both shapes one
     degenerate edge, so no edge axis can win: the face-clipping manifold alone."""
     from mujoco.mjx._src import collision_convex as cc
-    from mujoco.mjx._src import mesh as mjx_mesh
-    from mujoco.mjx._src.collision_types import ConvexInfo, GeomInfo
+    from mujoco.mjx._src.collision_types import ConvexInfo
+
+    from crayon_jax.sim import mjx_patch
 
     m = sc.native_model
     gb, gh = m.geom(pad).id, m.geom(hull).id
     impl = sc.mjx_model._impl
-    # box() expects a batch of geoms (as the patch's kernels pass it): a batch of one
-    box = mjx_mesh.box(GeomInfo(dx.geom_xpos[gb][None], dx.geom_xmat[gb][None],
-                                sc.mjx_model.geom_size[gb][None]))
-    box = box.replace(**{k: getattr(box, k)[0] for k in ("pos", "mat", "size", "vert",
-                                                         "face")})
+    box = mjx_patch.box_info(dx.geom_xpos[gb], dx.geom_xmat[gb], sc.mjx_model.geom_size[gb])
     mesh = impl.mesh_convex[int(m.geom_dataid[gh])]
     cvx = ConvexInfo(dx.geom_xpos[gh], dx.geom_xmat[gh], sc.mjx_model.geom_size[gh],
                      **vars(mesh))

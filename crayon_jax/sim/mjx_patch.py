@@ -279,6 +279,19 @@ _BATCHED = {
 }
 
 
+def box_info(pos, mat, size) -> ConvexInfo:
+    """One box geom as the box-hull narrow phase takes it (``mesh.box`` expects a batch of
+    geoms, as ``_collide_batched`` passes them: this runs a batch of one and unbatches).
+
+    Args:
+      pos: ``[3]``; mat: ``[3, 3]``; size: ``[3]`` half-extents.
+    Returns: ConvexInfo with ``vert [8, 3]``, ``face`` and the box's edges.
+    """
+    box = _mesh.box(GeomInfo(jp.asarray(pos)[None], jp.asarray(mat).reshape(1, 3, 3),
+                             jp.asarray(size)[None]))
+    return box.replace(**{k: getattr(box, k)[0] for k in ("pos", "mat", "size", "vert", "face")})
+
+
 def _collide_batched(m, d, types, geom, mesh_ids):
     """One vmapped narrow phase for pairs (primitive, hull) of one type pair; mesh per pair."""
     fn, ncon = _BATCHED[types]

@@ -174,7 +174,7 @@ def _ridge_pair(qpos):
     """MJX's box-hull narrow phase inputs for a 2 x 6 cm pad (box) at free-joint ``qpos``
     over a 10 cm bar hull turned 45 deg about its long x axis (a ridge along x at the top),
     and the model, data."""
-    from mujoco.mjx._src.collision_types import ConvexInfo, GeomInfo
+    from mujoco.mjx._src.collision_types import ConvexInfo
 
     v = np.array([[x, y, z] for x in (-0.05, 0.05) for y in (-0.01, 0.01)
                   for z in (-0.01, 0.01)])
@@ -187,9 +187,7 @@ def _ridge_pair(qpos):
     d.qpos[:7] = qpos
     mujoco.mj_forward(m, d)
     gb, gh = m.geom("pad").id, m.geom("hull").id
-    box = mjx_mesh.box(GeomInfo(d.geom_xpos[gb][None], d.geom_xmat[gb].reshape(1, 3, 3),
-                                m.geom_size[gb][None]))  # a batch of one, as the kernels pass
-    box = box.replace(**{k: getattr(box, k)[0] for k in ("pos", "mat", "size", "vert", "face")})
+    box = mjx_patch.box_info(d.geom_xpos[gb], d.geom_xmat[gb], m.geom_size[gb])
     hull = ConvexInfo(d.geom_xpos[gh], d.geom_xmat[gh].reshape(3, 3), m.geom_size[gh],
                       **vars(mjx_patch.convex_mesh(m, int(m.geom_dataid[gh]))))
     return box, hull
