@@ -40,13 +40,12 @@ def main(argv=None) -> dict:
     p.add_argument("--splits", default="test_seen,test_unseen", help="only these splits")
     p.add_argument("--max-groups", type=int, default=0, help="at most this many groups (0: all)")
     p.add_argument("--batch", type=int, default=32, help="VLA rows per call")
-    p.add_argument("--task", choices=("pull_regrasp_push", "rotate"),
-                   default="pull_regrasp_push",
+    from crayon_jax.constants import EVAL_TASKS, SECOND_CANDIDATES, TASK_COUNTS
+
+    p.add_argument("--task", choices=EVAL_TASKS, default=EVAL_TASKS[0],
                    help="pull_regrasp_push (held GT grasps only) or rotate (hinge joints: "
                         "key-frame 2 = the part turned by the GT angle, the turn = the one "
                         "between the two answered poses)")
-    from crayon_jax.constants import SECOND_CANDIDATES, TASK_COUNTS
-
     _cli.add_second(p, SECOND_CANDIDATES)
     _cli.add_choice(p, "--count", TASK_COUNTS, TASK_COUNTS[0],
                     help="feasible: score only trials whose task GT (the oracle's key-frames) "

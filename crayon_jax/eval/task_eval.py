@@ -57,6 +57,7 @@ import numpy as np
 
 from crayon_jax import fileio, geometry
 from crayon_jax.constants import (
+    EVAL_TASKS,
     REASON_ID,
     REASONS,
     SECOND_CANDIDATES,
@@ -71,7 +72,7 @@ from crayon_jax.sim import task_gt
 from crayon_jax.types import Camera, Pose, RotationKeyFrame
 
 TASK = "pull_regrasp_push"
-TASKS = ("pull_regrasp_push", "rotate")
+TASKS = EVAL_TASKS
 
 
 def held_groups(groups: list[Group], max_cos: float = task_gt.MAX_APPROACH_COS
