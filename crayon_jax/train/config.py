@@ -260,6 +260,17 @@ CONFIGS["cpu_copy_d_adapt"] = _cpu_variant(
         "steps. Not run yet.")
 
 
+# More steps for the Table 1 base: cpu_copy_d's directions were still improving at step 2,000
+# (RESULTS.md); this continues it 1,000 steps, all params, as cpu_np_then_vp continued
+# no_prompt.
+CONFIGS["cpu_copy_d_more"] = _cpu_variant(
+    "cpu_copy_d_more", base="cpu_copy_d", init_from="runs/train_cpu_copy_d", steps=1000,
+    lr=2e-3, warmup=50, number_init=False,
+    doc="nice -n 5 python -m experiments.train --config cpu_copy_d_more --data runs/data_cpu "
+        "--out runs/train_cpu_copy_d_more (after cpu_copy_d): 1,000 more steps of cpu_copy_d "
+        "on level-(d) prompts, all params (3,000 in all). Not run yet.")
+
+
 # Loss ablations of stage 1 (the paper's loss table): L_T only, L_T + L_O, all three. Variants
 # of cpu_copy (with the copy head, so that no run's contact answer rests on whether a copy
 # formed by chance); lt_lo_lp is cpu_copy under its ablation name (one run serves both).

@@ -75,3 +75,10 @@ def test_cpu_copy_d_adapt_is_stage_2_of_cpu_copy_d():
     assert (m1.lora_rank, m1.adapter_len, m2.lora_rank, m2.adapter_len) == (0, 0, 4, 4)
     w = LossWeights.from_config(m2)
     assert (w.text, w.proj, w.ortho) == (0.4, 0.3, 0.3)
+
+
+def test_cpu_copy_d_more_continues_cpu_copy_d():
+    s1, s2 = CONFIGS["cpu_copy_d"], CONFIGS["cpu_copy_d_more"]
+    assert _diff(s2, s1) == {"name", "doc", "init_from", "steps", "lr", "warmup", "number_init"}
+    assert s2.init_from == "runs/train_cpu_copy_d" and s2.trainable == s1.trainable
+    assert s2.model_config() == s1.model_config()  # same model: the checkpoint loads as is
