@@ -271,6 +271,17 @@ CONFIGS["cpu_copy_d_more"] = _cpu_variant(
         "on level-(d) prompts, all params (3,000 in all). Not run yet.")
 
 
+# More capacity for the Table 1 base: cpu_copy_d's training-sample accuracy equals its
+# validation accuracy (underfit, not overfit) and 1,000 more steps do not move it
+# (cpu_copy_d_more); this is cpu_copy_d with a ViT twice as wide and one layer deeper.
+CONFIGS["cpu_copy_d_wide"] = _cpu_variant(
+    "cpu_copy_d_wide", base="cpu_copy_d", max_minutes=60.0,
+    model_overrides={"vit_dim": 128, "vit_depth": 3, "vit_heads": 4, "vit_mlp": 256},
+    doc="nice -n 5 python -m experiments.train --config cpu_copy_d_wide --data runs/data_cpu "
+        "--out runs/train_cpu_copy_d_wide: cpu_copy_d with a 128-wide 3-layer ViT (the "
+        "capacity question of issue 17). Not run yet.")
+
+
 # Loss ablations of stage 1 (the paper's loss table): L_T only, L_T + L_O, all three. Variants
 # of cpu_copy (with the copy head, so that no run's contact answer rests on whether a copy
 # formed by chance); lt_lo_lp is cpu_copy under its ablation name (one run serves both).

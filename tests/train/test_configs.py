@@ -82,3 +82,12 @@ def test_cpu_copy_d_more_continues_cpu_copy_d():
     assert _diff(s2, s1) == {"name", "doc", "init_from", "steps", "lr", "warmup", "number_init"}
     assert s2.init_from == "runs/train_cpu_copy_d" and s2.trainable == s1.trainable
     assert s2.model_config() == s1.model_config()  # same model: the checkpoint loads as is
+
+
+def test_cpu_copy_d_wide_widens_only_the_vit():
+    s1, s2 = CONFIGS["cpu_copy_d"], CONFIGS["cpu_copy_d_wide"]
+    assert _diff(s2, s1) == {"name", "doc", "max_minutes", "model_overrides"}
+    m1, m2 = s1.model_config(), s2.model_config()
+    changed = {f for f in vars(m1) if getattr(m1, f) != getattr(m2, f)}
+    assert changed == {"vit_dim", "vit_depth", "vit_heads", "vit_mlp"}
+    assert m2.vit_dim == 2 * m1.vit_dim and m2.vit_depth == m1.vit_depth + 1
