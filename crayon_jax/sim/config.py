@@ -63,9 +63,10 @@ class SimConfig:
       mjx_line_contacts: MJX only, with hull_buckets >= 1: a box-hull edge contact (MJX
         gives one point where a finger pad lies along a handle's edge, native MuJoCo a patch)
         becomes up to 4 points along the line it touches (``mjx_patch.edge_as_points``: the
-        box tilted +-0.02 rad across the normal). Off by default: every number measured so
-        far is without it. On 23511's drawer it lifted MJX-native agreement of the
-        long-horizon task from 14/16 to 15/16 (RESULTS.md); not yet measured elsewhere.
+        box tilted +-0.02 rad across the normal). Off by default: on 23511's drawer it lifted
+        MJX-native agreement of the long-horizon task from 14/16 to 15/16, but over 9
+        objects it agrees on 69/75 either way and on primitive trials 507/512 either way,
+        at the cost of more narrow phases (RESULTS.md, BENCHMARKS.md).
     """
 
     timestep: float = 0.004
