@@ -257,7 +257,9 @@ CONFIGS["cpu_copy_d_adapt"] = _cpu_variant(
     doc="nice -n 5 python -m experiments.train --config cpu_copy_d_adapt --data runs/data_cpu "
         "--out runs/train_cpu_copy_d_adapt (after cpu_copy_d): stage 2, LoRA r4 + 4 prompt "
         "tokens + LM head on the frozen cpu_copy_d, 0.4 L_T + 0.3 L_P + 0.3 L_O, 1,000 "
-        "steps. Not run yet.")
+        "steps. Measured 2026-12-18 on cpu-2core (shared): 9.1 min; validation z / y / M "
+        "within 15 deg 69.9 / 46.1 / 71.5 %, all four 25.4 % (base 26.6 %); closed loop "
+        "0.85 seen / 0.69 unseen (base 0.85 / 0.72): no gain (RESULTS.md).")
 
 
 # More steps for the Table 1 base: cpu_copy_d's directions were still improving at step 2,000
@@ -268,7 +270,10 @@ CONFIGS["cpu_copy_d_more"] = _cpu_variant(
     lr=2e-3, warmup=50, number_init=False,
     doc="nice -n 5 python -m experiments.train --config cpu_copy_d_more --data runs/data_cpu "
         "--out runs/train_cpu_copy_d_more (after cpu_copy_d): 1,000 more steps of cpu_copy_d "
-        "on level-(d) prompts, all params (3,000 in all). Not run yet.")
+        "on level-(d) prompts, all params (3,000 in all). Measured 2026-12-18 on cpu-2core "
+        "(shared): 9.0 min (26.6 with cpu_copy_d); validation z / y / M within 15 deg 66.8 / "
+        "50.0 / 73.0 %, all four 27.0 %; closed loop (large, strict_clear, level d) 0.85 "
+        "seen / 0.76 unseen (RESULTS.md).")
 
 
 # More capacity for the Table 1 base: cpu_copy_d's training-sample accuracy equals its
