@@ -154,7 +154,7 @@ def main(argv=None) -> dict:
     t_start, git = time.time(), _git_hash()  # the code this run imported, not a later HEAD
     for oid in ids:
         asset = partnet.load_asset(assets, oid)
-        for j in asset.joints:
+        for ji, j in enumerate(asset.joints):
             sc = partnet.object_scene(asset, j["name"], sim=proto.sim)
             samples = partnet.link_surface_samples(sc, seed=a.seed)
             prim = native.make_native_rollout_fn(sc, proto)
@@ -164,7 +164,11 @@ def main(argv=None) -> dict:
                            task=task)
                 if task == "rotate" and sc.target_type != "hinge":
                     continue  # a slide joint has no rotation axis
-                key = jax.random.PRNGKey(a.seed + int(oid) % 100003 + 7 * len(rows))
+                # the draw depends on (seed, object, joint, task) only, not on which other
+                # objects or tasks the run holds (before 2026-12-18 it counted earlier rows)
+                key = jax.random.fold_in(jax.random.fold_in(jax.random.fold_in(
+                    jax.random.PRNGKey(a.seed), int(oid) % 100003), ji),
+                    tasks.TASK_KINDS.index(task))
                 cand = partnet.surface_trials(key, sc, samples, a.candidates,
                                               task="mixed" if task == "rotate" else "pull")
                 ok = np.asarray(prim(cand).success)
