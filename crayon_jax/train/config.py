@@ -284,7 +284,10 @@ CONFIGS["cpu_copy_d_wide"] = _cpu_variant(
     model_overrides={"vit_dim": 128, "vit_depth": 3, "vit_heads": 4, "vit_mlp": 256},
     doc="nice -n 5 python -m experiments.train --config cpu_copy_d_wide --data runs/data_cpu "
         "--out runs/train_cpu_copy_d_wide: cpu_copy_d with a 128-wide 3-layer ViT (the "
-        "capacity question of issue 17). Not run yet.")
+        "capacity question of issue 17; 927k params). Measured 2026-12-18 on cpu-2core "
+        "(shared): 20.2 min; validation z / y / M within 15 deg 70.3 / 41.4 / 74.6 %, all "
+        "four 24.2 % (cpu_copy_d 26.6 %); closed loop 0.85 seen / 0.70 unseen: no gain "
+        "(RESULTS.md).")
 
 
 # Loss ablations of stage 1 (the paper's loss table): L_T only, L_T + L_O, all three. Variants
