@@ -18,7 +18,6 @@ compared with native); the others are timed too (MJX only), on ``--variant-ids``
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import datetime
 import json
 import os
@@ -38,17 +37,13 @@ def bench_object(assets: str, oid: str, batch: int, native_n: int, repeats: int,
     """One object: MJX compile/throughput per variant, native throughput, agreement."""
     asset = partnet.load_asset(assets, oid)
     joint = asset.joints[0]["name"]
-    base = config.get_preset("strict")
-    base = dataclasses.replace(base, sim=dataclasses.replace(base.sim,
-                                                             mjx_line_contacts=line_contacts))
+    base = config.get_preset("strict").with_sim(mjx_line_contacts=line_contacts)
     runs = [(buckets[0], budgets[0])] + [(k, budgets[0]) for k in buckets[1:]] + [
         (buckets[0], b) for b in budgets[1:]]
     variants = []
     for k, (nl, npar) in runs:
-        sim = dataclasses.replace(base.sim, hull_buckets=k, max_link_hulls=nl,
-                                  max_parent_hulls=npar)
-        proto = dataclasses.replace(base, sim=sim)
-        sc_v = partnet.object_scene(asset, joint, sim=sim)
+        proto = base.with_sim(hull_buckets=k, max_link_hulls=nl, max_parent_hulls=npar)
+        sc_v = partnet.object_scene(asset, joint, sim=proto.sim)
         if not variants:  # the headline: its scene's trials are the ones every variant runs
             sc, head_proto = sc_v, proto
             trials = samplers.batch(partnet.surface_trial, jax.random.PRNGKey(int(oid) % 9973),

@@ -41,12 +41,7 @@ def main(argv=None) -> None:
                          text=True).stdout.strip()
     print(f"code {git}; object {a.id} {a.joint}; preset {a.preset}; "
           f"mjx_line_contacts {a.mjx_line_contacts}")
-    proto = config.get_preset(a.preset)
-    if a.mjx_line_contacts:
-        import dataclasses
-
-        proto = dataclasses.replace(proto, sim=dataclasses.replace(proto.sim,
-                                                                   mjx_line_contacts=True))
+    proto = config.get_preset(a.preset).with_sim(mjx_line_contacts=a.mjx_line_contacts)
     sc = partnet.object_scene(partnet.load_asset(a.assets, a.id), a.joint, sim=proto.sim)
     samples = partnet.link_surface_samples(sc, seed=a.seed)
     prim = native.make_native_rollout_fn(sc, proto)

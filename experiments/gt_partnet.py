@@ -22,7 +22,6 @@ saves, the hull) and the object's other joints still run; rows also carry the sc
 
 from __future__ import annotations
 
-import dataclasses
 import json
 import pathlib
 from collections import defaultdict
@@ -69,7 +68,7 @@ def main(argv=None) -> None:
     proto = config.get_preset("strict")
     budget = {k: v for k, v in (("max_link_hulls", a.link_hulls),
                                 ("max_parent_hulls", a.parent_hulls)) if v is not None}
-    proto = dataclasses.replace(proto, sim=dataclasses.replace(proto.sim, **budget))
+    proto = proto.with_sim(**budget)
     for oid in tqdm(ids, desc="objects"):
         if oid in done:
             continue

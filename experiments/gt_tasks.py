@@ -116,8 +116,6 @@ def main(argv=None) -> dict:
     if not assets.is_dir():
         p.error(f"--assets {assets} is not a folder; convert the dataset first (crayon-convert)")
 
-    import dataclasses
-
     import jax
     import numpy as np
 
@@ -130,11 +128,9 @@ def main(argv=None) -> dict:
     try:
         for t in task_list:
             tasks.check_task(t)
-        proto = config.get_preset(a.preset)
+        proto = config.get_preset(a.preset).with_sim(**sim_over)
     except (ValueError, KeyError) as e:
         p.error(str(e))
-    if sim_over:
-        proto = dataclasses.replace(proto, sim=dataclasses.replace(proto.sim, **sim_over))
     known = set(partnet.list_assets(assets))
     if a.ids:
         ids = _parse_ids(a.ids)

@@ -79,7 +79,6 @@ def main(argv=None) -> None:
     _cli.check_writable(a.out)
     ids = _cli.check_assets(a.assets, a.ids) if a.ids else None
 
-    import dataclasses
 
     import jax
     import numpy as np
@@ -92,7 +91,7 @@ def main(argv=None) -> None:
         ids = [ids[i] for i in np.random.default_rng(0).permutation(len(ids))]
     base = config.get_preset("strict")
     buckets = base.sim.hull_buckets if a.hull_buckets is None else a.hull_buckets
-    proto = dataclasses.replace(base, sim=dataclasses.replace(base.sim, hull_buckets=buckets))
+    proto = base.with_sim(hull_buckets=buckets)
     dev = jax.devices()[0]
     device = dev.device_kind if dev.platform != "cpu" else "cpu"
     settings = settings_of(a.batch, device, buckets,

@@ -72,7 +72,6 @@ from crayon_jax.sim import task_gt
 from crayon_jax.types import Camera, Pose, RotationKeyFrame
 
 TASK = "pull_regrasp_push"
-TASKS = EVAL_TASKS
 
 
 def held_groups(groups: list[Group], max_cos: float = task_gt.MAX_APPROACH_COS
@@ -343,8 +342,8 @@ def run(groups: list[Group], policies: dict[str, pol.Policy], *, level: str, pre
     """
     from crayon_jax.sim import config, native, partnet
 
-    if task not in TASKS:
-        raise ValueError(f"task={task!r}: use one of {', '.join(TASKS)}")
+    if task not in EVAL_TASKS:
+        raise ValueError(f"task={task!r}: use one of {', '.join(EVAL_TASKS)}")
     if second not in SECOND_MODES:
         raise ValueError(f"second={second!r}: use one of {', '.join(SECOND_MODES)}")
     if task == "rotate":

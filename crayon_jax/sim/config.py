@@ -130,6 +130,10 @@ class Preset:
     sim: SimConfig
     success: SuccessConfig
 
+    def with_sim(self, **fields) -> Preset:
+        """This preset with ``fields`` of its ``sim`` replaced (same name and success rule)."""
+        return dataclasses.replace(self, sim=dataclasses.replace(self.sim, **fields))
+
 
 PRESETS = {
     "strict": Preset("strict", SimConfig(), SuccessConfig()),

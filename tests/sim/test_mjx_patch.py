@@ -112,7 +112,7 @@ def test_shared_kernels_rollout_equals_per_hull(ci_converted):
     base = config.get_preset("strict")
     outs = []
     for k in (0, 1):  # MJX's per-hull kernels vs one shared kernel (the default)
-        proto = dataclasses.replace(base, sim=dataclasses.replace(base.sim, hull_buckets=k))
+        proto = base.with_sim(hull_buckets=k)
         outs.append(rollout.make_rollout_fn(sc, proto)(trials))
     per_hull, shared = outs
     np.testing.assert_array_equal(shared.reason, per_hull.reason)

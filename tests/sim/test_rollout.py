@@ -124,6 +124,15 @@ def test_unknown_joint_and_preset_raise():
         fixtures.make_fixture("fridge")
 
 
+def test_preset_with_sim_replaces_only_the_named_sim_fields():
+    base = config.get_preset("strict_clear")
+    p = base.with_sim(hull_buckets=0, iterations=8)
+    assert (p.sim.hull_buckets, p.sim.iterations) == (0, 8)
+    assert p.sim.pre_clearance == base.sim.pre_clearance == 0.08  # the rest is the preset's
+    assert p.name == "strict_clear" and p.success is base.success
+    assert base.sim.hull_buckets == 1 and base.sim.iterations == 4  # the preset is untouched
+
+
 def test_reason_codes_are_the_protocol_list():
     """constants.REASONS is PROTOCOL.md §3's list, in its order (ids are stored in shards)."""
     import re
