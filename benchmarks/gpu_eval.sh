@@ -11,6 +11,8 @@
 # Usage: bash benchmarks/gpu_eval.sh STEP   with STEP = setup | gputest | trialset | sweep |
 #        sweep_small (oracle, geometric, random, VLA at level d only) | studies (STUDIES="noise
 #        gripper", after sweep) | partnet | native | train_small | adapt_small | eval_small
+# VLA_DIR=DIR: the VLA that sweep, sweep_small, studies and native judge (default .stage/ckpt);
+# SWEEP_SET adds eval flags to sweep (a CPU dry run: SWEEP_SET="--only-ids 7236").
 # Issue 17's paper_small on one GPU, three calls in one lease (the machine keeps /tmp while
 # calls follow each other within 30 s; each call <= 10 min):
 #   train_small  (carry .whl .gl .stage/cache .stage/assets_train.tar.xz): generates the paper
@@ -45,16 +47,21 @@ OUT=${OUT:-/tmp/out}
 mkdir -p "$OUT"
 nvidia-smi --query-gpu=name,memory.total --format=csv,noheader
 python3 -c "import jax, mujoco; print('jax', jax.__version__, jax.devices(), 'mujoco', mujoco.__version__)"
+# The VLA the sweep, studies and native steps judge: VLA_DIR (e.g. the paper_small run trained
+# earlier in the same lease, /tmp/train_paper_small_adapt) or the carried .stage/ckpt.
+CKPT=${VLA_DIR:-.stage/ckpt}
 VLA=""
 VLA_ALL=""
-if [ -f .stage/ckpt/ckpt.npz ] || [ -d .stage/ckpt/last ]; then
-  VLA=",vla:.stage/ckpt"
-  VLA_ALL=",vla:.stage/ckpt@d,text-only:.stage/ckpt@d,best-of-8:.stage/ckpt@d"
-  [ -f .stage/auto_scorer.npz ] && VLA_ALL="$VLA_ALL,auto:.stage/ckpt"
+if [ -f "$CKPT/ckpt.npz" ] || [ -d "$CKPT/last" ]; then
+  VLA=",vla:$CKPT"
+  VLA_ALL=",vla:$CKPT@d,text-only:$CKPT@d,best-of-8:$CKPT@d"
+  [ -f .stage/auto_scorer.npz ] && VLA_ALL="$VLA_ALL,auto:$CKPT"
 fi
 case "$STEP" in
   setup) ls /tmp/assets/mjcf_assets | head -3; ls /tmp/assets/mjcf_assets | wc -l ;;
-  gputest) python3 -m pytest -m gpu -q -p no:cacheprovider tests/model/test_decode.py 2>&1 | tail -15 ;;
+  gputest)  # the gpu-marked tests; the test set-up defaults JAX to the CPU, so name the GPU
+    JAX_PLATFORMS=cuda python3 -m pytest -m gpu -q -s -rs -p no:cacheprovider tests 2>&1 \
+      | grep -v -i "warp\|face_norm\|RuntimeWarning" | tee "$OUT/gputest.log" | tail -15 ;;
   trialset)
     # Builds .trialset_shared (native validation, one process per 1-2 cores) and brings
     # it back as a tarball; no policy is evaluated (--policy oracle on zero levels is not
@@ -69,7 +76,7 @@ case "$STEP" in
       --assets /tmp/assets/mjcf_assets --split seen,unseen \
       --policy "oracle,oracle~1,oracle~2,oracle~3,oracle~5,geometric,random$VLA_ALL" \
       --level a,b,c,d --preset strict_clear --backend mjx --batch ${BATCH:-512} \
-      --auto-scorer .stage/auto_scorer.npz \
+      --auto-scorer .stage/auto_scorer.npz ${SWEEP_SET:-} \
       --compile-workers 6 --trialset-workers 14 --out /tmp/eval_mjx 2>&1 | sed -u 's/\r/\n/g' \
       | grep -v -i "warp\|face_norm\|RuntimeWarning" | tee "$OUT/sweep_mjx.log"
     # (the progress bar's lines, one per scene with elapsed time and trials, stay in the log:
@@ -85,7 +92,7 @@ case "$STEP" in
     cp /tmp/eval_mjx_small/table_strict_clear.md "$OUT/small_table.md" ;;
   studies)  # after sweep: the noise and gripper studies of the same VLA, MJX, into the sweep's folder
     for st in ${STUDIES:-noise gripper}; do
-      python3 -m experiments.studies "$st" --policy vla:.stage/ckpt --trialset "$TSET" \
+      python3 -m experiments.studies "$st" --policy "vla:$CKPT" --trialset "$TSET" \
         --trialset-dir ".trialset_$TSET" --assets /tmp/assets/mjcf_assets --backend mjx \
         --batch ${BATCH:-512} --compile-workers 6 --trialset-workers 14 \
         --auto-scorer .stage/auto_scorer.npz --out /tmp/eval_mjx --no-progress 2>&1 \
