@@ -12,7 +12,9 @@
 #        sweep_small (oracle, geometric, random, VLA at level d only) | studies (STUDIES="noise
 #        gripper", after sweep) | partnet | native | train_small | adapt_small | eval_small
 # VLA_DIR=DIR: the VLA that sweep, sweep_small, studies and native judge (default .stage/ckpt);
-# SWEEP_SET adds eval flags to sweep (a CPU dry run: SWEEP_SET="--only-ids 7236").
+# SWEEP_SET adds eval flags to sweep (a CPU dry run: SWEEP_SET="--only-ids 7236"), LEVELS its
+# prompt levels (default a,b,c,d), SWEEP_TIMEOUT (s) stops the eval but still packs what it
+# finished (the sweep resumes per scene group when run again).
 # Issue 17's paper_small on one GPU, three calls in one lease (the machine keeps /tmp while
 # calls follow each other within 30 s; each call <= 10 min):
 #   train_small  (carry .whl .gl .stage/cache .stage/assets_train.tar.xz): generates the paper
@@ -72,13 +74,13 @@ case "$STEP" in
       --no-progress --no-media 2>&1 | grep -v -i "warp\|face_norm\|RuntimeWarning" | tee "$OUT/trialset.log"
     tar cJf "$OUT/trialset_$TSET.tar.xz" ".trialset_$TSET" ;;
   sweep)
-    python3 -m experiments.eval --trialset "$TSET" --trialset-dir ".trialset_$TSET" \
+    timeout "${SWEEP_TIMEOUT:-0}" python3 -m experiments.eval --trialset "$TSET" --trialset-dir ".trialset_$TSET" \
       --assets /tmp/assets/mjcf_assets --split seen,unseen \
       --policy "oracle,oracle~1,oracle~2,oracle~3,oracle~5,geometric,random$VLA_ALL" \
-      --level a,b,c,d --preset strict_clear --backend mjx --batch ${BATCH:-512} \
+      --level "${LEVELS:-a,b,c,d}" --preset strict_clear --backend mjx --batch ${BATCH:-512} \
       --auto-scorer .stage/auto_scorer.npz ${SWEEP_SET:-} \
       --compile-workers 6 --trialset-workers 14 --out /tmp/eval_mjx 2>&1 | sed -u 's/\r/\n/g' \
-      | grep -v -i "warp\|face_norm\|RuntimeWarning" | tee "$OUT/sweep_mjx.log"
+      | grep --line-buffered -v -i "warp\|face_norm\|RuntimeWarning" | tee "$OUT/sweep_mjx.log"
     # (the progress bar's lines, one per scene with elapsed time and trials, stay in the log:
     # a sweep cut short by the device's time limit still shows its rate)
     (cd /tmp/eval_mjx && tar cJf "$OUT/eval_mjx.tar.xz" --exclude='records' . && tar cJf "$OUT/eval_mjx_records.tar.xz" records) ;;

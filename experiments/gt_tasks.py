@@ -23,7 +23,11 @@ push; ``sim/tasks.py``):
    (strict rule per stage). The same task on every candidate (unvalidated) is reported
    beside it.
 3. For objects in ``--mjx-ids``, the first ``--mjx-trials`` kept task trials also run on MJX
-   and are compared with native (success, reason per stage, |dq|).
+   and are compared with native (success, reason per stage, |dq|). With ``--margin F`` > 0
+   the compared trials are the first robust ones instead: native success with every
+   stage's joint motion >= (1 + F) x the preset's ``min_delta`` (``task_gt.clears_margin``;
+   the robust task GT), so engine differences smaller than F x the threshold cannot flip a
+   compared trial that native passes.
 Writes one JSON (meta: command, date, device, git hash; rows; summary with Wilson intervals).
 """
 
@@ -100,6 +104,10 @@ def main(argv=None) -> dict:
                    help="pull_regrasp_push's first key-frame GT: validated as the task's own "
                         "stage 1 (pull, let go, back off: a lid that falls shut when let go "
                         "fails it) as well as the primitive (task), or as the primitive only")
+    p.add_argument("--margin", type=float, default=0.0,
+                   help="robust task GT: compare MJX with native on the kept trials whose "
+                        "native stages all move the joint >= (1 + MARGIN) x min_delta "
+                        "(0: the first kept trials, as before)")
     p.add_argument("--seed", type=int, default=0)
     _cli.add_set(p, "SimConfig (both backends)", "mjx_line_contacts=true iterations=8")
     p.add_argument("--device", default="cpu-2core", help="device label written to the JSON")
@@ -108,6 +116,8 @@ def main(argv=None) -> dict:
     for name in ("candidates", "keep", "mjx_trials"):
         if getattr(a, name) < 1:
             p.error(f"--{name.replace('_', '-')} must be >= 1, got {getattr(a, name)}")
+    if a.margin < 0:
+        p.error(f"--margin must be >= 0, got {a.margin}")
     from crayon_jax.sim import config
 
     sim_over = _cli.overrides(config.SimConfig, a.set, "sim config")
@@ -220,14 +230,21 @@ def main(argv=None) -> dict:
                            failed_stage=_counts(str(s) for s in np.asarray(nat.failed_stage)),
                            stage_dq_mean=np.asarray(nat.stages.joint_delta).mean(0).round(4)
                            .tolist())
-                if oid in mjx_ids:
-                    m = min(a.mjx_trials, len(idx))
-                    sub = jax.tree_util.tree_map(lambda x, m=m: x[:m], kept)
+                # the trials MJX is compared on: the first kept ones, or (--margin) the
+                # first robust ones (native clears every stage's threshold by the margin)
+                robust = task_gt.clears_margin(nat, proto.success.min_delta, a.margin)
+                if a.margin > 0:
+                    row["robust"] = int(robust.sum())
+                cmp_idx = (np.nonzero(robust)[0] if a.margin > 0
+                           else np.arange(len(idx)))[: a.mjx_trials]
+                if oid in mjx_ids and len(cmp_idx):
+                    m = len(cmp_idx)
+                    sub = jax.tree_util.tree_map(lambda x, i=cmp_idx: x[i], kept)
                     t0 = time.time()
                     mj_fn = tasks.make_task_rollout_fn(sc, proto, task)
                     mj = mj_fn(sub)
                     jax.block_until_ready(mj.success)
-                    nsub = jax.tree_util.tree_map(lambda x, m=m: x[:m], nat)
+                    nsub = jax.tree_util.tree_map(lambda x, i=cmp_idx: x[i], nat)
                     s_m, s_n = np.asarray(mj.success), np.asarray(nsub.success)
                     both = s_m & s_n
                     dq = np.abs(np.asarray(mj.stages.joint_delta)
@@ -253,8 +270,8 @@ def main(argv=None) -> dict:
                     if task == "pull_regrasp_push":
                         # key-frame 2 carried to where MJX's own stage 1 left the part (the
                         # closed loop renders that state); searched samples stay as they are
-                        own = _own_second(sc, mj_fn, sub, found[:m] if "second_none" in row
-                                          else np.zeros(m, int))
+                        own = _own_second(sc, mj_fn, sub, found[cmp_idx] if "second_none"
+                                          in row else np.zeros(m, int))
                         s_o = np.asarray(mj_fn(own).success)
                         row["mjx"].update(success_agree_own_kf2=int((s_o == s_n).sum()),
                                           success_mjx_own_kf2=int(s_o.sum()))
@@ -285,7 +302,9 @@ def main(argv=None) -> dict:
                   ("second_carried", "second_searched", "second_none",
                    "success_second_validated", "grasps_ok_stage1_failed")
                   } if task == "pull_regrasp_push" else {}
-        summary[task] = dict(**second,
+        robust = ({"robust": sum(r.get("robust", 0) for r in rs), "margin": a.margin}
+                  if a.margin > 0 else {})
+        summary[task] = dict(**second, **robust,
             joints=len(rs), joints_with_grasp=sum(r["kept"] > 0 for r in rs), trials=n,
             gt_success=k / n if n else None, wilson95=[lo, hi],
             open=dict(success=k_open, trials=n_open),

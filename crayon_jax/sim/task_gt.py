@@ -125,6 +125,27 @@ def regrasp_pose(scene: Scene, trial: Trial, first_delta: jax.Array) -> Pose:
     return carried_pose(scene, trial, first_delta, -trial.task_sign)
 
 
+def clears_margin(outcome, min_delta: float, margin: float) -> np.ndarray:
+    """Task trials that succeed with room to spare (host): ``[B]`` bool, True where the task
+    succeeded and every stage moved the target joint by at least ``(1 + margin) *
+    min_delta`` (rad or m), so a second engine whose stage motion differs by less than
+    ``margin * min_delta`` still clears the success threshold.
+
+    A robust task GT keeps only such trials, as the primitive trial sets keep poses that
+    survive a stated perturbation: a GT trial whose success hangs on the last 0.001 rad of a
+    0.03 rad threshold measures threshold noise, not the policy or the engine.
+
+    Args:
+      outcome: a batched ``TaskOutcome`` (success ``[B]``, stages.joint_delta ``[B, S]``).
+      min_delta: the success rule's |dq| threshold (``SuccessConfig.min_delta``).
+      margin: the fraction of ``min_delta`` every stage must clear it by (>= 0).
+    """
+    if margin < 0:
+        raise ValueError(f"margin must be >= 0, got {margin}")
+    moved = np.abs(np.asarray(outcome.stages.joint_delta)) >= (1.0 + margin) * min_delta
+    return np.asarray(outcome.success, bool) & np.all(moved, axis=1)
+
+
 def boundary_qpos(scene: Scene, object_qpos, delta) -> np.ndarray:
     """Object joint values at pull_regrasp_push's stage boundary (host): ``object_qpos [B,
     n_obj_q]`` with the target joint moved by ``delta [B]`` (``boundary_delta``), the others

@@ -241,6 +241,24 @@ def test_held_grasp_hand_worked():
     np.testing.assert_array_equal(task_gt.held_grasp(pose, max_cos=1.0), [True] * 6)
 
 
+def test_clears_margin_hand_worked():
+    """Robust task GT: success and every stage's |dq| >= (1 + margin) * min_delta. With
+    min_delta 0.03 and margin 0.5 the bar is 0.045: a pull_push of (0.05, -0.046) clears it,
+    (0.05, -0.040) does not (stage 2 short), a failed task never does; margin 0 keeps every
+    success whose stages reach 0.03 (not (0.05, 0.02), which fails the threshold)."""
+    import types
+
+    dq = np.array([[0.05, -0.046], [0.05, -0.040], [0.09, -0.09], [0.05, 0.02]])
+    succ = np.array([True, True, False, True])
+    out = types.SimpleNamespace(success=succ, stages=types.SimpleNamespace(joint_delta=dq))
+    np.testing.assert_array_equal(task_gt.clears_margin(out, 0.03, 0.5),
+                                  [True, False, False, False])
+    np.testing.assert_array_equal(task_gt.clears_margin(out, 0.03, 0.0),
+                                  [True, True, False, False])
+    with pytest.raises(ValueError, match="margin"):
+        task_gt.clears_margin(out, 0.03, -0.1)
+
+
 def test_combine_stages_reports_the_first_failure():
     ok, bad1, bad2 = _stage(True, "ok"), _stage(False, "no_motion"), _stage(False,
                                                                            "wrong_direction")
