@@ -27,6 +27,7 @@ COMMANDS = {
     "gen-data": ("gen_data", "generate (or resume) a training dataset from a named config"),
     "train": ("train", "train a named config on a dataset (resumes from its checkpoint)"),
     "eval": ("eval", "closed-loop evaluation of policies: the paper's Table 1"),
+    "eval-report": ("eval_report", "Table 1 of a sweep folder from its records (cut short too)"),
     "eval-tasks": ("task_eval", "closed-loop tasks: pull, let go, grasp, push; or rotate"),
     "studies": ("studies", "the paper's studies (levels, losses, noise, gripper, auto)"),
     "actionability": ("actionability", "per-pixel GT success map of one object"),

@@ -115,6 +115,27 @@ def _media(groups, recs, out: Path, assets, preset: str, gripper: str) -> None:
         done.add(name)
 
 
+def write_tables(recs: list[dict], out: Path, presets, header, suffix: str = "") -> None:
+    """Per preset: ``table_<preset><suffix>.md`` (Table 1 layout under the line
+    ``header(preset)``), ``reasons_*.md``, ``rows_*.json/csv`` and ``categories_*.png``, the
+    text table printed; then ``error_vs_success<suffix>.png`` for the first preset."""
+    from crayon_jax.eval import report
+
+    for ps in presets:
+        rows = report.table_rows(recs, ps)
+        md = header(ps) + "\n\n" + report.markdown_table(rows) + "\n"
+        write_atomic(out / f"table_{ps}{suffix}.md", md.encode())
+        write_atomic(out / f"reasons_{ps}{suffix}.md",
+                     (report.reasons_table(rows) + "\n").encode())
+        report.write_json(rows, out / f"rows_{ps}{suffix}.json")
+        report.write_csv(rows, out / f"rows_{ps}{suffix}.csv")
+        report.plot_categories(rows, out / f"categories_{ps}{suffix}.png",
+                               title=f"{ps} preset")
+        print(f"\n== {ps} preset ==")
+        print(report.text_table(rows))
+    report.plot_error_success(recs, presets[0], out / f"error_vs_success{suffix}.png")
+
+
 def parse_args(argv=None) -> argparse.Namespace:
     p = _cli.Parser(prog="crayon-eval", description="Closed-loop evaluation (Table 1 layout).")
     from crayon_jax.eval import harness, trialset
@@ -286,19 +307,9 @@ def main(argv=None) -> None:
 
     dev = jax.devices()[0]
     device = dev.device_kind if dev.platform != "cpu" else f"cpu-{os.cpu_count()}core"
-    for ps in presets:
-        rows = report.table_rows(recs, ps)
-        md = (f"Preset `{ps}`, backend {backend}, trial set `{cfg.name}` ({ts_dir}), "
-              f"{ts_summary['trials']} trials per (policy, level), device {device}.\n\n"
-              + report.markdown_table(rows) + "\n")
-        write_atomic(out / f"table_{ps}.md", md.encode())
-        write_atomic(out / f"reasons_{ps}.md", (report.reasons_table(rows) + "\n").encode())
-        report.write_json(rows, out / f"rows_{ps}.json")
-        report.write_csv(rows, out / f"rows_{ps}.csv")
-        report.plot_categories(rows, out / f"categories_{ps}.png", title=f"{ps} preset")
-        print(f"\n== {ps} preset ==")
-        print(report.text_table(rows))
-    report.plot_error_success(recs, presets[0], out / "error_vs_success.png")
+    write_tables(recs, out, presets, lambda ps: (
+        f"Preset `{ps}`, backend {backend}, trial set `{cfg.name}` ({ts_dir}), "
+        f"{ts_summary['trials']} trials per (policy, level), device {device}."))
     if not a.no_media:
         _media(groups, recs, out, a.assets, presets[0], a.gripper)
     if a.score_with:

@@ -417,12 +417,34 @@ def run(groups: list[Group], policies: dict[str, pol.Policy], *, levels: tuple[s
 
 
 def load_records(out_dir: str | Path) -> list[dict]:
-    """Every record file of a sweep folder, as dicts of arrays."""
+    """Every record file of a sweep folder, as dicts of arrays plus ``group`` (the trial-set
+    group index of the file)."""
     recs = []
     for p in sorted(Path(out_dir).glob("records/*/*/group_*.npz")):
         with np.load(p) as f:
-            recs.append({k: f[k] for k in f.files})
+            recs.append({k: f[k] for k in f.files} | {"group": int(p.stem.split("_")[1])})
     return recs
+
+
+def complete_records(records: list[dict]) -> tuple[list[dict], list[int]]:
+    """The records of the groups that every (policy, level) row of a sweep finished.
+
+    A sweep cut short (a device's time limit, a kill) leaves some rows with groups the others
+    lack; a table over all records would compare rows on different trials. This keeps the
+    groups present for every row, so every row is over the same trials.
+
+    Args:
+      records: ``load_records`` output (each with its ``group`` index).
+
+    Returns:
+      (kept records, sorted indices of the groups dropped).
+    """
+    rows: dict[tuple[str, str], set] = {}
+    for r in records:
+        rows.setdefault((str(r["policy"]), str(r["level"])), set()).add(int(r["group"]))
+    every = set.intersection(*rows.values()) if rows else set()
+    dropped = sorted(set.union(*rows.values()) - every) if rows else []
+    return [r for r in records if int(r["group"]) in every], dropped
 
 
 def reason_names(codes: np.ndarray) -> list[str]:

@@ -383,3 +383,29 @@ def test_suction_gripper_builds_suction_scenes_and_is_recorded(swept, tmp_path):
                         "--gripper", "suction", "--out", str(tmp_path), "--no-progress"],
                        cwd=ROOT, capture_output=True, text=True)
     assert r.returncode != 0 and "holds a finger sweep" in r.stderr, r.stderr[-500:]
+
+
+def test_eval_report_keeps_the_groups_every_row_finished(swept, tmp_path, capsys):
+    """A sweep cut short: one row lacks one group's record. ``eval-report`` drops that group
+    from every row, so all rows are over the same trials; a folder without records fails."""
+    import shutil
+
+    from experiments import eval_report
+
+    groups, _, out = swept
+    cut = tmp_path / "cut"
+    shutil.copytree(out, cut)
+    g = next(g for g in groups if g.n)
+    harness.record_path(cut, "random", "-", g.index).unlink()
+    info = eval_report.main([str(cut)])
+    assert info["dropped_groups"] == [g.index]
+    assert info["trials_per_row"] == sum(x.n for x in groups) - g.n
+    rows = {r["policy"]: r for r in report.table_rows(harness.complete_records(
+        harness.load_records(cut))[0], "strict_clear")}
+    assert set(rows) == set(POLICIES)
+    for r in rows.values():
+        assert r["seen_pooled"]["n"] + r["unseen_pooled"]["n"] == info["trials_per_row"]
+    assert (cut / "table_strict_clear_report.md").is_file()
+    with pytest.raises(SystemExit) as e:
+        eval_report.main([str(tmp_path / "nothing")])
+    assert e.value.code == 2 and "no records/ folder" in capsys.readouterr().err
