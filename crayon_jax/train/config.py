@@ -317,7 +317,7 @@ CONFIGS["no_prompt"] = _cpu_variant(
         "72.3 %; closed loop 0.74 seen / 0.55 unseen (RESULTS.md).")
 
 
-# -- paper_small (one GPU; not run yet) --------------------------------------------------------
+# -- paper_small (one GPU; run once, 2026-12-23) ---------------------------------------------
 # Stage 1 from scratch as cpu_copy (no adapters, the copy head, L_T over the number slots,
 # number-token init), on the ``small`` model (bf16 compute, params float32), all prompt
 # levels mixed and the released code's augmentation. Stage 2: the preset's adapters (LoRA
@@ -333,8 +333,10 @@ CONFIGS["paper_small"] = TrainConfig(
     model_overrides=STAGE1_OVERRIDES + (("copy_head", True),),
     doc="python -m experiments.train --config paper_small --data runs/data_paper --out "
         "runs/train_paper_small (one GPU): stage 1 of the small model (~35M params, 144 image "
-        "tokens, bf16 compute) on mixed levels with masked answers and prompt noise. Not run "
-        "yet; expected <= 7 min training wall (the max_minutes cap) on one H100, plus "
+        "tokens, bf16 compute) on mixed levels with masked answers and prompt noise. Measured "
+        "2026-12-23 on an H200 with --set max_minutes=4 (benchmarks/gpu_eval.sh train_small): "
+        "2,215 steps in 241 s (12-13 steps/s between validations), val all-four 0.31, "
+        "contact 1.00 (BENCHMARKS.md). Expected <= 7 min training wall (the cap), plus "
         "compile and data loading. The host loader (one prefetch thread) made 550 samples/s "
         "with this augmentation on cpu-2core (780 without), ~8.6 steps/s of 64: it may bound "
         "the GPU step rate (3,000 steps >= 5.8 min). On cpu-2core 2 steps of batch 2 ran "
@@ -350,8 +352,9 @@ CONFIGS["paper_small_adapt"] = dataclasses.replace(
     doc="python -m experiments.train --config paper_small_adapt --data runs/data_paper --out "
         "runs/train_paper_small_adapt (after paper_small, one GPU): stage 2, adapters + LM "
         "head on the frozen stage-1 base, loss 0.4 L_T + 0.3 L_P + 0.3 L_O (L_T over the "
-        "number slots, as cpu_adapt), augmentation as stage 1. Not run yet; "
-        "expected <= 2.5 min training wall (max_minutes) on one H100.")
+        "number slots, as cpu_adapt), augmentation as stage 1. Measured 2026-12-23 on an H200 "
+        "after the 4-min stage 1: 600 steps in 77 s, val all-four 0.33; closed loop 0.87 seen "
+        "(870 trials, MJX, level d; RESULTS.md). Expected <= 2.5 min training wall (max_minutes).")
 
 
 def parse_overrides(items) -> dict:

@@ -37,8 +37,8 @@ def test_paper_small_stages():
     w = LossWeights.from_config(m2)
     assert (w.text, w.proj, w.ortho) == (0.4, 0.3, 0.3)
     assert s1.max_minutes + s2.max_minutes <= 10.0  # the train_small_minutes goal
-    for c in (s1, s2):
-        assert "Not run yet" in c.doc and "min" in c.doc
+    for c in (s1, s2):  # each doc gives its measured run (2026-12-23, one H200)
+        assert "Measured 2026-12-23" in c.doc and "val all-four" in c.doc and "min" in c.doc
 
 
 def test_parse_overrides_reads_field_types():
