@@ -24,6 +24,8 @@ import tempfile
 import time
 from pathlib import Path
 
+from experiments._env import git_hash
+
 _CHILD = r"""
 import collections, json, logging, re, sys, time
 sys.path.insert(0, sys.argv[1])
@@ -94,8 +96,7 @@ def main(argv=None) -> None:
     p.add_argument("--out", required=True, help="raw JSON to write")
     a = p.parse_args(argv)
     here = Path(a.after).resolve() if a.after else Path(__file__).resolve().parents[1]
-    rev = a.after_rev or subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=here,
-                                        capture_output=True, text=True).stdout.strip()
+    rev = a.after_rev or git_hash(here)
     assets = Path(a.assets).resolve()
     out = dict(command=" ".join([Path(sys.executable).name, "-m", "benchmarks.gt_sweep_compiles",
                                  *(argv or sys.argv[1:])]),

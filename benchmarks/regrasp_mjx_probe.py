@@ -15,12 +15,12 @@ first hand-object contact (body, step).
 from __future__ import annotations
 
 import argparse
-import subprocess
 
 import jax
 import numpy as np
 
 from crayon_jax.sim import rollout
+from experiments._env import git_hash
 
 
 def main(argv=None) -> None:
@@ -37,8 +37,7 @@ def main(argv=None) -> None:
     p.add_argument("--mjx-line-contacts", action="store_true",
                    help="MJX with SimConfig.mjx_line_contacts (mjx_patch.edge_as_points)")
     a = p.parse_args(argv)
-    git = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True,
-                         text=True).stdout.strip()
+    git = git_hash()
     print(f"code {git}; object {a.id} {a.joint}; preset {a.preset}; "
           f"mjx_line_contacts {a.mjx_line_contacts}")
     proto = config.get_preset(a.preset).with_sim(mjx_line_contacts=a.mjx_line_contacts)

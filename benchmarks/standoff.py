@@ -19,12 +19,11 @@ import dataclasses
 import datetime
 import json
 import os
-import subprocess
 import sys
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-from experiments._env import setup_gl  # noqa: E402
+from experiments._env import git_hash, setup_gl  # noqa: E402
 
 setup_gl()
 
@@ -101,8 +100,7 @@ def main(argv=None) -> None:
         print(json.dumps(row), flush=True)
         scenes.append(row)
     summary = {k: dict(v, success=v["ok"] / max(1, sum(v.values()))) for k, v in total.items()}
-    commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True,
-                            text=True).stdout.strip()
+    commit = git_hash()
     res = dict(date=datetime.date.today().isoformat(), device=f"cpu-{os.cpu_count()}core",
                commit=commit, command=" ".join(sys.argv), scenes=scenes, total=summary)
     Path(a.out).write_text(json.dumps(res, indent=1) + "\n")

@@ -19,7 +19,6 @@ import argparse
 import collections
 import json
 import platform
-import subprocess
 import sys
 from pathlib import Path
 
@@ -33,6 +32,7 @@ def main(argv=None) -> dict:
     from crayon_jax.eval import harness, task_eval, trialset
     from crayon_jax.sim import native, task_gt
     from crayon_jax.sim.plan import target_index
+    from experiments._env import git_hash
 
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--trialset-dir", required=True)
@@ -85,8 +85,7 @@ def main(argv=None) -> dict:
             if s == split:
                 tot.update(r)
         table.append(dict(split=split, category="all", **tot))
-    git = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True,
-                         text=True).stdout.strip()
+    git = git_hash()
     out = dict(command="python benchmarks/task_gt_drift.py " + " ".join(
         sys.argv[1:] if argv is None else argv), device=a.device, host=platform.node(),
         git=git, tol=a.tol, rows=table, trials=per_trial)

@@ -16,12 +16,11 @@ from __future__ import annotations
 import argparse
 import datetime
 import json
-import subprocess
 import sys
 from pathlib import Path
 
 from experiments import _cli
-from experiments._env import write_atomic
+from experiments._env import git_hash, write_atomic
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -86,11 +85,7 @@ def _eval_argv(a, specs: dict[str, set[str]], out: Path, gripper: str) -> list[s
 
 
 def _code_version() -> str:
-    try:
-        return subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=ROOT,
-                              capture_output=True, text=True, check=True).stdout.strip()
-    except (OSError, subprocess.CalledProcessError):
-        return "unknown"
+    return git_hash(ROOT)
 
 
 def main(argv=None) -> None:

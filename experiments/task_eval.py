@@ -18,13 +18,12 @@ from __future__ import annotations
 import datetime
 import json
 import platform
-import subprocess
 import sys
 import time
 from pathlib import Path
 
 from experiments import _cli
-from experiments._env import write_atomic
+from experiments._env import git_hash, write_atomic
 
 
 def main(argv=None) -> dict:
@@ -82,11 +81,7 @@ def main(argv=None) -> dict:
         _cli.fail(f"no group of {ts_dir} matches --ids {a.ids!r} --splits {a.splits!r}")
     # rotate turns with the grasp (no reversal): every GT pose of a hinge group is a trial
     held = groups if a.task == "rotate" else task_eval.held_groups(groups)
-    try:  # the code this run imports, read before the run (HEAD may move during it)
-        git = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True,
-                             text=True, check=True).stdout.strip()
-    except (OSError, subprocess.CalledProcessError):
-        git = "unknown"
+    git = git_hash()  # the code this run imports, read before the run
     t0 = time.time()
     try:
         ran = task_eval.run(held, policies, level=a.level, preset=a.preset, out_dir=out,

@@ -209,3 +209,15 @@ def test_web_serves_without_mujoco_gl():
     finally:
         proc.terminate()
         proc.wait(timeout=30)
+
+
+def test_git_hash_names_the_checkout_or_says_unknown(tmp_path):
+    """Runs record their code version: a short hex hash inside the checkout (git present),
+    ``unknown`` in a folder outside any git repository."""
+    import re
+
+    from experiments._env import git_hash
+
+    assert git_hash(tmp_path) == "unknown"
+    h = git_hash(ROOT)
+    assert h == "unknown" or re.fullmatch(r"[0-9a-f]{7,40}", h), h
