@@ -219,5 +219,5 @@ def test_git_hash_names_the_checkout_or_says_unknown(tmp_path):
     from experiments._env import git_hash
 
     assert git_hash(tmp_path) == "unknown"
-    h = git_hash(ROOT)
-    assert h == "unknown" or re.fullmatch(r"[0-9a-f]{7,40}", h), h
+    if (ROOT / ".git").exists():  # a clone (CI); a source tarball has no version to read
+        assert re.fullmatch(r"[0-9a-f]{7,40}", git_hash(ROOT))
