@@ -24,7 +24,7 @@ import tempfile
 import time
 from pathlib import Path
 
-from experiments._env import git_hash
+from experiments._cli import git_hash
 
 _CHILD = r"""
 import collections, json, logging, re, sys, time

@@ -20,7 +20,7 @@ import jax
 import numpy as np
 
 from crayon_jax.sim import rollout
-from experiments._env import git_hash
+from experiments._cli import git_hash
 
 
 def main(argv=None) -> None:

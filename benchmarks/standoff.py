@@ -23,7 +23,8 @@ import sys
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-from experiments._env import git_hash, setup_gl  # noqa: E402
+from experiments._cli import git_hash  # noqa: E402
+from experiments._env import setup_gl  # noqa: E402
 
 setup_gl()
 

@@ -32,7 +32,7 @@ def main(argv=None) -> dict:
     from crayon_jax.eval import harness, task_eval, trialset
     from crayon_jax.sim import native, task_gt
     from crayon_jax.sim.plan import target_index
-    from experiments._env import git_hash
+    from experiments._cli import git_hash
 
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--trialset-dir", required=True)

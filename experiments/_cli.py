@@ -1,4 +1,5 @@
-"""The parts every crayon-jax command shares: its parser, flag forms and one-line user errors.
+"""The parts every crayon-jax command shares: its parser, flag forms, one-line user errors and
+the code version it records (``git_hash``).
 
 A *user error* (a bad flag or value, an unknown name, a missing input, an unwritable output)
 prints one ``<prog>: error: ...`` line naming the input and what to do, and exits with code 2,
@@ -11,6 +12,7 @@ import argparse
 import contextlib
 import io
 import os
+import subprocess
 import sys
 from collections.abc import Iterable, Iterator
 from pathlib import Path
@@ -284,3 +286,13 @@ def check_assets(assets: str | Path, ids: Iterable[str], flag: str = "--ids") ->
              f"crayon-jax convert ../shared/partnet_mobility --out {assets} "
              f"--ids {','.join(missing)}")
     return ids
+
+
+def git_hash(cwd: str | os.PathLike | None = None) -> str:
+    """The short commit hash of the checkout at ``cwd`` (default: the working directory), or
+    ``"unknown"`` outside git; read it when a run starts (HEAD may move during the run)."""
+    try:
+        return subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=cwd,
+                              capture_output=True, text=True, check=True).stdout.strip()
+    except (OSError, subprocess.CalledProcessError):
+        return "unknown"

@@ -3,7 +3,6 @@
 import ctypes.util
 import os
 import pathlib
-import subprocess
 
 
 def setup_gl() -> None:
@@ -49,12 +48,3 @@ def write_atomic(path: pathlib.Path, data: bytes) -> None:
 
     fileio.write_bytes(path, data)
 
-
-def git_hash(cwd: str | os.PathLike | None = None) -> str:
-    """The short commit hash of the checkout at ``cwd`` (default: the working directory), or
-    ``"unknown"`` outside git; read it when a run starts (HEAD may move during the run)."""
-    try:
-        return subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=cwd,
-                              capture_output=True, text=True, check=True).stdout.strip()
-    except (OSError, subprocess.CalledProcessError):
-        return "unknown"

@@ -42,7 +42,7 @@ import time
 from collections import defaultdict
 
 from experiments import _cli
-from experiments._env import git_hash, write_atomic
+from experiments._env import write_atomic
 
 
 def _parse_ids(text: str) -> list[str]:
@@ -148,7 +148,7 @@ def main(argv=None) -> dict:
         p.error(f"--mjx-ids {sorted(mjx_ids - set(ids))} are not in --ids")
 
     rows = []
-    t_start, git = time.time(), git_hash()  # the code this run imported, not a later HEAD
+    t_start, git = time.time(), _cli.git_hash()  # the code this run imported, not a later HEAD
     for oid in ids:
         asset = partnet.load_asset(assets, oid)
         for ji, j in enumerate(asset.joints):

@@ -20,7 +20,7 @@ import sys
 from pathlib import Path
 
 from experiments import _cli
-from experiments._env import git_hash, write_atomic
+from experiments._env import write_atomic
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -85,7 +85,7 @@ def _eval_argv(a, specs: dict[str, set[str]], out: Path, gripper: str) -> list[s
 
 
 def _code_version() -> str:
-    return git_hash(ROOT)
+    return _cli.git_hash(ROOT)
 
 
 def main(argv=None) -> None:

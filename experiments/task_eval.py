@@ -23,7 +23,7 @@ import time
 from pathlib import Path
 
 from experiments import _cli
-from experiments._env import git_hash, write_atomic
+from experiments._env import write_atomic
 
 
 def main(argv=None) -> dict:
@@ -81,7 +81,7 @@ def main(argv=None) -> dict:
         _cli.fail(f"no group of {ts_dir} matches --ids {a.ids!r} --splits {a.splits!r}")
     # rotate turns with the grasp (no reversal): every GT pose of a hinge group is a trial
     held = groups if a.task == "rotate" else task_eval.held_groups(groups)
-    git = git_hash()  # the code this run imports, read before the run
+    git = _cli.git_hash()  # the code this run imports, read before the run
     t0 = time.time()
     try:
         ran = task_eval.run(held, policies, level=a.level, preset=a.preset, out_dir=out,

@@ -216,7 +216,7 @@ def test_git_hash_names_the_checkout_or_says_unknown(tmp_path):
     ``unknown`` in a folder outside any git repository."""
     import re
 
-    from experiments._env import git_hash
+    from experiments._cli import git_hash
 
     assert git_hash(tmp_path) == "unknown"
     if (ROOT / ".git").exists():  # a clone (CI); a source tarball has no version to read
