@@ -47,4 +47,3 @@ def write_atomic(path: pathlib.Path, data: bytes) -> None:
     from crayon_jax import fileio
 
     fileio.write_bytes(path, data)
-

@@ -84,12 +84,9 @@ def _eval_argv(a, specs: dict[str, set[str]], out: Path, gripper: str) -> list[s
     return argv
 
 
-def _code_version() -> str:
-    return _cli.git_hash(ROOT)
-
-
 def main(argv=None) -> None:
     a = parse_args(argv)
+    code = _cli.git_hash(ROOT)  # the code this run imports, read before its sweeps
     from crayon_jax.eval import harness, studies
     from experiments import eval as crayon_eval
 
@@ -120,13 +117,13 @@ def main(argv=None) -> None:
                                                           else argv)
     head = (f"Study `{a.study}`, preset `{a.preset}`, trial set `{a.trialset}`, device "
             f"{summary.get('device', '?')}, backend {summary.get('backend', '?')}, code "
-            f"{_code_version()}, {datetime.date.today().isoformat()}.\n"
+            f"{code}, {datetime.date.today().isoformat()}.\n"
             f"Command: `{command}`\n\n")
     md = head + studies.markdown(table, comparisons) + "\n"
     write_atomic(out / f"study_{a.study}.md", md.encode())
     write_atomic(out / f"study_{a.study}.json", json.dumps(
         dict(study=a.study, preset=a.preset, command=command, device=summary.get("device"),
-             code=_code_version(), rows=table, comparisons=comparisons), indent=1).encode())
+             code=code, rows=table, comparisons=comparisons), indent=1).encode())
     if a.study in ("level", "noise"):
         studies.plot_curves(table, out / f"study_{a.study}.png",
                             "prompt level (a..d)" if a.study == "level"
