@@ -14,7 +14,8 @@
 # VLA_DIR=DIR: the VLA that sweep, sweep_small, studies and native judge (default .stage/ckpt);
 # SWEEP_SET adds eval flags to sweep (a CPU dry run: SWEEP_SET="--only-ids 7236"), LEVELS its
 # prompt levels (default a,b,c,d), SWEEP_TIMEOUT (s) stops the eval but still packs what it
-# finished (the sweep resumes per scene group when run again).
+# finished (the sweep resumes per scene group when run again), SHARDS its processes (4),
+# COMPILE_WORKERS each one's compile threads (3), POLICY_BATCH the VLA rows per call (64).
 # Issue 17's paper_small on one GPU, three calls in one lease (the machine keeps /tmp while
 # calls follow each other within 30 s; each call <= 10 min):
 #   train_small  (carry .whl .gl .stage/cache .stage/assets_train.tar.xz): generates the paper
@@ -43,7 +44,9 @@ for split in test train; do
   fi
 done
 export PYTHONPATH=/tmp/site:$PWD PYTHONUNBUFFERED=1 MUJOCO_GL=egl
-export CRAYON_JAX_CACHE=$PWD/.stage/cache CRAYON_JAX_COMPILE_CACHE=off
+# XLA's persistent cache lives in /tmp: calls of one lease (a resumed sweep) load the
+# programs an earlier call compiled instead of compiling them again
+export CRAYON_JAX_CACHE=$PWD/.stage/cache CRAYON_JAX_COMPILE_CACHE=${CRAYON_JAX_COMPILE_CACHE:-/tmp/xla_cache}
 export XLA_PYTHON_CLIENT_PREALLOCATE=false
 OUT=${OUT:-/tmp/out}
 mkdir -p "$OUT"
@@ -74,15 +77,25 @@ case "$STEP" in
       --no-progress --no-media 2>&1 | grep -v -i "warp\|face_norm\|RuntimeWarning" | tee "$OUT/trialset.log"
     tar cJf "$OUT/trialset_$TSET.tar.xz" ".trialset_$TSET" ;;
   sweep)
-    timeout "${SWEEP_TIMEOUT:-0}" python3 -m experiments.eval --trialset "$TSET" --trialset-dir ".trialset_$TSET" \
-      --assets /tmp/assets/mjcf_assets --split seen,unseen \
-      --policy "oracle,oracle~1,oracle~2,oracle~3,oracle~5,geometric,random$VLA_ALL" \
-      --level "${LEVELS:-a,b,c,d}" --preset strict_clear --backend mjx --batch ${BATCH:-512} \
-      --auto-scorer .stage/auto_scorer.npz ${SWEEP_SET:-} \
-      --compile-workers 6 --trialset-workers 14 --out /tmp/eval_mjx 2>&1 | sed -u 's/\r/\n/g' \
-      | grep --line-buffered -v -i "warp\|face_norm\|RuntimeWarning" | tee "$OUT/sweep_mjx.log"
-    # (the progress bar's lines, one per scene with elapsed time and trials, stay in the log:
-    # a sweep cut short by the device's time limit still shows its rate)
+    # SHARDS processes share the GPU, each taking the trial-set groups with index % SHARDS == i
+    # (--shard) with COMPILE_WORKERS threads compiling ahead: tracing, rendering and the host
+    # policies run in parallel instead of under one interpreter lock. Unseen groups first.
+    # The trial set must exist (built on the CPU and carried): the shards only read it.
+    SHARDS=${SHARDS:-4}
+    for i in $(seq 0 $((SHARDS - 1))); do
+      timeout "${SWEEP_TIMEOUT:-0}" python3 -m experiments.eval --trialset "$TSET" \
+        --trialset-dir ".trialset_$TSET" --assets /tmp/assets/mjcf_assets --split seen,unseen \
+        --policy "oracle,oracle~1,oracle~2,oracle~3,oracle~5,geometric,random$VLA_ALL" \
+        --level "${LEVELS:-a,b,c,d}" --preset strict_clear --backend mjx --batch ${BATCH:-512} \
+        --policy-batch ${POLICY_BATCH:-64} --unseen-first --shard "$i/$SHARDS" --no-media \
+        --auto-scorer .stage/auto_scorer.npz ${SWEEP_SET:-} \
+        --compile-workers ${COMPILE_WORKERS:-3} --out /tmp/eval_mjx 2>&1 | sed -u 's/\r/\n/g' \
+        | grep --line-buffered -v -i "warp\|face_norm\|RuntimeWarning" > "$OUT/sweep_mjx_$i.log" &
+    done
+    wait
+    # (each shard's log keeps its progress lines; timings.jsonl in the folder has every group)
+    python3 -m experiments.eval_report /tmp/eval_mjx --note "$(nvidia-smi --query-gpu=name \
+      --format=csv,noheader | head -1), $SHARDS shards" 2>&1 | tail -4 | tee "$OUT/report.log"
     (cd /tmp/eval_mjx && tar cJf "$OUT/eval_mjx.tar.xz" --exclude='records' . && tar cJf "$OUT/eval_mjx_records.tar.xz" records) ;;
   sweep_small)
     python3 -m experiments.eval --trialset "$TSET" --trialset-dir ".trialset_$TSET" \

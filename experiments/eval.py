@@ -165,7 +165,13 @@ def parse_args(argv=None) -> argparse.Namespace:
     _cli.add_choice(p, "--gripper", harness.GRIPPERS, "finger",
                     help="end effector of the rollouts (the trial set's GT poses are finger "
                     "poses); one gripper per --out folder")
-    p.add_argument("--batch", type=int, default=64, help="rollout and policy batch size")
+    p.add_argument("--batch", type=int, default=64, help="rollout batch size")
+    p.add_argument("--policy-batch", type=int, default=64,
+                   help="VLA rows per policy call (a scene group's views are padded to a "
+                   "multiple of it; one decoder compile per size)")
+    p.add_argument("--unseen-first", action="store_true",
+                   help="evaluate the unseen groups before the seen ones (a sweep cut short "
+                   "still has both columns; records and results do not depend on the order)")
     p.add_argument("--compile-workers", type=int, default=-1,
                    help="threads building and compiling the next scenes ahead (-1: 6 for mjx, "
                    "0 for native)")
@@ -274,9 +280,12 @@ def main(argv=None) -> None:
                   f"experiments.auto_prompt_eval --save {a.auto_scorer}")
         except ValueError as e:
             _fail(f"--auto-scorer: {e}")
+    if a.batch < 1 or a.policy_batch < 1:
+        _fail(f"--batch {a.batch} / --policy-batch {a.policy_batch}: use sizes >= 1")
+    harness.log_timing(out, dict(event="start", shard=a.shard))  # the rate counts from here
     policies = {}
     for spec in specs:
-        policies[spec] = pol.make_policy(spec, load_model=load_vla, batch_size=a.batch,
+        policies[spec] = pol.make_policy(spec, load_model=load_vla, batch_size=a.policy_batch,
                                          auto_scorer=scorer)
     t0 = time.perf_counter()
     try:
@@ -293,6 +302,8 @@ def main(argv=None) -> None:
             _fail(f"--only-ids: {sorted(missing)} not in trial set {ts_dir}")
         groups = [g for g in groups if g.object_id in only]
     groups = [g for g in groups if g.index % n_shards == shard]
+    if a.unseen_first:
+        groups = harness.unseen_first(groups)
     backend = resolve_backend(a.backend)
     stats = harness.run(groups, policies, levels=levels, presets=presets, out_dir=out,
                         assets_root=a.assets, backend=backend, batch_size=a.batch, seed=a.seed,
@@ -334,7 +345,9 @@ def main(argv=None) -> None:
                    # compile separated: the main loop's time minus its waits for compiles
                    trials_per_s_excl_compile=(
                        stats.trials_run / (stats.wall_s - stats.wait_s)
-                       if stats.trials_run and stats.wall_s > stats.wait_s else None))
+                       if stats.trials_run and stats.wall_s > stats.wait_s else None),
+                   # every call and shard of this folder (harness.timing_summary)
+                   folder_timing=harness.timing_summary(harness.read_timings(out)))
     write_atomic(out / "summary.json", json.dumps(summary, indent=1, default=str).encode())
     with open(out / "sweeps.jsonl", "a") as f:  # every call's summary (summary.json: the last)
         f.write(json.dumps(summary, default=str) + "\n")

@@ -8,7 +8,9 @@ policies or the simulator, keeps only the groups that every (policy, level) row 
 (``harness.complete_records``), so that every row is over the same trials, and writes
 ``table_<preset>_report.md``, ``reasons_*``, ``rows_*.json/csv`` and the plots beside the records,
 with the trial and group counts in the table's first line. ``--note`` adds a line (device,
-code version) to that header.
+code version) to that header. Where the folder has ``timings.jsonl`` (every call and shard of
+``crayon-jax eval`` appends to it), ``report.json`` gets the end-to-end rate over all of them
+(``harness.timing_summary``).
 """
 
 from __future__ import annotations
@@ -46,9 +48,17 @@ def main(argv=None) -> dict:
             f"{len(rows)} rows finished ({len(dropped)} groups dropped: not finished by every "
             f"row); records of {out}." + (f" {a.note}" if a.note else ""))
     write_tables(kept, out, presets, lambda ps: f"Preset `{ps}`. {head}", suffix="_report")
+    timing = harness.timing_summary(harness.read_timings(out))
     info = dict(trials_per_row=n, groups=groups, dropped_groups=dropped,
-                rows=[list(r) for r in rows], note=a.note)
+                rows=[list(r) for r in rows], note=a.note, timing=timing)
     write_atomic(out / "report.json", json.dumps(info, indent=1).encode())
+    if timing["groups"]:
+        print(f"\ntimings ({harness.TIMINGS}): {timing['outcomes']} trial outcomes in "
+              f"{timing['groups']} groups by {timing['processes']} process(es), "
+              f"{timing['wall_s']:.0f} s active wall = {timing['trials_per_s']:.1f} trials/s "
+              f"(start-up {timing['startup_s']:.0f} s summed; render {timing['render_s']:.0f}, "
+              f"policy {timing['policy_s']:.0f}, sim {timing['sim_s']:.0f}, waiting for "
+              f"compiles {timing['wait_s']:.0f} s summed over groups)")
     print(f"\n{head}\nwrote {out}/table_*_report.md and report.json")
     return info
 

@@ -229,7 +229,9 @@ def evaluate_group(group: Group, policies: dict[str, pol.Policy], levels: tuple[
 
     Returns:
       timings and counts: ``{"rendered": bool, "runs": k, "render_s", "policy_s", "sim_s",
-      "compile_s"}`` (compile_s: building the scene and programs, in whichever thread).
+      "compile_s", "policy_by_row"}`` (compile_s: building the scene and programs, in
+      whichever thread; policy_by_row: ``"spec@level"`` -> seconds, drawing the view
+      included).
     """
     todo = []
     for spec in policies:
@@ -237,7 +239,7 @@ def evaluate_group(group: Group, policies: dict[str, pol.Policy], levels: tuple[
             if not record_path(out_dir, spec, lv, group.index).is_file():
                 todo.append((spec, lv))
     info = dict(rendered=False, runs=len(todo), render_s=0.0, policy_s=0.0, sim_s=0.0,
-                compile_s=0.0)
+                compile_s=0.0, policy_by_row={})
     if not todo or group.n == 0:
         for spec, lv in todo:  # an empty group still gets (empty) records
             _write_records(out_dir, spec, lv, group, None, None, presets, backend_name or backend,
@@ -251,12 +253,16 @@ def evaluate_group(group: Group, policies: dict[str, pol.Policy], levels: tuple[
     info.update(rendered=True, render_s=time.perf_counter() - t0)
     views = {}
     answers = []
+    by_row = {}
     t1 = time.perf_counter()
     for spec, lv in todo:
+        ta = time.perf_counter()
         if lv not in views:
             views[lv] = make_view(group, renders, lv)
         answers.append(policies[spec](views[lv], policy_key(seed, group.index, spec, lv)))
+        by_row[f"{spec}@{lv}"] = time.perf_counter() - ta
     info["policy_s"] = time.perf_counter() - t1
+    info["policy_by_row"] = by_row
     t = group.trials
     k = len(todo)
     rep = lambda x: np.concatenate([np.asarray(x)] * k)
@@ -390,6 +396,7 @@ def run(groups: list[Group], policies: dict[str, pol.Policy], *, levels: tuple[s
         ahead = {}
         build = lambda g: build_programs(g, presets, backend, batch_size, assets_root, gripper)
         for i, g in enumerate(work):
+            wait_before = wait_s
             if pool is not None:
                 for h in work[i:i + 2 * compile_workers]:  # keep a window of builds queued
                     if h.index not in ahead:
@@ -406,6 +413,11 @@ def run(groups: list[Group], policies: dict[str, pol.Policy], *, levels: tuple[s
             trials += info["runs"] * g.n * len(presets)
             for k in tot:
                 tot[k] += info[k]
+            log_timing(out_dir, dict(
+                event="group", group=g.index, object_id=g.object_id, split=g.split, n=g.n,
+                runs=info["runs"], outcomes=info["runs"] * g.n * len(presets),
+                wait_s=wait_s - wait_before, **{k: info[k] for k in tot},
+                policy_by_row=info["policy_by_row"]))
             bar.update(1)
             bar.set_postfix(trials=trials)
     finally:
@@ -414,6 +426,103 @@ def run(groups: list[Group], policies: dict[str, pol.Policy], *, levels: tuple[s
         bar.close()
     return SweepStats(groups=len(groups), groups_run=run_groups, trials_run=trials,
                       wall_s=time.perf_counter() - t0, wait_s=wait_s, **tot)
+
+
+TIMINGS = "timings.jsonl"  # per-group timing lines of a sweep folder (all calls, all shards)
+
+
+def log_timing(out_dir: str | Path, line: dict) -> None:
+    """Appends one JSON line (plus ``t``: wall clock, ``pid``) to the sweep's ``timings.jsonl``.
+
+    ``event="start"`` marks a process's start (``crayon-jax eval`` writes it before loading its
+    policies), ``event="group"`` one finished scene group (``run``). One short ``write`` in
+    append mode per line, so shard processes sharing a folder do not interleave lines.
+    """
+    import json
+    import os
+
+    path = Path(out_dir) / TIMINGS
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with open(path, "a") as f:
+        f.write(json.dumps({**line, "t": time.time(), "pid": os.getpid()}) + "\n")
+
+
+def timing_summary(lines: list[dict]) -> dict:
+    """End-to-end rate of a sweep folder from its timing lines, over every call and shard.
+
+    A process is active from its ``start`` line to its last ``group`` line; the sweep's wall
+    time is the length of the union of those intervals (calls one after another add up,
+    shards running at once overlap), so idle time between calls does not count. A process's
+    start-up (model loading, the first compiles) is its first group's end minus its start.
+
+    Args:
+      lines: parsed ``timings.jsonl`` lines (``event``, ``t``, ``pid``; group lines also
+        ``outcomes``, ``render_s``, ``policy_s``, ``sim_s``, ``compile_s``, ``wait_s`` and
+        ``policy_by_row``).
+
+    Returns:
+      ``{"processes", "groups", "outcomes", "wall_s", "trials_per_s", "startup_s"`` (summed
+      over processes)``, "render_s", "policy_s", "sim_s", "compile_s", "wait_s",
+      "policy_by_row"}`` (seconds summed over groups; compile_s in worker threads).
+    """
+    spans: dict = {}  # (pid, start t) -> [start t, first group t or None, last t]
+    current: dict = {}  # pid -> key of its latest start
+    keys = ("render_s", "policy_s", "sim_s", "compile_s", "wait_s")
+    tot = dict.fromkeys(keys, 0.0)
+    by_row: dict = {}
+    groups = outcomes = 0
+    for ln in sorted(lines, key=lambda x: x["t"]):
+        if ln["event"] == "start":
+            current[ln["pid"]] = (ln["pid"], ln["t"])
+            spans[current[ln["pid"]]] = [ln["t"], None, ln["t"]]
+            continue
+        if ln["event"] != "group":
+            continue
+        key = current.get(ln["pid"])
+        if key is None:  # no start line (a harness.run called from code): from this group
+            key = current[ln["pid"]] = (ln["pid"], ln["t"])
+            spans[key] = [ln["t"], ln["t"], ln["t"]]
+        sp = spans[key]
+        sp[1] = ln["t"] if sp[1] is None else sp[1]
+        sp[2] = ln["t"]
+        groups += 1
+        outcomes += ln["outcomes"]
+        for k in keys:
+            tot[k] += ln[k]
+        for row, v in ln.get("policy_by_row", {}).items():
+            by_row[row] = by_row.get(row, 0.0) + v
+    wall, end = 0.0, -float("inf")
+    for a, _, b in sorted(spans.values(), key=lambda sp: sp[0]):
+        if b > end:
+            wall += b - max(a, end)
+            end = b
+    return dict(processes=len(spans), groups=groups, outcomes=outcomes, wall_s=wall,
+                trials_per_s=outcomes / wall if wall > 0 else None,
+                startup_s=sum(f - a for a, f, _ in spans.values() if f is not None),
+                **tot, policy_by_row=by_row)
+
+
+def read_timings(out_dir: str | Path) -> list[dict]:
+    """The parsed lines of a sweep folder's ``timings.jsonl`` ([] when there is none; a line
+    cut short by a kill is skipped)."""
+    import json
+
+    path = Path(out_dir) / TIMINGS
+    if not path.is_file():
+        return []
+    out = []
+    for x in path.read_text().splitlines():
+        try:
+            out.append(json.loads(x))
+        except json.JSONDecodeError:  # a line cut by a kill mid-write
+            continue
+    return out
+
+
+def unseen_first(groups: list[Group]) -> list[Group]:
+    """The groups with the unseen split's first, each split in its given order (a sweep cut
+    short then has both Table-1 columns; records do not depend on the order)."""
+    return sorted(groups, key=lambda g: g.split != "test_unseen")
 
 
 def load_records(out_dir: str | Path) -> list[dict]:

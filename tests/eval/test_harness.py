@@ -79,6 +79,37 @@ def test_every_trial_gets_one_outcome_and_oracle_beats_random(swept):
                           if len(r["z_err_deg"])])
     assert np.nanmax(orc) < 1e-3
     assert 0 < np.nanmedian(geo) < 10
+    # One timing line per group that had work; its outcomes add up to the trials run.
+    lines = [x for x in harness.read_timings(out) if x["event"] == "group"]
+    assert sorted(x["group"] for x in lines) == sorted(g.index for g in groups if g.n)
+    assert sum(x["outcomes"] for x in lines) == n_trials * len(POLICIES)
+    assert all(set(x["policy_by_row"]) == {"oracle@-", "geometric@d", "random@-"}
+               for x in lines)
+
+
+def test_timing_summary_hand_worked():
+    """Two shards at once, then one resumed call: the wall is the union of the processes'
+    active intervals ([0, 30] and [100, 110]: 40 s), the idle gap between calls not counted."""
+    g = lambda pid, t, n: dict(event="group", pid=pid, t=t, outcomes=n, render_s=1.0,
+                               policy_s=2.0, sim_s=0.5, compile_s=3.0, wait_s=0.25,
+                               policy_by_row={"oracle@-": 0.5})
+    lines = [dict(event="start", pid=1, t=0.0), g(1, 10.0, 100), g(1, 20.0, 50),
+             dict(event="start", pid=2, t=5.0), g(2, 30.0, 30),
+             dict(event="start", pid=1, t=100.0), g(1, 110.0, 20), dict(event="other", t=1.0)]
+    s = harness.timing_summary(lines)
+    assert (s["processes"], s["groups"], s["outcomes"]) == (3, 4, 200)
+    assert s["wall_s"] == 40.0 and s["trials_per_s"] == 5.0
+    assert s["startup_s"] == 10.0 + 25.0 + 10.0
+    assert (s["render_s"], s["wait_s"], s["policy_by_row"]) == (4.0, 1.0, {"oracle@-": 2.0})
+    assert harness.timing_summary([])["trials_per_s"] is None
+
+
+def test_unseen_first_keeps_each_splits_order():
+    from types import SimpleNamespace as G
+
+    gs = [G(index=i, split=s) for i, s in enumerate(
+        ["test_seen", "test_unseen", "test_seen", "test_unseen"])]
+    assert [g.index for g in harness.unseen_first(gs)] == [1, 3, 0, 2]
 
 
 def test_rerun_identical_and_killed_sweep_resumes(swept, tmp_path):
@@ -399,6 +430,7 @@ def test_eval_report_keeps_the_groups_every_row_finished(swept, tmp_path, capsys
     harness.record_path(cut, "random", "-", g.index).unlink()
     info = eval_report.main([str(cut)])
     assert info["dropped_groups"] == [g.index]
+    assert info["timing"]["groups"] == sum(1 for x in groups if x.n)  # the sweep's lines
     assert info["trials_per_row"] == sum(x.n for x in groups) - g.n
     rows = {r["policy"]: r for r in report.table_rows(harness.complete_records(
         harness.load_records(cut))[0], "strict_clear")}
