@@ -26,8 +26,8 @@ import numpy as np
 from crayon_jax import constants, geometry
 from crayon_jax.data import generate
 from crayon_jax.eval import policies as pol
-from crayon_jax.eval.sweep import pad_trials
 from crayon_jax.eval.trialset import Group
+from crayon_jax.padded import jit_padded, pad_rows
 from crayon_jax.prompts import draw, text
 from crayon_jax.sim import config as sim_config
 from crayon_jax.sim import plan as trial_plan
@@ -86,17 +86,19 @@ def render_group(scene, group: Group) -> dict:
     return {k: np.stack(v) for k, v in out.items()}
 
 
+_prompt_from_pose = jit_padded(draw.prompt_from_pose)  # one compile per padded group size
+
+
 def make_view(group: Group, renders: dict, level: str) -> pol.EvalView:
     """The policy's view of a group at a prompt level: GT crayons drawn, questions written."""
     t = group.trials
-    cam = Camera(K=jnp.asarray(t.camera.K), world_from_cam=jnp.asarray(t.camera.world_from_cam))
-    gt = jax.tree_util.tree_map(jnp.asarray, t.pose)
-    prompt = jax.tree_util.tree_map(np.asarray, draw.prompt_from_pose(gt, cam))
+    cam = Camera(K=np.asarray(t.camera.K), world_from_cam=np.asarray(t.camera.world_from_cam))
+    gt = jax.tree_util.tree_map(np.asarray, t.pose)
+    prompt = _prompt_from_pose(gt, cam)
     images, questions = pol.draw_prompts(renders["rgb"], prompt, "d" if level == "-" else level,
                                          np.asarray(t.task_sign))
     return pol.EvalView(rgb=renders["rgb"], depth=renders["depth"], object_mask=renders["mask"],
-                        part_mask=renders["part"],
-                        camera=jax.tree_util.tree_map(np.asarray, cam), level=level,
+                        part_mask=renders["part"], camera=cam, level=level,
                         image=images, question=questions,
                         task_sign=np.asarray(t.task_sign), gt=jax.tree_util.tree_map(
                             np.asarray, t.pose), prompt=prompt, group=int(group.index))
@@ -185,10 +187,12 @@ def run_rollouts(programs: Programs, trials: Trial, batch_size: int) -> dict[str
     for preset, fn in programs.fns.items():
         parts = []
         for s in range(0, n, batch_size):
-            chunk = jax.tree_util.tree_map(lambda x, s=s: jnp.asarray(x[s:s + batch_size]),
+            chunk = jax.tree_util.tree_map(lambda x, s=s: np.asarray(x)[s:s + batch_size],
                                            trials)
             k = chunk.task_sign.shape[0]
-            out = fn(pad_trials(chunk, batch_size))
+            # padded on the host (repeats of the last trial, valid False): no per-size compile
+            padded = pad_rows(chunk, batch_size).replace(valid=np.arange(batch_size) < k)
+            out = fn(jax.tree_util.tree_map(jnp.asarray, padded))  # transfers, dtypes as jit
             parts.append(jax.tree_util.tree_map(lambda x, k=k: np.asarray(x)[:k], out))
         outs[preset] = jax.tree_util.tree_map(lambda *xs: np.concatenate(xs), *parts)
     return outs

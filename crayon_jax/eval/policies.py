@@ -50,6 +50,7 @@ import numpy as np
 
 from crayon_jax import constants, geometry
 from crayon_jax.names import did_you_mean
+from crayon_jax.padded import jit_padded
 from crayon_jax.prompts import extract, lift
 from crayon_jax.types import Camera, Observation, Pose, Prompt, tree_index
 
@@ -148,13 +149,21 @@ def oracle(view: EvalView, key: jax.Array) -> Answer:
                   contact_px=np.asarray(view.prompt.contact_px, np.float64))
 
 
+# Row i of a group is perturbed with fold_in(key, i) (on jax 0.10 the same draws as the earlier
+# split(key, n)[i]: the A/B of BENCHMARKS.md gave the same poses), so a
+# draw does not depend on the padded size; every oracle~D shares the compiles (D is an input).
+_perturb_rows = jit_padded(jax.vmap(lambda k, i, p, dist, ang: geometry.perturb_pose(
+    jax.random.fold_in(k, i), p, dist, ang)))
+
+
 def perturbed_oracle(d: float) -> Policy:
     """The oracle with every pose perturbed by ``d`` mm and ``d`` degrees (module doc)."""
 
     def policy(view: EvalView, key: jax.Array) -> Answer:
-        gt = jax.tree_util.tree_map(jnp.asarray, view.gt)
-        pose = jax.vmap(lambda k, p: geometry.perturb_pose(k, p, d * 1e-3, np.radians(d)))(
-            jax.random.split(key, view.n), gt)
+        n = view.n
+        pose = _perturb_rows(np.broadcast_to(np.asarray(key), (n, *np.shape(key))),
+                             np.arange(n, dtype=np.int32), view.gt, np.full(n, d * 1e-3),
+                             np.full(n, np.radians(d)))
         return Answer(pose=jax.tree_util.tree_map(lambda x: np.asarray(x, np.float64), pose),
                       reason=np.zeros(view.n, np.int32),
                       contact_px=np.asarray(view.prompt.contact_px, np.float64))
@@ -200,6 +209,9 @@ def geometric(view: EvalView, key: jax.Array) -> Answer:
     return Answer(pose=Pose(**fields), reason=reason, contact_px=contact_px)
 
 
+_lift_points = jit_padded(lambda rc, z, cam: lift.lift_point(rc, z, cam)[1])
+
+
 def random_policy(view: EvalView, key: jax.Array) -> Answer:
     """A random object pixel lifted with depth; random z, y ⟂ z and M (uniform on the sphere)."""
     n = view.n
@@ -215,7 +227,7 @@ def random_policy(view: EvalView, key: jax.Array) -> Answer:
         r, c = pix[rng.integers(len(pix))]
         rc[i] = (r + 0.5, c + 0.5)
         depth[i] = view.depth[i][r, c]
-    _, p_w = lift.lift_point(jnp.asarray(np.nan_to_num(rc)), jnp.asarray(depth), view.camera)
+    p_w = _lift_points(np.nan_to_num(rc), depth, view.camera)
     unit = lambda v: v / np.linalg.norm(v, axis=1, keepdims=True)
     z = unit(rng.normal(size=(n, 3)))
     y = rng.normal(size=(n, 3))

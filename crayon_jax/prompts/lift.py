@@ -7,6 +7,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from crayon_jax import constants, geometry
+from crayon_jax.padded import jit_padded
 from crayon_jax.types import Camera, Pose, PosePrediction, Prompt
 
 _EPS = 1e-9
@@ -185,6 +186,15 @@ def move_in_stroke_plane(p_cam: np.ndarray, move_px, K: np.ndarray,
     return m_cam
 
 
+def _answer_to_world_rows(rc, z, dirs, camera):
+    return lift_point(rc, z, camera)[1], tuple(geometry.dirs_cam_to_world(d, camera)
+                                               for d in dirs)
+
+
+# a policy's batch of answers (any size) to world frame: one compile per padded size
+_answer_to_world = jit_padded(_answer_to_world_rows)
+
+
 def pose_from_prediction(pred: PosePrediction, depth: np.ndarray, object_mask: np.ndarray,
                          camera: Camera) -> tuple[Pose, np.ndarray]:
     """A policy's answer + the observed depth -> world Pose, with prediction-stage reasons.
@@ -221,10 +231,10 @@ def pose_from_prediction(pred: PosePrediction, depth: np.ndarray, object_mask: n
             z[i], good = depth_at(depth[i], rc[i])
             if not good:
                 reason[i] = constants.REASON_ID["no_depth"]
-    _, p_w = lift_point(jnp.asarray(rc), jnp.asarray(np.where(reason == 0, z, 1.0)), camera)
+    p_w, dirs = _answer_to_world(rc, np.where(reason == 0, z, 1.0), tuple(
+        np.asarray(getattr(pred, f)) for f in ("up", "forward", "move_dir")), camera)
     bad = (reason != 0)[:, None]
-    dirs = [np.asarray(geometry.dirs_cam_to_world(jnp.asarray(getattr(pred, f)), camera),
-                       np.float64) for f in ("up", "forward", "move_dir")]
+    dirs = [np.asarray(d, np.float64) for d in dirs]
     nan = lambda x: np.where(bad, np.nan, x)
     pose = Pose(contact=nan(np.asarray(p_w, np.float64)), up=nan(dirs[0]),
                 forward=nan(dirs[1]), move_dir=nan(dirs[2]))

@@ -8,11 +8,11 @@ from crayon_jax.constants import REASONS
 from crayon_jax.sim import config, native, partnet, rollout, samplers
 
 # Five CI objects of five categories, both grasp modes; 16 surface-sampled GT trials each.
-# The default suite runs the first three (both grasp modes, 7221's hull normals); all five
-# run in the slow target.
-AGREE_CASES = [("3763", True), ("7221", True), ("40147", False), ("10040", False),
+# The default suite runs the first two (both grasp modes, 7221's hull normals; each object is
+# one ~30 s MJX compile on 2 cores); all five run in the slow target.
+AGREE_CASES = [("7221", True), ("40147", False), ("3763", True), ("10040", False),
                ("11700", False)]
-DEFAULT_CASES = 3
+DEFAULT_CASES = 2
 
 
 def _backend_pairs(root, cases):
@@ -65,7 +65,7 @@ def _check_agreement(backend_pairs):
 
 
 def test_object_scene_backends_agree(ci_converted):
-    """``_check_agreement`` on the first DEFAULT_CASES objects (48 trials)."""
+    """``_check_agreement`` on the first DEFAULT_CASES objects (32 trials)."""
     _check_agreement(_backend_pairs(ci_converted[0], AGREE_CASES[:DEFAULT_CASES]))
 
 

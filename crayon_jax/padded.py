@@ -1,0 +1,56 @@
+"""Row-wise JAX functions on host batches of any size, compiled once per padded size.
+
+An eval sweep calls small JAX functions (project a GT pose into a prompt, perturb poses, lift
+answers) once per scene group, at the group's own number of views. Run eagerly, every new size
+compiles each operation again (on a GPU ~5 s per group for a few lines of math: BENCHMARKS.md
+"The full one-GPU sweep"). ``jit_padded`` pads the batch to the next power of two (at least
+``min_size``), runs one jitted program per padded size and cuts the result back, so a sweep
+compiles each such function a handful of times in all.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+
+import jax
+import numpy as np
+
+
+def bucket_size(n: int, min_size: int = 8) -> int:
+    """The padded batch size for ``n`` rows: the smallest power of two >= max(n, min_size)."""
+    if n < 0 or min_size < 1:
+        raise ValueError(f"bucket_size needs n >= 0 and min_size >= 1, got {n}, {min_size}")
+    return max(min_size, 1 << max(0, n - 1).bit_length())
+
+
+def pad_rows(tree, size: int):
+    """Every leaf of ``tree`` (host arrays, batch on axis 0, ``n >= 1`` rows) padded to ``size``
+    rows by repeating its last row; numpy leaves."""
+    n = np.shape(jax.tree_util.tree_leaves(tree)[0])[0]
+    idx = np.minimum(np.arange(size), n - 1)
+    return jax.tree_util.tree_map(lambda x: np.asarray(x)[idx], tree)
+
+
+def jit_padded(fn: Callable, min_size: int = 8) -> Callable:
+    """``fn`` jitted once per padded batch size; called on host batches of any size.
+
+    Args:
+      fn: ``fn(*args) -> pytree`` where every array leaf of every argument has the same batch
+        size on axis 0, and row i of every output leaf depends only on row i of the inputs
+        (elementwise or vmapped math: padding rows must not change the real rows).
+      min_size: the smallest padded size.
+
+    Returns:
+      ``call(*args)``: ``fn(*args)`` with numpy leaves of the real batch size. A batch of 0
+      rows runs ``fn`` as is (eagerly).
+    """
+    jitted = jax.jit(fn)
+
+    def call(*args):
+        n = np.shape(jax.tree_util.tree_leaves(args)[0])[0]
+        if n == 0:
+            return jax.tree_util.tree_map(np.asarray, fn(*args))
+        out = jitted(*pad_rows(args, bucket_size(n, min_size)))
+        return jax.tree_util.tree_map(lambda x: np.asarray(x)[:n], out)
+
+    return call
