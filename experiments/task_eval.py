@@ -10,7 +10,8 @@ rotate``: every trial of a hinge joint), and runs every policy through both key-
 ``--out``: ``table_<task>.md`` and ``rows_<task>.json`` (per split: trials, task and
 per-stage success with Wilson 95 % intervals, failure reasons) and the records under
 ``task_records/`` (each group's task GT under ``task_gt/``). By default only trials whose
-task GT succeeds are scored (``--count feasible``; ``--count all`` scores every one).
+task GT succeeds are scored (``--count feasible``; ``--count all`` scores every one; with
+``--margin F`` only those whose task GT clears every stage's threshold by F of it).
 """
 
 from __future__ import annotations
@@ -51,10 +52,19 @@ def main(argv=None) -> dict:
                          "does the task, as the primitive trial set holds GT-validated poses; "
                          "all: every held trial (the others are recorded either way)",
                     what="trials counted")
+    p.add_argument("--margin", type=float, default=0.0,
+                   help="with --count feasible: score only trials whose task GT clears every "
+                        "stage's |dq| threshold by this fraction of it (as gt-tasks --margin; "
+                        "1.0 = twice the threshold)")
+    p.add_argument("--report-only", action="store_true",
+                   help="run nothing: the tables of the --out folder's records for --policy "
+                        "(e.g. another --count or --margin; no model or simulator is loaded)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--device", default="cpu-2core", help="device label written to the output")
     p.add_argument("--out", default="runs/eval_tasks")
     a = p.parse_args(argv)
+    if a.margin < 0:
+        p.error(f"--margin must be >= 0, got {a.margin}")
     out = _cli.check_writable(a.out)
     ts_dir = Path(a.trialset_dir)
     if not (ts_dir / "config.json").is_file():
@@ -68,7 +78,8 @@ def main(argv=None) -> dict:
 
     try:
         config.get_preset(a.preset)
-        policies = {s: pol.make_policy(s, load_model=load_vla, batch_size=a.batch)
+        policies = {s: None if a.report_only else
+                    pol.make_policy(s, load_model=load_vla, batch_size=a.batch)
                     for s in _cli.split_list(a.policy)}
     except (KeyError, ValueError) as e:
         _cli.fail(str(e))
@@ -84,9 +95,9 @@ def main(argv=None) -> dict:
     git = _cli.git_hash()  # the code this run imports, read before the run
     t0 = time.time()
     try:
-        ran = task_eval.run(held, policies, level=a.level, preset=a.preset, out_dir=out,
-                            assets_root=a.assets, seed=a.seed, second=a.second,
-                            second_candidates=a.second_candidates, task=a.task)
+        ran = 0 if a.report_only else task_eval.run(
+            held, policies, level=a.level, preset=a.preset, out_dir=out, assets_root=a.assets,
+            seed=a.seed, second=a.second, second_candidates=a.second_candidates, task=a.task)
     except ValueError as e:
         if "mesh hulls" not in str(e):
             raise
@@ -99,12 +110,17 @@ def main(argv=None) -> dict:
             and r.get("second", "carried") == ("carried" if a.task == "rotate" else
                                                task_eval.second_label(a.second,
                                                                       a.second_candidates))]
-    rows = task_eval.summarize(recs, count=a.count)
+    if a.report_only and not recs:
+        _cli.fail(f"--report-only: {out} holds no {a.task} records of --policy {a.policy!r} at "
+                  f"level {a.level}; run eval-tasks without --report-only first")
+    rows = task_eval.summarize(recs, count=a.count, margin=a.margin,
+                               min_delta=config.get_preset(a.preset).success.min_delta)
     meta = dict(command="crayon-jax eval-tasks " + " ".join(sys.argv[2:] if argv is None
                                                               else argv),
                 date=datetime.date.today().isoformat(), device=a.device, host=platform.node(),
                 git=git, preset=a.preset, level=a.level, task=a.task,
                 second="carried" if a.task == "rotate" else a.second, count=a.count,
+                margin=a.margin,
                 groups=len(held),
                 trials_in_groups=sum(g.n for g in groups), trials_held=sum(g.n for g in held),
                 runs=ran, wall_s=round(time.time() - t0))

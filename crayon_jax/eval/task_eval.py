@@ -387,7 +387,8 @@ def run(groups: list[Group], policies: dict[str, pol.Policy], *, level: str, pre
             r = gt if spec == GT_SPEC else _evaluate(spec, policies[spec], **ctx)
             rec = dict(policy=spec, level=level, preset=preset, task=task, second=mode,
                        group=g.index, object=g.object_id, category=g.category, joint=g.joint,
-                       split=g.split, **r, gt_success=gt_ok.tolist())
+                       split=g.split, **r, gt_success=gt_ok.tolist(),
+                       gt_joint_delta=gt["joint_delta"])
             fileio.write_json(record_path(out_dir, spec, level, g.index, mode, task), rec)
             done += 1
         if progress:
@@ -397,35 +398,45 @@ def run(groups: list[Group], policies: dict[str, pol.Policy], *, level: str, pre
 
 
 def load_records(out_dir: str | Path) -> list[dict]:
-    """Every task record under ``out_dir``; one written before its group's task GT gets
-    ``gt_success`` from it (``gt_path``) where that exists."""
+    """Every task record under ``out_dir``; one written before its group's task GT, or before
+    records kept the GT's stage motions, gets ``gt_success`` / ``gt_joint_delta`` from it
+    (``gt_path``) where that exists."""
     out, gts = [], {}  # each group's GT read once, whatever the number of policies
     for p in sorted((Path(out_dir) / "task_records").glob("*/*/*/*/group_*.json")):
         r = json.loads(p.read_text())
         gt = gt_path(out_dir, r["level"], r["group"], r.get("second", "carried"),
                      r.get("task", TASK))
-        if "gt_success" not in r and gt.is_file():
+        if ("gt_success" not in r or "gt_joint_delta" not in r) and gt.is_file():
             if gt not in gts:
-                gts[gt] = gt_feasible(json.loads(gt.read_text())).tolist()
-            r["gt_success"] = gts[gt]
+                g = json.loads(gt.read_text())
+                gts[gt] = (gt_feasible(g).tolist(), g["joint_delta"])
+            r.setdefault("gt_success", gts[gt][0])
+            r.setdefault("gt_joint_delta", gts[gt][1])
         out.append(r)
     return out
 
 
-def summarize(records: list[dict], count: str = "feasible") -> list[dict]:
+def summarize(records: list[dict], count: str = "feasible", margin: float = 0.0,
+              min_delta: float | None = None) -> list[dict]:
     """Rows per (policy, level, split): trials, task success and each stage's, with Wilson
     95 % intervals, and the reasons of failed trials (first failed stage's).
 
     ``count``: ``feasible`` scores only trials whose task GT succeeds (``gt_success``;
     records without it count every trial), ``all`` every trial; key-frame 2 out of view is
     never counted. Rows report what they left out (``excluded_gt_failed``,
-    ``excluded_kf2_out_of_view``).
+    ``excluded_kf2_out_of_view``). ``margin`` > 0 (with ``feasible``): only trials whose task
+    GT succeeds *robustly* count, every stage moving the joint by >= ``(1 + margin) *
+    min_delta`` (``task_gt.stages_clear``, as ``gt-tasks --margin``): a trial whose GT clears
+    the threshold by a hair measures the threshold, not the policy.
 
     Raises:
-      ValueError: unknown ``count``.
+      ValueError: unknown ``count``, a negative ``margin``, or ``margin`` without
+        ``min_delta``.
     """
     if count not in TASK_COUNTS:
         raise ValueError(f"count={count!r}: use one of {', '.join(TASK_COUNTS)}")
+    if margin < 0 or (margin > 0 and min_delta is None):
+        raise ValueError(f"margin={margin}: use margin >= 0, with the preset's min_delta")
     rows: dict[tuple, dict] = {}
     for r in records:
         key = (r.get("task", TASK), r["policy"], r["level"], r["split"],
@@ -441,6 +452,10 @@ def summarize(records: list[dict], count: str = "feasible") -> list[dict]:
         feasible = np.ones(len(succ), bool)
         if count == "feasible" and "gt_success" in r:
             feasible = np.asarray(r["gt_success"], bool)
+            if margin > 0:
+                feasible = task_gt.stages_clear(feasible, r["gt_joint_delta"], min_delta,
+                                                margin)
+        row["margin"] = margin if count == "feasible" else 0.0
         row["excluded_gt_failed"] = row.get("excluded_gt_failed", 0) + int(
             (~feasible).sum())
         row["excluded_kf2_out_of_view"] = (row.get("excluded_kf2_out_of_view", 0)
@@ -476,8 +491,10 @@ def markdown(rows: list[dict]) -> str:
         lo, hi = r["success_wilson95"]
         reasons = ", ".join(f"{k} {v}" for k, v in sorted(r["reasons"].items(),
                                                          key=lambda kv: -kv[1]))
+        gt_left = ("whose task GT fails or clears a stage's threshold by less than "
+                   f"{r['margin']:g} of it" if r.get("margin") else "whose task GT fails")
         left = [f"{r[k]} {what}" for k, what in (
-            ("excluded_gt_failed", "whose task GT fails"),
+            ("excluded_gt_failed", gt_left),
             ("excluded_kf2_out_of_view", "key-frame 2 out of view")) if r.get(k)]
         if left:
             reasons = " ".join(filter(None, [reasons, f"(not counted: {', '.join(left)})"]))

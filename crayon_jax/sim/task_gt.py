@@ -140,10 +140,18 @@ def clears_margin(outcome, min_delta: float, margin: float) -> np.ndarray:
       min_delta: the success rule's |dq| threshold (``SuccessConfig.min_delta``).
       margin: the fraction of ``min_delta`` every stage must clear it by (>= 0).
     """
+    return stages_clear(outcome.success, outcome.stages.joint_delta, min_delta, margin)
+
+
+def stages_clear(success, stage_delta, min_delta: float, margin: float) -> np.ndarray:
+    """``clears_margin`` on arrays (host): ``success [B]`` bool, ``stage_delta [B, S]`` each
+    stage's target-joint motion -> ``[B]`` bool (a stored task record's fields, e.g.)."""
     if margin < 0:
         raise ValueError(f"margin must be >= 0, got {margin}")
-    moved = np.abs(np.asarray(outcome.stages.joint_delta)) >= (1.0 + margin) * min_delta
-    return np.asarray(outcome.success, bool) & np.all(moved, axis=1)
+    success = np.asarray(success, bool)
+    moved = np.abs(np.asarray(stage_delta, np.float64)).reshape(len(success), -1) >= (
+        1.0 + margin) * min_delta
+    return success & np.all(moved, axis=1)
 
 
 def boundary_qpos(scene: Scene, object_qpos, delta) -> np.ndarray:

@@ -185,3 +185,48 @@ def test_command_checks_its_inputs_first(tmp_path, capsys):
         cmd.main(["--trialset-dir", str(tmp_path / "ts"), "--policy", "orcale",
                   "--out", str(tmp_path / "o")])
     assert e.value.code == 2 and "did you mean 'oracle'" in capsys.readouterr().err
+
+
+def test_margin_counts_only_trials_whose_task_gt_clears_it():
+    """``summarize(margin=0.5, min_delta=0.03)``: the bar is 0.045 on every stage. Of four
+    trials whose GT succeeds on three, the GT of trial 1 moves stage 1 only 0.04 and trial 3's
+    GT fails: two trials count (one of them a success of the policy), two are left out."""
+    rec = dict(task="pull_regrasp_push", policy="p", level="d", split="test_seen",
+               second="search-16", success=[True, True, False, True],
+               stage_success=[[True, True], [True, True], [True, False], [True, True]],
+               stage_reason=[[0, 0], [0, 0], [0, 6], [0, 0]],
+               gt_success=[True, True, True, False],
+               gt_joint_delta=[[0.1, -0.1], [0.04, -0.1], [0.1, -0.05], [0.1, -0.1]])
+    (plain,) = task_eval.summarize([rec])
+    (robust,) = task_eval.summarize([rec], margin=0.5, min_delta=0.03)
+    assert (plain["trials"], plain["success"], plain["excluded_gt_failed"]) == (3, 2, 1)
+    assert (robust["trials"], robust["success"], robust["excluded_gt_failed"]) == (2, 1, 2)
+    assert "less than 0.5 of it" in task_eval.markdown([robust])
+    with pytest.raises(ValueError, match="min_delta"):
+        task_eval.summarize([rec], margin=0.5)
+
+
+def test_report_only_rescores_the_records_without_running(debug_trialset, tmp_path, capsys):
+    """``eval-tasks --report-only``: no policy or simulator; a folder without records fails
+    with one line, one with a record gives its table, ``--margin`` applied."""
+    from experiments import task_eval as cmd
+
+    root, _ = debug_trialset
+    g = task_eval.held_groups(trialset.load(root))[0]
+    args = ["--trialset-dir", str(root), "--policy", "vla:runs/nowhere", "--second", "carried",
+            "--report-only", "--out", str(tmp_path)]
+    with pytest.raises(SystemExit) as e:
+        cmd.main(args)
+    assert e.value.code == 2 and "holds no pull_regrasp_push records" in capsys.readouterr().err
+    rec = dict(policy="vla:runs/nowhere", level="d", preset="strict_clear",
+               task="pull_regrasp_push", second="carried", group=g.index, object=g.object_id,
+               category=g.category, joint=g.joint, split=g.split, success=[True, False],
+               stage_success=[[True, True], [True, False]], stage_reason=[[0, 0], [0, 6]],
+               gt_success=[True, True], gt_joint_delta=[[0.1, -0.1], [0.1, -0.04]])
+    path = task_eval.record_path(tmp_path, rec["policy"], "d", g.index, "carried")
+    path.parent.mkdir(parents=True)
+    path.write_text(json.dumps(rec))
+    (row,) = cmd.main(args)["rows"]
+    assert (row["trials"], row["success"]) == (2, 1)
+    (row,) = cmd.main(args + ["--margin", "1.0"])["rows"]  # bar 0.06: trial 2's stage 2 short
+    assert (row["trials"], row["success"], row["margin"]) == (1, 1, 1.0)
