@@ -15,7 +15,8 @@
 # SWEEP_SET adds eval flags to sweep (a CPU dry run: SWEEP_SET="--only-ids 7236"), LEVELS its
 # prompt levels (default a,b,c,d), SWEEP_TIMEOUT (s) stops the eval but still packs what it
 # finished (the sweep resumes per scene group when run again), SHARDS its processes (4),
-# COMPILE_WORKERS each one's compile threads (3), POLICY_BATCH the VLA rows per call (64).
+# COMPILE_WORKERS each one's compile threads (3), POLICY_BATCH the VLA rows per call (64),
+# EXTRACT_WORKERS each one's processes reading the drawn prompts for geometric (2).
 # Issue 17's paper_small on one GPU, three calls in one lease (the machine keeps /tmp while
 # calls follow each other within 30 s; each call <= 10 min):
 #   train_small  (carry .whl .gl .stage/cache .stage/assets_train.tar.xz): generates the paper
@@ -87,7 +88,8 @@ case "$STEP" in
         --trialset-dir ".trialset_$TSET" --assets /tmp/assets/mjcf_assets --split seen,unseen \
         --policy "oracle,oracle~1,oracle~2,oracle~3,oracle~5,geometric,random$VLA_ALL" \
         --level "${LEVELS:-a,b,c,d}" --preset strict_clear --backend mjx --batch ${BATCH:-512} \
-        --policy-batch ${POLICY_BATCH:-64} --unseen-first --shard "$i/$SHARDS" --no-media \
+        --policy-batch ${POLICY_BATCH:-64} --extract-workers ${EXTRACT_WORKERS:-2} \
+        --unseen-first --shard "$i/$SHARDS" --no-media \
         --auto-scorer .stage/auto_scorer.npz ${SWEEP_SET:-} \
         --compile-workers ${COMPILE_WORKERS:-3} --out /tmp/eval_mjx 2>&1 | sed -u 's/\r/\n/g' \
         | grep --line-buffered -v -i "warp\|face_norm\|RuntimeWarning" > "$OUT/sweep_mjx_$i.log" &

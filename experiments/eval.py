@@ -169,6 +169,9 @@ def parse_args(argv=None) -> argparse.Namespace:
     p.add_argument("--policy-batch", type=int, default=64,
                    help="VLA rows per policy call (a scene group's views are padded to a "
                    "multiple of it; one decoder compile per size)")
+    p.add_argument("--extract-workers", type=int, default=0,
+                   help="processes geometric reads the drawn prompts in (0: the sweep's own; "
+                   "the same answers either way)")
     p.add_argument("--unseen-first", action="store_true",
                    help="evaluate the unseen groups before the seen ones (a sweep cut short "
                    "still has both columns; records and results do not depend on the order)")
@@ -286,7 +289,7 @@ def main(argv=None) -> None:
     policies = {}
     for spec in specs:
         policies[spec] = pol.make_policy(spec, load_model=load_vla, batch_size=a.policy_batch,
-                                         auto_scorer=scorer)
+                                         auto_scorer=scorer, extract_workers=a.extract_workers)
     t0 = time.perf_counter()
     try:
         ts_summary = trialset.build(cfg, ts_dir, a.assets if cfg.source == "partnet" else None,

@@ -41,6 +41,7 @@ Every policy maps an ``EvalView`` (renders, drawn prompt, question text, camera)
 from __future__ import annotations
 
 import dataclasses
+import functools
 import re
 from collections.abc import Callable
 
@@ -171,20 +172,56 @@ def perturbed_oracle(d: float) -> Policy:
     return policy
 
 
-def geometric(view: EvalView, key: jax.Array) -> Answer:
-    """Extracts the drawn prompt from the pixels and lifts it with depth (rules in module doc)."""
+def _extract_host(image: np.ndarray) -> Prompt | None:
+    """The prompt drawn on one image (numpy leaves), None where it cannot be read."""
+    try:
+        pr, _ = extract.extract_prompt(image)
+    except extract.PromptExtractionError:
+        return None
+    return jax.tree_util.tree_map(np.asarray, pr)
+
+
+def _extract_worker_init() -> None:
+    """Extraction worker processes compute on the host CPU and never claim an accelerator."""
+    import os
+
+    os.environ["JAX_PLATFORMS"] = "cpu"
+
+
+_POOLS: dict = {}  # workers -> the process pool reading prompts, made on first use
+
+
+def extract_prompts(images: np.ndarray, workers: int = 0) -> list[Prompt | None]:
+    """``extract.extract_prompt`` of every image ``[N, H, W, 3]`` (None where unreadable), in
+    this process or in ``workers`` spawned processes (kept for the process's life); the
+    results are the same either way."""
+    if workers <= 0 or len(images) < 2:
+        return [_extract_host(im) for im in images]
+    if workers not in _POOLS:
+        import concurrent.futures
+        import multiprocessing
+
+        _POOLS[workers] = concurrent.futures.ProcessPoolExecutor(
+            workers, mp_context=multiprocessing.get_context("spawn"),
+            initializer=_extract_worker_init)
+    return list(_POOLS[workers].map(_extract_host, list(images),
+                                    chunksize=max(1, len(images) // (4 * workers))))
+
+
+def geometric(view: EvalView, key: jax.Array, workers: int = 0) -> Answer:
+    """Extracts the drawn prompt from the pixels and lifts it with depth (rules in module doc);
+    ``workers`` > 0 reads the images in that many processes (``extract_prompts``)."""
     del key
     n = view.n
     fields = {f: np.full((n, 3), np.nan) for f in ("contact", "up", "forward", "move_dir")}
     reason = np.zeros(n, np.int32)
     contact_px = np.full((n, 2), np.nan)
+    prompts = extract_prompts(view.image, workers)
     for i in range(n):
-        try:
-            pr, _ = extract.extract_prompt(view.image[i])
-        except extract.PromptExtractionError:
+        pr = prompts[i]
+        if pr is None:
             reason[i] = constants.REASON_ID["unparsed"]
             continue
-        pr = jax.tree_util.tree_map(np.asarray, pr)
         contact_px[i] = pr.contact_px
         ri, ci = (int(np.floor(v)) for v in pr.contact_px)
         h, w = view.depth.shape[1:]
@@ -404,7 +441,8 @@ def is_level_free(spec: str) -> bool:
 
 
 def make_policy(spec: str, load_model: Callable[[str], object] | None = None,
-                batch_size: int = 64, auto_scorer: dict | None = None) -> Policy:
+                batch_size: int = 64, auto_scorer: dict | None = None,
+                extract_workers: int = 0) -> Policy:
     """Resolves a policy spec (module doc).
 
     Args:
@@ -414,15 +452,18 @@ def make_policy(spec: str, load_model: Callable[[str], object] | None = None,
       load_model: ``dir -> VLA`` used for model specs (supplied by the CLI).
       auto_scorer: ``prompts.auto`` scorer params, needed by ``auto:`` specs.
       batch_size: VLA rows per call.
+      extract_workers: processes ``geometric`` reads the drawn prompts in (0: this one).
 
     Raises:
       ValueError: unknown spec (with a did-you-mean), or ``vla:`` without a loader.
     """
     noisy = noise_spec(spec)
     if noisy is not None:
-        return make_noisy_policy(make_policy(noisy[1], load_model, batch_size, auto_scorer),
-                                 noisy[0])
-    fixed = {"oracle": oracle, "geometric": geometric, "random": random_policy}
+        return make_noisy_policy(make_policy(noisy[1], load_model, batch_size, auto_scorer,
+                                             extract_workers), noisy[0])
+    fixed = {"oracle": oracle, "random": random_policy,
+             "geometric": (geometric if extract_workers <= 0 else functools.partial(
+                 geometric, workers=extract_workers))}
     if spec in fixed:
         return fixed[spec]
     if spec.startswith("oracle~"):

@@ -441,3 +441,17 @@ def test_eval_report_keeps_the_groups_every_row_finished(swept, tmp_path, capsys
     with pytest.raises(SystemExit) as e:
         eval_report.main([str(tmp_path / "nothing")])
     assert e.value.code == 2 and "no records/ folder" in capsys.readouterr().err
+
+
+def test_geometric_in_worker_processes_answers_the_same(swept):
+    """``geometric`` reading the prompts in 2 spawned processes gives this process's answers."""
+    groups, _, _ = swept
+    g = max(groups, key=lambda x: x.n)
+    view = harness.make_view(g, harness.render_group(harness.scene_of(g, None), g), "d")
+    key = jax.random.PRNGKey(0)
+    here, pooled = pol.geometric(view, key), pol.make_policy("geometric", extract_workers=2)(
+        view, key)
+    np.testing.assert_array_equal(pooled.reason, here.reason)
+    np.testing.assert_array_equal(pooled.contact_px, here.contact_px)
+    for f in ("contact", "up", "forward", "move_dir"):
+        np.testing.assert_array_equal(getattr(pooled.pose, f), getattr(here.pose, f))
