@@ -14,7 +14,8 @@
 # VLA_DIR=DIR: the VLA that sweep, sweep_small, studies and native judge (default .stage/ckpt);
 # SWEEP_SET adds eval flags to sweep (a CPU dry run: SWEEP_SET="--only-ids 7236"), LEVELS its
 # prompt levels (default a,b,c,d), SWEEP_TIMEOUT (s) stops the eval but still packs what it
-# finished (the sweep resumes per scene group when run again), SHARDS its processes (4),
+# finished (the sweep resumes per scene group when run again; STUDY_TIMEOUT the same for
+# studies, whose records come back as study_records.tar.xz), SHARDS its processes (4),
 # COMPILE_WORKERS each one's compile threads (3), POLICY_BATCH the VLA rows per call (64),
 # EXTRACT_WORKERS each one's processes reading the drawn prompts for geometric (2).
 # Issue 17's paper_small on one GPU, three calls in one lease (the machine keeps /tmp while
@@ -109,13 +110,16 @@ case "$STEP" in
     cp /tmp/eval_mjx_small/table_strict_clear.md "$OUT/small_table.md" ;;
   studies)  # after sweep: the noise and gripper studies of the same VLA, MJX, into the sweep's folder
     for st in ${STUDIES:-noise gripper}; do
-      python3 -m experiments.studies "$st" --policy "vla:$CKPT" --trialset "$TSET" \
+      timeout "${STUDY_TIMEOUT:-0}" python3 -m experiments.studies "$st" --policy "vla:$CKPT" --trialset "$TSET" \
         --trialset-dir ".trialset_$TSET" --assets /tmp/assets/mjcf_assets --backend mjx \
-        --batch ${BATCH:-512} --compile-workers 6 --trialset-workers 14 \
+        --batch ${BATCH:-512} --policy-batch ${POLICY_BATCH:-64} --unseen-first \
+        --extract-workers ${EXTRACT_WORKERS:-4} --compile-workers 6 --trialset-workers 14 \
         --auto-scorer .stage/auto_scorer.npz --out /tmp/eval_mjx --no-progress 2>&1 \
         | grep -v -i "warp\|face_norm\|RuntimeWarning" | tee "$OUT/study_$st.log"
     done
-    cp /tmp/eval_mjx/study_* "$OUT/" ;;
+    cp /tmp/eval_mjx/study_* "$OUT/" 2>/dev/null
+    # the records too: a study cut by STUDY_TIMEOUT is tabled here by crayon-jax eval-report
+    (cd /tmp/eval_mjx && tar cJf "$OUT/study_records.tar.xz" records timings.jsonl) ;;
   partnet)  # MJX vs native MuJoCo throughput per object (partnet_speedup_vs_mujoco)
     IDS=${IDS:?ids}
     (cd benchmarks && python3 bench_partnet.py --assets /tmp/assets/mjcf_assets --ids "$IDS" \

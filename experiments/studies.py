@@ -53,7 +53,12 @@ def parse_args(argv=None) -> argparse.Namespace:
     _cli.add_choice(p, "--preset", sorted(sim_config.PRESETS), "strict_clear",
                     help="scoring preset of the tables", what="scoring preset")
     _cli.add_choice(p, "--backend", ("auto", "mjx", "native"), "auto")
-    p.add_argument("--batch", type=int, default=64)
+    p.add_argument("--batch", type=int, default=64, help="rollout batch (as crayon-jax eval)")
+    p.add_argument("--policy-batch", type=int, default=64, help="VLA rows per policy call")
+    p.add_argument("--extract-workers", type=int, default=0,
+                   help="processes geometric reads the drawn prompts in")
+    p.add_argument("--unseen-first", action="store_true",
+                   help="the unseen groups first (a study cut short has both columns)")
     p.add_argument("--compile-workers", type=int, default=-1)
     p.add_argument("--trialset-workers", type=int, default=1)
     p.add_argument("--auto-scorer", default="runs/auto_scorer.npz")
@@ -72,6 +77,7 @@ def _eval_argv(a, specs: dict[str, set[str]], out: Path, gripper: str) -> list[s
     argv = ["--policy", ",".join(pols), "--level", ",".join(sorted(levels) or ["d"]),
             "--trialset", a.trialset, "--split", a.split, "--assets", a.assets,
             "--preset", a.preset, "--backend", a.backend, "--batch", str(a.batch),
+            "--policy-batch", str(a.policy_batch), "--extract-workers", str(a.extract_workers),
             "--compile-workers", str(a.compile_workers), "--trialset-workers",
             str(a.trialset_workers), "--auto-scorer", a.auto_scorer, "--gripper", gripper,
             "--out", str(out), "--no-media"]
@@ -81,6 +87,8 @@ def _eval_argv(a, specs: dict[str, set[str]], out: Path, gripper: str) -> list[s
         argv += ["--only-ids", a.only_ids]
     if a.no_progress:
         argv.append("--no-progress")
+    if a.unseen_first:
+        argv.append("--unseen-first")
     return argv
 
 

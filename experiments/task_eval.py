@@ -113,8 +113,11 @@ def main(argv=None) -> dict:
     if a.report_only and not recs:
         _cli.fail(f"--report-only: {out} holds no {a.task} records of --policy {a.policy!r} at "
                   f"level {a.level}; run eval-tasks without --report-only first")
-    rows = task_eval.summarize(recs, count=a.count, margin=a.margin,
-                               min_delta=config.get_preset(a.preset).success.min_delta)
+    try:
+        rows = task_eval.summarize(recs, count=a.count, margin=a.margin,
+                                   min_delta=config.get_preset(a.preset).success.min_delta)
+    except ValueError as e:
+        _cli.fail(f"--margin: {e}")
     meta = dict(command="crayon-jax eval-tasks " + " ".join(sys.argv[2:] if argv is None
                                                               else argv),
                 date=datetime.date.today().isoformat(), device=a.device, host=platform.node(),

@@ -409,9 +409,10 @@ def load_records(out_dir: str | Path) -> list[dict]:
         if ("gt_success" not in r or "gt_joint_delta" not in r) and gt.is_file():
             if gt not in gts:
                 g = json.loads(gt.read_text())
-                gts[gt] = (gt_feasible(g).tolist(), g["joint_delta"])
+                gts[gt] = (gt_feasible(g).tolist(), g.get("joint_delta"))
             r.setdefault("gt_success", gts[gt][0])
-            r.setdefault("gt_joint_delta", gts[gt][1])
+            if gts[gt][1] is not None:
+                r.setdefault("gt_joint_delta", gts[gt][1])
         out.append(r)
     return out
 
@@ -453,6 +454,10 @@ def summarize(records: list[dict], count: str = "feasible", margin: float = 0.0,
         if count == "feasible" and "gt_success" in r:
             feasible = np.asarray(r["gt_success"], bool)
             if margin > 0:
+                if "gt_joint_delta" not in r:
+                    raise ValueError(f"margin={margin}: the record of group {r['group']} "
+                                     f"({r['policy']}) holds no GT stage motions; rerun "
+                                     "eval-tasks on a fresh --out")
                 feasible = task_gt.stages_clear(feasible, r["gt_joint_delta"], min_delta,
                                                 margin)
         row["margin"] = margin if count == "feasible" else 0.0
