@@ -71,10 +71,12 @@ def _under(mod: str, prefixes) -> bool:
     return any(mod == p or mod.startswith(p + ".") for p in prefixes)
 
 
-# Modules everything may import: the cross-module pytrees and constants, the camera math, and
-# stdlib/numpy-only leaves (the one did-you-mean, the one atomic writer, config overrides).
+# Modules everything may import: the cross-module pytrees and constants, the camera math, the
+# jax/numpy-only jit-at-padded-sizes helper, and stdlib/numpy-only leaves (the one
+# did-you-mean, the one atomic writer, config overrides).
 FOUNDATION = ("crayon_jax.types", "crayon_jax.constants", "crayon_jax.geometry",
-              "crayon_jax.names", "crayon_jax.fileio", "crayon_jax.overrides")
+              "crayon_jax.padded", "crayon_jax.names", "crayon_jax.fileio",
+              "crayon_jax.overrides")
 
 # (layer, what its reach may contain besides FOUNDATION and itself), STYLE.md §5.
 RULES = {
