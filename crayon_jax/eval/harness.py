@@ -159,7 +159,7 @@ def build_programs(group: Group, presets: tuple[str, ...], backend: str, batch_s
             fn = rollout.make_rollout_fn(scene, proto)
             spec = jax.tree_util.tree_map(
                 lambda x: jax.ShapeDtypeStruct((batch_size, *np.shape(x)[1:]), jnp.asarray(
-                    x).dtype), _pad_host(group.trials, batch_size))
+                    x).dtype), pad_rows(group.trials, batch_size))  # shapes only
             with _TRACE_LOCK:  # tracing patches MJX's collision module-wide (mjx_patch)
                 lowered = fn.jitted.lower(spec)
             compiled = lowered.compile()  # XLA compiles of several groups run in parallel
@@ -172,12 +172,6 @@ def build_programs(group: Group, presets: tuple[str, ...], backend: str, batch_s
         else:
             fns[preset] = native.make_native_rollout_fn(scene, proto)
     return Programs(scene=scene, fns=fns, compile_s=time.perf_counter() - t0)
-
-
-def _pad_host(trials: Trial, size: int) -> Trial:
-    """The first ``size`` trials, padded by repeating the first (shapes only matter)."""
-    idx = np.arange(size) % max(1, np.shape(trials.task_sign)[0])
-    return jax.tree_util.tree_map(lambda x: np.asarray(x)[idx], trials)
 
 
 def run_rollouts(programs: Programs, trials: Trial, batch_size: int) -> dict[str, object]:
