@@ -31,6 +31,13 @@ def pad_rows(tree, size: int):
     return jax.tree_util.tree_map(lambda x: np.asarray(x)[idx], tree)
 
 
+def pad_trials(trials, size: int):
+    """A ``Trial`` batch (host arrays, ``n >= 1`` rows) padded to ``size`` rows by repeating its
+    last trial (``pad_rows``), the padding marked ``valid = False`` so no score counts it."""
+    n = np.shape(trials.task_sign)[0]
+    return pad_rows(trials, size).replace(valid=np.arange(size) < n)
+
+
 def jit_padded(fn: Callable, min_size: int = 8) -> Callable:
     """``fn`` jitted once per padded batch size; called on host batches of any size.
 

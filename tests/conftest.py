@@ -34,7 +34,7 @@ def ci_converted(tmp_path_factory):
 
     out = tmp_path_factory.mktemp("partnet_ci")
     man = convert.convert_dataset(
-        PARTNET, out, convert.ConvertConfig(), ids=CI_IDS, workers=1, progress=False
+        PARTNET, out, convert.ConvertConfig(), ids=CI_IDS, workers=2, progress=False
     )
     return out, man
 

@@ -4,7 +4,8 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from crayon_jax.padded import bucket_size, jit_padded, pad_rows
+from crayon_jax.padded import bucket_size, jit_padded, pad_rows, pad_trials
+from crayon_jax.types import Camera, Pose, Trial
 
 
 def test_bucket_size_hand_worked():
@@ -19,6 +20,20 @@ def test_pad_rows_repeats_the_last_row():
     out = pad_rows(x, 4)
     np.testing.assert_array_equal(out["a"], [[1, 2], [3, 4], [3, 4], [3, 4]])
     np.testing.assert_array_equal(out["b"], [5, 6, 6, 6])
+
+
+def test_pad_trials_marks_the_padding_invalid():
+    v = lambda n, *shape: np.arange(n * int(np.prod(shape)), dtype=np.float32).reshape(n, *shape)
+    t = Trial(object_qpos=v(3, 1), pose=Pose(contact=v(3, 3), up=v(3, 3), forward=v(3, 3),
+                                             move_dir=v(3, 3)),
+              task_sign=np.array([1.0, -1.0, 1.0], np.float32),
+              camera=Camera(K=v(3, 3, 3), world_from_cam=v(3, 4, 4)), valid=np.ones(3, bool))
+    out = pad_trials(t, 5)
+    np.testing.assert_array_equal(out.valid, [True, True, True, False, False])
+    np.testing.assert_array_equal(out.task_sign, [1, -1, 1, 1, 1])
+    np.testing.assert_array_equal(out.pose.contact[3:], [[6, 7, 8], [6, 7, 8]])
+    assert out.camera.world_from_cam.shape == (5, 4, 4)
+    np.testing.assert_array_equal(pad_trials(t, 3).valid, [True] * 3)
 
 
 def test_jit_padded_equals_the_function_and_traces_once_per_size():

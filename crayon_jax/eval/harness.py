@@ -27,7 +27,7 @@ from crayon_jax import constants, geometry
 from crayon_jax.data import generate
 from crayon_jax.eval import policies as pol
 from crayon_jax.eval.trialset import Group
-from crayon_jax.padded import jit_padded, pad_rows
+from crayon_jax.padded import jit_padded, pad_rows, pad_trials
 from crayon_jax.prompts import draw, text
 from crayon_jax.sim import config as sim_config
 from crayon_jax.sim import plan as trial_plan
@@ -185,7 +185,7 @@ def run_rollouts(programs: Programs, trials: Trial, batch_size: int) -> dict[str
                                            trials)
             k = chunk.task_sign.shape[0]
             # padded on the host (repeats of the last trial, valid False): no per-size compile
-            padded = pad_rows(chunk, batch_size).replace(valid=np.arange(batch_size) < k)
+            padded = pad_trials(chunk, batch_size)
             out = fn(jax.tree_util.tree_map(jnp.asarray, padded))  # transfers, dtypes as jit
             parts.append(jax.tree_util.tree_map(lambda x, k=k: np.asarray(x)[:k], out))
         outs[preset] = jax.tree_util.tree_map(lambda *xs: np.concatenate(xs), *parts)

@@ -5,28 +5,17 @@ from __future__ import annotations
 import dataclasses
 
 import jax
-import jax.numpy as jnp
 import numpy as np
 from tqdm import tqdm
 
 from crayon_jax.constants import REASON_ID
 from crayon_jax.eval.metrics import summarize
+from crayon_jax.padded import pad_trials
 from crayon_jax.sim import config, fixtures, native, rollout, samplers
 from crayon_jax.sim.config import resolve_backend  # noqa: F401  (its home; read here by CLIs)
-from crayon_jax.types import Trial
 
 FIXTURE_SCENES = (("cabinet", "drawer_slide"), ("cabinet", "door_hinge"), ("chest", "lid_hinge"))
 _NOT_RUN = ("unparsed", "off_object", "no_depth", "unstable", "not_settled")
-
-
-def pad_trials(trials: Trial, size: int) -> Trial:
-    """Pads a batch to ``size`` by repeating its last trial with ``valid = False``."""
-    n = trials.task_sign.shape[0]
-    if n == size:
-        return trials
-    idx = jnp.concatenate([jnp.arange(n), jnp.full((size - n,), n - 1)])
-    out = jax.tree_util.tree_map(lambda x: x[idx], trials)
-    return out.replace(valid=jnp.arange(size) < n)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -85,7 +74,8 @@ def run_fixture_sweep(
             raise ValueError(f"unknown policy {policy!r}; use gt or random")
         outs = []
         for start in range(0, n_trials, batch_size):
-            chunk = jax.tree_util.tree_map(lambda x, s=start: x[s:s + batch_size], trials)
+            chunk = jax.tree_util.tree_map(lambda x, s=start: np.asarray(x)[s:s + batch_size],
+                                           trials)
             n = chunk.task_sign.shape[0]
             out = fn(pad_trials(chunk, batch_size))
             outs.append(jax.tree_util.tree_map(lambda x, n=n: np.asarray(x)[:n], out))
