@@ -57,11 +57,16 @@ _COMPILES: list[str] = []
 monitoring.register_event_duration_secs_listener(
     lambda name, *_, **__: _COMPILES.append(name)
     if name == "/jax/core/compile/backend_compile_duration" else None)
+# A program the persistent compile cache holds (the suite runs with one: tests/conftest.py) is
+# loaded instead of compiled: it is counted as built all the same.
+monitoring.register_event_listener(
+    lambda name, **__: _COMPILES.append(name)
+    if name == "/jax/compilation_cache/cache_hits" else None)
 
 
 @contextlib.contextmanager
 def count_compiles():
-    """Counts XLA backend compilations inside the block: ``with count_compiles() as n: ...;
-    n()``."""
+    """Counts the XLA programs built inside the block, compiled or loaded from the persistent
+    compile cache: ``with count_compiles() as n: ...; n()``."""
     start = len(_COMPILES)
     yield lambda: len(_COMPILES) - start
