@@ -8,9 +8,9 @@ from pathlib import Path
 os.environ.setdefault("JAX_PLATFORMS", "cpu")
 # JAX's persistent compile cache: the session gets its own empty folder (removed at exit), so
 # nothing from outside the run is read, and a program one test compiled (an MJX trial on a
-# fixture scene, in this process or in an entry point run as a subprocess, which turns the cache
-# on from $CRAYON_JAX_COMPILE_CACHE) is loaded by the next test instead of compiled again.
-# CRAYON_JAX_COMPILE_CACHE=off runs the suite without it.
+# fixture scene) is loaded by the next test instead of compiled again: in this process and in
+# subprocesses (notebook kernels read JAX_COMPILATION_CACHE_DIR, entry points
+# $CRAYON_JAX_COMPILE_CACHE). CRAYON_JAX_COMPILE_CACHE=off runs the suite without it.
 if "CRAYON_JAX_COMPILE_CACHE" not in os.environ:
     import atexit
     import shutil
@@ -19,6 +19,8 @@ if "CRAYON_JAX_COMPILE_CACHE" not in os.environ:
     _XLA_CACHE = tempfile.mkdtemp(prefix="crayon_jax_test_xla_")
     atexit.register(shutil.rmtree, _XLA_CACHE, ignore_errors=True)
     os.environ["CRAYON_JAX_COMPILE_CACHE"] = _XLA_CACHE
+if os.environ["CRAYON_JAX_COMPILE_CACHE"].strip().lower() not in ("", "off", "0"):
+    os.environ.setdefault("JAX_COMPILATION_CACHE_DIR", os.environ["CRAYON_JAX_COMPILE_CACHE"])
 # Offscreen rendering on a CPU machine goes through EGL (Mesa) where it is installed.
 if "MUJOCO_GL" not in os.environ:
     import ctypes.util
@@ -32,10 +34,6 @@ if sys.path[0] != _ROOT:
 
 import pytest  # noqa: E402
 from partnet_ci import CI_IDS, PARTNET  # noqa: E402
-
-from experiments._env import enable_compile_cache  # noqa: E402
-
-enable_compile_cache()  # this process too, from the start (not only after an in-process CLI)
 
 from crayon_jax.data.config import CONFIGS as DATA_CONFIGS  # noqa: E402
 
