@@ -15,7 +15,8 @@
 # SWEEP_SET adds eval flags to sweep (a CPU dry run: SWEEP_SET="--only-ids 7236"), LEVELS its
 # prompt levels (default a,b,c,d), SWEEP_TIMEOUT (s) stops the eval but still packs what it
 # finished (the sweep resumes per scene group when run again; STUDY_TIMEOUT the same for
-# studies, whose records come back as study_records.tar.xz), SHARDS its processes (4),
+# studies, one deadline for all of STUDIES, whose records come back as
+# study_records.tar.xz), SHARDS its processes (4),
 # COMPILE_WORKERS each one's compile threads (3), POLICY_BATCH the VLA rows per call (64),
 # EXTRACT_WORKERS each one's processes reading the drawn prompts for geometric (2).
 # Issue 17's paper_small on one GPU, three calls in one lease (the machine keeps /tmp while
@@ -30,6 +31,15 @@
 # TRAIN_SET="--steps 4 --warmup 1 --set val_samples=4 --set val_every=0 --set max_minutes=0").
 set -uo pipefail
 STEP=${1:?step}
+# The Panda hand meshes must travel with every call that builds scenes (the machine has no
+# network, and a later call's carry does not keep an earlier call's copy).
+case "$STEP" in
+  setup|gputest) ;;
+  *) if ! ls .stage/cache/panda_hand/*.stl >/dev/null 2>&1; then
+       echo "gpu_eval.sh $STEP: .stage/cache/panda_hand/ has no meshes; add .stage/cache to this call's carry" >&2
+       exit 2
+     fi ;;
+esac
 TSET=${TSET:-shared}   # trial-set config (its folder: .trialset_$TSET)
 if [ ! -f /tmp/.crayon_setup_done ]; then
   for f in .gl/*.deb; do dpkg -x "$f" /; done; ldconfig
@@ -109,8 +119,14 @@ case "$STEP" in
     cp /tmp/eval_mjx_small/summary.json "$OUT/small_summary.json"
     cp /tmp/eval_mjx_small/table_strict_clear.md "$OUT/small_table.md" ;;
   studies)  # after sweep: the noise and gripper studies of the same VLA, MJX, into the sweep's folder
+    deadline=$((SECONDS + ${STUDY_TIMEOUT:-0}))  # one budget for all studies (0: none)
     for st in ${STUDIES:-noise gripper}; do
-      timeout "${STUDY_TIMEOUT:-0}" python3 -m experiments.studies "$st" --policy "vla:$CKPT" --trialset "$TSET" \
+      left=0
+      if [ "${STUDY_TIMEOUT:-0}" -gt 0 ]; then
+        left=$((deadline - SECONDS))
+        [ "$left" -gt 10 ] || { echo "== $st: skipped, STUDY_TIMEOUT spent"; continue; }
+      fi
+      timeout "$left" python3 -m experiments.studies "$st" --policy "vla:$CKPT" --trialset "$TSET" \
         --trialset-dir ".trialset_$TSET" --assets /tmp/assets/mjcf_assets --backend mjx \
         --batch ${BATCH:-512} --policy-batch ${POLICY_BATCH:-64} --unseen-first \
         --extract-workers ${EXTRACT_WORKERS:-4} --compile-workers 6 --trialset-workers 14 \

@@ -274,3 +274,82 @@ def auc_rows(rows: list[dict]) -> list[dict]:
         out.append(dict(column=col, n=len(rs), successes=int(y.sum()),
                         auc=auc(np.array([r["loglik"] for r in rs]), y)))
     return out
+
+
+def paired_comparison(records_a: list[dict], records_b: list[dict], preset: str,
+                      common: bool = False) -> list[dict]:
+    """Two sweeps of one trial set compared trial by trial (MJX vs native, two machines).
+
+    Records are matched by (policy, level, scene group); within a group the trials are the
+    same (the trial set fixes them), so every number is paired. Per (policy, level) row present
+    in both, per split and over ``both``:
+
+    - ``a_rate`` / ``b_rate``: success rates; ``agree``: the fraction of trials with the same
+      success; ``a_only`` / ``b_only``: trials succeeding in one sweep only (``b_rate - a_rate
+      = (b_only - a_only) / trials``);
+    - ``same_px``: the same predicted contact pixel; ``same_dirs``: the same three lifted
+      directions within 1e-5 (rotated from the answer by the camera only, so the same
+      answer); ``differ_same_answer``: trials whose success differs although pixel and
+      directions agree (the simulators' share of the disagreement);
+    - ``pose_diff_p50`` / ``pose_diff_max``: the largest |pred_pose a - pred_pose b| entry per
+      trial (m or unit), over trials where it is finite.
+
+    Args:
+      records_a, records_b: ``harness.load_records`` outputs (policy names already mapped
+        onto each other where the same checkpoint was loaded from another path).
+      preset: the scoring preset (``success_<preset>`` in the records).
+      common: only the groups that every shared row finished in both (a sweep cut short), so
+        all rows are over the same trials; otherwise each row over its own shared groups.
+
+    Returns:
+      one dict per (row, split) with the keys above plus ``policy``, ``level``, ``split``,
+      ``groups``, ``trials``.
+
+    Raises:
+      ValueError: a group whose trials (count or views) differ between the two.
+    """
+    def by_row(recs):
+        rows: dict = {}
+        for r in recs:
+            rows.setdefault((str(r["policy"]), str(r["level"])), {})[int(r["group"])] = r
+        return rows
+
+    ra, rb = by_row(records_a), by_row(records_b)
+    key = f"success_{preset}"
+    shared = sorted(set(ra) & set(rb))
+    every = set.intersection(*(set(ra[r]) & set(rb[r]) for r in shared)) if shared else set()
+    out = []
+    for row in shared:
+        groups = sorted(every if common else set(ra[row]) & set(rb[row]))
+        per: dict = {}
+        for g in groups:
+            x, y = ra[row][g], rb[row][g]
+            if int(x["n"]) != int(y["n"]) or not np.array_equal(x["view"], y["view"]):
+                raise ValueError(f"group {g} of {row}: the trials differ between the two "
+                                 "sweeps; compare sweeps of the same trial set")
+            d = per.setdefault(str(x["split"]), dict(sa=[], sb=[], px=[], dirs=[], pose=[]))
+            d["sa"].append(np.asarray(x[key], bool))
+            d["sb"].append(np.asarray(y[key], bool))
+            d["px"].append(np.all(x["pred_px"] == y["pred_px"], axis=-1))
+            pa, pb = np.asarray(x["pred_pose"]), np.asarray(y["pred_pose"])  # [n, 4, 3]
+            diff = np.abs(pa - pb)
+            close = (diff <= 1e-5) | (np.isnan(pa) & np.isnan(pb))
+            d["dirs"].append(close.all(axis=-1)[:, 1:].all(axis=-1))
+            d["pose"].append(np.where(np.isnan(diff), -np.inf, diff)
+                             .max(axis=(1, 2), initial=-np.inf))
+        for split in sorted(per) + ["both"]:
+            parts = list(per.values()) if split == "both" else [per[split]]
+            sa, sb, px, dirs, pose = (np.concatenate([np.concatenate(p[k]) for p in parts])
+                                      for k in ("sa", "sb", "px", "dirs", "pose"))
+            if sa.size == 0:
+                continue
+            finite = pose[np.isfinite(pose)]
+            out.append(dict(
+                policy=row[0], level=row[1], split=split, groups=len(groups), trials=int(sa.size),
+                a_rate=float(sa.mean()), b_rate=float(sb.mean()), agree=float((sa == sb).mean()),
+                a_only=int((sa & ~sb).sum()), b_only=int((sb & ~sa).sum()),
+                same_px=float(px.mean()), same_dirs=float(dirs.mean()),
+                differ_same_answer=int(((sa != sb) & px & dirs).sum()),
+                pose_diff_p50=float(np.median(finite)) if finite.size else None,
+                pose_diff_max=float(finite.max()) if finite.size else None))
+    return out

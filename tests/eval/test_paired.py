@@ -1,0 +1,56 @@
+"""report.paired_comparison against hand-counted outcomes of two sweeps."""
+
+import numpy as np
+import pytest
+
+from crayon_jax.eval import report
+
+
+def _rec(group, split, success, px, dirs, policy="vla:x", contact_dz=0.0):
+    """A record of ``len(success)`` trials; pred_pose [n, 4, 3] = contact, z, y, M."""
+    n = len(success)
+    pose = np.zeros((n, 4, 3), np.float32)
+    pose[:, 0, 2] = contact_dz
+    pose[:, 1:, :] = np.asarray(dirs, np.float32)[:, None, None]
+    return dict(policy=policy, level="d", group=group, split=split, n=n, view=np.arange(n),
+                success_strict_clear=np.asarray(success), pred_px=np.asarray(px, np.float32),
+                pred_pose=pose)
+
+
+def test_counts_by_hand():
+    # group 0 (seen, 4 trials): A = T T F F, B = T F T F -> agree 2, a_only 1, b_only 1;
+    # trial 3's direction answers differ (0.0 vs 0.5), trial 1's pixel differs.
+    a = [_rec(0, "test_seen", [1, 1, 0, 0], [[1, 1], [2, 2], [3, 3], [4, 4]], [0, 0, 0, 0]),
+         _rec(1, "test_unseen", [0, 0], [[5, 5], [6, 6]], [0, 0]),
+         _rec(2, "test_seen", [1], [[7, 7]], [0])]            # only A finished group 2
+    b = [_rec(0, "test_seen", [1, 0, 1, 0], [[1, 1], [9, 9], [3, 3], [4, 4]], [0, 0, 0, 0.5],
+              contact_dz=0.002),
+         _rec(1, "test_unseen", [1, 0], [[5, 5], [6, 6]], [0, 0], contact_dz=0.002)]
+    rows = {r["split"]: r for r in report.paired_comparison(a, b, "strict_clear")}
+    seen, unseen, both = rows["test_seen"], rows["test_unseen"], rows["both"]
+    assert (seen["trials"], seen["a_only"], seen["b_only"], seen["agree"]) == (4, 1, 1, 0.5)
+    assert seen["same_px"] == 0.75 and seen["same_dirs"] == 0.75
+    # differing success at the same answer: trial 2 only (trial 1's pixel differs)
+    assert seen["differ_same_answer"] == 1
+    assert (unseen["a_only"], unseen["b_only"], unseen["differ_same_answer"]) == (0, 1, 1)
+    assert (both["trials"], both["groups"]) == (6, 2)
+    assert both["a_rate"] == pytest.approx(2 / 6) and both["b_rate"] == pytest.approx(3 / 6)
+    assert both["b_rate"] - both["a_rate"] == pytest.approx(
+        (both["b_only"] - both["a_only"]) / both["trials"])
+    assert both["pose_diff_p50"] == pytest.approx(0.002) and both["pose_diff_max"] == 0.5
+
+
+def test_common_groups_and_mismatch():
+    a = [_rec(0, "test_seen", [1], [[1, 1]], [0]), _rec(1, "test_seen", [1], [[1, 1]], [0]),
+         _rec(0, "test_seen", [0], [[1, 1]], [0], policy="geometric")]
+    b = [_rec(0, "test_seen", [1], [[1, 1]], [0]), _rec(1, "test_seen", [0], [[1, 1]], [0]),
+         _rec(0, "test_seen", [0], [[1, 1]], [0], policy="geometric")]
+    per_row = {r["policy"]: r for r in report.paired_comparison(a, b, "strict_clear")
+               if r["split"] == "both"}
+    assert per_row["vla:x"]["trials"] == 2 and per_row["vla:x"]["a_only"] == 1
+    common = {r["policy"]: r for r in report.paired_comparison(a, b, "strict_clear", common=True)
+              if r["split"] == "both"}
+    assert common["vla:x"]["trials"] == 1 and common["vla:x"]["a_only"] == 0  # group 1 dropped
+    b[0]["view"] = np.array([5])
+    with pytest.raises(ValueError, match="group 0"):
+        report.paired_comparison(a, b, "strict_clear")
