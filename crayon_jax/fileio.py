@@ -17,6 +17,16 @@ from pathlib import Path
 
 import numpy as np
 
+CACHE_OFF = ("", "off", "0")  # the settings of a cache folder variable that switch it off
+
+
+def cache_dir_setting(value: str | None) -> str | None:
+    """The folder a cache setting (an environment variable's value) names, or None where the
+    setting is one of ``CACHE_OFF`` (any case, surrounding spaces ignored) or unset."""
+    if value is None or value.strip().lower() in CACHE_OFF:
+        return None
+    return value
+
 
 def _umask() -> int:
     mask = os.umask(0)

@@ -33,9 +33,41 @@ def pad_rows(tree, size: int):
 
 def pad_trials(trials, size: int):
     """A ``Trial`` batch (host arrays, ``n >= 1`` rows) padded to ``size`` rows by repeating its
-    last trial (``pad_rows``), the padding marked ``valid = False`` so no score counts it."""
+    last trial (``pad_rows``), the padding marked ``valid = False`` so no score counts it (real
+    rows keep their own ``valid``). A batch of ``size`` rows is returned as it is."""
     n = np.shape(trials.task_sign)[0]
-    return pad_rows(trials, size).replace(valid=np.arange(size) < n)
+    if n == size:
+        return trials
+    padded = pad_rows(trials, size)
+    return padded.replace(valid=np.asarray(padded.valid, bool) & (np.arange(size) < n))
+
+
+def map_batches(fn: Callable, trials, batch_size: int, on_batch: Callable | None = None):
+    """``fn`` over a ``Trial [N]`` batch in fixed batches of ``batch_size`` (one compile).
+
+    Each batch is cut from the host arrays, padded to ``batch_size`` (``pad_trials``: padding
+    invalid), run, and its output rows cut back; the outputs are concatenated.
+
+    Args:
+      fn: ``fn(Trial [batch_size]) -> pytree`` with batch on axis 0 of every leaf (a rollout
+        program; it may transfer to the device itself).
+      trials: ``Trial [N]``, ``N >= 1``, host or device leaves.
+      batch_size: rows per call.
+      on_batch: called with each batch's real row count after it ran (a progress bar).
+
+    Returns:
+      ``fn``'s output for all ``N`` rows, numpy leaves.
+    """
+    n = np.shape(trials.task_sign)[0]
+    parts = []
+    for s in range(0, n, batch_size):
+        chunk = jax.tree_util.tree_map(lambda x, s=s: np.asarray(x)[s:s + batch_size], trials)
+        k = np.shape(chunk.task_sign)[0]
+        out = fn(pad_trials(chunk, batch_size))
+        parts.append(jax.tree_util.tree_map(lambda x, k=k: np.asarray(x)[:k], out))
+        if on_batch is not None:
+            on_batch(k)
+    return jax.tree_util.tree_map(lambda *xs: np.concatenate(xs), *parts)
 
 
 def jit_padded(fn: Callable, min_size: int = 8) -> Callable:

@@ -28,11 +28,14 @@ def enable_compile_cache(path: str | None = None, min_compile_s: float = 2.0) ->
         ``~/.cache/crayon_jax/xla``. ``""``, ``"off"`` or ``"0"`` leave the cache off.
       min_compile_s: programs that compile faster than this are not stored.
     """
+    from crayon_jax.fileio import cache_dir_setting
+
     if path is None:
         path = os.environ.get(COMPILE_CACHE_ENV)
     if path is None:
         path = str(pathlib.Path.home() / ".cache" / "crayon_jax" / "xla")
-    if path.strip().lower() in ("", "off", "0"):
+    path = cache_dir_setting(path)
+    if path is None:
         return None
     import jax
 

@@ -19,8 +19,6 @@ if "CRAYON_JAX_COMPILE_CACHE" not in os.environ:
     _XLA_CACHE = tempfile.mkdtemp(prefix="crayon_jax_test_xla_")
     atexit.register(shutil.rmtree, _XLA_CACHE, ignore_errors=True)
     os.environ["CRAYON_JAX_COMPILE_CACHE"] = _XLA_CACHE
-if os.environ["CRAYON_JAX_COMPILE_CACHE"].strip().lower() not in ("", "off", "0"):
-    os.environ.setdefault("JAX_COMPILATION_CACHE_DIR", os.environ["CRAYON_JAX_COMPILE_CACHE"])
 # Offscreen rendering on a CPU machine goes through EGL (Mesa) where it is installed.
 if "MUJOCO_GL" not in os.environ:
     import ctypes.util
@@ -31,6 +29,11 @@ if "MUJOCO_GL" not in os.environ:
 _ROOT = str(Path(__file__).resolve().parents[1])
 if sys.path[0] != _ROOT:
     sys.path.insert(0, _ROOT)
+
+from crayon_jax.fileio import cache_dir_setting  # noqa: E402  (numpy only: JAX not yet loaded)
+
+if cache_dir_setting(os.environ["CRAYON_JAX_COMPILE_CACHE"]) is not None:
+    os.environ.setdefault("JAX_COMPILATION_CACHE_DIR", os.environ["CRAYON_JAX_COMPILE_CACHE"])
 
 import pytest  # noqa: E402
 from partnet_ci import CI_IDS, PARTNET  # noqa: E402

@@ -41,3 +41,10 @@ def test_off_leaves_cache_disabled():
     for arg in ("off", "0"):
         out = _run(arg)
         assert "DIR None" in out and "CFG None" in out
+
+
+def test_cache_dir_setting_by_hand():
+    from crayon_jax.fileio import cache_dir_setting
+
+    assert [cache_dir_setting(v) for v in (None, "", " OFF ", "0", "Off")] == [None] * 5
+    assert cache_dir_setting("/tmp/xla") == "/tmp/xla" and cache_dir_setting("00") == "00"

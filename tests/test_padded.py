@@ -4,7 +4,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from crayon_jax.padded import bucket_size, jit_padded, pad_rows, pad_trials
+from crayon_jax.padded import bucket_size, jit_padded, map_batches, pad_rows, pad_trials
 from crayon_jax.types import Camera, Pose, Trial
 
 
@@ -53,3 +53,22 @@ def test_jit_padded_equals_the_function_and_traces_once_per_size():
         np.testing.assert_allclose(out["n"], np.linalg.norm(x, axis=-1), rtol=1e-5)
     assert traces == [8, 16]  # sizes 3-8 share one program, 9-12 the next
     assert g(np.zeros((0, 3), np.float32), np.zeros(0, np.float32))["s"].shape == (0,)
+
+
+def test_map_batches_cuts_pads_and_concatenates():
+    n, calls, done = 7, [], []
+    t = Trial(object_qpos=np.arange(n, dtype=np.float32)[:, None],
+              pose=Pose(*(np.zeros((n, 3), np.float32) for _ in range(4))),
+              task_sign=np.ones(n, np.float32),
+              camera=Camera(K=np.zeros((n, 3, 3)), world_from_cam=np.zeros((n, 4, 4))),
+              valid=np.array([True] * 6 + [False]))
+
+    def fn(batch):  # a program of fixed batch size: records what it was given
+        calls.append((batch.task_sign.shape[0], batch.valid.tolist()))
+        return {"q": batch.object_qpos[:, 0] * 2, "ok": batch.valid}
+
+    out = map_batches(fn, t, 3, on_batch=done.append)
+    np.testing.assert_array_equal(out["q"], np.arange(n) * 2)
+    # the last batch (1 real row, invalid itself) padded with two invalid rows
+    assert calls == [(3, [True] * 3), (3, [True] * 3), (3, [False] * 3)]
+    assert done == [3, 3, 1] and out["ok"].tolist() == [True] * 6 + [False]

@@ -27,7 +27,7 @@ from crayon_jax import constants, geometry
 from crayon_jax.data import generate
 from crayon_jax.eval import policies as pol
 from crayon_jax.eval.trialset import Group
-from crayon_jax.padded import jit_padded, pad_rows, pad_trials
+from crayon_jax.padded import jit_padded, map_batches, pad_rows
 from crayon_jax.prompts import draw, text
 from crayon_jax.sim import config as sim_config
 from crayon_jax.sim import plan as trial_plan
@@ -176,20 +176,11 @@ def build_programs(group: Group, presets: tuple[str, ...], backend: str, batch_s
 
 def run_rollouts(programs: Programs, trials: Trial, batch_size: int) -> dict[str, object]:
     """Runs ``trials [N]`` under each preset in fixed batches; returns preset -> Outcome."""
-    n = trials.task_sign.shape[0]
-    outs = {}
-    for preset, fn in programs.fns.items():
-        parts = []
-        for s in range(0, n, batch_size):
-            chunk = jax.tree_util.tree_map(lambda x, s=s: np.asarray(x)[s:s + batch_size],
-                                           trials)
-            k = chunk.task_sign.shape[0]
-            # padded on the host (repeats of the last trial, valid False): no per-size compile
-            padded = pad_trials(chunk, batch_size)
-            out = fn(jax.tree_util.tree_map(jnp.asarray, padded))  # transfers, dtypes as jit
-            parts.append(jax.tree_util.tree_map(lambda x, k=k: np.asarray(x)[:k], out))
-        outs[preset] = jax.tree_util.tree_map(lambda *xs: np.concatenate(xs), *parts)
-    return outs
+    # padded on the host (repeats of the last trial, valid False): no per-size compile; the
+    # batch goes to the device as jnp arrays (the dtypes the program was jitted for)
+    return {preset: map_batches(lambda t, fn=fn: fn(jax.tree_util.tree_map(jnp.asarray, t)),
+                                trials, batch_size)
+            for preset, fn in programs.fns.items()}
 
 
 def policy_key(seed: int, group_index: int, spec: str, level: str) -> jax.Array:

@@ -10,7 +10,7 @@ from tqdm import tqdm
 
 from crayon_jax.constants import REASON_ID
 from crayon_jax.eval.metrics import summarize
-from crayon_jax.padded import pad_trials
+from crayon_jax.padded import map_batches
 from crayon_jax.sim import config, fixtures, native, rollout, samplers
 from crayon_jax.sim.config import resolve_backend  # noqa: F401  (its home; read here by CLIs)
 
@@ -72,15 +72,7 @@ def run_fixture_sweep(
             trials = samplers.batch(samplers.random_trial, sub, n_trials, sc, fx.collision_geoms)
         else:
             raise ValueError(f"unknown policy {policy!r}; use gt or random")
-        outs = []
-        for start in range(0, n_trials, batch_size):
-            chunk = jax.tree_util.tree_map(lambda x, s=start: np.asarray(x)[s:s + batch_size],
-                                           trials)
-            n = chunk.task_sign.shape[0]
-            out = fn(pad_trials(chunk, batch_size))
-            outs.append(jax.tree_util.tree_map(lambda x, n=n: np.asarray(x)[:n], out))
-            bar.update(n)
-        out = jax.tree_util.tree_map(lambda *xs: np.concatenate(xs), *outs)
+        out = map_batches(fn, trials, batch_size, on_batch=bar.update)
         dropped = None
         if protocol.success.drop_invalid:
             dropped = np.isin(out.reason, [REASON_ID[r] for r in _NOT_RUN])
