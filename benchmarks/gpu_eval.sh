@@ -18,7 +18,9 @@
 # studies, one deadline for all of STUDIES, whose records come back as
 # study_records.tar.xz), SHARDS its processes (4),
 # COMPILE_WORKERS each one's compile threads (3), POLICY_BATCH the VLA rows per call (64),
-# EXTRACT_WORKERS each one's processes reading the drawn prompts for geometric (2).
+# EXTRACT_WORKERS each one's processes reading the drawn prompts for geometric (2),
+# SWEEP_BACKEND the rollouts' engine (mjx; native: the host's cores, no scene compiles, while
+# renders and the VLA stay on the GPU; the folder stays /tmp/eval_mjx).
 # Issue 17's paper_small on one GPU, three calls in one lease (the machine keeps /tmp while
 # calls follow each other within 30 s; each call <= 10 min):
 #   train_small  (carry .whl .gl .stage/cache .stage/assets_train.tar.xz): generates the paper
@@ -98,7 +100,7 @@ case "$STEP" in
       timeout "${SWEEP_TIMEOUT:-0}" python3 -m experiments.eval --trialset "$TSET" \
         --trialset-dir ".trialset_$TSET" --assets /tmp/assets/mjcf_assets --split seen,unseen \
         --policy "oracle,oracle~1,oracle~2,oracle~3,oracle~5,geometric,random$VLA_ALL" \
-        --level "${LEVELS:-a,b,c,d}" --preset strict_clear --backend mjx --batch ${BATCH:-512} \
+        --level "${LEVELS:-a,b,c,d}" --preset strict_clear --backend "${SWEEP_BACKEND:-mjx}" --batch ${BATCH:-512} \
         --policy-batch ${POLICY_BATCH:-64} --extract-workers ${EXTRACT_WORKERS:-2} \
         --unseen-first --shard "$i/$SHARDS" --no-media \
         --auto-scorer .stage/auto_scorer.npz ${SWEEP_SET:-} \

@@ -309,9 +309,16 @@ def build(cfg: TrialSetConfig, out_dir: str | Path, assets_root=None, progress: 
     out_dir = Path(out_dir)
     want = dict(version=TRIALSET_VERSION, config=_config_json(cfg))
     cfg_path = out_dir / "config.json"
-    if cfg_path.is_file() and json.loads(cfg_path.read_text()) != want:
-        raise ValueError(f"{out_dir} holds a trial set of another config ({cfg_path}); use a new "
-                         "--out folder or the same config to resume")
+    have = json.loads(cfg_path.read_text()) if cfg_path.is_file() else want
+    if have != want:
+        old_cfg, new_cfg = have.get("config", {}), want["config"]
+        diff = [f"{k}: {old_cfg.get(k)!r} there, {new_cfg.get(k)!r} asked"
+                for k in sorted(set(old_cfg) | set(new_cfg)) if old_cfg.get(k) != new_cfg.get(k)]
+        if have.get("version") != want["version"]:
+            diff.insert(0, f"version: {have.get('version')!r} there, {want['version']!r} here")
+        raise ValueError(f"{out_dir} holds a trial set of another config ({cfg_path}; "
+                         f"{'; '.join(diff)}); use a new folder or the same settings (e.g. the "
+                         "same --split) to resume")
     backend = sim_config.resolve_backend(cfg.backend)
     # The plan is fixed at the first build (plan.json): objects converted later do not shift
     # group indices, so a resumed or reused trial set is the same set. Nothing is written

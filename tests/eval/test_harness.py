@@ -50,7 +50,7 @@ def test_trialset_is_deterministic_and_resumable(debug_set, tmp_path):
         np.testing.assert_array_equal(again["pose_world"], f["pose_world"])
         np.testing.assert_array_equal(again["object_qpos"], f["object_qpos"])
     # Another config in the same folder is refused.
-    with pytest.raises(ValueError, match="another config"):
+    with pytest.raises(ValueError, match=r"another config .*n_perturb: \d+ there, 3 asked"):
         trialset.build(trialset.get_config("debug", n_perturb=3), root, progress=False)
 
 
