@@ -276,6 +276,23 @@ CONFIGS["cpu_copy_d_more"] = _cpu_variant(
         "seen / 0.76 unseen (RESULTS.md).")
 
 
+# One model for every prompt level (the level study), from the best level-(d) base: the copy
+# head copies the question's numbers at every level (cpu_copy), and cpu_copy_d_more's
+# directions are the best measured; this continues it 1,000 steps on levels a-d mixed, as
+# cpu_mixed continued cpu_np_then_vp.
+CONFIGS["cpu_copy_mixed_more"] = _cpu_variant(
+    "cpu_copy_mixed_more", base="cpu_copy_d_more", init_from="runs/train_cpu_copy_d_more",
+    level="mixed",
+    doc="nice -n 5 python -m experiments.train --config cpu_copy_mixed_more --data runs/data_cpu "
+        "--out runs/train_cpu_copy_mixed_more (after cpu_copy_d_more): 1,000 more steps on "
+        "levels a-d mixed, all params, for the prompt-level study (experiments.studies level). "
+        "Measured 2026-12-24 on cpu-2core from cpu_copy_d_more seed 2 (--set init_from=... "
+        "--set seed=2): 5.9 min; validation at level d z / y / M within 15 deg 66.8 / 33.6 / "
+        "64.5 %, all four 16.0 %; closed loop (large, strict_clear) seen 0.31 / 0.37 / 0.33 / "
+        "0.86 and unseen 0.22 / 0.24 / 0.21 / 0.75 at levels a / b / c / d (RESULTS.md, "
+        "Studies).")
+
+
 # More capacity for the Table 1 base: cpu_copy_d's training-sample accuracy equals its
 # validation accuracy (underfit, not overfit) and 1,000 more steps do not move it
 # (cpu_copy_d_more); this is cpu_copy_d with a ViT twice as wide and one layer deeper.
