@@ -337,7 +337,7 @@ def paired_comparison(records_a: list[dict], records_b: list[dict], preset: str,
             d["dirs"].append(close.all(axis=-1)[:, 1:].all(axis=-1))
             d["pose"].append(np.where(np.isnan(diff), -np.inf, diff)
                              .max(axis=(1, 2), initial=-np.inf))
-        for split in sorted(per) + ["both"]:
+        for split in (sorted(per) + ["both"]) if per else []:  # no shared group: no rows
             parts = list(per.values()) if split == "both" else [per[split]]
             sa, sb, px, dirs, pose = (np.concatenate([np.concatenate(p[k]) for p in parts])
                                       for k in ("sa", "sb", "px", "dirs", "pose"))

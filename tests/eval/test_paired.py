@@ -51,6 +51,9 @@ def test_common_groups_and_mismatch():
     common = {r["policy"]: r for r in report.paired_comparison(a, b, "strict_clear", common=True)
               if r["split"] == "both"}
     assert common["vla:x"]["trials"] == 1 and common["vla:x"]["a_only"] == 0  # group 1 dropped
+    # no group in common for a shared row: that row is left out, not an error
+    assert report.paired_comparison(a[:1], [_rec(3, "test_seen", [1], [[1, 1]], [0])],
+                                    "strict_clear") == []
     b[0]["view"] = np.array([5])
     with pytest.raises(ValueError, match="group 0"):
         report.paired_comparison(a, b, "strict_clear")
