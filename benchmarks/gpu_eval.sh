@@ -20,7 +20,8 @@
 # COMPILE_WORKERS each one's compile threads (3), POLICY_BATCH the VLA rows per call (64),
 # EXTRACT_WORKERS each one's processes reading the drawn prompts for geometric (2),
 # SWEEP_BACKEND the rollouts' engine (mjx; native: the host's cores, no scene compiles, while
-# renders and the VLA stay on the GPU; the folder stays /tmp/eval_mjx).
+# renders and the VLA stay on the GPU; its sweep folder is /tmp/eval_sweep_native, and its
+# tarballs eval_sweep_native*.tar.xz, so it never resumes MJX records).
 # Issue 17's paper_small on one GPU, three calls in one lease (the machine keeps /tmp while
 # calls follow each other within 30 s; each call <= 10 min):
 #   train_small  (carry .whl .gl .stage/cache .stage/assets_train.tar.xz): generates the paper
@@ -96,6 +97,8 @@ case "$STEP" in
     # policies run in parallel instead of under one interpreter lock. Unseen groups first.
     # The trial set must exist (built on the CPU and carried): the shards only read it.
     SHARDS=${SHARDS:-4}
+    SDIR=/tmp/eval_mjx; TAG=eval_mjx
+    [ "${SWEEP_BACKEND:-mjx}" = mjx ] || { SDIR=/tmp/eval_sweep_native; TAG=eval_sweep_native; }
     for i in $(seq 0 $((SHARDS - 1))); do
       timeout "${SWEEP_TIMEOUT:-0}" python3 -m experiments.eval --trialset "$TSET" \
         --trialset-dir ".trialset_$TSET" --assets /tmp/assets/mjcf_assets --split seen,unseen \
@@ -104,14 +107,14 @@ case "$STEP" in
         --policy-batch ${POLICY_BATCH:-64} --extract-workers ${EXTRACT_WORKERS:-2} \
         --unseen-first --shard "$i/$SHARDS" --no-media \
         --auto-scorer .stage/auto_scorer.npz ${SWEEP_SET:-} \
-        --compile-workers ${COMPILE_WORKERS:-3} --out /tmp/eval_mjx 2>&1 | sed -u 's/\r/\n/g' \
-        | grep --line-buffered -v -i "warp\|face_norm\|RuntimeWarning" > "$OUT/sweep_mjx_$i.log" &
+        --compile-workers ${COMPILE_WORKERS:-3} --out "$SDIR" 2>&1 | sed -u 's/\r/\n/g' \
+        | grep --line-buffered -v -i "warp\|face_norm\|RuntimeWarning" > "$OUT/sweep_${SWEEP_BACKEND:-mjx}_$i.log" &
     done
     wait
     # (each shard's log keeps its progress lines; timings.jsonl in the folder has every group)
-    python3 -m experiments.eval_report /tmp/eval_mjx --note "$(nvidia-smi --query-gpu=name \
+    python3 -m experiments.eval_report "$SDIR" --note "$(nvidia-smi --query-gpu=name \
       --format=csv,noheader | head -1), $SHARDS shards" 2>&1 | tail -4 | tee "$OUT/report.log"
-    (cd /tmp/eval_mjx && tar cJf "$OUT/eval_mjx.tar.xz" --exclude='records' . && tar cJf "$OUT/eval_mjx_records.tar.xz" records) ;;
+    (cd "$SDIR" && tar cJf "$OUT/$TAG.tar.xz" --exclude='records' . && tar cJf "$OUT/${TAG}_records.tar.xz" records) ;;
   sweep_small)
     python3 -m experiments.eval --trialset "$TSET" --trialset-dir ".trialset_$TSET" \
       --assets /tmp/assets/mjcf_assets --split seen,unseen \
