@@ -10,7 +10,9 @@
 #   .stage/auto_scorer.npz      optional: the auto-prompt scorer (auto_prompt_eval --save)
 # Usage: bash benchmarks/gpu_eval.sh STEP   with STEP = setup | gputest | trialset | sweep |
 #        sweep_small (oracle, geometric, random, VLA at level d only) | studies (STUDIES="noise
-#        gripper", after sweep) | partnet | native | train_small | adapt_small | eval_small
+#        gripper" or level, losses, auto; SHARDS processes; STUDY_SET adds flags, e.g. the
+#        losses study's --lt DIR --lt-lo DIR --lt-lo-lp DIR) | partnet | native | train_small |
+#        adapt_small | eval_small
 # VLA_DIR=DIR: the VLA that sweep, sweep_small, studies and native judge (default .stage/ckpt);
 # SWEEP_SET adds eval flags to sweep (a CPU dry run: SWEEP_SET="--only-ids 7236"), LEVELS its
 # prompt levels (default a,b,c,d), SWEEP_TIMEOUT (s) stops the eval but still packs what it
@@ -123,24 +125,35 @@ case "$STEP" in
       | grep -v -i "warp\|face_norm\|RuntimeWarning" | tee "$OUT/sweep_small.log"
     cp /tmp/eval_mjx_small/summary.json "$OUT/small_summary.json"
     cp /tmp/eval_mjx_small/table_strict_clear.md "$OUT/small_table.md" ;;
-  studies)  # after sweep: the noise and gripper studies of the same VLA, MJX, into the sweep's folder
+  studies)  # the studies of STUDIES (default "noise gripper") on VLA_DIR, MJX, in SHARDS processes
+    # into the sweep's folder (rows the sweep made are reused); each study's shards sweep their
+    # scene groups, then one --report-only run writes its table from all their records
+    SHARDS=${SHARDS:-4}
     deadline=$((SECONDS + ${STUDY_TIMEOUT:-0}))  # one budget for all studies (0: none)
     for st in ${STUDIES:-noise gripper}; do
       left=0
       if [ "${STUDY_TIMEOUT:-0}" -gt 0 ]; then
-        left=$((deadline - SECONDS))
+        left=$((deadline - SECONDS - 15))  # keeps time for the table and the packing
         [ "$left" -gt 10 ] || { echo "== $st: skipped, STUDY_TIMEOUT spent"; continue; }
       fi
-      timeout "$left" python3 -m experiments.studies "$st" --policy "vla:$CKPT" --trialset "$TSET" \
-        --trialset-dir ".trialset_$TSET" --assets /tmp/assets/mjcf_assets --backend mjx \
-        --batch ${BATCH:-512} --policy-batch ${POLICY_BATCH:-64} --unseen-first \
-        --extract-workers ${EXTRACT_WORKERS:-4} --compile-workers 6 --trialset-workers 14 \
-        --auto-scorer .stage/auto_scorer.npz --out /tmp/eval_mjx --no-progress 2>&1 \
-        | grep -v -i "warp\|face_norm\|RuntimeWarning" | tee "$OUT/study_$st.log"
+      args=("$st" --policy "vla:$CKPT" --trialset "$TSET" --trialset-dir ".trialset_$TSET"
+            --assets /tmp/assets/mjcf_assets --backend mjx --out /tmp/eval_mjx
+            --auto-scorer .stage/auto_scorer.npz ${STUDY_SET:-})
+      for i in $(seq 0 $((SHARDS - 1))); do
+        timeout "$left" python3 -m experiments.studies "${args[@]}" --shard "$i/$SHARDS" \
+          --batch ${BATCH:-512} --policy-batch ${POLICY_BATCH:-64} --unseen-first \
+          --extract-workers ${EXTRACT_WORKERS:-2} --compile-workers ${COMPILE_WORKERS:-3} \
+          --no-progress 2>&1 | grep --line-buffered -v -i "warp\|face_norm\|RuntimeWarning" \
+          > "$OUT/study_${st}_$i.log" &
+      done
+      wait
+      python3 -m experiments.studies "${args[@]}" --report-only 2>&1 \
+        | grep -v -i "warp\|face_norm\|RuntimeWarning" | tee "$OUT/study_$st.log" | tail -30
     done
     cp /tmp/eval_mjx/study_* "$OUT/" 2>/dev/null
     # the records too: a study cut by STUDY_TIMEOUT is tabled here by crayon-jax eval-report
-    (cd /tmp/eval_mjx && tar cJf "$OUT/study_records.tar.xz" records timings.jsonl) ;;
+    (cd /tmp/eval_mjx && tar cJf "$OUT/study_records.tar.xz" $(ls -d records timings.jsonl \
+      suction/records suction/timings.jsonl 2>/dev/null)) ;;
   partnet)  # MJX vs native MuJoCo throughput per object (partnet_speedup_vs_mujoco)
     IDS=${IDS:?ids}
     (cd benchmarks && python3 bench_partnet.py --assets /tmp/assets/mjcf_assets --ids "$IDS" \

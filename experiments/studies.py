@@ -9,6 +9,10 @@ STUDY is ``level`` | ``losses`` | ``noise`` | ``gripper`` | ``auto``. The comman
 writes ``study_<STUDY>.md`` / ``.json`` (rates with Wilson 95 % intervals and trial counts, the
 paper's numbers, and for consecutive rows whether they differ and whether the paper's ordering
 is reproduced) and, for ``level`` and ``noise``, ``study_<STUDY>.png``.
+
+On one host with several processes (the GPU plan), ``--shard I/N`` runs only the scene groups
+with index % N == I (as ``crayon-eval --shard``) and writes no table; when all shards are done,
+``--report-only`` writes the table from the folder's records without sweeping.
 """
 
 from __future__ import annotations
@@ -64,6 +68,10 @@ def parse_args(argv=None) -> argparse.Namespace:
     p.add_argument("--auto-scorer", default="runs/auto_scorer.npz")
     p.add_argument("--only-ids", default="")
     p.add_argument("--out", default="runs/studies", help="sweep folder (shared by studies)")
+    p.add_argument("--shard", default="0/1", help="I/N: sweep only the scene groups with "
+                   "index %% N == I, and write no table (several processes on one host)")
+    p.add_argument("--report-only", action="store_true",
+                   help="write the table from the records in --out, without sweeping")
     p.add_argument("--no-progress", action="store_true")
     return p.parse_args(argv)
 
@@ -80,7 +88,7 @@ def _eval_argv(a, specs: dict[str, set[str]], out: Path, gripper: str) -> list[s
             "--policy-batch", str(a.policy_batch), "--extract-workers", str(a.extract_workers),
             "--compile-workers", str(a.compile_workers), "--trialset-workers",
             str(a.trialset_workers), "--auto-scorer", a.auto_scorer, "--gripper", gripper,
-            "--out", str(out), "--no-media"]
+            "--shard", a.shard, "--out", str(out), "--no-media"]
     if a.trialset_dir:
         argv += ["--trialset-dir", a.trialset_dir]
     if a.only_ids:
@@ -107,12 +115,25 @@ def main(argv=None) -> None:
                             (a.lt or None, a.lt_lo or None, a.lt_lo_lp or None), noise)
     except ValueError as e:
         _fail(str(e))
+    shard, n_shards = crayon_eval.parse_shard(a.shard)
+    if a.report_only and n_shards > 1:
+        _fail(f"--report-only with --shard {a.shard}: the table reads every shard's records; "
+              "drop --shard")
     out = _cli.check_writable(a.out)
     folders = {"finger": out, "suction": out / studies.GRIPPER_SUBDIR}
     todo = studies.sweeps(rows)
     for gripper, specs in todo.items():
+        if a.report_only:
+            if not folders[gripper].is_dir():
+                _fail(f"--report-only: {folders[gripper]} does not exist; run the study "
+                      "(without --report-only) first")
+            continue
         print(f"== {a.study}: {gripper} sweep into {folders[gripper]}", flush=True)
         crayon_eval.main(_eval_argv(a, specs, folders[gripper], gripper))
+    if n_shards > 1:
+        print(f"== {a.study}: shard {shard}/{n_shards} swept; when every shard is done, "
+              "write the table with --report-only (same arguments, no --shard)")
+        return
     records = {g: harness.load_records(folders[g]) for g in todo}
     try:
         table = studies.study_table(rows, records, a.preset)

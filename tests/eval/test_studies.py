@@ -94,5 +94,18 @@ def test_noise_study_command_on_fixtures(debug_trialset, tmp_path, capsys):
 
     code, out, _ = in_process(cmd[3:])
     assert code == 0 and "0 trials run" in out
+    # two shards into a fresh folder write no table; --report-only then tables their records,
+    # which equal the unsharded study's
+    sharded = [*cmd[3:-3], "--out", str(tmp_path / "sharded"), "--no-progress"]
+    for i in (0, 1):
+        code, out, _ = in_process([*sharded, "--shard", f"{i}/2"])
+        assert code == 0 and f"shard {i}/2 swept" in out
+        assert not (tmp_path / "sharded" / "study_noise.json").exists()
+    code, _, err = in_process([*sharded, "--report-only", "--shard", "0/2"])
+    assert code == 2 and "drop --shard" in err
+    assert in_process([*sharded, "--report-only"])[0] == 0
+    got = json.loads((tmp_path / "sharded" / "study_noise.json").read_text())
+    assert [(r["seen"], r["unseen"]) for r in got["rows"]] == [
+        (r["seen"], r["unseen"]) for r in data["rows"]]
     code, _, err = in_process(["levle", "--policy", "geometric"])
     assert code == 2 and "did you mean 'level'" in err
