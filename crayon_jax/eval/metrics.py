@@ -27,6 +27,27 @@ def wilson_interval(successes: int, n: int, z: float = 1.96) -> tuple[float, flo
     return max(0.0, centre - half), min(1.0, centre + half)
 
 
+def sign_test(a_only: int, b_only: int) -> float:
+    """Two-sided exact sign test (McNemar's exact test) of two policies on the same trials.
+
+    Only the discordant trials count: ``a_only`` succeed with A alone, ``b_only`` with B alone.
+    If neither is better each is A's with chance 1/2, and the p-value is the chance of a split
+    at least as uneven as the one seen: ``min(1, 2 * sum_{j <= min(a, b)} C(n, j) / 2^n)``,
+    n = a + b.
+
+    Args:
+      a_only, b_only: counts of discordant trials (>= 0).
+
+    Returns:
+      p in (0, 1]; 1.0 without discordant trials.
+    """
+    n = a_only + b_only
+    if n == 0:
+        return 1.0
+    tail = sum(math.comb(n, j) for j in range(min(a_only, b_only) + 1))
+    return min(1.0, 2 * tail / 2**n)  # exact integers: no overflow for n > 1,000
+
+
 def summarize(success: np.ndarray, reason: np.ndarray, dropped: np.ndarray | None = None
               ) -> dict:
     """Success rate, interval and reason counts of one group of trials.

@@ -10,7 +10,7 @@ from pathlib import Path
 import numpy as np
 
 from crayon_jax.constants import REASONS
-from crayon_jax.eval.metrics import wilson_interval
+from crayon_jax.eval.metrics import sign_test, wilson_interval
 
 # The paper's Table 1 averages (its category columns are icons, not names, so only the AVG
 # columns carry over): success rate over seen / unseen categories, finger and suction grippers.
@@ -286,7 +286,8 @@ def paired_comparison(records_a: list[dict], records_b: list[dict], preset: str,
 
     - ``a_rate`` / ``b_rate``: success rates; ``agree``: the fraction of trials with the same
       success; ``a_only`` / ``b_only``: trials succeeding in one sweep only (``b_rate - a_rate
-      = (b_only - a_only) / trials``);
+      = (b_only - a_only) / trials``); ``sign_p``: the exact sign test of those two counts
+      (``metrics.sign_test``), whether one sweep succeeds more often than chance allows;
     - ``same_px``: the same predicted contact pixel; ``same_dirs``: the same three lifted
       directions within 1e-5 (rotated from the answer by the camera only, so the same
       answer); ``differ_same_answer``: trials whose success differs although pixel and
@@ -348,6 +349,7 @@ def paired_comparison(records_a: list[dict], records_b: list[dict], preset: str,
                 policy=row[0], level=row[1], split=split, groups=len(groups), trials=int(sa.size),
                 a_rate=float(sa.mean()), b_rate=float(sb.mean()), agree=float((sa == sb).mean()),
                 a_only=int((sa & ~sb).sum()), b_only=int((sb & ~sa).sum()),
+                sign_p=sign_test(int((sa & ~sb).sum()), int((sb & ~sa).sum())),
                 same_px=float(px.mean()), same_dirs=float(dirs.mean()),
                 differ_same_answer=int(((sa != sb) & px & dirs).sum()),
                 pose_diff_p50=float(np.median(finite)) if finite.size else None,

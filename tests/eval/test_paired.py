@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from crayon_jax.eval import report
+from crayon_jax.eval import metrics, report
 
 
 def _rec(group, split, success, px, dirs, policy="vla:x", contact_dz=0.0):
@@ -38,6 +38,17 @@ def test_counts_by_hand():
     assert both["b_rate"] - both["a_rate"] == pytest.approx(
         (both["b_only"] - both["a_only"]) / both["trials"])
     assert both["pose_diff_p50"] == pytest.approx(0.002) and both["pose_diff_max"] == 0.5
+    # 1 against 2 discordant trials: 2 * (C(3,0) + C(3,1)) / 2^3 = 1.0
+    assert both["sign_p"] == 1.0 and unseen["sign_p"] == 1.0  # 0 against 1: 2 * 1 / 2 = 1
+
+
+def test_sign_test_by_hand():
+    assert metrics.sign_test(0, 5) == pytest.approx(2 / 32)         # 2 * C(5,0) / 2^5
+    assert metrics.sign_test(4, 1) == pytest.approx(2 * 6 / 32)     # 2 * (1 + 5) / 2^5
+    assert metrics.sign_test(2, 10) == pytest.approx(2 * 79 / 4096)  # 1 + 12 + 66 = 79
+    assert metrics.sign_test(3, 3) == 1.0 and metrics.sign_test(0, 0) == 1.0
+    # n > 1,023 (2^n is no float): 600 against 500 is uneven beyond chance, 550 / 550 is not
+    assert 0 < metrics.sign_test(600, 500) < 0.01 and metrics.sign_test(550, 550) == 1.0
 
 
 def test_common_groups_and_mismatch():
