@@ -1,5 +1,5 @@
 set -u
-cd /work/main
+cd "$(git rev-parse --show-toplevel)"  # a checkout with runs/data_cpu (python -m experiments.gen_data --config cpu)
 PY=.venv/bin/python
 t0=$SECONDS
 $PY -m experiments.train --config cpu_copy_d --data runs/data_cpu --out runs/train_lt_d_s1 --set seed=1 \
