@@ -345,11 +345,11 @@ def paired_comparison(records_a: list[dict], records_b: list[dict], preset: str,
             if sa.size == 0:
                 continue
             finite = pose[np.isfinite(pose)]
+            a_only, b_only = int((sa & ~sb).sum()), int((sb & ~sa).sum())
             out.append(dict(
                 policy=row[0], level=row[1], split=split, groups=len(groups), trials=int(sa.size),
                 a_rate=float(sa.mean()), b_rate=float(sb.mean()), agree=float((sa == sb).mean()),
-                a_only=int((sa & ~sb).sum()), b_only=int((sb & ~sa).sum()),
-                sign_p=sign_test(int((sa & ~sb).sum()), int((sb & ~sa).sum())),
+                a_only=a_only, b_only=b_only, sign_p=sign_test(a_only, b_only),
                 same_px=float(px.mean()), same_dirs=float(dirs.mean()),
                 differ_same_answer=int(((sa != sb) & px & dirs).sum()),
                 pose_diff_p50=float(np.median(finite)) if finite.size else None,
