@@ -53,9 +53,9 @@ if [ ! -f /tmp/.crayon_setup_done ]; then
   touch /tmp/.crayon_setup_done
 fi
 # Converted objects: whichever tarballs this call carried (test splits for eval, the train
-# split for data generation, or the unseen split alone where the carry has no room for both
-# test splits), each unpacked once into /tmp/assets/mjcf_assets.
-for split in test train unseen; do
+# split for data generation, or the seen or unseen test split alone where the carry has no room
+# for both test splits), each unpacked once into /tmp/assets/mjcf_assets.
+for split in test train seen unseen; do
   if [ -f ".stage/assets_$split.tar.xz" ] && [ ! -f "/tmp/.crayon_assets_$split" ]; then
     mkdir -p /tmp/assets && tar xJf ".stage/assets_$split.tar.xz" -C /tmp/assets || exit 1
     touch "/tmp/.crayon_assets_$split"
