@@ -102,6 +102,8 @@ case "$STEP" in
     SHARDS=${SHARDS:-4}
     SDIR=/tmp/eval_mjx; TAG=eval_mjx
     [ "${SWEEP_BACKEND:-mjx}" = mjx ] || { SDIR=/tmp/eval_sweep_native; TAG=eval_sweep_native; }
+    # the shards' logs go into the folder (packed with it): the device returns at most 8 files
+    mkdir -p "$SDIR/logs"
     for i in $(seq 0 $((SHARDS - 1))); do
       timeout "${SWEEP_TIMEOUT:-0}" python3 -m experiments.eval --trialset "$TSET" \
         --trialset-dir ".trialset_$TSET" --assets /tmp/assets/mjcf_assets --split seen,unseen \
@@ -111,10 +113,10 @@ case "$STEP" in
         --unseen-first --shard "$i/$SHARDS" --no-media \
         --auto-scorer .stage/auto_scorer.npz ${SWEEP_SET:-} \
         --compile-workers ${COMPILE_WORKERS:-3} --out "$SDIR" 2>&1 | sed -u 's/\r/\n/g' \
-        | grep --line-buffered -v -i "warp\|face_norm\|RuntimeWarning" > "$OUT/sweep_${SWEEP_BACKEND:-mjx}_$i.log" &
+        | grep --line-buffered -v -i "warp\|face_norm\|RuntimeWarning" > "$SDIR/logs/sweep_${SWEEP_BACKEND:-mjx}_$i.log" &
     done
     wait
-    # (each shard's log keeps its progress lines; timings.jsonl in the folder has every group)
+    # (each shard's log, in $TAG.tar.xz, keeps its progress lines; timings.jsonl has every group)
     python3 -m experiments.eval_report "$SDIR" --note "$(nvidia-smi --query-gpu=name \
       --format=csv,noheader | head -1), $SHARDS shards" 2>&1 | tail -4 | tee "$OUT/report.log"
     (cd "$SDIR" && tar cJf "$OUT/$TAG.tar.xz" --exclude='records' . && tar cJf "$OUT/${TAG}_records.tar.xz" records) ;;
@@ -131,6 +133,9 @@ case "$STEP" in
     # scene groups, then one --report-only run writes its table from all their records
     SHARDS=${SHARDS:-4}
     deadline=$((SECONDS + ${STUDY_TIMEOUT:-0}))  # one budget for all studies (0: none)
+    # the shards' logs and the plots travel in study_records.tar.xz, so that what comes back
+    # stays within the device's 8 files: each study's report log, table and JSON, the tarball
+    mkdir -p /tmp/eval_mjx/logs
     for st in ${STUDIES:-noise gripper}; do
       left=0
       if [ "${STUDY_TIMEOUT:-0}" -gt 0 ]; then
@@ -145,16 +150,16 @@ case "$STEP" in
           --batch ${BATCH:-512} --policy-batch ${POLICY_BATCH:-64} --unseen-first \
           --extract-workers ${EXTRACT_WORKERS:-2} --compile-workers ${COMPILE_WORKERS:-3} \
           --no-progress 2>&1 | grep --line-buffered -v -i "warp\|face_norm\|RuntimeWarning" \
-          > "$OUT/study_${st}_$i.log" &
+          > "/tmp/eval_mjx/logs/study_${st}_$i.log" &
       done
       wait
       python3 -m experiments.studies "${args[@]}" --report-only 2>&1 \
         | grep -v -i "warp\|face_norm\|RuntimeWarning" | tee "$OUT/study_$st.log" | tail -30
     done
-    cp /tmp/eval_mjx/study_* "$OUT/" 2>/dev/null
+    cp /tmp/eval_mjx/study_*.md /tmp/eval_mjx/study_*.json "$OUT/" 2>/dev/null
     # the records too: a study cut by STUDY_TIMEOUT is tabled here by crayon-jax eval-report
     (cd /tmp/eval_mjx && tar cJf "$OUT/study_records.tar.xz" $(ls -d records timings.jsonl \
-      suction/records suction/timings.jsonl 2>/dev/null)) ;;
+      suction/records suction/timings.jsonl logs study_*.png 2>/dev/null)) ;;
   partnet)  # MJX vs native MuJoCo throughput per object (partnet_speedup_vs_mujoco)
     IDS=${IDS:?ids}
     (cd benchmarks && python3 bench_partnet.py --assets /tmp/assets/mjcf_assets --ids "$IDS" \
