@@ -17,8 +17,8 @@
 # SWEEP_SET adds eval flags to sweep (a CPU dry run: SWEEP_SET="--only-ids 7236"), LEVELS its
 # prompt levels (default a,b,c,d), SWEEP_TIMEOUT (s) stops the eval but still packs what it
 # finished (the sweep resumes per scene group when run again; STUDY_TIMEOUT the same for
-# studies, one deadline for all of STUDIES, whose records come back as
-# study_records.tar.xz), SHARDS its processes (4),
+# studies, one deadline for all of STUDIES, whose records, shard logs and plots come back as
+# study_records.tar.xz, the sweep's shard logs in its tarball), SHARDS its processes (4),
 # COMPILE_WORKERS each one's compile threads (3), POLICY_BATCH the VLA rows per call (64),
 # EXTRACT_WORKERS each one's processes reading the drawn prompts for geometric (2),
 # SWEEP_BACKEND the rollouts' engine (mjx; native: the host's cores, no scene compiles, while
