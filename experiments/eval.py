@@ -285,7 +285,14 @@ def main(argv=None) -> None:
             _fail(f"--auto-scorer: {e}")
     if a.batch < 1 or a.policy_batch < 1:
         _fail(f"--batch {a.batch} / --policy-batch {a.policy_batch}: use sizes >= 1")
-    harness.log_timing(out, dict(event="start", shard=a.shard))  # the rate counts from here
+    import jax
+
+    backend = resolve_backend(a.backend)
+    dev = jax.devices()[0]
+    device = dev.device_kind if dev.platform != "cpu" else f"cpu-{os.cpu_count()}core"
+    # the rate counts from here; device and backend name the folder's runs even when a call is
+    # cut before its summary.json (a study's --report-only reads them)
+    harness.log_timing(out, dict(event="start", shard=a.shard, device=device, backend=backend))
     policies = {}
     for spec in specs:
         policies[spec] = pol.make_policy(spec, load_model=load_vla, batch_size=a.policy_batch,
@@ -307,7 +314,6 @@ def main(argv=None) -> None:
     groups = [g for g in groups if g.index % n_shards == shard]
     if a.unseen_first:
         groups = harness.unseen_first(groups)
-    backend = resolve_backend(a.backend)
     stats = harness.run(groups, policies, levels=levels, presets=presets, out_dir=out,
                         assets_root=a.assets, backend=backend, batch_size=a.batch, seed=a.seed,
                         progress=not a.no_progress, policy_levels=policy_levels,
@@ -317,10 +323,6 @@ def main(argv=None) -> None:
     # The tables cover every record of the sweep folder: calls that add policies or levels to
     # the same --out (on the same trial set) extend one table.
     recs = harness.load_records(out)
-    import jax
-
-    dev = jax.devices()[0]
-    device = dev.device_kind if dev.platform != "cpu" else f"cpu-{os.cpu_count()}core"
     write_tables(recs, out, presets, lambda ps: (
         f"Preset `{ps}`, backend {backend}, trial set `{cfg.name}` ({ts_dir}), "
         f"{ts_summary['trials']} trials per (policy, level), device {device}."))

@@ -100,6 +100,20 @@ def _eval_argv(a, specs: dict[str, set[str]], out: Path, gripper: str) -> list[s
     return argv
 
 
+def _run_info(out: Path) -> dict:
+    """Device and backend of a study folder's sweeps: its ``summary.json`` (written when a
+    crayon-eval call finishes), else the latest process start in ``timings.jsonl`` (a call cut
+    by a timeout), else ``{}`` (the table then says ``?``)."""
+    from crayon_jax.eval import harness
+
+    if (out / "summary.json").is_file():
+        return json.loads((out / "summary.json").read_text())
+    path = out / harness.TIMINGS
+    starts = [ln for ln in map(json.loads, path.read_text().splitlines() if path.is_file()
+                               else []) if ln.get("event") == "start" and "device" in ln]
+    return max(starts, key=lambda ln: ln["t"]) if starts else {}
+
+
 def main(argv=None) -> None:
     a = parse_args(argv)
     code = _cli.git_hash(ROOT)  # the code this run imports, read before its sweeps
@@ -140,8 +154,7 @@ def main(argv=None) -> None:
     except KeyError as e:
         _fail(str(e.args[0]))
     comparisons = studies.compare(table)
-    summary = json.loads((out / "summary.json").read_text()) if (
-        out / "summary.json").is_file() else {}
+    summary = _run_info(out)
     command = "python -m experiments.studies " + " ".join(sys.argv[1:] if argv is None
                                                           else argv)
     head = (f"Study `{a.study}`, preset `{a.preset}`, trial set `{a.trialset}`, device "

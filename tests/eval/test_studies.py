@@ -103,7 +103,12 @@ def test_noise_study_command_on_fixtures(debug_trialset, tmp_path, capsys):
         assert not (tmp_path / "sharded" / "study_noise.json").exists()
     code, _, err = in_process([*sharded, "--report-only", "--shard", "0/2"])
     assert code == 2 and "drop --shard" in err
+    # a call cut by a timeout writes no summary.json: the table still names device and
+    # backend, from the shards' start lines in timings.jsonl
+    (tmp_path / "sharded" / "summary.json").unlink()
     assert in_process([*sharded, "--report-only"])[0] == 0
+    head = (tmp_path / "sharded" / "study_noise.md").read_text().splitlines()[0]
+    assert f"device cpu-{os.cpu_count()}core, backend native," in head, head
     got = json.loads((tmp_path / "sharded" / "study_noise.json").read_text())
     assert [(r["seen"], r["unseen"]) for r in got["rows"]] == [
         (r["seen"], r["unseen"]) for r in data["rows"]]
