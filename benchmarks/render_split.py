@@ -1,0 +1,96 @@
+"""Where a sweep group's render time goes: the renderer's set-up against the views (issue 16).
+
+The eval harness renders each scene group with one ``SceneRenderer`` (``harness.render_group``):
+a GL context and the scene's meshes and textures first, then rgb, depth and segmentation per
+view. A sweep's ``timings.jsonl`` has only the sum (``render_s``). This times the two parts
+per group, the scene build apart, on the groups of a trial set.
+
+Usage (from the repository root; MUJOCO_GL=egl as in .ci/run):
+  python benchmarks/render_split.py --trialset-dir .trialset_large --assets mjcf_assets \
+      --groups 8 --out benchmarks/raw/<folder>/render_split.jsonl
+Prints one line per group and the totals; --out writes them as JSON lines (the last line the
+totals) after every group, so a killed run keeps what it timed.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import time
+from pathlib import Path
+
+import numpy as np
+
+
+def time_group(group, assets: str) -> dict:
+    """Seconds of one group: ``scene_s`` (build), ``setup_s`` (SceneRenderer), ``views_s``
+    (every view's rgb, depth and segmentation), ``close_s``, and the per-view median."""
+    from crayon_jax.eval import harness
+    from crayon_jax.sim.render import SceneRenderer
+    from crayon_jax.types import Camera
+
+    t0 = time.perf_counter()
+    scene = harness.scene_of(group, assets)
+    t1 = time.perf_counter()
+    r = SceneRenderer(scene)
+    t2 = time.perf_counter()
+    per_view = []
+    for i in range(group.n):
+        cam = Camera(K=np.asarray(group.trials.camera.K[i]),
+                     world_from_cam=np.asarray(group.trials.camera.world_from_cam[i]))
+        tv = time.perf_counter()
+        r.render_all(np.asarray(group.trials.object_qpos[i]), cam)
+        per_view.append(time.perf_counter() - tv)
+    t3 = time.perf_counter()
+    r.close()
+    t4 = time.perf_counter()
+    return dict(group=group.index, object_id=group.object_id, views=group.n,
+                scene_s=t1 - t0, setup_s=t2 - t1, views_s=t3 - t2, close_s=t4 - t3,
+                view_median_s=float(np.median(per_view)) if per_view else None)
+
+
+def main(argv=None) -> None:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--trialset-dir", required=True, help="a built trial set folder")
+    p.add_argument("--assets", default="mjcf_assets", help="converted objects")
+    p.add_argument("--groups", type=int, default=8, help="time the first N groups with views")
+    p.add_argument("--out", help="JSON lines of the groups and the totals")
+    a = p.parse_args(argv)
+    from crayon_jax.eval import trialset
+
+    try:
+        groups = [g for g in trialset.load(a.trialset_dir) if g.n > 0][:a.groups]
+    except FileNotFoundError as e:
+        raise SystemExit(f"render_split: --trialset-dir: {e}") from None
+    if not Path(a.assets).is_dir():
+        raise SystemExit(f"render_split: --assets {a.assets}: no such folder; convert objects "
+                         "first (crayon-jax convert ../shared/partnet_mobility --out mjcf_assets)")
+    out = Path(a.out) if a.out else None
+    if out:
+        out.parent.mkdir(parents=True, exist_ok=True)
+        out.write_text("")
+    rows = []
+    for g in groups:
+        row = time_group(g, a.assets)
+        rows.append(row)
+        print(json.dumps({k: round(v, 4) if isinstance(v, float) else v
+                          for k, v in row.items()}), flush=True)
+        if out:
+            with open(out, "a") as f:
+                f.write(json.dumps(row) + "\n")
+    keys = ("scene_s", "setup_s", "views_s", "close_s")
+    tot = {k: sum(r[k] for r in rows) for k in keys}
+    views = sum(r["views"] for r in rows)
+    total = dict(totals=True, groups=len(rows), views=views, **tot,
+                 view_s_mean=tot["views_s"] / views if views else None,
+                 setup_share=tot["setup_s"] / (tot["setup_s"] + tot["views_s"])
+                 if rows else None, mujoco_gl=os.environ.get("MUJOCO_GL"))
+    print(json.dumps(total))
+    if out:
+        with open(out, "a") as f:
+            f.write(json.dumps(total) + "\n")
+
+
+if __name__ == "__main__":
+    main()
