@@ -101,8 +101,7 @@ def main():
                    help="SimConfig.mjx_line_contacts (mjx_patch.edge_as_points) on MJX")
     p.add_argument("--out", default="")
     a = p.parse_args()
-    dev = jax.devices()[0]
-    res = dict(device=dev.device_kind if dev.platform != "cpu" else f"cpu-{os.cpu_count()}core",
+    res = dict(device=config.device_name(),
                date=datetime.date.today().isoformat(), cpus=os.cpu_count(),
                jax=jax.__version__, mujoco=mujoco.__version__, rows=[])
     buckets = [int(k) for k in a.hull_buckets.split(",")]

@@ -30,13 +30,6 @@ from crayon_jax.sim import config, fixtures, native, rollout, samplers
 from crayon_jax.sim import plan as trial_plan
 
 
-def _device_name() -> str:
-    dev = jax.devices()[0]
-    if dev.platform == "cpu":
-        return f"cpu-{os.cpu_count()}core"
-    return dev.device_kind
-
-
 def bench_scene(fixture: str, joint: str, batches: list[int], native_n: int, repeats: int,
                 full_pairs: bool = False):
     fx = fixtures.make_fixture(fixture)
@@ -100,7 +93,7 @@ def main():
                    help="pair every object collision geom with every hand proxy")
     a = p.parse_args()
     batches = [int(x) for x in a.batches.split(",")]
-    result = dict(device=_device_name(), date=datetime.date.today().isoformat(),
+    result = dict(device=config.device_name(), date=datetime.date.today().isoformat(),
                   host=platform.node(), cpus=os.cpu_count(), jax=jax.__version__,
                   mujoco=mujoco.__version__, full_pairs=a.full_pairs, scenes=[])
     for item in a.scenes.split(","):

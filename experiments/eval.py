@@ -19,7 +19,6 @@ from __future__ import annotations
 import argparse
 import hashlib
 import json
-import os
 import time
 from pathlib import Path
 
@@ -285,11 +284,8 @@ def main(argv=None) -> None:
             _fail(f"--auto-scorer: {e}")
     if a.batch < 1 or a.policy_batch < 1:
         _fail(f"--batch {a.batch} / --policy-batch {a.policy_batch}: use sizes >= 1")
-    import jax
-
     backend = resolve_backend(a.backend)
-    dev = jax.devices()[0]
-    device = dev.device_kind if dev.platform != "cpu" else f"cpu-{os.cpu_count()}core"
+    device = sim_config.device_name()
     # the rate counts from here; device and backend name the folder's runs even when a call is
     # cut before its summary.json (a study's --report-only reads them)
     harness.log_timing(out, dict(event="start", shard=a.shard, device=device, backend=backend))

@@ -108,9 +108,8 @@ def _run_info(out: Path) -> dict:
 
     if (out / "summary.json").is_file():
         return json.loads((out / "summary.json").read_text())
-    path = out / harness.TIMINGS
-    starts = [ln for ln in map(json.loads, path.read_text().splitlines() if path.is_file()
-                               else []) if ln.get("event") == "start" and "device" in ln]
+    starts = [ln for ln in harness.read_timings(out)
+              if ln.get("event") == "start" and "device" in ln]
     return max(starts, key=lambda ln: ln["t"]) if starts else {}
 
 

@@ -434,7 +434,7 @@ def generate(cfg: DataConfig, out_dir: str | Path, assets_root: str | Path | Non
                         total += record(job, res)
     bar.close()
     summary = summarize(out_dir)
-    summary.update(config=cfg.name, backend=backend, device=_device_name(),
+    summary.update(config=cfg.name, backend=backend, device=sim_config.device_name(),
                    wall_s_this_run=time.perf_counter() - t_start, failed_jobs=failures)
     write_json_atomic(out_dir / "summary.json", summary)
     return summary
@@ -467,8 +467,3 @@ def _init_worker(backend: str) -> None:
         jax.config.update("jax_platforms", "cpu")
     else:
         os.environ["XLA_PYTHON_CLIENT_PREALLOCATE"] = "false"
-
-
-def _device_name() -> str:
-    d = jax.devices()[0]
-    return d.device_kind if d.platform != "cpu" else f"cpu-{os.cpu_count()}core"

@@ -24,6 +24,17 @@ def resolve_backend(backend: str) -> str:
     return backend
 
 
+def device_name() -> str:
+    """The device results are recorded under: the accelerator's kind (``NVIDIA H200``), else
+    ``cpu-<cores>core``."""
+    import os
+
+    import jax
+
+    d = jax.devices()[0]
+    return d.device_kind if d.platform != "cpu" else f"cpu-{os.cpu_count()}core"
+
+
 @dataclasses.dataclass(frozen=True)
 class SimConfig:
     """Trial timing and solver settings.
