@@ -118,6 +118,12 @@ CONFIGS = {
         doc="The GPU sweep's set: every converted shared object of test_seen + test_unseen, "
             "48 views per joint (3x `shared`, other seeds); ~40 min on 2 CPU cores with "
             "--trialset-workers 2, a few minutes with 14."),
+    "unseen_xl": TrialSetConfig(
+        name="unseen_xl", splits=("test_unseen",), views_per_scene=96, rounds=2, seed=8765,
+        doc="Unseen categories only, 4x the views of `large` (two scales per joint, 96 views "
+            "each, other seeds), so an unseen rate is known to about +-4 points instead of "
+            "+-9: `crayon-eval --trialset unseen_xl --trialset-dir .trialset_unseen_xl "
+            "--split unseen --policy oracle --level d --backend native --trialset-workers 2`."),
 }
 
 
