@@ -180,11 +180,20 @@ def classify_pixels(rgb: np.ndarray, tol: int = 24, unknown_saturation: int = 15
       ``[H, W]`` int8: index into ``ELEMENTS`` (0 blue, 1 red, 2 green, 3 yellow),
       ``BACKGROUND`` (-1) or ``UNKNOWN`` (4).
     """
-    x = rgb.astype(np.int16)
-    dist = np.abs(x[:, :, None, :] - _PALETTE[None, None]).max(-1)  # [H, W, 4] Chebyshev
-    best = dist.argmin(-1)
-    cls = np.where(dist.min(-1) <= tol, best, BACKGROUND).astype(np.int8)
-    spread = x.max(-1) - x.min(-1)
+    x = np.moveaxis(rgb, -1, 0).astype(np.int16)  # [3, H, W]: whole planes, no 3-long axes
+    best = np.zeros(x.shape[1:], np.int8)
+    least = None
+    for e, col in enumerate(_PALETTE):
+        dist = np.abs(x[0] - col[0])  # Chebyshev distance to the colour, [H, W]
+        for c in (1, 2):
+            np.maximum(dist, np.abs(x[c] - col[c]), out=dist)
+        if least is None:
+            least = dist
+        else:
+            best[dist < least] = e  # strictly nearer: ties keep the first colour (argmin)
+            np.minimum(least, dist, out=least)
+    cls = np.where(least <= tol, best, np.int8(BACKGROUND))
+    spread = np.maximum(np.maximum(x[0], x[1]), x[2]) - np.minimum(np.minimum(x[0], x[1]), x[2])
     cls[(cls == BACKGROUND) & (spread >= unknown_saturation)] = UNKNOWN
     return cls
 
@@ -299,77 +308,172 @@ def _sigmoid(x):
     return 0.5 * (1.0 + np.tanh(0.5 * x))
 
 
-def _stroke_loss(theta: np.ndarray, contact: np.ndarray, vis: np.ndarray, bg: np.ndarray,
-                 width: float, soft: float):
-    """Soft disagreement between a straight stroke model and the observed pixels.
+def _sigmoid_screen(x):
+    """``_sigmoid`` in float32 through ``exp`` (SIMD on the host: about 7x cheaper than
+    float64 ``tanh``), for ``_screened_argmin`` only; ``x`` (float64) is clipped to +-40,
+    which moves the value by < 5e-18.
 
-    The model is the flat-ended rectangle ``width`` wide from the contact along ``theta``
-    (``(drow, dcol) = (cos, sin)``), its start and end taken from the visible pixels inside it.
-    A visible pixel outside the model costs ``1 - m``, a background pixel inside costs ``m``,
-    where ``m`` is a sigmoid membership with edge softness ``soft``; pixels of other crayons
-    cost nothing (they may hide this stroke or lie under it). The soft edge puts the optimum in
-    the middle of the range of directions that explain the pixels equally well.
+    Error against ``_sigmoid``: rounding ``x`` to float32 moves the value by at most
+    ``max |x sigmoid'(x)| 2^-24 = 1.4e-8``, float32 ``exp`` (<= 3 ulp) by 9e-8, ``1 + e`` and
+    the reciprocal by 6e-8 each: < 2.3e-7 in all.
+    """
+    return 1.0 / (1.0 + np.exp(-np.clip(x, -40.0, 40.0).astype(np.float32)))
+
+
+# A (width, direction) whose screened loss is within this many times its pixel count of the
+# least screened loss gets its exact loss. The screen's error is at most 3 * 2.3e-7 (the three
+# sigmoids) + 2.4e-7 (float32 products and 1 - m) < 1e-6 a pixel (its sums are float64), so
+# the exact winner (screened within 2e-6 a pixel of the least) is always among them.
+_SCREEN_TOL_PER_PX = 1e-5
+_CHUNK_ELEMENTS = 1 << 20  # (contact, width, direction, pixel) elements per screened chunk
+
+
+def _membership(a, ax, start, end, half, k, sigmoid=_sigmoid):
+    """Soft membership of pixels in flat-ended strokes (see ``_stroke_loss``).
 
     Args:
-      theta: ``[T]`` directions (rad).
-      contact: ``[2]`` (row, col).
-      vis: ``[V, 2]`` pixel centres of this stroke's colour.
-      bg: ``[B, 2]`` background pixel centres near the stroke.
-      width: stroke width (px).
+      a, ax: ``[..., P]`` along-stroke coordinate and absolute across-stroke coordinate.
+      start, end: ``[...]`` stroke start and end along it; half: ``[...]`` half widths
+        (each broadcast against ``a[..., 0]``).
+      k: edge sharpness (1 / soft px); sigmoid: ``_sigmoid`` or ``_sigmoid_screen``.
 
     Returns:
-      loss ``[T]``, length ``[T]`` (contact to end), inliers ``[T]`` (visible pixels inside).
+      ``[..., P]`` membership in (0, 1).
     """
-    u = np.stack([np.cos(theta), np.sin(theta)], -1)  # [T, 2]
-    dv = vis - contact
-    a_v = u @ dv.T  # [T, V]
-    x_v = (u[:, 1:2] * -dv[:, 0] + u[:, 0:1] * dv[:, 1])
-    half = width / 2.0
-    in_strip = np.abs(x_v) <= half
+    return (sigmoid(k * (half[..., None] - ax)) * sigmoid(k * (a - start[..., None]))
+            * sigmoid(k * (end[..., None] - a)))
+
+
+def _stroke_frames(theta: np.ndarray, contacts: np.ndarray, pts: np.ndarray):
+    """Pixel coordinates in the frames of strokes from each contact.
+
+    Args:
+      theta: ``[C, T]`` directions (rad), ``(drow, dcol) = (cos, sin)``.
+      contacts: ``[C, 2]`` (row, col).
+      pts: ``[P, 2]`` pixel centres.
+
+    Returns:
+      a ``[C, T, P]`` along the stroke, x ``[C, T, P]`` across it (+90 degrees). ``a`` is one
+      ``[T, 2] @ [2, P]`` product per contact: its last bits depend on the product's shape.
+    """
+    u = np.stack([np.cos(theta), np.sin(theta)], -1)  # [C, T, 2]
+    d = pts[None] - contacts[:, None]  # [C, P, 2]
+    a = np.stack([u[c] @ d[c].T for c in range(len(contacts))]).reshape(
+        theta.shape + (len(pts),))
+    x = u[..., 1:2] * -d[:, None, :, 0] + u[..., 0:1] * d[:, None, :, 1]
+    return a, x
+
+
+def _stroke_loss(a_v, x_v, a_b, x_b, half, k, sigmoid=_sigmoid, inliers=True):
+    """Soft disagreement between straight stroke models and the observed pixels.
+
+    The model is the flat-ended rectangle ``2 half`` wide from the contact along the
+    direction, its start and end taken from the visible pixels inside it. A visible pixel
+    outside the model costs ``1 - m``, a background pixel inside costs ``m``, where ``m`` is a
+    sigmoid membership with edge softness ``1 / k``; pixels of other crayons cost nothing (they
+    may hide this stroke or lie under it). The soft edge puts the optimum in the middle of the
+    range of directions that explain the pixels equally well.
+
+    Args:
+      a_v, x_v: ``[..., V]`` frame coordinates (``_stroke_frames``) of this stroke's visible
+        pixels; a_b, x_b: ``[..., B]`` of the background pixels near it.
+      half: ``[...]`` half widths (px, broadcast against ``a_v[..., 0]``).
+      k: 1 / edge softness (px).
+      sigmoid: ``_sigmoid`` (the loss) or ``_sigmoid_screen`` (``_screened_argmin``).
+      inliers: count the inliers (else None is returned for them).
+
+    Returns:
+      loss ``[...]`` (float64), end ``[...]`` (contact to end), inliers ``[...]`` (visible
+      pixels inside).
+    """
+    ax_v = np.abs(x_v)
+    in_strip = ax_v <= half[..., None]
     big = 1e9
     end = np.where(in_strip, a_v, -big).max(-1) + 0.5
     start = np.maximum(np.where(in_strip, a_v, big).min(-1) - 0.5, 0.0)
     end = np.maximum(end, start)
-    k = 1.0 / soft
-
-    def member(a, x):
-        return (_sigmoid(k * (half - np.abs(x))) * _sigmoid(k * (a - start[:, None]))
-                * _sigmoid(k * (end[:, None] - a)))
-
-    loss = (1.0 - member(a_v, x_v)).sum(-1)
-    if len(bg):
-        db = bg - contact
-        a_b = u @ db.T
-        x_b = (u[:, 1:2] * -db[:, 0] + u[:, 0:1] * db[:, 1])
-        loss = loss + member(a_b, x_b).sum(-1)
-    inl = (in_strip & (a_v >= start[:, None] - 0.5) & (a_v <= end[:, None])).sum(-1)
+    loss = (1.0 - _membership(a_v, ax_v, start, end, half, k, sigmoid)).sum(-1, np.float64)
+    if a_b.shape[-1]:
+        loss = loss + _membership(a_b, np.abs(x_b), start, end, half, k, sigmoid).sum(
+            -1, np.float64)
+    if not inliers:
+        return loss, end, None
+    inl = (in_strip & (a_v >= start[..., None] - 0.5) & (a_v <= end[..., None])).sum(-1)
     return loss, end, inl
 
 
-def _fit_stroke(contact, vis, bg, cfg: ExtractConfig, theta0=None, span_deg=2.0,
-                step_deg=0.1, widths=None):
-    """Best (loss, direction, width, length, inliers) of one stroke through ``contact``.
+def _screened_argmin(theta, contacts, vis, bg, widths, prior, k):
+    """Per contact, the (width, direction) of least stroke loss plus width prior, exactly as a
+    loop over widths (first least loss wins, then the first width) over ``_stroke_loss``.
+
+    Every (width, direction) is scored with ``_sigmoid_screen``; only those within
+    ``_SCREEN_TOL_PER_PX`` a pixel of the least score get the exact loss, so the winner and its
+    loss are those of the exact loss over all of them.
+
+    Args:
+      theta: ``[C, T]`` directions; contacts: ``[C, 2]``; vis: ``[V, 2]``; bg: ``[B, 2]``.
+      widths, prior: ``[W]`` stroke widths and the loss added to each.
+      k: 1 / edge softness.
+
+    Returns:
+      loss, width index, direction index, end, inliers: ``[C]`` each.
+    """
+    n_c, n_t = theta.shape
+    half = np.asarray(widths, np.float64) / 2.0
+    tol = _SCREEN_TOL_PER_PX * (len(vis) + len(bg) + 1)
+    out = np.zeros((5, n_c))
+    chunk = max(1, _CHUNK_ELEMENTS // (len(half) * n_t * (len(vis) + len(bg) + 1)))
+    for lo in range(0, n_c, chunk):
+        sl = slice(lo, lo + chunk)
+        a_v, x_v = _stroke_frames(theta[sl], contacts[sl], vis)
+        a_b, x_b = _stroke_frames(theta[sl], contacts[sl], bg)
+        wide = (slice(None), None)  # [c, T, P] -> [c, 1, T, P] against half [W, 1]
+        score, _, _ = _stroke_loss(a_v[wide], x_v[wide], a_b[wide], x_b[wide], half[:, None],
+                                   k, _sigmoid_screen, inliers=False)
+        score = score + prior[:, None]  # [c, W, T]
+        flat = score.reshape(len(score), -1)
+        ci, wt = np.nonzero(flat <= flat.min(-1, keepdims=True) + tol)
+        wi, ti = np.divmod(wt, n_t)
+        loss, end, inl = _stroke_loss(a_v[ci, ti], x_v[ci, ti], a_b[ci, ti], x_b[ci, ti],
+                                      half[wi], k)
+        loss = loss + prior[wi]
+        for c in range(len(score)):
+            rows = np.nonzero(ci == c)[0]  # in (width, direction) order
+            j = rows[np.argmin(loss[rows])]
+            out[:, lo + c] = loss[j], wi[j], ti[j], end[j], inl[j]
+    return out[0], out[1].astype(int), out[2].astype(int), out[3], out[4].astype(int)
+
+
+def _fit_strokes(contacts, vis, bg, cfg: ExtractConfig, theta0=None, span_deg=2.0,
+                 step_deg=0.1, widths=None):
+    """Best (loss, direction, width, length, inliers) of one stroke through each contact.
 
     Without ``theta0`` a 1-degree scan of the full circle (protocol width) picks the start;
-    then directions within ``span_deg`` of it at ``step_deg`` are tried for each width.
+    then directions within ``span_deg`` of it at ``step_deg`` are tried for each width (a
+    width other than the protocol's must explain enough extra pixels to be chosen:
+    ``width_prior`` a pixel of width).
+
+    Args:
+      contacts: ``[C, 2]``; vis: ``[V, 2]`` visible pixel centres; bg: ``[B, 2]`` background
+        pixel centres near the stroke; theta0: ``[C]`` start directions or None.
+
+    Returns:
+      C tuples ``(loss, theta, width, length, inliers)`` of Python numbers.
     """
-    soft = cfg.soft_px
+    k = 1.0 / cfg.soft_px
     widths = cfg.widths if widths is None else widths
+    n_c = len(contacts)
     if theta0 is None:
-        theta = np.deg2rad(np.arange(0.0, 360.0, 1.0))
-        loss, _, _ = _stroke_loss(theta, contact, vis, bg, constants.STROKE_WIDTH_PX, soft)
-        theta0 = theta[int(np.argmin(loss))]
+        theta = np.broadcast_to(np.deg2rad(np.arange(0.0, 360.0, 1.0)), (n_c, 360))
+        p5 = np.array([float(constants.STROKE_WIDTH_PX)])
+        _, _, ti, _, _ = _screened_argmin(theta, contacts, vis, bg, p5, np.zeros(1), k)
+        theta0 = theta[0, ti]
     span, step = np.deg2rad(span_deg), np.deg2rad(step_deg)
-    fine = theta0 + np.arange(-span, span + step / 2, step)
-    best = None
-    for wd in widths:
-        loss, end, inl = _stroke_loss(fine, contact, vis, bg, wd, soft)
-        # A width other than the protocol's must explain enough extra pixels to be chosen.
-        loss = loss + cfg.width_prior * abs(wd - constants.STROKE_WIDTH_PX)
-        i = int(np.argmin(loss))
-        if best is None or loss[i] < best[0]:
-            best = (float(loss[i]), float(fine[i]), float(wd), float(end[i]), int(inl[i]))
-    return best
+    fine = np.asarray(theta0, np.float64)[:, None] + np.arange(-span, span + step / 2, step)
+    prior = np.array([cfg.width_prior * abs(wd - constants.STROKE_WIDTH_PX) for wd in widths])
+    loss, wi, ti, end, inl = _screened_argmin(fine, contacts, vis, bg, widths, prior, k)
+    return [(float(loss[c]), float(fine[c, ti[c]]), float(widths[wi[c]]), float(end[c]),
+             int(inl[c])) for c in range(n_c)]
 
 
 def _refine_contact(centres: np.ndarray, strokes: dict, cfg: ExtractConfig):
@@ -377,34 +481,40 @@ def _refine_contact(centres: np.ndarray, strokes: dict, cfg: ExtractConfig):
 
     Stage 1 scores each candidate pixel centre with freshly fitted strokes; stage 2 searches a
     5x5 sub-pixel grid of the best three pixels (the protocol dot is centred on the pixel that
-    contains the contact, so the contact lies in that pixel).
+    contains the contact, so the contact lies in that pixel). Each stage fits every stroke at
+    all its contacts at once (``_fit_strokes``).
 
     Args:
       centres: ``[C, 2]`` candidate pixel centres.
       strokes: name -> (visible ``[V, 2]``, background ``[B, 2]``).
 
     Returns:
-      (contact ``[2]``, {name: fit}) with fits as returned by ``_fit_stroke``.
+      (contact ``[2]``, {name: fit}) with fits as returned by ``_fit_strokes``.
     """
-    def total(c, init=None, span=2.0, step=0.5, widths=None):
-        fits = {n: _fit_stroke(c, v, b, cfg, None if init is None else init[n][1], span, step,
-                               widths) for n, (v, b) in strokes.items()}
-        return sum(f[0] for f in fits.values()), fits
+    def totals(cs, init=None, span=2.0, step=0.5, widths=None):
+        """Summed loss ``[len(cs)]`` and {name: fits} at contacts ``cs [N, 2]``; ``init`` gives
+        each contact's start directions ({name: fits})."""
+        fits = {n: _fit_strokes(cs, v, b, cfg, None if init is None else
+                                np.array([f[1] for f in init[n]]), span, step, widths)
+                for n, (v, b) in strokes.items()}
+        tot = [sum(fits[n][i][0] for n in fits) for i in range(len(cs))]
+        return tot, fits
 
     p5 = (constants.STROKE_WIDTH_PX,)
-    stage1 = sorted(((total(c, widths=p5), i) for i, c in enumerate(centres)),
-                    key=lambda t: t[0][0])[:3]
+    tot1, fits1 = totals(centres, widths=p5)
+    keep = sorted(range(len(centres)), key=lambda i: tot1[i])[:3]  # stable: first of ties
     sub = (np.arange(5) + 0.5) / 5.0 - 0.5
     grid = np.stack(np.meshgrid(sub, sub, indexing="ij"), -1).reshape(-1, 2)
-    best = None
-    for (_, fits), i in stage1:
-        for g in grid:
-            c = centres[i] + g
-            tot, f = total(c, fits, span=3.0, step=0.25, widths=p5)
-            if best is None or tot < best[0] - 1e-9:
-                best = (tot, c, f)
-    _, c, f = best
-    return c, total(c, f, span=1.5, step=0.1)[1]
+    cs = np.concatenate([centres[i] + grid for i in keep])  # [3 * 25, 2]
+    init = {n: [f[i] for i in keep for _ in grid] for n, f in fits1.items()}
+    tot2, fits2 = totals(cs, init, span=3.0, step=0.25, widths=p5)
+    best = 0
+    for j in range(1, len(cs)):
+        if tot2[j] < tot2[best] - 1e-9:
+            best = j
+    c = cs[best]
+    _, fits = totals(c[None], {n: [f[best]] for n, f in fits2.items()}, span=1.5, step=0.1)
+    return c, {n: f[0] for n, f in fits.items()}
 
 
 def _forbidden_near(cls: np.ndarray, vis: np.ndarray, k: int, protocol_order: bool,
