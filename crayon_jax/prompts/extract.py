@@ -310,22 +310,25 @@ def _sigmoid(x):
 
 def _sigmoid_screen(x):
     """``_sigmoid`` in float32 through ``exp`` (SIMD on the host: about 7x cheaper than
-    float64 ``tanh``), for ``_screened_argmin`` only; ``x`` (float64) is clipped to +-40,
-    which moves the value by < 5e-18.
+    float64 ``tanh``), for ``_screened_argmin`` only.
 
-    Error against ``_sigmoid``: rounding ``x`` to float32 moves the value by at most
+    Error against ``_sigmoid``: rounding ``x`` (float64) to float32 moves the value by at most
     ``max |x sigmoid'(x)| 2^-24 = 1.4e-8``, float32 ``exp`` (<= 3 ulp) by 9e-8, ``1 + e`` and
-    the reciprocal by 6e-8 each: < 2.3e-7 in all.
+    the reciprocal by 6e-8 each, the clip to +-25 (which keeps products of three memberships
+    out of float32's subnormal range, two orders of magnitude slower) by 1.4e-11: < 2.3e-7.
     """
-    return 1.0 / (1.0 + np.exp(-np.clip(x, -40.0, 40.0).astype(np.float32)))
+    z = np.negative(x, dtype=np.float32)
+    np.clip(z, -25.0, 25.0, out=z)
+    np.exp(z, out=z)
+    z += 1.0
+    return np.reciprocal(z, out=z)
 
 
-# A (width, direction) whose screened loss is within this many times its pixel count of the
-# least screened loss gets its exact loss. The screen's error is at most 3 * 2.3e-7 (the three
-# sigmoids) + 2.4e-7 (float32 products and 1 - m) < 1e-6 a pixel (its sums are float64), so
-# the exact winner (screened within 2e-6 a pixel of the least) is always among them.
-_SCREEN_TOL_PER_PX = 1e-5
-_CHUNK_ELEMENTS = 1 << 20  # (contact, width, direction, pixel) elements per screened chunk
+# Bound on |screened - exact| stroke loss per pixel: the screen's error is at most
+# 3 * 2.3e-7 (the three sigmoids) + 1.8e-7 (float32 products and 1 - m) < 1e-6 a pixel (its
+# sums are float64); this allows five times that.
+_SCREEN_ERR_PER_PX = 5e-6
+_CHUNK_ELEMENTS = 1 << 16  # (contact, width, direction, pixel) elements per screened chunk
 
 
 def _membership(a, ax, start, end, half, k, sigmoid=_sigmoid):
@@ -357,10 +360,14 @@ def _stroke_frames(theta: np.ndarray, contacts: np.ndarray, pts: np.ndarray):
       ``[T, 2] @ [2, P]`` product per contact: its last bits depend on the product's shape.
     """
     u = np.stack([np.cos(theta), np.sin(theta)], -1)  # [C, T, 2]
-    d = pts[None] - contacts[:, None]  # [C, P, 2]
-    a = np.stack([u[c] @ d[c].T for c in range(len(contacts))]).reshape(
-        theta.shape + (len(pts),))
-    x = u[..., 1:2] * -d[:, None, :, 0] + u[..., 0:1] * d[:, None, :, 1]
+    d0 = pts[:, 0] - contacts[:, 0:1]  # [C, P]
+    d1 = pts[:, 1] - contacts[:, 1:2]
+    d = np.stack([d0, d1], -1)  # [C, P, 2]
+    a = np.empty(theta.shape + (len(pts),))
+    for c in range(len(contacts)):
+        np.matmul(u[c], d[c].T, out=a[c])
+    x = u[..., 1:2] * -d0[:, None]
+    x += u[..., 0:1] * d1[:, None]
     return a, x
 
 
@@ -402,13 +409,43 @@ def _stroke_loss(a_v, x_v, a_b, x_b, half, k, sigmoid=_sigmoid, inliers=True):
     return loss, end, inl
 
 
-def _screened_argmin(theta, contacts, vis, bg, widths, prior, k):
-    """Per contact, the (width, direction) of least stroke loss plus width prior, exactly as a
-    loop over widths (first least loss wins, then the first width) over ``_stroke_loss``.
+def _screen(theta, contacts, vis, bg, half, prior, k):
+    """Screened stroke loss (``_sigmoid_screen``) plus width prior of every (width, direction).
 
-    Every (width, direction) is scored with ``_sigmoid_screen``; only those within
-    ``_SCREEN_TOL_PER_PX`` a pixel of the least score get the exact loss, so the winner and its
-    loss are those of the exact loss over all of them.
+    Args:
+      theta: ``[C, T]`` directions; contacts: ``[C, 2]``; vis: ``[V, 2]``; bg: ``[B, 2]``.
+      half, prior: ``[W]`` half widths and the loss added to each.
+      k: 1 / edge softness.
+
+    Returns:
+      ``[C, W, T]`` float64, within ``_SCREEN_ERR_PER_PX * (V + B)`` of the exact loss plus
+      prior. Computed in chunks of about ``_CHUNK_ELEMENTS`` (contact, width, direction, pixel)
+      elements, which keeps the temporaries in the CPU cache.
+    """
+    n_c, n_t = theta.shape
+    per_dir = len(half) * (len(vis) + len(bg) + 1)
+    step_t = max(1, min(n_t, _CHUNK_ELEMENTS // per_dir))
+    step_c = max(1, _CHUNK_ELEMENTS // (per_dir * step_t))
+    wide = (slice(None), None)  # [c, t, P] -> [c, 1, t, P] against half [W, 1]
+    score = np.empty((n_c, len(half), n_t))
+    for c0 in range(0, n_c, step_c):
+        for t0 in range(0, n_t, step_t):
+            cs, ts = slice(c0, c0 + step_c), slice(t0, t0 + step_t)
+            a_v, x_v = _stroke_frames(theta[cs, ts], contacts[cs], vis)
+            a_b, x_b = _stroke_frames(theta[cs, ts], contacts[cs], bg)
+            score[cs, :, ts], _, _ = _stroke_loss(a_v[wide], x_v[wide], a_b[wide], x_b[wide],
+                                                  half[:, None], k, _sigmoid_screen,
+                                                  inliers=False)
+    return score + prior[:, None]
+
+
+def _screened_argmin(theta, contacts, vis, bg, widths, prior, k):
+    """Per contact, the (width, direction) of least stroke loss plus width prior, as a loop
+    over widths (first least loss wins, then the first width) over ``_stroke_loss`` finds it.
+
+    Every (width, direction) is screened (``_screen``); only those screened within twice the
+    screen's error of the least get the exact loss, so the exact winner is among them and wins
+    there. The exact losses are computed when a contact's result is asked for.
 
     Args:
       theta: ``[C, T]`` directions; contacts: ``[C, 2]``; vis: ``[V, 2]``; bg: ``[B, 2]``.
@@ -416,32 +453,28 @@ def _screened_argmin(theta, contacts, vis, bg, widths, prior, k):
       k: 1 / edge softness.
 
     Returns:
-      loss, width index, direction index, end, inliers: ``[C]`` each.
+      (least screened loss ``[C]``, its error bound, ``best``): ``best(c)`` gives contact
+      ``c``'s exact (loss, width index, direction index, end, inliers).
     """
-    n_c, n_t = theta.shape
     half = np.asarray(widths, np.float64) / 2.0
-    tol = _SCREEN_TOL_PER_PX * (len(vis) + len(bg) + 1)
-    out = np.zeros((5, n_c))
-    chunk = max(1, _CHUNK_ELEMENTS // (len(half) * n_t * (len(vis) + len(bg) + 1)))
-    for lo in range(0, n_c, chunk):
-        sl = slice(lo, lo + chunk)
-        a_v, x_v = _stroke_frames(theta[sl], contacts[sl], vis)
-        a_b, x_b = _stroke_frames(theta[sl], contacts[sl], bg)
-        wide = (slice(None), None)  # [c, T, P] -> [c, 1, T, P] against half [W, 1]
-        score, _, _ = _stroke_loss(a_v[wide], x_v[wide], a_b[wide], x_b[wide], half[:, None],
-                                   k, _sigmoid_screen, inliers=False)
-        score = score + prior[:, None]  # [c, W, T]
-        flat = score.reshape(len(score), -1)
-        ci, wt = np.nonzero(flat <= flat.min(-1, keepdims=True) + tol)
-        wi, ti = np.divmod(wt, n_t)
-        loss, end, inl = _stroke_loss(a_v[ci, ti], x_v[ci, ti], a_b[ci, ti], x_b[ci, ti],
-                                      half[wi], k)
-        loss = loss + prior[wi]
-        for c in range(len(score)):
-            rows = np.nonzero(ci == c)[0]  # in (width, direction) order
-            j = rows[np.argmin(loss[rows])]
-            out[:, lo + c] = loss[j], wi[j], ti[j], end[j], inl[j]
-    return out[0], out[1].astype(int), out[2].astype(int), out[3], out[4].astype(int)
+    err = _SCREEN_ERR_PER_PX * (len(vis) + len(bg) + 1)
+    score = _screen(theta, contacts, vis, bg, half, prior, k).reshape(len(theta), -1)
+    least = score.min(-1)
+    cache = {}
+
+    def best(c: int):
+        if c not in cache:
+            wi, ti = np.divmod(np.nonzero(score[c] <= least[c] + 2 * err)[0], theta.shape[1])
+            a_v, x_v = _stroke_frames(theta[c:c + 1], contacts[c:c + 1], vis)
+            a_b, x_b = _stroke_frames(theta[c:c + 1], contacts[c:c + 1], bg)
+            loss, end, inl = _stroke_loss(a_v[0, ti], x_v[0, ti], a_b[0, ti], x_b[0, ti],
+                                          half[wi], k)
+            loss = loss + prior[wi]
+            j = int(np.argmin(loss))  # candidates in (width, direction) order
+            cache[c] = (float(loss[j]), int(wi[j]), int(ti[j]), float(end[j]), int(inl[j]))
+        return cache[c]
+
+    return least, err, best
 
 
 def _fit_strokes(contacts, vis, bg, cfg: ExtractConfig, theta0=None, span_deg=2.0,
@@ -458,7 +491,8 @@ def _fit_strokes(contacts, vis, bg, cfg: ExtractConfig, theta0=None, span_deg=2.
         pixel centres near the stroke; theta0: ``[C]`` start directions or None.
 
     Returns:
-      C tuples ``(loss, theta, width, length, inliers)`` of Python numbers.
+      (screened least loss ``[C]``, its error bound, ``fit``): ``fit(c)`` gives contact
+      ``c``'s fit ``(loss, theta, width, length, inliers)`` (Python numbers, exact).
     """
     k = 1.0 / cfg.soft_px
     widths = cfg.widths if widths is None else widths
@@ -466,14 +500,18 @@ def _fit_strokes(contacts, vis, bg, cfg: ExtractConfig, theta0=None, span_deg=2.
     if theta0 is None:
         theta = np.broadcast_to(np.deg2rad(np.arange(0.0, 360.0, 1.0)), (n_c, 360))
         p5 = np.array([float(constants.STROKE_WIDTH_PX)])
-        _, _, ti, _, _ = _screened_argmin(theta, contacts, vis, bg, p5, np.zeros(1), k)
-        theta0 = theta[0, ti]
+        _, _, best = _screened_argmin(theta, contacts, vis, bg, p5, np.zeros(1), k)
+        theta0 = theta[0, [best(c)[2] for c in range(n_c)]]
     span, step = np.deg2rad(span_deg), np.deg2rad(step_deg)
     fine = np.asarray(theta0, np.float64)[:, None] + np.arange(-span, span + step / 2, step)
     prior = np.array([cfg.width_prior * abs(wd - constants.STROKE_WIDTH_PX) for wd in widths])
-    loss, wi, ti, end, inl = _screened_argmin(fine, contacts, vis, bg, widths, prior, k)
-    return [(float(loss[c]), float(fine[c, ti[c]]), float(widths[wi[c]]), float(end[c]),
-             int(inl[c])) for c in range(n_c)]
+    least, err, best = _screened_argmin(fine, contacts, vis, bg, widths, prior, k)
+
+    def fit(c: int):
+        loss, wi, ti, end, inl = best(c)
+        return loss, float(fine[c, ti]), float(widths[wi]), end, inl
+
+    return least, err, fit
 
 
 def _refine_contact(centres: np.ndarray, strokes: dict, cfg: ExtractConfig):
@@ -482,39 +520,52 @@ def _refine_contact(centres: np.ndarray, strokes: dict, cfg: ExtractConfig):
     Stage 1 scores each candidate pixel centre with freshly fitted strokes; stage 2 searches a
     5x5 sub-pixel grid of the best three pixels (the protocol dot is centred on the pixel that
     contains the contact, so the contact lies in that pixel). Each stage fits every stroke at
-    all its contacts at once (``_fit_strokes``).
+    all its contacts at once (``_fit_strokes``); stage 2 compares summed losses on their
+    screened values where these decide, and on the exact ones otherwise.
 
     Args:
       centres: ``[C, 2]`` candidate pixel centres.
       strokes: name -> (visible ``[V, 2]``, background ``[B, 2]``).
 
     Returns:
-      (contact ``[2]``, {name: fit}) with fits as returned by ``_fit_strokes``.
+      (contact ``[2]``, {name: fit}) with fits as returned by ``_fit_strokes``'s ``fit``.
     """
-    def totals(cs, init=None, span=2.0, step=0.5, widths=None):
-        """Summed loss ``[len(cs)]`` and {name: fits} at contacts ``cs [N, 2]``; ``init`` gives
-        each contact's start directions ({name: fits})."""
-        fits = {n: _fit_strokes(cs, v, b, cfg, None if init is None else
+    def fitted(cs, init=None, span=2.0, step=0.5, widths=None):
+        """{name: ``_fit_strokes`` at contacts ``cs [N, 2]``}; ``init`` gives each contact's
+        start directions ({name: [N] fits})."""
+        return {n: _fit_strokes(cs, v, b, cfg, None if init is None else
                                 np.array([f[1] for f in init[n]]), span, step, widths)
                 for n, (v, b) in strokes.items()}
-        tot = [sum(fits[n][i][0] for n in fits) for i in range(len(cs))]
-        return tot, fits
+
+    def total(fits, i):  # summed exact loss at contact i
+        return sum(f[2](i)[0] for f in fits.values())
 
     p5 = (constants.STROKE_WIDTH_PX,)
-    tot1, fits1 = totals(centres, widths=p5)
+    s1 = fitted(centres, widths=p5)
+    tot1 = [total(s1, i) for i in range(len(centres))]
     keep = sorted(range(len(centres)), key=lambda i: tot1[i])[:3]  # stable: first of ties
     sub = (np.arange(5) + 0.5) / 5.0 - 0.5
     grid = np.stack(np.meshgrid(sub, sub, indexing="ij"), -1).reshape(-1, 2)
     cs = np.concatenate([centres[i] + grid for i in keep])  # [3 * 25, 2]
-    init = {n: [f[i] for i in keep for _ in grid] for n, f in fits1.items()}
-    tot2, fits2 = totals(cs, init, span=3.0, step=0.25, widths=p5)
+    s2 = fitted(cs, {n: [f[2](i) for i in keep for _ in grid] for n, f in s1.items()},
+                span=3.0, step=0.25, widths=p5)
+    approx = sum(f[0] for f in s2.values())  # [3 * 25] screened sums
+    err = 1.01 * sum(f[1] for f in s2.values())
+
+    def below(j, b):  # exact total[j] < total[b] - 1e-9, screened where that decides
+        if approx[j] + err < approx[b] - err - 1e-9:
+            return True
+        if approx[j] - err > approx[b] + err - 1e-9:
+            return False
+        return total(s2, j) < total(s2, b) - 1e-9
+
     best = 0
     for j in range(1, len(cs)):
-        if tot2[j] < tot2[best] - 1e-9:
+        if below(j, best):
             best = j
     c = cs[best]
-    _, fits = totals(c[None], {n: [f[best]] for n, f in fits2.items()}, span=1.5, step=0.1)
-    return c, {n: f[0] for n, f in fits.items()}
+    s3 = fitted(c[None], {n: [f[2](best)] for n, f in s2.items()}, span=1.5, step=0.1)
+    return c, {n: f[2](0) for n, f in s3.items()}
 
 
 def _forbidden_near(cls: np.ndarray, vis: np.ndarray, k: int, protocol_order: bool,
