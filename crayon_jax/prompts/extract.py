@@ -265,27 +265,42 @@ def _fit_dot(px: np.ndarray, cls: np.ndarray, cfg: ExtractConfig):
 # Strokes
 
 
+def _near(shape: tuple[int, int], contact: np.ndarray, radius: float):
+    """Pixels whose centres lie within ``radius`` of ``contact``, and the box around them.
+
+    Returns:
+      (``[H, W]`` bool mask, (row slice, col slice) of a box that holds them with a 3-px
+      border, the box's distances ``[h, w]`` of pixel centres to the contact).
+    """
+    lo = np.maximum(np.floor(np.asarray(contact) - radius).astype(int) - 3, 0)
+    hi = np.minimum(np.ceil(np.asarray(contact) + radius).astype(int) + 3, shape)
+    box = (slice(lo[0], max(hi[0], lo[0])), slice(lo[1], max(hi[1], lo[1])))
+    rr, cc = np.mgrid[box]
+    dist = np.hypot(rr + 0.5 - contact[0], cc + 0.5 - contact[1])
+    mask = np.zeros(shape, bool)
+    mask[box] = dist <= radius
+    return mask, box, dist
+
+
 def _select_stroke_pixels(cls: np.ndarray, contact: np.ndarray, cfg: ExtractConfig
                           ) -> dict[int, np.ndarray]:
     """Pixels of each stroke colour that belong to the prompt.
 
     A connected piece of a colour belongs to the prompt if it comes within ``max_gap_px`` of the
     contact, or touches a piece already accepted (a stroke cut in two by a later stroke), and
-    lies within ``search_radius_px``.
+    lies within ``search_radius_px``. Pieces are handled in the box around that disk (a blue
+    pixel outside it cannot touch them).
     """
-    h, w = cls.shape
-    rr, cc = np.mgrid[:h, :w]
-    dist = np.hypot(rr + 0.5 - contact[0], cc + 0.5 - contact[1])
-    region = dist <= cfg.search_radius_px
-    pieces = []  # (colour, mask, min distance)
+    region, box, dist = _near(cls.shape, contact, cfg.search_radius_px)
+    pieces = []  # (colour, mask in the box, min distance)
     for k in (1, 2, 3):
         m = ((cls == k) & region).astype(np.uint8)
         n, lab = cv2.connectedComponents(m, connectivity=8)
+        lab = lab[box]
         for i in range(1, n):
             pm = lab == i
             pieces.append([k, pm, float(dist[pm].min()), False])
-    accepted = np.zeros((h, w), np.uint8)
-    accepted[cls == 0] = 1  # the dot itself
+    accepted = (cls[box] == 0).astype(np.uint8)  # the dot itself
     changed = True
     while changed:
         changed = False
@@ -298,9 +313,11 @@ def _select_stroke_pixels(cls: np.ndarray, contact: np.ndarray, cfg: ExtractConf
                 accepted[p[1]] = 1
                 changed = True
     out = {}
+    origin = np.array([box[0].start, box[1].start])
     for k in (1, 2, 3):
         masks = [p[1] for p in pieces if p[0] == k and p[3]]
-        out[k] = np.argwhere(np.any(masks, axis=0)) if masks else np.zeros((0, 2), int)
+        out[k] = (np.argwhere(np.any(masks, axis=0)) + origin if masks
+                  else np.zeros((0, 2), int))
     return out
 
 
@@ -347,17 +364,19 @@ def _membership(a, ax, start, end, half, k, sigmoid=_sigmoid):
             * sigmoid(k * (end[..., None] - a)))
 
 
-def _stroke_frames(theta: np.ndarray, contacts: np.ndarray, pts: np.ndarray):
+def _stroke_frames(theta: np.ndarray, contacts: np.ndarray, pts: np.ndarray, rows=None):
     """Pixel coordinates in the frames of strokes from each contact.
 
     Args:
       theta: ``[C, T]`` directions (rad), ``(drow, dcol) = (cos, sin)``.
       contacts: ``[C, 2]`` (row, col).
       pts: ``[P, 2]`` pixel centres.
+      rows: ``[R]`` indices of the directions wanted (default all).
 
     Returns:
-      a ``[C, T, P]`` along the stroke, x ``[C, T, P]`` across it (+90 degrees). ``a`` is one
-      ``[T, 2] @ [2, P]`` product per contact: its last bits depend on the product's shape.
+      a ``[C, R, P]`` along the stroke, x ``[C, R, P]`` across it (+90 degrees). ``a`` is one
+      ``[T, 2] @ [2, P]`` product per contact whatever ``rows``: its last bits depend on the
+      product's shape.
     """
     u = np.stack([np.cos(theta), np.sin(theta)], -1)  # [C, T, 2]
     d0 = pts[:, 0] - contacts[:, 0:1]  # [C, P]
@@ -366,6 +385,8 @@ def _stroke_frames(theta: np.ndarray, contacts: np.ndarray, pts: np.ndarray):
     a = np.empty(theta.shape + (len(pts),))
     for c in range(len(contacts)):
         np.matmul(u[c], d[c].T, out=a[c])
+    if rows is not None:
+        a, u = a[:, rows], u[:, rows]
     x = u[..., 1:2] * -d0[:, None]
     x += u[..., 0:1] * d1[:, None]
     return a, x
@@ -453,8 +474,10 @@ def _screened_argmin(theta, contacts, vis, bg, widths, prior, k):
       k: 1 / edge softness.
 
     Returns:
-      (least screened loss ``[C]``, its error bound, ``best``): ``best(c)`` gives contact
-      ``c``'s exact (loss, width index, direction index, end, inliers).
+      (least screened loss ``[C]``, its error bound, ``best``, ``where``): ``best(c)`` gives
+      contact ``c``'s exact (loss, width index, direction index, end, inliers), ``where(c)``
+      its (width index, direction index) only (without exact losses when one candidate is
+      left).
     """
     half = np.asarray(widths, np.float64) / 2.0
     err = _SCREEN_ERR_PER_PX * (len(vis) + len(bg) + 1)
@@ -462,19 +485,25 @@ def _screened_argmin(theta, contacts, vis, bg, widths, prior, k):
     least = score.min(-1)
     cache = {}
 
+    def candidates(c: int):
+        return np.divmod(np.nonzero(score[c] <= least[c] + 2 * err)[0], theta.shape[1])
+
     def best(c: int):
         if c not in cache:
-            wi, ti = np.divmod(np.nonzero(score[c] <= least[c] + 2 * err)[0], theta.shape[1])
-            a_v, x_v = _stroke_frames(theta[c:c + 1], contacts[c:c + 1], vis)
-            a_b, x_b = _stroke_frames(theta[c:c + 1], contacts[c:c + 1], bg)
-            loss, end, inl = _stroke_loss(a_v[0, ti], x_v[0, ti], a_b[0, ti], x_b[0, ti],
-                                          half[wi], k)
+            wi, ti = candidates(c)
+            a_v, x_v = _stroke_frames(theta[c:c + 1], contacts[c:c + 1], vis, ti)
+            a_b, x_b = _stroke_frames(theta[c:c + 1], contacts[c:c + 1], bg, ti)
+            loss, end, inl = _stroke_loss(a_v[0], x_v[0], a_b[0], x_b[0], half[wi], k)
             loss = loss + prior[wi]
             j = int(np.argmin(loss))  # candidates in (width, direction) order
             cache[c] = (float(loss[j]), int(wi[j]), int(ti[j]), float(end[j]), int(inl[j]))
         return cache[c]
 
-    return least, err, best
+    def where(c: int):
+        wi, ti = candidates(c)
+        return (int(wi[0]), int(ti[0])) if len(wi) == 1 else best(c)[1:3]
+
+    return least, err, best, where
 
 
 def _fit_strokes(contacts, vis, bg, cfg: ExtractConfig, theta0=None, span_deg=2.0,
@@ -500,12 +529,12 @@ def _fit_strokes(contacts, vis, bg, cfg: ExtractConfig, theta0=None, span_deg=2.
     if theta0 is None:
         theta = np.broadcast_to(np.deg2rad(np.arange(0.0, 360.0, 1.0)), (n_c, 360))
         p5 = np.array([float(constants.STROKE_WIDTH_PX)])
-        _, _, best = _screened_argmin(theta, contacts, vis, bg, p5, np.zeros(1), k)
-        theta0 = theta[0, [best(c)[2] for c in range(n_c)]]
+        where = _screened_argmin(theta, contacts, vis, bg, p5, np.zeros(1), k)[3]
+        theta0 = theta[0, [where(c)[1] for c in range(n_c)]]
     span, step = np.deg2rad(span_deg), np.deg2rad(step_deg)
     fine = np.asarray(theta0, np.float64)[:, None] + np.arange(-span, span + step / 2, step)
     prior = np.array([cfg.width_prior * abs(wd - constants.STROKE_WIDTH_PX) for wd in widths])
-    least, err, best = _screened_argmin(fine, contacts, vis, bg, widths, prior, k)
+    least, err, best, _ = _screened_argmin(fine, contacts, vis, bg, widths, prior, k)
 
     def fit(c: int):
         loss, wi, ti, end, inl = best(c)
@@ -704,9 +733,7 @@ def _hidden_dot_candidates(cls: np.ndarray):
 
 
 def _unknown_blobs(img, cls, contact, cfg: ExtractConfig):
-    h, w = cls.shape
-    rr, cc = np.mgrid[:h, :w]
-    near = np.hypot(rr + 0.5 - contact[0], cc + 0.5 - contact[1]) <= cfg.search_radius_px
+    near, _, _ = _near(cls.shape, contact, cfg.search_radius_px)
     m = ((cls == UNKNOWN) & near).astype(np.uint8)
     n, lab = cv2.connectedComponents(m, connectivity=8)
     out = []
