@@ -327,7 +327,7 @@ def _sigmoid(x):
 
 def _sigmoid_screen(x):
     """``_sigmoid`` in float32 through ``exp`` (SIMD on the host: about 7x cheaper than
-    float64 ``tanh``), for ``_screened_argmin`` only.
+    float64 ``tanh``), for ``_screen`` only.
 
     Error against ``_sigmoid``: rounding ``x`` (float64) to float32 moves the value by at most
     ``max |x sigmoid'(x)| 2^-24 = 1.4e-8``, float32 ``exp`` (<= 3 ulp) by 9e-8, ``1 + e`` and
@@ -343,7 +343,9 @@ def _sigmoid_screen(x):
 
 # Bound on |screened - exact| stroke loss per pixel: the screen's error is at most
 # 3 * 2.3e-7 (the three sigmoids) + 1.8e-7 (float32 products and 1 - m) < 1e-6 a pixel (its
-# sums are float64); this allows five times that.
+# sums are float64; its along-stroke coordinates, products of other shapes, differ from the
+# exact ones by ~1e-14 px, its across-stroke ones not at all, so it sees the same strips);
+# this allows five times that.
 _SCREEN_ERR_PER_PX = 5e-6
 _CHUNK_ELEMENTS = 1 << 16  # (contact, width, direction, pixel) elements per screened chunk
 
