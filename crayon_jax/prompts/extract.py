@@ -180,11 +180,20 @@ def classify_pixels(rgb: np.ndarray, tol: int = 24, unknown_saturation: int = 15
       ``[H, W]`` int8: index into ``ELEMENTS`` (0 blue, 1 red, 2 green, 3 yellow),
       ``BACKGROUND`` (-1) or ``UNKNOWN`` (4).
     """
-    x = rgb.astype(np.int16)
-    dist = np.abs(x[:, :, None, :] - _PALETTE[None, None]).max(-1)  # [H, W, 4] Chebyshev
-    best = dist.argmin(-1)
-    cls = np.where(dist.min(-1) <= tol, best, BACKGROUND).astype(np.int8)
-    spread = x.max(-1) - x.min(-1)
+    x = np.moveaxis(rgb, -1, 0).astype(np.int16)  # [3, H, W]: whole planes, no 3-long axes
+    best = np.zeros(x.shape[1:], np.int8)
+    least = None
+    for e, col in enumerate(_PALETTE):
+        dist = np.abs(x[0] - col[0])  # Chebyshev distance to the colour, [H, W]
+        for c in (1, 2):
+            np.maximum(dist, np.abs(x[c] - col[c]), out=dist)
+        if least is None:
+            least = dist
+        else:
+            best[dist < least] = e  # strictly nearer: ties keep the first colour (argmin)
+            np.minimum(least, dist, out=least)
+    cls = np.where(least <= tol, best, np.int8(BACKGROUND))
+    spread = np.maximum(np.maximum(x[0], x[1]), x[2]) - np.minimum(np.minimum(x[0], x[1]), x[2])
     cls[(cls == BACKGROUND) & (spread >= unknown_saturation)] = UNKNOWN
     return cls
 
@@ -256,27 +265,42 @@ def _fit_dot(px: np.ndarray, cls: np.ndarray, cfg: ExtractConfig):
 # Strokes
 
 
+def _near(shape: tuple[int, int], contact: np.ndarray, radius: float):
+    """Pixels whose centres lie within ``radius`` of ``contact``, and the box around them.
+
+    Returns:
+      (``[H, W]`` bool mask, (row slice, col slice) of a box that holds them with a 3-px
+      border, the box's distances ``[h, w]`` of pixel centres to the contact).
+    """
+    lo = np.maximum(np.floor(np.asarray(contact) - radius).astype(int) - 3, 0)
+    hi = np.minimum(np.ceil(np.asarray(contact) + radius).astype(int) + 3, shape)
+    box = (slice(lo[0], max(hi[0], lo[0])), slice(lo[1], max(hi[1], lo[1])))
+    rr, cc = np.mgrid[box]
+    dist = np.hypot(rr + 0.5 - contact[0], cc + 0.5 - contact[1])
+    mask = np.zeros(shape, bool)
+    mask[box] = dist <= radius
+    return mask, box, dist
+
+
 def _select_stroke_pixels(cls: np.ndarray, contact: np.ndarray, cfg: ExtractConfig
                           ) -> dict[int, np.ndarray]:
     """Pixels of each stroke colour that belong to the prompt.
 
     A connected piece of a colour belongs to the prompt if it comes within ``max_gap_px`` of the
     contact, or touches a piece already accepted (a stroke cut in two by a later stroke), and
-    lies within ``search_radius_px``.
+    lies within ``search_radius_px``. Pieces are handled in the box around that disk (a blue
+    pixel outside it cannot touch them).
     """
-    h, w = cls.shape
-    rr, cc = np.mgrid[:h, :w]
-    dist = np.hypot(rr + 0.5 - contact[0], cc + 0.5 - contact[1])
-    region = dist <= cfg.search_radius_px
-    pieces = []  # (colour, mask, min distance)
+    region, box, dist = _near(cls.shape, contact, cfg.search_radius_px)
+    pieces = []  # (colour, mask in the box, min distance)
     for k in (1, 2, 3):
         m = ((cls == k) & region).astype(np.uint8)
         n, lab = cv2.connectedComponents(m, connectivity=8)
+        lab = lab[box]
         for i in range(1, n):
             pm = lab == i
             pieces.append([k, pm, float(dist[pm].min()), False])
-    accepted = np.zeros((h, w), np.uint8)
-    accepted[cls == 0] = 1  # the dot itself
+    accepted = (cls[box] == 0).astype(np.uint8)  # the dot itself
     changed = True
     while changed:
         changed = False
@@ -289,9 +313,11 @@ def _select_stroke_pixels(cls: np.ndarray, contact: np.ndarray, cfg: ExtractConf
                 accepted[p[1]] = 1
                 changed = True
     out = {}
+    origin = np.array([box[0].start, box[1].start])
     for k in (1, 2, 3):
         masks = [p[1] for p in pieces if p[0] == k and p[3]]
-        out[k] = np.argwhere(np.any(masks, axis=0)) if masks else np.zeros((0, 2), int)
+        out[k] = (np.argwhere(np.any(masks, axis=0)) + origin if masks
+                  else np.zeros((0, 2), int))
     return out
 
 
@@ -299,77 +325,224 @@ def _sigmoid(x):
     return 0.5 * (1.0 + np.tanh(0.5 * x))
 
 
-def _stroke_loss(theta: np.ndarray, contact: np.ndarray, vis: np.ndarray, bg: np.ndarray,
-                 width: float, soft: float):
-    """Soft disagreement between a straight stroke model and the observed pixels.
+def _sigmoid_screen(x):
+    """``_sigmoid`` in float32 through ``exp`` (SIMD on the host: about 7x cheaper than
+    float64 ``tanh``), for ``_screen`` only.
 
-    The model is the flat-ended rectangle ``width`` wide from the contact along ``theta``
-    (``(drow, dcol) = (cos, sin)``), its start and end taken from the visible pixels inside it.
-    A visible pixel outside the model costs ``1 - m``, a background pixel inside costs ``m``,
-    where ``m`` is a sigmoid membership with edge softness ``soft``; pixels of other crayons
-    cost nothing (they may hide this stroke or lie under it). The soft edge puts the optimum in
-    the middle of the range of directions that explain the pixels equally well.
+    Error against ``_sigmoid``: rounding ``x`` (float64) to float32 moves the value by at most
+    ``max |x sigmoid'(x)| 2^-24 = 1.4e-8``, float32 ``exp`` (<= 3 ulp) by 9e-8, ``1 + e`` and
+    the reciprocal by 6e-8 each, the clip to +-25 (which keeps products of three memberships
+    out of float32's subnormal range, two orders of magnitude slower) by 1.4e-11: < 2.3e-7.
+    """
+    z = np.negative(x, dtype=np.float32)
+    np.clip(z, -25.0, 25.0, out=z)
+    np.exp(z, out=z)
+    z += 1.0
+    return np.reciprocal(z, out=z)
+
+
+# Bound on |screened - exact| stroke loss per pixel: the screen's error is at most
+# 3 * 2.3e-7 (the three sigmoids) + 1.8e-7 (float32 products and 1 - m) < 1e-6 a pixel (its
+# sums are float64; its along-stroke coordinates, products of other shapes, differ from the
+# exact ones by ~1e-14 px, its across-stroke ones not at all, so it sees the same strips);
+# this allows five times that.
+_SCREEN_ERR_PER_PX = 5e-6
+_CHUNK_ELEMENTS = 1 << 16  # (contact, width, direction, pixel) elements per screened chunk
+
+
+def _membership(a, ax, start, end, half, k, sigmoid=_sigmoid):
+    """Soft membership of pixels in flat-ended strokes (see ``_stroke_loss``).
 
     Args:
-      theta: ``[T]`` directions (rad).
-      contact: ``[2]`` (row, col).
-      vis: ``[V, 2]`` pixel centres of this stroke's colour.
-      bg: ``[B, 2]`` background pixel centres near the stroke.
-      width: stroke width (px).
+      a, ax: ``[..., P]`` along-stroke coordinate and absolute across-stroke coordinate.
+      start, end: ``[...]`` stroke start and end along it; half: ``[...]`` half widths
+        (each broadcast against ``a[..., 0]``).
+      k: edge sharpness (1 / soft px); sigmoid: ``_sigmoid`` or ``_sigmoid_screen``.
 
     Returns:
-      loss ``[T]``, length ``[T]`` (contact to end), inliers ``[T]`` (visible pixels inside).
+      ``[..., P]`` membership in (0, 1).
     """
-    u = np.stack([np.cos(theta), np.sin(theta)], -1)  # [T, 2]
-    dv = vis - contact
-    a_v = u @ dv.T  # [T, V]
-    x_v = (u[:, 1:2] * -dv[:, 0] + u[:, 0:1] * dv[:, 1])
-    half = width / 2.0
-    in_strip = np.abs(x_v) <= half
+    return (sigmoid(k * (half[..., None] - ax)) * sigmoid(k * (a - start[..., None]))
+            * sigmoid(k * (end[..., None] - a)))
+
+
+def _stroke_frames(theta: np.ndarray, contacts: np.ndarray, pts: np.ndarray, rows=None):
+    """Pixel coordinates in the frames of strokes from each contact.
+
+    Args:
+      theta: ``[C, T]`` directions (rad), ``(drow, dcol) = (cos, sin)``.
+      contacts: ``[C, 2]`` (row, col).
+      pts: ``[P, 2]`` pixel centres.
+      rows: ``[R]`` indices of the directions wanted (default all).
+
+    Returns:
+      a ``[C, R, P]`` along the stroke, x ``[C, R, P]`` across it (+90 degrees). ``a`` is one
+      ``[T, 2] @ [2, P]`` product per contact whatever ``rows``: its last bits depend on the
+      product's shape.
+    """
+    u = np.stack([np.cos(theta), np.sin(theta)], -1)  # [C, T, 2]
+    d0 = pts[:, 0] - contacts[:, 0:1]  # [C, P]
+    d1 = pts[:, 1] - contacts[:, 1:2]
+    d = np.stack([d0, d1], -1)  # [C, P, 2]
+    a = np.empty(theta.shape + (len(pts),))
+    for c in range(len(contacts)):
+        np.matmul(u[c], d[c].T, out=a[c])
+    if rows is not None:
+        a, u = a[:, rows], u[:, rows]
+    x = u[..., 1:2] * -d0[:, None]
+    x += u[..., 0:1] * d1[:, None]
+    return a, x
+
+
+def _stroke_loss(a_v, x_v, a_b, x_b, half, k, sigmoid=_sigmoid, inliers=True):
+    """Soft disagreement between straight stroke models and the observed pixels.
+
+    The model is the flat-ended rectangle ``2 half`` wide from the contact along the
+    direction, its start and end taken from the visible pixels inside it. A visible pixel
+    outside the model costs ``1 - m``, a background pixel inside costs ``m``, where ``m`` is a
+    sigmoid membership with edge softness ``1 / k``; pixels of other crayons cost nothing (they
+    may hide this stroke or lie under it). The soft edge puts the optimum in the middle of the
+    range of directions that explain the pixels equally well.
+
+    Args:
+      a_v, x_v: ``[..., V]`` frame coordinates (``_stroke_frames``) of this stroke's visible
+        pixels; a_b, x_b: ``[..., B]`` of the background pixels near it.
+      half: ``[...]`` half widths (px, broadcast against ``a_v[..., 0]``).
+      k: 1 / edge softness (px).
+      sigmoid: ``_sigmoid`` (the loss) or ``_sigmoid_screen`` (``_screened_argmin``).
+      inliers: count the inliers (else None is returned for them).
+
+    Returns:
+      loss ``[...]`` (float64), end ``[...]`` (contact to end), inliers ``[...]`` (visible
+      pixels inside).
+    """
+    ax_v = np.abs(x_v)
+    in_strip = ax_v <= half[..., None]
     big = 1e9
     end = np.where(in_strip, a_v, -big).max(-1) + 0.5
     start = np.maximum(np.where(in_strip, a_v, big).min(-1) - 0.5, 0.0)
     end = np.maximum(end, start)
-    k = 1.0 / soft
-
-    def member(a, x):
-        return (_sigmoid(k * (half - np.abs(x))) * _sigmoid(k * (a - start[:, None]))
-                * _sigmoid(k * (end[:, None] - a)))
-
-    loss = (1.0 - member(a_v, x_v)).sum(-1)
-    if len(bg):
-        db = bg - contact
-        a_b = u @ db.T
-        x_b = (u[:, 1:2] * -db[:, 0] + u[:, 0:1] * db[:, 1])
-        loss = loss + member(a_b, x_b).sum(-1)
-    inl = (in_strip & (a_v >= start[:, None] - 0.5) & (a_v <= end[:, None])).sum(-1)
+    loss = (1.0 - _membership(a_v, ax_v, start, end, half, k, sigmoid)).sum(-1, np.float64)
+    if a_b.shape[-1]:
+        loss = loss + _membership(a_b, np.abs(x_b), start, end, half, k, sigmoid).sum(
+            -1, np.float64)
+    if not inliers:
+        return loss, end, None
+    inl = (in_strip & (a_v >= start[..., None] - 0.5) & (a_v <= end[..., None])).sum(-1)
     return loss, end, inl
 
 
-def _fit_stroke(contact, vis, bg, cfg: ExtractConfig, theta0=None, span_deg=2.0,
-                step_deg=0.1, widths=None):
-    """Best (loss, direction, width, length, inliers) of one stroke through ``contact``.
+def _screen(theta, contacts, vis, bg, half, prior, k):
+    """Screened stroke loss (``_sigmoid_screen``) plus width prior of every (width, direction).
+
+    Args:
+      theta: ``[C, T]`` directions; contacts: ``[C, 2]``; vis: ``[V, 2]``; bg: ``[B, 2]``.
+      half, prior: ``[W]`` half widths and the loss added to each.
+      k: 1 / edge softness.
+
+    Returns:
+      ``[C, W, T]`` float64, within ``_SCREEN_ERR_PER_PX * (V + B)`` of the exact loss plus
+      prior. Computed in chunks of about ``_CHUNK_ELEMENTS`` (contact, width, direction, pixel)
+      elements, which keeps the temporaries in the CPU cache.
+    """
+    n_c, n_t = theta.shape
+    per_dir = len(half) * (len(vis) + len(bg) + 1)
+    step_t = max(1, min(n_t, _CHUNK_ELEMENTS // per_dir))
+    step_c = max(1, _CHUNK_ELEMENTS // (per_dir * step_t))
+    wide = (slice(None), None)  # [c, t, P] -> [c, 1, t, P] against half [W, 1]
+    score = np.empty((n_c, len(half), n_t))
+    for c0 in range(0, n_c, step_c):
+        for t0 in range(0, n_t, step_t):
+            cs, ts = slice(c0, c0 + step_c), slice(t0, t0 + step_t)
+            a_v, x_v = _stroke_frames(theta[cs, ts], contacts[cs], vis)
+            a_b, x_b = _stroke_frames(theta[cs, ts], contacts[cs], bg)
+            score[cs, :, ts], _, _ = _stroke_loss(a_v[wide], x_v[wide], a_b[wide], x_b[wide],
+                                                  half[:, None], k, _sigmoid_screen,
+                                                  inliers=False)
+    return score + prior[:, None]
+
+
+def _screened_argmin(theta, contacts, vis, bg, widths, prior, k):
+    """Per contact, the (width, direction) of least stroke loss plus width prior, as a loop
+    over widths (first least loss wins, then the first width) over ``_stroke_loss`` finds it.
+
+    Every (width, direction) is screened (``_screen``); only those screened within twice the
+    screen's error of the least get the exact loss, so the exact winner is among them and wins
+    there. The exact losses are computed when a contact's result is asked for.
+
+    Args:
+      theta: ``[C, T]`` directions; contacts: ``[C, 2]``; vis: ``[V, 2]``; bg: ``[B, 2]``.
+      widths, prior: ``[W]`` stroke widths and the loss added to each.
+      k: 1 / edge softness.
+
+    Returns:
+      (least screened loss ``[C]``, its error bound, ``best``, ``where``): ``best(c)`` gives
+      contact ``c``'s exact (loss, width index, direction index, end, inliers), ``where(c)``
+      its (width index, direction index) only (without exact losses when one candidate is
+      left).
+    """
+    half = np.asarray(widths, np.float64) / 2.0
+    err = _SCREEN_ERR_PER_PX * (len(vis) + len(bg) + 1)
+    score = _screen(theta, contacts, vis, bg, half, prior, k).reshape(len(theta), -1)
+    least = score.min(-1)
+    cache = {}
+
+    def candidates(c: int):
+        return np.divmod(np.nonzero(score[c] <= least[c] + 2 * err)[0], theta.shape[1])
+
+    def best(c: int):
+        if c not in cache:
+            wi, ti = candidates(c)
+            a_v, x_v = _stroke_frames(theta[c:c + 1], contacts[c:c + 1], vis, ti)
+            a_b, x_b = _stroke_frames(theta[c:c + 1], contacts[c:c + 1], bg, ti)
+            loss, end, inl = _stroke_loss(a_v[0], x_v[0], a_b[0], x_b[0], half[wi], k)
+            loss = loss + prior[wi]
+            j = int(np.argmin(loss))  # candidates in (width, direction) order
+            cache[c] = (float(loss[j]), int(wi[j]), int(ti[j]), float(end[j]), int(inl[j]))
+        return cache[c]
+
+    def where(c: int):
+        wi, ti = candidates(c)
+        return (int(wi[0]), int(ti[0])) if len(wi) == 1 else best(c)[1:3]
+
+    return least, err, best, where
+
+
+def _fit_strokes(contacts, vis, bg, cfg: ExtractConfig, theta0=None, span_deg=2.0,
+                 step_deg=0.1, widths=None):
+    """Best (loss, direction, width, length, inliers) of one stroke through each contact.
 
     Without ``theta0`` a 1-degree scan of the full circle (protocol width) picks the start;
-    then directions within ``span_deg`` of it at ``step_deg`` are tried for each width.
+    then directions within ``span_deg`` of it at ``step_deg`` are tried for each width (a
+    width other than the protocol's must explain enough extra pixels to be chosen:
+    ``width_prior`` a pixel of width).
+
+    Args:
+      contacts: ``[C, 2]``; vis: ``[V, 2]`` visible pixel centres; bg: ``[B, 2]`` background
+        pixel centres near the stroke; theta0: ``[C]`` start directions or None.
+
+    Returns:
+      (screened least loss ``[C]``, its error bound, ``fit``): ``fit(c)`` gives contact
+      ``c``'s fit ``(loss, theta, width, length, inliers)`` (Python numbers, exact).
     """
-    soft = cfg.soft_px
+    k = 1.0 / cfg.soft_px
     widths = cfg.widths if widths is None else widths
+    n_c = len(contacts)
     if theta0 is None:
-        theta = np.deg2rad(np.arange(0.0, 360.0, 1.0))
-        loss, _, _ = _stroke_loss(theta, contact, vis, bg, constants.STROKE_WIDTH_PX, soft)
-        theta0 = theta[int(np.argmin(loss))]
+        theta = np.broadcast_to(np.deg2rad(np.arange(0.0, 360.0, 1.0)), (n_c, 360))
+        p5 = np.array([float(constants.STROKE_WIDTH_PX)])
+        where = _screened_argmin(theta, contacts, vis, bg, p5, np.zeros(1), k)[3]
+        theta0 = theta[0, [where(c)[1] for c in range(n_c)]]
     span, step = np.deg2rad(span_deg), np.deg2rad(step_deg)
-    fine = theta0 + np.arange(-span, span + step / 2, step)
-    best = None
-    for wd in widths:
-        loss, end, inl = _stroke_loss(fine, contact, vis, bg, wd, soft)
-        # A width other than the protocol's must explain enough extra pixels to be chosen.
-        loss = loss + cfg.width_prior * abs(wd - constants.STROKE_WIDTH_PX)
-        i = int(np.argmin(loss))
-        if best is None or loss[i] < best[0]:
-            best = (float(loss[i]), float(fine[i]), float(wd), float(end[i]), int(inl[i]))
-    return best
+    fine = np.asarray(theta0, np.float64)[:, None] + np.arange(-span, span + step / 2, step)
+    prior = np.array([cfg.width_prior * abs(wd - constants.STROKE_WIDTH_PX) for wd in widths])
+    least, err, best, _ = _screened_argmin(fine, contacts, vis, bg, widths, prior, k)
+
+    def fit(c: int):
+        loss, wi, ti, end, inl = best(c)
+        return loss, float(fine[c, ti]), float(widths[wi]), end, inl
+
+    return least, err, fit
 
 
 def _refine_contact(centres: np.ndarray, strokes: dict, cfg: ExtractConfig):
@@ -377,34 +550,53 @@ def _refine_contact(centres: np.ndarray, strokes: dict, cfg: ExtractConfig):
 
     Stage 1 scores each candidate pixel centre with freshly fitted strokes; stage 2 searches a
     5x5 sub-pixel grid of the best three pixels (the protocol dot is centred on the pixel that
-    contains the contact, so the contact lies in that pixel).
+    contains the contact, so the contact lies in that pixel). Each stage fits every stroke at
+    all its contacts at once (``_fit_strokes``); stage 2 compares summed losses on their
+    screened values where these decide, and on the exact ones otherwise.
 
     Args:
       centres: ``[C, 2]`` candidate pixel centres.
       strokes: name -> (visible ``[V, 2]``, background ``[B, 2]``).
 
     Returns:
-      (contact ``[2]``, {name: fit}) with fits as returned by ``_fit_stroke``.
+      (contact ``[2]``, {name: fit}) with fits as returned by ``_fit_strokes``'s ``fit``.
     """
-    def total(c, init=None, span=2.0, step=0.5, widths=None):
-        fits = {n: _fit_stroke(c, v, b, cfg, None if init is None else init[n][1], span, step,
-                               widths) for n, (v, b) in strokes.items()}
-        return sum(f[0] for f in fits.values()), fits
+    def fitted(cs, init=None, span=2.0, step=0.5, widths=None):
+        """{name: ``_fit_strokes`` at contacts ``cs [N, 2]``}; ``init`` gives each contact's
+        start directions ({name: [N] fits})."""
+        return {n: _fit_strokes(cs, v, b, cfg, None if init is None else
+                                np.array([f[1] for f in init[n]]), span, step, widths)
+                for n, (v, b) in strokes.items()}
+
+    def total(fits, i):  # summed exact loss at contact i
+        return sum(f[2](i)[0] for f in fits.values())
 
     p5 = (constants.STROKE_WIDTH_PX,)
-    stage1 = sorted(((total(c, widths=p5), i) for i, c in enumerate(centres)),
-                    key=lambda t: t[0][0])[:3]
+    s1 = fitted(centres, widths=p5)
+    tot1 = [total(s1, i) for i in range(len(centres))]
+    keep = sorted(range(len(centres)), key=lambda i: tot1[i])[:3]  # stable: first of ties
     sub = (np.arange(5) + 0.5) / 5.0 - 0.5
     grid = np.stack(np.meshgrid(sub, sub, indexing="ij"), -1).reshape(-1, 2)
-    best = None
-    for (_, fits), i in stage1:
-        for g in grid:
-            c = centres[i] + g
-            tot, f = total(c, fits, span=3.0, step=0.25, widths=p5)
-            if best is None or tot < best[0] - 1e-9:
-                best = (tot, c, f)
-    _, c, f = best
-    return c, total(c, f, span=1.5, step=0.1)[1]
+    cs = np.concatenate([centres[i] + grid for i in keep])  # [3 * 25, 2]
+    s2 = fitted(cs, {n: [f[2](i) for i in keep for _ in grid] for n, f in s1.items()},
+                span=3.0, step=0.25, widths=p5)
+    approx = sum(f[0] for f in s2.values())  # [3 * 25] screened sums
+    err = 1.01 * sum(f[1] for f in s2.values())
+
+    def below(j, b):  # exact total[j] < total[b] - 1e-9, screened where that decides
+        if approx[j] + err < approx[b] - err - 1e-9:
+            return True
+        if approx[j] - err > approx[b] + err - 1e-9:
+            return False
+        return total(s2, j) < total(s2, b) - 1e-9
+
+    best = 0
+    for j in range(1, len(cs)):
+        if below(j, best):
+            best = j
+    c = cs[best]
+    s3 = fitted(c[None], {n: [f[2](best)] for n, f in s2.items()}, span=1.5, step=0.1)
+    return c, {n: f[2](0) for n, f in s3.items()}
 
 
 def _forbidden_near(cls: np.ndarray, vis: np.ndarray, k: int, protocol_order: bool,
@@ -543,9 +735,7 @@ def _hidden_dot_candidates(cls: np.ndarray):
 
 
 def _unknown_blobs(img, cls, contact, cfg: ExtractConfig):
-    h, w = cls.shape
-    rr, cc = np.mgrid[:h, :w]
-    near = np.hypot(rr + 0.5 - contact[0], cc + 0.5 - contact[1]) <= cfg.search_radius_px
+    near, _, _ = _near(cls.shape, contact, cfg.search_radius_px)
     m = ((cls == UNKNOWN) & near).astype(np.uint8)
     n, lab = cv2.connectedComponents(m, connectivity=8)
     out = []
