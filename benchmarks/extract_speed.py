@@ -13,7 +13,7 @@ Usage (from the repository root; MUJOCO_GL=egl as in .ci/run):
   python benchmarks/extract_speed.py --corpus /tmp/extract_corpus.npz \
       --trialset-dir .trialset_large --assets mjcf_assets --groups 10 --views 5 \
       [--save /tmp/extract_ref.json] [--check /tmp/extract_ref.json] \
-      [--time [--baseline-rev REV] [--repeats 1] [--out FILE.json]]
+      [--time [--baseline-rev REV | --baseline-file FILE] [--repeats 1] [--out FILE.json]]
 --corpus is built if the file does not exist (renders: --trialset-dir, --assets). --save writes
 every image's Prompt and ExtractionReport (or error) as JSON; --check compares this checkout's
 outputs with such a file (floats to --tol px, the rest exactly) and exits 1 on a difference;
@@ -238,11 +238,15 @@ def check(ref: dict, labels: list[str], images: np.ndarray, extract_mod, tol: fl
     return summary
 
 
-def load_revision(rev: str):
-    """``crayon_jax/prompts/extract.py`` at git revision ``rev`` as a module of its own."""
+def revision_source(rev: str) -> str:
+    """The text of ``crayon_jax/prompts/extract.py`` at git revision ``rev``."""
     root = Path(__file__).resolve().parents[1]
-    src = subprocess.run(["git", "-C", str(root), "show", f"{rev}:crayon_jax/prompts/extract.py"],
-                         check=True, capture_output=True, text=True).stdout
+    return subprocess.run(["git", "-C", str(root), "show", f"{rev}:crayon_jax/prompts/extract.py"],
+                          check=True, capture_output=True, text=True).stdout
+
+
+def load_baseline(src: str):
+    """An ``extract.py`` source text loaded as a module of its own."""
     path = Path(tempfile.mkdtemp(prefix="extract_rev_")) / "extract_baseline.py"
     path.write_text(src)
     spec = importlib.util.spec_from_file_location("extract_baseline", path)
@@ -299,6 +303,9 @@ def main(argv=None) -> None:
     p.add_argument("--tol", type=float, default=1e-6, help="float tolerance of --check (px)")
     p.add_argument("--time", action="store_true", help="time extract_prompt per image")
     p.add_argument("--baseline-rev", help="also time extract.py of this git revision")
+    p.add_argument("--baseline-file", help="also time this copy of an extract.py (a machine "
+                   "without the git history: write it with `git show REV:crayon_jax/prompts/"
+                   "extract.py > FILE`)")
     p.add_argument("--repeats", type=int, default=1, help="timing: best of N per image")
     p.add_argument("--limit", type=int, default=0, help="use only the first N images")
     p.add_argument("--out", help="write the timing / check summary (JSON)")
@@ -326,9 +333,11 @@ def main(argv=None) -> None:
                                 a.tol)
     if a.time:
         mods = {"new": extract}
-        if a.baseline_rev:
-            mods = {"baseline": load_revision(a.baseline_rev), "new": extract}
-            result["baseline_rev"] = a.baseline_rev
+        if a.baseline_rev or a.baseline_file:
+            src = (Path(a.baseline_file).read_text() if a.baseline_file
+                   else revision_source(a.baseline_rev))
+            mods = {"baseline": load_baseline(src), "new": extract}
+            result["baseline"] = a.baseline_file or a.baseline_rev
         result["timing"] = timing(labels, images, mods, a.repeats)
     if a.out:
         Path(a.out).parent.mkdir(parents=True, exist_ok=True)
