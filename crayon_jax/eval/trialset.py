@@ -123,7 +123,9 @@ CONFIGS = {
         doc="Unseen categories only, 4x the views of `large` (two scales per joint, 96 views "
             "each, other seeds), so an unseen rate is known to about +-4 points instead of "
             "+-9: `crayon-eval --trialset unseen_xl --trialset-dir .trialset_unseen_xl "
-            "--split unseen --policy oracle --level d --backend native --trialset-workers 2`."),
+            "--split unseen --policy oracle --level d --backend native --trialset-workers 2` "
+            "(435 trials: 303 Box, 76 Laptop, 54 TrashCan, 2 KitchenPot; 12 min on 2 CPU "
+            "cores)."),
 }
 
 
