@@ -11,8 +11,9 @@
 # Usage: bash benchmarks/gpu_eval.sh STEP   with STEP = setup | gputest | trialset | sweep |
 #        sweep_small (oracle, geometric, random, VLA at level d only) | studies (STUDIES="noise
 #        gripper" or level, losses, auto; SHARDS processes; STUDY_SET adds flags, e.g. the
-#        losses study's --lt DIR --lt-lo DIR --lt-lo-lp DIR) | partnet | native | train_small |
-#        adapt_small | eval_small
+#        losses study's --lt DIR --lt-lo DIR --lt-lo-lp DIR) | tasks (crayon-jax eval-tasks,
+#        TASKS / TASK_SET / TASK_TIMEOUT) | partnet | native | train_small | adapt_small |
+#        eval_small
 # VLA_DIR=DIR: the VLA that sweep, sweep_small, studies and native judge (default .stage/ckpt);
 # SWEEP_SET adds eval flags to sweep (a CPU dry run: SWEEP_SET="--only-ids 7236"), LEVELS its
 # prompt levels (default a,b,c,d), SWEEP_TIMEOUT (s) stops the eval but still packs what it
@@ -160,6 +161,36 @@ case "$STEP" in
     # the records too: a study cut by STUDY_TIMEOUT is tabled here by crayon-jax eval-report
     (cd /tmp/eval_mjx && tar cJf "$OUT/study_records.tar.xz" $(ls -d records timings.jsonl \
       suction/records suction/timings.jsonl logs study_*.png 2>/dev/null)) ;;
+  tasks)  # the closed-loop tasks (TASKS, default "pull_regrasp_push rotate") on VLA_DIR with
+    # oracle and geometric beside it: native task rollouts on the host's cores (crayon-jax
+    # eval-tasks has no MJX path), renders and the VLA on the GPU, in SHARDS processes
+    # (--shard), then one --report-only run per task writes its table from all their records.
+    # TASK_SET adds flags (e.g. --splits test_seen: the carry has room for one test split's
+    # assets); TASK_TIMEOUT (s) is one deadline for all TASKS; resumable per (task, policy,
+    # group) in /tmp/eval_tasks, whose records and logs come back as eval_tasks.tar.xz
+    SHARDS=${SHARDS:-4}
+    deadline=$((SECONDS + ${TASK_TIMEOUT:-0}))
+    mkdir -p /tmp/eval_tasks/logs
+    gpu="$(nvidia-smi --query-gpu=name --format=csv,noheader | head -1)"
+    for task in ${TASKS:-pull_regrasp_push rotate}; do
+      left=0
+      if [ "${TASK_TIMEOUT:-0}" -gt 0 ]; then
+        left=$((deadline - SECONDS - 20))  # keeps time for the tables and the packing
+        [ "$left" -gt 10 ] || { echo "== $task: skipped, TASK_TIMEOUT spent"; continue; }
+      fi
+      args=(--trialset-dir ".trialset_$TSET" --assets /tmp/assets/mjcf_assets --task "$task"
+            --policy "oracle,geometric$VLA" --device "$gpu (rollouts: native, host cores)"
+            --out /tmp/eval_tasks ${TASK_SET:-})
+      for i in $(seq 0 $((SHARDS - 1))); do
+        timeout "$left" python3 -m experiments.task_eval "${args[@]}" --shard "$i/$SHARDS" 2>&1 \
+          | grep --line-buffered -v -i "warp\|face_norm\|RuntimeWarning" \
+          > "/tmp/eval_tasks/logs/tasks_${task}_$i.log" &
+      done
+      wait
+      python3 -m experiments.task_eval "${args[@]}" --report-only 2>&1 \
+        | grep -v -i "warp\|face_norm\|RuntimeWarning" | tee "$OUT/tasks_$task.log" | tail -12
+    done
+    (cd /tmp/eval_tasks && tar cJf "$OUT/eval_tasks.tar.xz" .) ;;
   partnet)  # MJX vs native MuJoCo throughput per object (partnet_speedup_vs_mujoco)
     IDS=${IDS:?ids}
     (cd benchmarks && python3 bench_partnet.py --assets /tmp/assets/mjcf_assets --ids "$IDS" \

@@ -12,6 +12,9 @@ per-stage success with Wilson 95 % intervals, failure reasons) and the records u
 ``task_records/`` (each group's task GT under ``task_gt/``). By default only trials whose
 task GT succeeds are scored (``--count feasible``; ``--count all`` scores every one; with
 ``--margin F`` only those whose task GT clears every stage's threshold by F of it).
+``--shard I/N`` runs only the groups with index % N == I (several processes on one GPU host,
+as ``benchmarks/gpu_eval.sh tasks`` does) and writes no table; ``--report-only`` without
+``--shard`` then tables every shard's records.
 """
 
 from __future__ import annotations
@@ -61,6 +64,10 @@ def main(argv=None) -> dict:
                         "(e.g. another --count or --margin; no model or simulator is loaded)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--device", default="cpu-2core", help="device label written to the output")
+    p.add_argument("--shard", default="0/1",
+                   help="I/N: run only the trial-set groups with index %% N == I (processes or "
+                        "hosts sharing one --out) and write no table; when every shard is done, "
+                        "--report-only (same arguments, no --shard) writes it")
     p.add_argument("--out", default="runs/eval_tasks")
     a = p.parse_args(argv)
     if a.margin < 0:
@@ -74,7 +81,12 @@ def main(argv=None) -> dict:
     from crayon_jax.eval import policies as pol
     from crayon_jax.eval import task_eval, trialset
     from crayon_jax.sim import config
-    from experiments.eval import load_vla
+    from experiments.eval import load_vla, parse_shard
+
+    shard, n_shards = parse_shard(a.shard)
+    if a.report_only and n_shards > 1:
+        _cli.fail(f"--report-only with --shard {a.shard}: the table reads every shard's "
+                  "records; drop --shard")
 
     try:
         config.get_preset(a.preset)
@@ -90,6 +102,7 @@ def main(argv=None) -> dict:
         groups = groups[: a.max_groups]
     if not groups:
         _cli.fail(f"no group of {ts_dir} matches --ids {a.ids!r} --splits {a.splits!r}")
+    groups = [g for g in groups if g.index % n_shards == shard]
     # rotate turns with the grasp (no reversal): every GT pose of a hinge group is a trial
     held = groups if a.task == "rotate" else task_eval.held_groups(groups)
     git = _cli.git_hash()  # the code this run imports, read before the run
@@ -103,6 +116,10 @@ def main(argv=None) -> dict:
             raise
         _cli.fail(f"{e}; --second search needs converted objects: use --second carried for "
                   "fixture trial sets")
+    if n_shards > 1:
+        print(f"== eval-tasks {a.task}: shard {shard}/{n_shards} ran {ran} record(s); when every "
+              "shard is done, write the table with --report-only (same arguments, no --shard)")
+        return dict(meta=dict(shard=a.shard, runs=ran), rows=[])
     keep = {g.index for g in held}
     recs = [r for r in task_eval.load_records(out)
             if r["group"] in keep and r["policy"] in policies and r["level"] == a.level

@@ -230,3 +230,29 @@ def test_report_only_rescores_the_records_without_running(debug_trialset, tmp_pa
     assert (row["trials"], row["success"]) == (2, 1)
     (row,) = cmd.main(args + ["--margin", "1.0"])["rows"]  # bar 0.06: trial 2's stage 2 short
     assert (row["trials"], row["success"], row["margin"]) == (1, 1, 1.0)
+
+
+def test_shards_split_the_groups_and_the_report_tables_them_all(debug_trialset, tmp_path,
+                                                                 capsys):
+    """``eval-tasks --shard I/N``: each shard runs only its groups (index % N == I; one shard
+    may have none) and writes no table; ``--report-only`` without ``--shard`` tables every
+    trial of all of them; a sharded ``--report-only`` and a malformed shard fail in one line."""
+    from experiments import task_eval as cmd
+
+    root, _ = debug_trialset
+    hinges = [g for g in trialset.load(root) if "hinge" in g.joint and g.n]  # rotate's groups
+    assert sorted(g.index % 3 for g in hinges) == [0, 2]  # shard 1/3 gets none
+    args = ["--trialset-dir", str(root), "--policy", "random", "--task", "rotate",
+            "--preset", "strict", "--count", "all", "--out", str(tmp_path)]
+    for i in (0, 1, 2):
+        assert cmd.main(args + ["--shard", f"{i}/3"])["rows"] == []
+        groups = {r["group"] for r in task_eval.load_records(tmp_path)}
+        assert groups == {g.index for g in hinges if g.index % 3 <= i}
+    assert "write the table with --report-only" in capsys.readouterr().out
+    assert not list(tmp_path.glob("rows_*.json"))
+    (row,) = cmd.main(args + ["--report-only"])["rows"]
+    assert row["trials"] == sum(g.n for g in hinges)
+    for bad in (["--report-only", "--shard", "0/2"], ["--shard", "2/2"]):
+        with pytest.raises(SystemExit) as e:
+            cmd.main(args + bad)
+        assert e.value.code == 2 and "--shard" in capsys.readouterr().err
