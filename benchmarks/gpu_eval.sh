@@ -81,6 +81,21 @@ if [ -f "$CKPT/ckpt.npz" ] || [ -d "$CKPT/last" ]; then
   VLA_ALL=",vla:$CKPT@d,text-only:$CKPT@d,best-of-8:$CKPT@d"
   [ -f .stage/auto_scorer.npz ] && VLA_ALL="$VLA_ALL,auto:$CKPT"
 fi
+# sharded MODULE LOG_PREFIX REPORT_LOG TAIL_LINES [FLAGS...]: python3 -m MODULE "${args[@]}"
+# in SHARDS processes at once (--shard i/SHARDS and FLAGS; each log LOG_PREFIX_i.log, each
+# stopped after $left s, 0: never), then once with --report-only, which writes the table
+# from all their records into REPORT_LOG (its last TAIL_LINES lines printed)
+sharded() {
+  local module=$1 logs=$2 report=$3 lines=$4
+  shift 4
+  for i in $(seq 0 $((SHARDS - 1))); do
+    timeout "$left" python3 -m "$module" "${args[@]}" --shard "$i/$SHARDS" "$@" 2>&1 \
+      | grep --line-buffered -v -i "warp\|face_norm\|RuntimeWarning" > "${logs}_$i.log" &
+  done
+  wait
+  python3 -m "$module" "${args[@]}" --report-only 2>&1 \
+    | grep -v -i "warp\|face_norm\|RuntimeWarning" | tee "$report" | tail -"$lines"
+}
 case "$STEP" in
   setup) ls /tmp/assets/mjcf_assets | head -3; ls /tmp/assets/mjcf_assets | wc -l ;;
   gputest)  # the gpu-marked tests; the test set-up defaults JAX to the CPU, so name the GPU
@@ -146,16 +161,10 @@ case "$STEP" in
       args=("$st" --policy "vla:$CKPT" --trialset "$TSET" --trialset-dir ".trialset_$TSET"
             --assets /tmp/assets/mjcf_assets --backend mjx --out /tmp/eval_mjx
             --auto-scorer .stage/auto_scorer.npz ${STUDY_SET:-})
-      for i in $(seq 0 $((SHARDS - 1))); do
-        timeout "$left" python3 -m experiments.studies "${args[@]}" --shard "$i/$SHARDS" \
-          --batch ${BATCH:-512} --policy-batch ${POLICY_BATCH:-64} --unseen-first \
-          --extract-workers ${EXTRACT_WORKERS:-2} --compile-workers ${COMPILE_WORKERS:-3} \
-          --no-progress 2>&1 | grep --line-buffered -v -i "warp\|face_norm\|RuntimeWarning" \
-          > "/tmp/eval_mjx/logs/study_${st}_$i.log" &
-      done
-      wait
-      python3 -m experiments.studies "${args[@]}" --report-only 2>&1 \
-        | grep -v -i "warp\|face_norm\|RuntimeWarning" | tee "$OUT/study_$st.log" | tail -30
+      sharded experiments.studies "/tmp/eval_mjx/logs/study_$st" "$OUT/study_$st.log" 30 \
+        --batch ${BATCH:-512} --policy-batch ${POLICY_BATCH:-64} --unseen-first \
+        --extract-workers ${EXTRACT_WORKERS:-2} --compile-workers ${COMPILE_WORKERS:-3} \
+        --no-progress
     done
     cp /tmp/eval_mjx/study_*.md /tmp/eval_mjx/study_*.json "$OUT/" 2>/dev/null
     # the records too: a study cut by STUDY_TIMEOUT is tabled here by crayon-jax eval-report
@@ -181,14 +190,7 @@ case "$STEP" in
       args=(--trialset-dir ".trialset_$TSET" --assets /tmp/assets/mjcf_assets --task "$task"
             --policy "oracle,geometric$VLA" --device "$gpu (rollouts: native, host cores)"
             --out /tmp/eval_tasks ${TASK_SET:-})
-      for i in $(seq 0 $((SHARDS - 1))); do
-        timeout "$left" python3 -m experiments.task_eval "${args[@]}" --shard "$i/$SHARDS" 2>&1 \
-          | grep --line-buffered -v -i "warp\|face_norm\|RuntimeWarning" \
-          > "/tmp/eval_tasks/logs/tasks_${task}_$i.log" &
-      done
-      wait
-      python3 -m experiments.task_eval "${args[@]}" --report-only 2>&1 \
-        | grep -v -i "warp\|face_norm\|RuntimeWarning" | tee "$OUT/tasks_$task.log" | tail -12
+      sharded experiments.task_eval "/tmp/eval_tasks/logs/tasks_$task" "$OUT/tasks_$task.log" 12
     done
     (cd /tmp/eval_tasks && tar cJf "$OUT/eval_tasks.tar.xz" .) ;;
   partnet)  # MJX vs native MuJoCo throughput per object (partnet_speedup_vs_mujoco)
