@@ -76,7 +76,9 @@ def markdown(rows: dict[tuple[str, str], dict[str, list[dict]]], preset: str) ->
     for (policy, level), groups in sorted(rows.items()):
         out += [f"**{policy}** at level ({level}), `{preset}`", "", head,
                 "|" + "---|" * (7 + len(BINS) + 1)]
-        for name, recs in groups.items():
+        # each split, then its categories
+        for name in sorted(groups, key=lambda k: (k.split(" / ")[0], " / " in k, k)):
+            recs = groups[name]
             t = summarize(recs, preset)
             cells = " | ".join("–" if np.isnan(sh) or sh == 0 else
                                f"{sh:.2f}, {su:.2f}" for sh, su in t["bins"])
@@ -110,11 +112,6 @@ def main(argv=None) -> None:
                 g[key].append(r)
     if not rows:
         raise SystemExit(f"no records match --policy {a.policy!r} --level {a.level!r}")
-    for g in rows.values():  # splits first, then their categories
-        order = sorted(g, key=lambda k: (k.split(" / ")[0], " / " in k, k))
-        tmp = {k: g[k] for k in order}
-        g.clear()
-        g.update(tmp)
     text = markdown(rows, a.preset)
     print(text)
     if a.out:

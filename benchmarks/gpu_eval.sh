@@ -81,6 +81,15 @@ if [ -f "$CKPT/ckpt.npz" ] || [ -d "$CKPT/last" ]; then
   VLA_ALL=",vla:$CKPT@d,text-only:$CKPT@d,best-of-8:$CKPT@d"
   [ -f .stage/auto_scorer.npz ] && VLA_ALL="$VLA_ALL,auto:$CKPT"
 fi
+# time_left VAR MARGIN NAME: sets left to the seconds before the step's one deadline
+# ($deadline, from the time limit in variable VAR) less MARGIN kept for tables and packing; 0
+# when VAR is 0 (no limit); returns 1, saying NAME is skipped, once that is 10 s or less
+time_left() {
+  left=0
+  [ "${!1:-0}" -gt 0 ] || return 0
+  left=$((deadline - SECONDS - $2))
+  [ "$left" -gt 10 ] || { echo "== $3: skipped, $1 spent"; return 1; }
+}
 # sharded MODULE LOG_PREFIX REPORT_LOG TAIL_LINES [FLAGS...]: python3 -m MODULE "${args[@]}"
 # in SHARDS processes at once (--shard i/SHARDS and FLAGS; each log LOG_PREFIX_i.log, each
 # stopped after $left s, 0: never), then once with --report-only, which writes the table
@@ -153,11 +162,7 @@ case "$STEP" in
     # stays within the device's 8 files: each study's report log, table and JSON, the tarball
     mkdir -p /tmp/eval_mjx/logs
     for st in ${STUDIES:-noise gripper}; do
-      left=0
-      if [ "${STUDY_TIMEOUT:-0}" -gt 0 ]; then
-        left=$((deadline - SECONDS - 15))  # keeps time for the table and the packing
-        [ "$left" -gt 10 ] || { echo "== $st: skipped, STUDY_TIMEOUT spent"; continue; }
-      fi
+      time_left STUDY_TIMEOUT 15 "$st" || continue
       args=("$st" --policy "vla:$CKPT" --trialset "$TSET" --trialset-dir ".trialset_$TSET"
             --assets /tmp/assets/mjcf_assets --backend mjx --out /tmp/eval_mjx
             --auto-scorer .stage/auto_scorer.npz ${STUDY_SET:-})
@@ -182,11 +187,7 @@ case "$STEP" in
     mkdir -p /tmp/eval_tasks/logs
     gpu="$(nvidia-smi --query-gpu=name --format=csv,noheader | head -1)"
     for task in ${TASKS:-pull_regrasp_push rotate}; do
-      left=0
-      if [ "${TASK_TIMEOUT:-0}" -gt 0 ]; then
-        left=$((deadline - SECONDS - 20))  # keeps time for the tables and the packing
-        [ "$left" -gt 10 ] || { echo "== $task: skipped, TASK_TIMEOUT spent"; continue; }
-      fi
+      time_left TASK_TIMEOUT 20 "$task" || continue
       args=(--trialset-dir ".trialset_$TSET" --assets /tmp/assets/mjcf_assets --task "$task"
             --policy "oracle,geometric$VLA" --device "$gpu (rollouts: native, host cores)"
             --out /tmp/eval_tasks ${TASK_SET:-})

@@ -63,7 +63,8 @@ def main(argv=None) -> dict:
                    help="run nothing: the tables of the --out folder's records for --policy "
                         "(e.g. another --count or --margin; no model or simulator is loaded)")
     p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--device", default="cpu-2core", help="device label written to the output")
+    p.add_argument("--device", default="", help="device label written to the output "
+                   "(default: the device JAX runs on, sim.config.device_name())")
     p.add_argument("--shard", default="0/1",
                    help="I/N: run only the trial-set groups with index %% N == I (processes or "
                         "hosts sharing one --out) and write no table; when every shard is done, "
@@ -137,7 +138,8 @@ def main(argv=None) -> dict:
         _cli.fail(f"--margin: {e}")
     meta = dict(command="crayon-jax eval-tasks " + " ".join(sys.argv[2:] if argv is None
                                                               else argv),
-                date=datetime.date.today().isoformat(), device=a.device, host=platform.node(),
+                date=datetime.date.today().isoformat(),
+                device=a.device or config.device_name(), host=platform.node(),
                 git=git, preset=a.preset, level=a.level, task=a.task,
                 second="carried" if a.task == "rotate" else a.second, count=a.count,
                 margin=a.margin,
