@@ -12,8 +12,9 @@
 #        sweep_small (oracle, geometric, random, VLA at level d only) | studies (STUDIES="noise
 #        gripper" or level, losses, auto; SHARDS processes; STUDY_SET adds flags, e.g. the
 #        losses study's --lt DIR --lt-lo DIR --lt-lo-lp DIR) | tasks (crayon-jax eval-tasks,
-#        TASKS / TASK_SET / TASK_TIMEOUT) | partnet | native | train_small | adapt_small |
-#        eval_small
+#        TASKS / TASK_SET / TASK_TIMEOUT) | render (render_split.py, both EGL vendors) |
+#        partnet | native | train_small | adapt_small | eval_small
+# EGL_VENDOR=nvidia: every step's renders through the NVIDIA driver's EGL vendor file
 # VLA_DIR=DIR: the VLA that sweep, sweep_small, studies and native judge (default .stage/ckpt);
 # SWEEP_SET adds eval flags to sweep (a CPU dry run: SWEEP_SET="--only-ids 7236"), LEVELS its
 # prompt levels (default a,b,c,d), SWEEP_TIMEOUT (s) stops the eval but still packs what it
@@ -63,6 +64,14 @@ for split in test train seen unseen; do
   fi
 done
 export PYTHONPATH=/tmp/site:$PWD PYTHONUNBUFFERED=1 MUJOCO_GL=egl
+# EGL_VENDOR=nvidia: MuJoCo's EGL context from the NVIDIA driver's vendor file (the GPU draws),
+# instead of whichever vendor glvnd finds first in its default folders (the render step below
+# prints which one that is and times both)
+NV_EGL=/usr/local/nvidia/share/glvnd/egl_vendor.d/10_nvidia.json
+if [ "${EGL_VENDOR:-default}" = nvidia ]; then
+  [ -f "$NV_EGL" ] || { echo "gpu_eval.sh: EGL_VENDOR=nvidia but $NV_EGL is missing" >&2; exit 2; }
+  export __EGL_VENDOR_LIBRARY_FILENAMES=$NV_EGL
+fi
 # XLA's persistent cache lives in /tmp: calls of one lease (a resumed sweep) load the
 # programs an earlier call compiled instead of compiling them again
 export CRAYON_JAX_CACHE=$PWD/.stage/cache CRAYON_JAX_COMPILE_CACHE=${CRAYON_JAX_COMPILE_CACHE:-/tmp/xla_cache}
@@ -110,6 +119,18 @@ case "$STEP" in
   gputest)  # the gpu-marked tests; the test set-up defaults JAX to the CPU, so name the GPU
     JAX_PLATFORMS=cuda python3 -m pytest -m gpu -q -s -rs -p no:cacheprovider tests 2>&1 \
       | grep -v -i "warp\|face_norm\|RuntimeWarning" | tee "$OUT/gputest.log" | tail -15 ;;
+  render)  # benchmarks/render_split.py on the first RENDER_GROUPS (8) groups whose objects
+    # were carried, with glvnd's default EGL vendor and then with the NVIDIA driver's; each
+    # run's totals name the GL renderer that drew (llvmpipe = Mesa on the CPU)
+    ls /usr/share/glvnd/egl_vendor.d/ /usr/local/nvidia/share/glvnd/egl_vendor.d/ 2>&1 \
+      | tee "$OUT/egl_vendors.txt"
+    for v in default nvidia; do
+      [ "$v" = default ] || [ -f "$NV_EGL" ] || continue
+      ( [ "$v" = nvidia ] && export __EGL_VENDOR_LIBRARY_FILENAMES=$NV_EGL
+        python3 benchmarks/render_split.py --trialset-dir ".trialset_$TSET" \
+          --assets /tmp/assets/mjcf_assets --groups "${RENDER_GROUPS:-8}" \
+          --out "$OUT/render_split_$v.jsonl" 2>&1 | tail -1 )
+    done ;;
   trialset)
     # Builds .trialset_shared (native validation, one process per 1-2 cores) and brings
     # it back as a tarball; no policy is evaluated (--policy oracle on zero levels is not

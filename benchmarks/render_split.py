@@ -35,6 +35,7 @@ def time_group(group, assets: str) -> dict:
     t1 = time.perf_counter()
     r = SceneRenderer(scene)
     t2 = time.perf_counter()
+    gl = r.gl_info()
     per_view = []
     for i in range(group.n):
         cam = Camera(K=np.asarray(group.trials.camera.K[i]),
@@ -47,7 +48,7 @@ def time_group(group, assets: str) -> dict:
     t4 = time.perf_counter()
     return dict(group=group.index, object_id=group.object_id, views=group.n,
                 scene_s=t1 - t0, setup_s=t2 - t1, views_s=t3 - t2, close_s=t4 - t3,
-                view_median_s=float(np.median(per_view)) if per_view else None)
+                view_median_s=float(np.median(per_view)) if per_view else None, gl=gl)
 
 
 def main(argv=None) -> None:
@@ -60,12 +61,19 @@ def main(argv=None) -> None:
     from crayon_jax.eval import trialset
 
     try:
-        groups = [g for g in trialset.load(a.trialset_dir) if g.n > 0][:a.groups]
+        groups = trialset.load(a.trialset_dir)
     except FileNotFoundError as e:
         raise SystemExit(f"render_split: --trialset-dir: {e}") from None
     if not Path(a.assets).is_dir():
         raise SystemExit(f"render_split: --assets {a.assets}: no such folder; convert objects "
                          "first (crayon-jax convert ../shared/partnet_mobility --out mjcf_assets)")
+    # the first N groups with views whose object is under --assets (a GPU call may carry one
+    # test split's objects only)
+    groups = [g for g in groups if g.n > 0 and (Path(a.assets) / g.object_id).is_dir()]
+    groups = groups[:a.groups]
+    if not groups:
+        raise SystemExit(f"render_split: no group of {a.trialset_dir} has its object under "
+                         f"--assets {a.assets}; convert or unpack those objects first")
     out = Path(a.out) if a.out else None
     if out:
         out.parent.mkdir(parents=True, exist_ok=True)
@@ -85,7 +93,9 @@ def main(argv=None) -> None:
     total = dict(totals=True, groups=len(rows), views=views, **tot,
                  view_s_mean=tot["views_s"] / views if views else None,
                  setup_share=tot["setup_s"] / (tot["setup_s"] + tot["views_s"])
-                 if rows else None, mujoco_gl=os.environ.get("MUJOCO_GL"))
+                 if rows else None, mujoco_gl=os.environ.get("MUJOCO_GL"),
+                 gl=rows[0]["gl"] if rows else None,
+                 egl_vendor_files=os.environ.get("__EGL_VENDOR_LIBRARY_FILENAMES"))
     print(json.dumps(total))
     if out:
         with open(out, "a") as f:

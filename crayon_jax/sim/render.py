@@ -110,6 +110,16 @@ class SceneRenderer:
         # MuJoCo's depth buffer gives distance along the optical axis, i.e. camera-frame z.
         return rgb, depth, seg
 
+    def gl_info(self) -> dict[str, str]:
+        """The GL context's vendor, renderer and version strings (e.g. ``llvmpipe`` where Mesa
+        renders on the CPU, the GPU's name where its driver does): which one drew the views."""
+        from OpenGL import GL
+
+        self.renderer._gl_context.make_current()
+        return {k: GL.glGetString(v).decode(errors="replace")
+                for k, v in (("vendor", GL.GL_VENDOR), ("renderer", GL.GL_RENDERER),
+                             ("version", GL.GL_VERSION))}
+
     def close(self) -> None:
         """Frees the GL context."""
         self.renderer.close()

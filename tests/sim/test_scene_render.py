@@ -34,3 +34,23 @@ def test_depth_at_projected_contact_matches_projection():
             assert rgb[row, col].sum() > 0  # object, not background
     finally:
         r.close()
+
+
+
+def test_gl_info_names_the_context_that_renders():
+    from crayon_jax.sim.render import SceneRenderer
+
+    fx = fixtures.make_fixture("cabinet")
+    sc = fx.make_scene("door_hinge")
+    t = tree_index(samplers.batch(samplers.gt_trial, jax.random.PRNGKey(0), 1, sc,
+                                  fx.handles["door_hinge"]), 0)
+    r = SceneRenderer(sc, 32, 32)
+    try:
+        info = r.gl_info()
+        r.render(np.asarray(t.object_qpos), t.camera)
+        assert r.gl_info() == info  # the same context before and after a render
+    finally:
+        r.close()
+    assert set(info) == {"vendor", "renderer", "version"}
+    assert info["renderer"].strip() and info["vendor"].strip()
+    assert int(info["version"].split(".")[0]) >= 2  # MuJoCo needs OpenGL 2+ ("4.5 ...")
