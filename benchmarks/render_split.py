@@ -8,6 +8,8 @@ per group, the scene build apart, on the groups of a trial set.
 Usage (from the repository root; MUJOCO_GL=egl as in .ci/run):
   python benchmarks/render_split.py --trialset-dir .trialset_large --assets mjcf_assets \
       --groups 8 --out benchmarks/raw/<folder>/render_split.jsonl
+On the fixture trial set (``crayon-jax eval --trialset debug --trialset-dir .trialset_debug``,
+no assets needed) add ``--repeat 25`` to draw its 8 views 25 times each.
 Prints one line per group and the totals; --out writes them as JSON lines (the last line the
 totals) after every group, so a killed run keeps what it timed.
 """
@@ -23,9 +25,10 @@ from pathlib import Path
 import numpy as np
 
 
-def time_group(group, assets: str) -> dict:
+def time_group(group, assets: str, repeat: int = 1) -> dict:
     """Seconds of one group: ``scene_s`` (build), ``setup_s`` (SceneRenderer), ``views_s``
-    (every view's rgb, depth and segmentation), ``close_s``, and the per-view median."""
+    (every view's rgb, depth and segmentation, each view drawn ``repeat`` times), ``close_s``,
+    and the per-view median."""
     from crayon_jax.eval import harness
     from crayon_jax.sim.render import SceneRenderer
     from crayon_jax.types import Camera
@@ -40,13 +43,14 @@ def time_group(group, assets: str) -> dict:
     for i in range(group.n):
         cam = Camera(K=np.asarray(group.trials.camera.K[i]),
                      world_from_cam=np.asarray(group.trials.camera.world_from_cam[i]))
-        tv = time.perf_counter()
-        r.render_all(np.asarray(group.trials.object_qpos[i]), cam)
-        per_view.append(time.perf_counter() - tv)
+        for _ in range(repeat):
+            tv = time.perf_counter()
+            r.render_all(np.asarray(group.trials.object_qpos[i]), cam)
+            per_view.append(time.perf_counter() - tv)
     t3 = time.perf_counter()
     r.close()
     t4 = time.perf_counter()
-    return dict(group=group.index, object_id=group.object_id, views=group.n,
+    return dict(group=group.index, object_id=group.object_id, views=group.n * repeat,
                 scene_s=t1 - t0, setup_s=t2 - t1, views_s=t3 - t2, close_s=t4 - t3,
                 view_median_s=float(np.median(per_view)) if per_view else None, gl=gl)
 
@@ -56,6 +60,8 @@ def main(argv=None) -> None:
     p.add_argument("--trialset-dir", required=True, help="a built trial set folder")
     p.add_argument("--assets", default="mjcf_assets", help="converted objects")
     p.add_argument("--groups", type=int, default=8, help="time the first N groups with views")
+    p.add_argument("--repeat", type=int, default=1,
+                   help="draw each view this many times (a small set such as debug's)")
     p.add_argument("--out", help="JSON lines of the groups and the totals")
     a = p.parse_args(argv)
     from crayon_jax.eval import trialset
@@ -64,12 +70,14 @@ def main(argv=None) -> None:
         groups = trialset.load(a.trialset_dir)
     except FileNotFoundError as e:
         raise SystemExit(f"render_split: --trialset-dir: {e}") from None
-    if not Path(a.assets).is_dir():
+    partnet = any(g.source == "partnet" for g in groups)
+    if partnet and not Path(a.assets).is_dir():
         raise SystemExit(f"render_split: --assets {a.assets}: no such folder; convert objects "
                          "first (crayon-jax convert ../shared/partnet_mobility --out mjcf_assets)")
     # the first N groups with views whose object is under --assets (a GPU call may carry one
-    # test split's objects only)
-    groups = [g for g in groups if g.n > 0 and (Path(a.assets) / g.object_id).is_dir()]
+    # test split's objects only); fixture groups (the debug set) need no assets
+    groups = [g for g in groups if g.n > 0 and (g.source != "partnet"
+                                               or (Path(a.assets) / g.object_id).is_dir())]
     groups = groups[:a.groups]
     if not groups:
         raise SystemExit(f"render_split: no group of {a.trialset_dir} has its object under "
@@ -80,7 +88,7 @@ def main(argv=None) -> None:
         out.write_text("")
     rows = []
     for g in groups:
-        row = time_group(g, a.assets)
+        row = time_group(g, a.assets, a.repeat)
         rows.append(row)
         print(json.dumps({k: round(v, 4) if isinstance(v, float) else v
                           for k, v in row.items()}), flush=True)
