@@ -9,7 +9,8 @@ Usage (from the repository root; MUJOCO_GL=egl as in .ci/run):
   python benchmarks/render_split.py --trialset-dir .trialset_large --assets mjcf_assets \
       --groups 8 --out benchmarks/raw/<folder>/render_split.jsonl
 On the fixture trial set (``crayon-jax eval --trialset debug --trialset-dir .trialset_debug``,
-no assets needed) add ``--repeat 25`` to draw its 8 views 25 times each.
+no assets needed) add ``--repeat 25`` to draw its 8 views 25 times each. ``--ab`` times
+MuJoCo's three render modes (the code before the two-pass ``render_all``) beside each draw.
 Prints one line per group and the totals; --out writes them as JSON lines (the last line the
 totals) after every group, so a killed run keeps what it timed.
 """
@@ -25,10 +26,12 @@ from pathlib import Path
 import numpy as np
 
 
-def time_group(group, assets: str, repeat: int = 1) -> dict:
+def time_group(group, assets: str, repeat: int = 1, ab: bool = False) -> dict:
     """Seconds of one group: ``scene_s`` (build), ``setup_s`` (SceneRenderer), ``views_s``
-    (every view's rgb, depth and segmentation, each view drawn ``repeat`` times), ``close_s``,
-    and the per-view median."""
+    (every view's rgb, depth and segmentation by ``render_all``, each view drawn ``repeat``
+    times), ``close_s``, and the per-view median. With ``ab`` each draw is also made by
+    ``render_all_mujoco_modes`` (MuJoCo's three modes, the code before the two-pass render),
+    the two in turn, which goes first alternating: ``views_mujoco_modes_s`` and its median."""
     from crayon_jax.eval import harness
     from crayon_jax.sim.render import SceneRenderer
     from crayon_jax.types import Camera
@@ -39,20 +42,39 @@ def time_group(group, assets: str, repeat: int = 1) -> dict:
     r = SceneRenderer(scene)
     t2 = time.perf_counter()
     gl = r.gl_info()
-    per_view = []
+    ways = {"views_s": r.render_all}
+    first = None
+    if ab:
+        ways["views_mujoco_modes_s"] = r.render_all_mujoco_modes
+        # the renderer's first draw uploads textures and builds shaders (~0.1 s on Mesa): made
+        # here, untimed by either way, so neither way's sum holds it
+        tf = time.perf_counter()
+        r.render_all(np.asarray(group.trials.object_qpos[0]), Camera(
+            K=np.asarray(group.trials.camera.K[0]),
+            world_from_cam=np.asarray(group.trials.camera.world_from_cam[0])))
+        first = time.perf_counter() - tf
+    per_view = {k: [] for k in ways}
     for i in range(group.n):
         cam = Camera(K=np.asarray(group.trials.camera.K[i]),
                      world_from_cam=np.asarray(group.trials.camera.world_from_cam[i]))
-        for _ in range(repeat):
-            tv = time.perf_counter()
-            r.render_all(np.asarray(group.trials.object_qpos[i]), cam)
-            per_view.append(time.perf_counter() - tv)
+        q = np.asarray(group.trials.object_qpos[i])
+        for j in range(repeat):
+            for k in (list(ways) if j % 2 == 0 else list(ways)[::-1]):
+                tv = time.perf_counter()
+                ways[k](q, cam)
+                per_view[k].append(time.perf_counter() - tv)
     t3 = time.perf_counter()
     r.close()
     t4 = time.perf_counter()
-    return dict(group=group.index, object_id=group.object_id, views=group.n * repeat,
-                scene_s=t1 - t0, setup_s=t2 - t1, views_s=t3 - t2, close_s=t4 - t3,
-                view_median_s=float(np.median(per_view)) if per_view else None, gl=gl)
+    row = dict(group=group.index, object_id=group.object_id, views=group.n * repeat,
+               scene_s=t1 - t0, setup_s=t2 - t1, close_s=t4 - t3, gl=gl,
+               **({"first_draw_s": first} if ab else {}))
+    for k, v in per_view.items():
+        row[k] = float(np.sum(v))
+        row[k.replace("views", "view_median")] = float(np.median(v)) if v else None
+    if not ab:
+        row["views_s"] = t3 - t2  # the whole loop, as before
+    return row
 
 
 def main(argv=None) -> None:
@@ -62,6 +84,8 @@ def main(argv=None) -> None:
     p.add_argument("--groups", type=int, default=8, help="time the first N groups with views")
     p.add_argument("--repeat", type=int, default=1,
                    help="draw each view this many times (a small set such as debug's)")
+    p.add_argument("--ab", action="store_true",
+                   help="time MuJoCo's three render modes (the old render_all) beside each view")
     p.add_argument("--out", help="JSON lines of the groups and the totals")
     a = p.parse_args(argv)
     from crayon_jax.eval import trialset
@@ -88,18 +112,21 @@ def main(argv=None) -> None:
         out.write_text("")
     rows = []
     for g in groups:
-        row = time_group(g, a.assets, a.repeat)
+        row = time_group(g, a.assets, a.repeat, a.ab)
         rows.append(row)
         print(json.dumps({k: round(v, 4) if isinstance(v, float) else v
                           for k, v in row.items()}), flush=True)
         if out:
             with open(out, "a") as f:
                 f.write(json.dumps(row) + "\n")
-    keys = ("scene_s", "setup_s", "views_s", "close_s")
+    keys = ("scene_s", "setup_s", "views_s", "close_s") + (
+        ("views_mujoco_modes_s",) if a.ab else ())
     tot = {k: sum(r[k] for r in rows) for k in keys}
     views = sum(r["views"] for r in rows)
     total = dict(totals=True, groups=len(rows), views=views, **tot,
                  view_s_mean=tot["views_s"] / views if views else None,
+                 **({"view_mujoco_modes_s_mean": tot["views_mujoco_modes_s"] / views}
+                    if a.ab and views else {}),
                  setup_share=tot["setup_s"] / (tot["setup_s"] + tot["views_s"])
                  if rows else None, mujoco_gl=os.environ.get("MUJOCO_GL"),
                  gl=rows[0]["gl"] if rows else None,

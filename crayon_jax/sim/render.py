@@ -84,12 +84,75 @@ class SceneRenderer:
                    ) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
         """Renders RGB, metric depth and per-pixel body ids of one view.
 
+        Two GL passes over one scene update: the textured colour pass, then one pass in
+        MuJoCo's segmentation mode (the mode its depth rendering uses too), whose colour buffer
+        holds the geom ids and whose depth buffer the depth. The outputs equal MuJoCo's own
+        rgb, depth and segmentation modes (three passes, ``render_all_mujoco_modes``) bit for
+        bit (tested).
+
         Returns:
           rgb ``[H, W, 3]`` uint8, depth ``[H, W]`` float32 (camera-frame z, m; the far plane
           where nothing is hit), seg ``[H, W]`` int32 MuJoCo body id of the geom seen at each
           pixel, -1 for background (``None`` if ``segmentation`` is False).
         """
         self._prepare(qpos, camera, hide_hand, rng)
+        r = self.renderer
+        r.update_scene(self.data, camera=self.cam_id)
+        rgb = r.render()
+        depth, geom = self._depth_and_geoms()
+        seg = None
+        if segmentation:
+            body = np.append(self.model.geom_bodyid, -1).astype(np.int32)
+            seg = body[geom]  # geom -1 (background) picks the appended -1
+        return rgb, depth, seg
+
+    def _depth_and_geoms(self) -> tuple[np.ndarray, np.ndarray]:
+        """Depth ``[H, W]`` float32 (m) and geom ids ``[H, W]`` int (-1: background) of the
+        scene the last ``update_scene`` built, from one segmentation-mode pass."""
+        r = self.renderer
+        scn, rect, con = r.scene, r._rect, r._mjr_context  # pinned mujoco (render tests)
+        h, w = r.height, r.width
+        flags = scn.flags.copy()
+        ids = np.empty((h, w, 3), np.uint8)
+        zbuf = np.empty((h, w), np.float32)
+        try:
+            scn.flags[mujoco.mjtRndFlag.mjRND_SEGMENT] = True
+            scn.flags[mujoco.mjtRndFlag.mjRND_IDCOLOR] = True
+            r._gl_context.make_current()
+            mujoco.mjr_render(rect, scn, con)
+            mujoco.mjr_readPixels(ids, zbuf, rect, con)
+        finally:
+            np.copyto(scn.flags, flags)
+        # colour = segid + 1 (0: background), 8 bits a channel; the GL rows run bottom-up
+        segid = (ids[..., 0].astype(np.int32) + (ids[..., 1].astype(np.int32) << 8)
+                 + (ids[..., 2].astype(np.int32) << 16))[::-1]
+        lut = np.full(scn.ngeom + 1, -1, np.int64)
+        geom_type = int(mujoco.mjtObj.mjOBJ_GEOM)
+        for g in scn.geoms[:scn.ngeom]:
+            if g.segid != -1 and g.objtype == geom_type:
+                lut[g.segid + 1] = g.objid
+        return self._metric_depth(zbuf[::-1]), lut[segid]
+
+    def _metric_depth(self, zbuf: np.ndarray) -> np.ndarray:
+        """Camera-frame z (m) ``[H, W]`` float32 of a reversed-Z depth buffer ``[H, W]`` of the
+        perspective protocol camera: the projection of ``glFrustum(near, far)`` undone, in the
+        float32 / float64 steps MuJoCo's depth mode takes (so the values equal it exactly)."""
+        ext = self.model.stat.extent
+        near = np.float32(self.model.vis.map.znear * ext)
+        far = np.float32(self.model.vis.map.zfar * ext)
+        c = -(far + near) / (far - near)
+        d = -(np.float32(2) * far * near) / (far - near)
+        c = np.float32(-0.5) * c - np.float32(0.5)  # reversed Z: [-1, 1] -> [1, 0]
+        d = np.float32(-0.5) * d
+        return (d / (zbuf.astype(np.float64) + c)).astype(np.float32)
+
+    def render_all_mujoco_modes(self, qpos: np.ndarray, camera: Camera,
+                                hide_hand: bool = True) -> tuple[np.ndarray, np.ndarray,
+                                                                 np.ndarray]:
+        """``render_all`` through MuJoCo's public rgb, depth and segmentation modes: three
+        passes, three scene updates. The reference the two-pass ``render_all`` is tested and
+        timed against (``benchmarks/render_split.py --passes 3``)."""
+        self._prepare(qpos, camera, hide_hand, None)
         r, d = self.renderer, self.data
         r.update_scene(d, camera=self.cam_id)
         rgb = r.render().copy()
@@ -97,18 +160,14 @@ class SceneRenderer:
         r.update_scene(d, camera=self.cam_id)
         depth = r.render().astype(np.float32)
         r.disable_depth_rendering()
-        seg = None
-        if segmentation:
-            r.enable_segmentation_rendering()
-            r.update_scene(d, camera=self.cam_id)
-            raw = r.render()
-            r.disable_segmentation_rendering()
-            is_geom = raw[..., 1] == int(mujoco.mjtObj.mjOBJ_GEOM)
-            ids = np.clip(raw[..., 0], 0, self.model.ngeom - 1)
-            seg = np.where(is_geom & (raw[..., 0] >= 0), self.model.geom_bodyid[ids], -1)
-            seg = seg.astype(np.int32)
-        # MuJoCo's depth buffer gives distance along the optical axis, i.e. camera-frame z.
-        return rgb, depth, seg
+        r.enable_segmentation_rendering()
+        r.update_scene(d, camera=self.cam_id)
+        raw = r.render()
+        r.disable_segmentation_rendering()
+        is_geom = raw[..., 1] == int(mujoco.mjtObj.mjOBJ_GEOM)
+        ids = np.clip(raw[..., 0], 0, self.model.ngeom - 1)
+        seg = np.where(is_geom & (raw[..., 0] >= 0), self.model.geom_bodyid[ids], -1)
+        return rgb, depth, seg.astype(np.int32)
 
     def gl_info(self) -> dict[str, str]:
         """The GL context's vendor, renderer and version strings (e.g. ``llvmpipe`` where Mesa

@@ -54,3 +54,34 @@ def test_gl_info_names_the_context_that_renders():
     assert set(info) == {"vendor", "renderer", "version"}
     assert info["renderer"].strip() and info["vendor"].strip()
     assert int(info["version"].split(".")[0]) >= 2  # MuJoCo needs OpenGL 2+ ("4.5 ...")
+
+
+@pytest.mark.parametrize("name,joint", [("cabinet", "door_hinge"), ("chest", "lid_hinge")])
+def test_two_pass_render_equals_mujoco_modes(name, joint):
+    """render_all's one segmentation-mode pass for depth and ids equals MuJoCo's own depth and
+    segmentation modes bit for bit (rgb too), with the hand hidden and in view."""
+    from crayon_jax.sim.render import SceneRenderer
+
+    fx = fixtures.make_fixture(name)
+    sc = fx.make_scene(joint)
+    trials = samplers.batch(samplers.gt_trial, jax.random.PRNGKey(1), 3, sc, fx.handles[joint])
+    r = SceneRenderer(sc)
+    try:
+        for i in range(3):
+            t = tree_index(trials, i)
+            q = np.asarray(t.object_qpos)
+            for hide in (True, False):
+                full = np.asarray(sc.mj_model.qpos0).copy()
+                full[sc.obj_qadr] = q
+                full[sc.hand_qadr[:3]] = np.asarray(t.pose.contact) + 0.05  # hand near the part
+                qq = q if hide else full
+                rgb, depth, seg = r.render_all(qq, t.camera, hide_hand=hide)
+                rgb0, depth0, seg0 = r.render_all_mujoco_modes(qq, t.camera, hide_hand=hide)
+                np.testing.assert_array_equal(rgb, rgb0)
+                np.testing.assert_array_equal(depth, depth0)
+                np.testing.assert_array_equal(seg, seg0)
+                assert seg.dtype == np.int32 and (seg == -1).any() and (seg >= 0).any()
+                hand_bodies = np.unique(sc.mj_model.geom_bodyid[np.asarray(sc.geom_is_hand)])
+                assert np.isin(seg, hand_bodies).any() == (not hide)  # the hand seen iff shown
+    finally:
+        r.close()
