@@ -121,7 +121,8 @@ case "$STEP" in
       | grep -v -i "warp\|face_norm\|RuntimeWarning" | tee "$OUT/gputest.log" | tail -15 ;;
   render)  # benchmarks/render_split.py on the first RENDER_GROUPS (8) groups whose objects
     # were carried, with glvnd's default EGL vendor and then with the NVIDIA driver's; each
-    # run's totals name the GL renderer that drew (llvmpipe = Mesa on the CPU); RENDER_SET
+    # run's totals name the GL renderer that drew (llvmpipe = Mesa on the CPU), and --ab times
+    # MuJoCo's three render modes (the code before the two-pass render_all) beside; RENDER_SET
     # adds flags (TSET=debug RENDER_SET="--repeat 25": the fixture set, no assets needed)
     ls /usr/share/glvnd/egl_vendor.d/ /usr/local/nvidia/share/glvnd/egl_vendor.d/ 2>&1 \
       | tee "$OUT/egl_vendors.txt"
@@ -130,7 +131,7 @@ case "$STEP" in
       ( [ "$v" = nvidia ] && export __EGL_VENDOR_LIBRARY_FILENAMES=$NV_EGL
         python3 benchmarks/render_split.py --trialset-dir ".trialset_$TSET" \
           --assets /tmp/assets/mjcf_assets --groups "${RENDER_GROUPS:-8}" \
-          --out "$OUT/render_split_$v.jsonl" ${RENDER_SET:-} 2>&1 | tail -1 )
+          --ab --out "$OUT/render_split_$v.jsonl" ${RENDER_SET:-} 2>&1 | tail -1 )
     done ;;
   trialset)
     # Builds .trialset_shared (native validation, one process per 1-2 cores) and brings
