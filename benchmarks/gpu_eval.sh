@@ -207,6 +207,11 @@ case "$STEP" in
     # group) in /tmp/eval_tasks, whose records and logs come back as eval_tasks.tar.xz
     SHARDS=${SHARDS:-4}
     deadline=$((SECONDS + ${TASK_TIMEOUT:-0}))
+    # a study cut short on another machine goes on from the eval_tasks.tar.xz it brought
+    # back, carried as .stage/eval_tasks.tar.xz (unpacked once; finished groups are skipped)
+    if [ -f .stage/eval_tasks.tar.xz ] && [ ! -d /tmp/eval_tasks/task_records ]; then
+      mkdir -p /tmp/eval_tasks && tar xJf .stage/eval_tasks.tar.xz -C /tmp/eval_tasks || exit 1
+    fi
     mkdir -p /tmp/eval_tasks/logs
     gpu="$(nvidia-smi --query-gpu=name --format=csv,noheader | head -1)"
     for task in ${TASKS:-pull_regrasp_push rotate}; do
