@@ -3,13 +3,25 @@
 from __future__ import annotations
 
 import copy
+import functools
 
+import jax
 import mujoco
 import numpy as np
 
 from crayon_jax import geometry
 from crayon_jax.sim.scene import Scene
 from crayon_jax.types import Camera
+
+
+@functools.cache
+def _cam_quat_fn():
+    """``geometry.cam_to_mujoco_quat`` compiled once, on the host's CPU device: called per view,
+    its ~40 eager JAX ops cost ~10 ms a view on the CPU (more where JAX's default device is a
+    GPU), the compiled call a few microseconds."""
+    cpu = jax.devices("cpu")[0]
+    fn = jax.jit(geometry.cam_to_mujoco_quat)
+    return lambda pose: np.asarray(fn(jax.device_put(np.asarray(pose, np.float64), cpu)))
 
 
 class SceneRenderer:
@@ -51,7 +63,7 @@ class SceneRenderer:
             d.qpos[sc.hand_qadr[:3]] = [0.0, 0.0, -50.0]
         pose = np.asarray(camera.world_from_cam)
         m.cam_pos[self.cam_id] = pose[:3, 3]
-        m.cam_quat[self.cam_id] = np.asarray(geometry.cam_to_mujoco_quat(pose))
+        m.cam_quat[self.cam_id] = _cam_quat_fn()(pose)
         m.cam_fovy[self.cam_id] = float(
             np.degrees(2 * np.arctan(0.5 * self.renderer.height / float(camera.K[1, 1]))))
         if rng is None:
