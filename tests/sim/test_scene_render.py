@@ -85,3 +85,27 @@ def test_two_pass_render_equals_mujoco_modes(name, joint):
                 assert np.isin(seg, hand_bodies).any() == (not hide)  # the hand seen iff shown
     finally:
         r.close()
+
+
+def test_camera_set_per_view_matches_the_opencv_pose():
+    """The renderer's compiled quaternion (one CPU program, not eager ops per view) puts
+    MuJoCo's camera where the OpenCV pose says: cam_xmat = R_cv @ diag(1, -1, -1)."""
+    from crayon_jax.sim.render import SceneRenderer
+
+    fx = fixtures.make_fixture("chest")
+    sc = fx.make_scene("lid_hinge")
+    trials = samplers.batch(samplers.gt_trial, jax.random.PRNGKey(3), 5, sc,
+                            fx.handles["lid_hinge"])
+    r = SceneRenderer(sc, 32, 32)
+    try:
+        for i in range(5):
+            t = tree_index(trials, i)
+            r._prepare(np.asarray(t.object_qpos), t.camera, True, None)
+            pose = np.asarray(t.camera.world_from_cam, np.float64)
+            want = pose[:3, :3] @ np.diag([1.0, -1.0, -1.0])
+            got = r.data.cam_xmat[r.cam_id].reshape(3, 3)
+            np.testing.assert_allclose(got, want, atol=2e-6)
+            np.testing.assert_allclose(r.data.cam_xpos[r.cam_id], pose[:3, 3], atol=1e-6)
+            assert r.model.cam_quat[r.cam_id][0] >= 0  # the sign convention of mat_to_quat
+    finally:
+        r.close()
