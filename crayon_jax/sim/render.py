@@ -21,7 +21,8 @@ def _cam_quat_fn():
     GPU), the compiled call a few microseconds."""
     cpu = jax.devices("cpu")[0]
     fn = jax.jit(geometry.cam_to_mujoco_quat)
-    return lambda pose: np.asarray(fn(jax.device_put(np.asarray(pose, np.float64), cpu)))
+    # float32 in, as the eager calls got it (Camera poses are float32)
+    return lambda pose: np.asarray(fn(jax.device_put(np.asarray(pose, np.float32), cpu)))
 
 
 class SceneRenderer:
@@ -163,7 +164,7 @@ class SceneRenderer:
                                                                  np.ndarray]:
         """``render_all`` through MuJoCo's public rgb, depth and segmentation modes: three
         passes, three scene updates. The reference the two-pass ``render_all`` is tested and
-        timed against (``benchmarks/render_split.py --passes 3``)."""
+        timed against (``benchmarks/render_split.py --ab``)."""
         self._prepare(qpos, camera, hide_hand, None)
         r, d = self.renderer, self.data
         r.update_scene(d, camera=self.cam_id)
