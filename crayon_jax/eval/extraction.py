@@ -11,7 +11,6 @@ the image does not show are counted as "not found" (never guessed).
 from __future__ import annotations
 
 import jax
-import mujoco
 import numpy as np
 
 from crayon_jax import constants, geometry
@@ -46,13 +45,7 @@ def render_views(assets_root, ids, views_per_object: int, seed: int):
                 q[k] = lo + rng.uniform(0, 0.5) * (hi - lo)
                 key = jax.random.PRNGKey(int(rng.integers(2 ** 31)))
                 cam = geometry.sample_camera(key, scene.scale)
-                rgb, depth = r.render(q, cam)
-                rr = r.renderer
-                rr.enable_segmentation_rendering()
-                rr.update_scene(r.data, camera=r.cam_id)
-                seg = rr.render().copy()
-                rr.disable_segmentation_rendering()
-                geom = np.where(seg[..., 1] == int(mujoco.mjtObj.mjOBJ_GEOM), seg[..., 0], -1)
+                rgb, depth, geom = r.render_geoms(q, cam)
                 body = np.where(geom >= 0, m.geom_bodyid[np.maximum(geom, 0)], -1)
                 target = np.isin(body, np.asarray(scene.target_bodies)) & (geom >= 0)
                 obj = (geom >= 0) & ~np.asarray(scene.geom_is_hand)[np.maximum(geom, 0)]

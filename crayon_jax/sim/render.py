@@ -45,6 +45,8 @@ class SceneRenderer:
         self.data = mujoco.MjData(self.model)
         self.renderer = mujoco.Renderer(self.model, height, width)
         self.cam_id = mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_CAMERA, "protocol")
+        # body id of each geom id, and -1 for the background's geom id -1 (the last entry)
+        self._body_of_geom = np.append(self.model.geom_bodyid, -1).astype(np.int32)
         self._light0 = self.model.light_diffuse.copy()
         self._ambient0 = self.model.vis.headlight.ambient.copy()
 
@@ -108,16 +110,20 @@ class SceneRenderer:
           where nothing is hit), seg ``[H, W]`` int32 MuJoCo body id of the geom seen at each
           pixel, -1 for background (``None`` if ``segmentation`` is False).
         """
+        rgb, depth, geom = self.render_geoms(qpos, camera, hide_hand, rng)
+        return rgb, depth, self._body_of_geom[geom] if segmentation else None
+
+    def render_geoms(self, qpos: np.ndarray, camera: Camera, hide_hand: bool = True,
+                     rng: np.random.Generator | None = None
+                     ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """``render_all`` with the MuJoCo geom id seen at each pixel ``[H, W]`` int (-1:
+        background) in place of its body id (the same two passes)."""
         self._prepare(qpos, camera, hide_hand, rng)
         r = self.renderer
         r.update_scene(self.data, camera=self.cam_id)
         rgb = r.render()
         depth, geom = self._depth_and_geoms()
-        seg = None
-        if segmentation:
-            body = np.append(self.model.geom_bodyid, -1).astype(np.int32)
-            seg = body[geom]  # geom -1 (background) picks the appended -1
-        return rgb, depth, seg
+        return rgb, depth, geom
 
     def _depth_and_geoms(self) -> tuple[np.ndarray, np.ndarray]:
         """Depth ``[H, W]`` float32 (m) and geom ids ``[H, W]`` int (-1: background) of the

@@ -3,6 +3,7 @@
 import os
 
 import jax
+import mujoco
 import numpy as np
 import pytest
 
@@ -80,6 +81,14 @@ def test_two_pass_render_equals_mujoco_modes(name, joint):
                 np.testing.assert_array_equal(rgb, rgb0)
                 np.testing.assert_array_equal(depth, depth0)
                 np.testing.assert_array_equal(seg, seg0)
+                _, _, geom = r.render_geoms(qq, t.camera, hide_hand=hide)
+                rr = r.renderer  # MuJoCo's segmentation mode: (object id, object type)
+                rr.enable_segmentation_rendering()
+                rr.update_scene(r.data, camera=r.cam_id)
+                raw = rr.render()
+                rr.disable_segmentation_rendering()
+                want = np.where(raw[..., 1] == int(mujoco.mjtObj.mjOBJ_GEOM), raw[..., 0], -1)
+                np.testing.assert_array_equal(geom, want)
                 assert seg.dtype == np.int32 and (seg == -1).any() and (seg >= 0).any()
                 hand_bodies = np.unique(sc.mj_model.geom_bodyid[np.asarray(sc.geom_is_hand)])
                 assert np.isin(seg, hand_bodies).any() == (not hide)  # the hand seen iff shown
