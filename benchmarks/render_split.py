@@ -42,6 +42,10 @@ def time_group(group, assets: str, repeat: int = 1, ab: bool = False) -> dict:
     r = SceneRenderer(scene)
     t2 = time.perf_counter()
     gl = r.gl_info()
+    views = [(np.asarray(group.trials.object_qpos[i]),
+              Camera(K=np.asarray(group.trials.camera.K[i]),
+                     world_from_cam=np.asarray(group.trials.camera.world_from_cam[i])))
+             for i in range(group.n)]
     ways = {"views_s": r.render_all}
     first = None
     if ab:
@@ -49,15 +53,10 @@ def time_group(group, assets: str, repeat: int = 1, ab: bool = False) -> dict:
         # the renderer's first draw uploads textures and builds shaders (~0.1 s on Mesa): made
         # here, untimed by either way, so neither way's sum holds it
         tf = time.perf_counter()
-        r.render_all(np.asarray(group.trials.object_qpos[0]), Camera(
-            K=np.asarray(group.trials.camera.K[0]),
-            world_from_cam=np.asarray(group.trials.camera.world_from_cam[0])))
+        r.render_all(*views[0])
         first = time.perf_counter() - tf
     per_view = {k: [] for k in ways}
-    for i in range(group.n):
-        cam = Camera(K=np.asarray(group.trials.camera.K[i]),
-                     world_from_cam=np.asarray(group.trials.camera.world_from_cam[i]))
-        q = np.asarray(group.trials.object_qpos[i])
+    for q, cam in views:
         for j in range(repeat):
             for k in (list(ways) if j % 2 == 0 else list(ways)[::-1]):
                 tv = time.perf_counter()
