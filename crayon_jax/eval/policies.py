@@ -7,7 +7,7 @@ Every policy maps an ``EvalView`` (renders, drawn prompt, question text, camera)
 - ``oracle~D``: the ground-truth pose with its contact moved D mm and its approach tilted D
   degrees at random (``geometry.perturb_pose``): the sensitivity curve of the protocol.
 - ``geometric``: no learning. The prompt is read back from the pixels (``extract_prompt``) and
-  lifted with the observed depth (``lift.pose_from_prompt``). Rules where the level lacks a
+  lifted with the observed depth (``lift.lift_prompts``). Rules where the level lacks a
   direction: no red stroke (level a) -> z = -observed normal; no green stroke -> y any
   direction perpendicular to z; no yellow stroke (levels a-c) -> M = -z for pull, +z for push
   (move straight out of / into the surface). With a yellow stroke, M is the direction in the
@@ -210,13 +210,16 @@ def extract_prompts(images: np.ndarray, workers: int = 0) -> list[Prompt | None]
 
 def geometric(view: EvalView, key: jax.Array, workers: int = 0) -> Answer:
     """Extracts the drawn prompt from the pixels and lifts it with depth (rules in module doc);
-    ``workers`` > 0 reads the images in that many processes (``extract_prompts``)."""
+    ``workers`` > 0 reads the images in that many processes (``extract_prompts``). The lift of
+    all the readable views is one batched ``lift.lift_prompts``."""
     del key
     n = view.n
     fields = {f: np.full((n, 3), np.nan) for f in ("contact", "up", "forward", "move_dir")}
     reason = np.zeros(n, np.int32)
     contact_px = np.full((n, 2), np.nan)
     prompts = extract_prompts(view.image, workers)
+    h, w = view.depth.shape[1:]
+    keep = []
     for i in range(n):
         pr = prompts[i]
         if pr is None:
@@ -224,25 +227,21 @@ def geometric(view: EvalView, key: jax.Array, workers: int = 0) -> Answer:
             continue
         contact_px[i] = pr.contact_px
         ri, ci = (int(np.floor(v)) for v in pr.contact_px)
-        h, w = view.depth.shape[1:]
         if not (0 <= ri < h and 0 <= ci < w) or not view.object_mask[i][ri, ci]:
             reason[i] = constants.REASON_ID["off_object"]
             continue
-        cam = tree_index(view.camera, i)
-        pose, valid, info = lift.pose_from_prompt(pr, view.depth[i], cam)
-        if not valid[0]:
-            reason[i] = constants.REASON_ID["no_depth"]
-            continue
-        z_cam = np.asarray(geometry.dirs_world_to_cam(jnp.asarray(pose.up), cam), np.float64)
-        prior = -float(view.task_sign[i]) * z_cam
-        if pr.valid[3]:
-            m_cam = lift.move_in_stroke_plane(info["point_cam"], pr.move_px, cam.K, prior)
-        else:
-            m_cam = prior
-        m_w = np.asarray(geometry.dirs_cam_to_world(jnp.asarray(m_cam), cam), np.float64)
-        for f, v in (("contact", pose.contact), ("up", pose.up), ("forward", pose.forward),
-                     ("move_dir", m_w)):
-            fields[f][i] = np.asarray(v, np.float64)
+        keep.append(i)
+    if keep:
+        idx = np.asarray(keep)
+        stacked = jax.tree_util.tree_map(lambda *xs: np.stack(xs), *(prompts[i] for i in keep))
+        pose, valid, _ = lift.lift_prompts(
+            stacked, view.depth[idx], jax.tree_util.tree_map(lambda x: np.asarray(x)[idx],
+                                                             view.camera),
+            task_sign=np.asarray(view.task_sign)[idx])
+        reason[idx[~valid[:, 0]]] = constants.REASON_ID["no_depth"]
+        lifted = idx[valid[:, 0]]
+        for f in fields:
+            fields[f][lifted] = getattr(pose, f)[valid[:, 0]]
     return Answer(pose=Pose(**fields), reason=reason, contact_px=contact_px)
 
 

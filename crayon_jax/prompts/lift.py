@@ -139,7 +139,10 @@ def lift_stroke(contact_cam: jax.Array, offset_px: jax.Array, K: jax.Array,
     rc = geometry.project_cam(contact_cam, K) + offset_px
     ray = geometry.normalize(geometry.pixel_to_cam(rc, jnp.ones_like(rc[..., 0]), K))
     b = jnp.sum(ray * contact_cam, -1)
-    disc = b ** 2 - jnp.sum(contact_cam ** 2, -1) + length ** 2
+    # length^2 - |P|^2 + b^2, as length^2 - (P's squared distance to the ray): no cancellation
+    # of two ~|P|^2 terms in float32
+    perp = contact_cam - b[..., None] * ray
+    disc = length ** 2 - jnp.sum(perp ** 2, -1)
     root = jnp.sqrt(jnp.maximum(disc, 0.0))
     t = jnp.stack([b - root, b + root], -1)  # [..., 2]
     q = t[..., None] * ray[..., None, :]
@@ -147,43 +150,42 @@ def lift_stroke(contact_cam: jax.Array, offset_px: jax.Array, K: jax.Array,
     return v, disc >= 0
 
 
-def move_in_stroke_plane(p_cam: np.ndarray, move_px, K: np.ndarray,
-                         prior_cam: np.ndarray | None = None) -> np.ndarray:
-    """A 3D moving direction consistent with the yellow stroke's image direction (host).
+def move_in_stroke_plane(p_cam: jax.Array, move_px: jax.Array, K: jax.Array,
+                         prior_cam: jax.Array | None = None) -> jax.Array:
+    """A 3D moving direction consistent with the yellow stroke's image direction (pure jnp).
 
     The stroke has a fixed length, so it fixes only the plane through the camera centre, P and
     the stroke end: every M in that plane with a positive component toward the stroke end
     draws the same stroke. Without a prior the direction perpendicular to the viewing ray is
     returned (parallel to the image plane at P); with ``prior_cam`` the prior's projection onto
-    the plane is returned when it points toward the stroke end, else the perpendicular one.
+    the plane is returned when it points toward the stroke end, else the perpendicular one (a
+    zero prior is no prior).
 
     Args:
-      p_cam: contact P ``[3]`` camera frame; move_px: stroke offset (drow, dcol) ``[2]``;
-      K: intrinsics ``[3, 3]``; prior_cam: optional direction ``[3]`` (camera frame).
+      p_cam: contact P ``[..., 3]`` camera frame; move_px: stroke offset (drow, dcol)
+      ``[..., 2]``; K: intrinsics ``[..., 3, 3]``; prior_cam: optional direction ``[..., 3]``
+      (camera frame).
 
     Returns:
-      unit M ``[3]`` (camera frame), zero if the stroke is degenerate.
+      unit M ``[..., 3]`` (camera frame), zero where the stroke is degenerate.
     """
-    K = np.asarray(K, np.float64)
-    rc = np.asarray(geometry.project_cam(jnp.asarray(p_cam), jnp.asarray(K)), np.float64)
-    end = rc + np.asarray(move_px, np.float64)
-    ray_end = geometry.pixel_to_cam(end, 1.0, K)
-    toward = ray_end * p_cam[2] - p_cam  # in the plane, toward the stroke end
-    plane_n = np.cross(p_cam, ray_end)
-    nn = np.linalg.norm(plane_n)
-    if nn < _EPS:
-        return np.zeros(3)
-    plane_n /= nn
-    m_cam = np.cross(plane_n, p_cam)
-    m_cam /= max(np.linalg.norm(m_cam), _EPS)
-    if np.dot(m_cam, toward) < 0:
-        m_cam = -m_cam
+    p_cam = jnp.asarray(p_cam, jnp.float32)
+    K = jnp.asarray(K, jnp.float32)
+    end = geometry.project_cam(p_cam, K) + jnp.asarray(move_px, jnp.float32)
+    ray_end = geometry.pixel_to_cam(end, jnp.ones_like(end[..., 0]), K)
+    toward = ray_end * p_cam[..., 2:3] - p_cam  # in the plane, toward the stroke end
+    plane_n = jnp.cross(p_cam, ray_end)
+    nn = jnp.linalg.norm(plane_n, axis=-1, keepdims=True)
+    plane_n = plane_n / jnp.maximum(nn, _EPS)
+    m_cam = geometry.normalize(jnp.cross(plane_n, p_cam))
+    m_cam = jnp.where(jnp.sum(m_cam * toward, -1, keepdims=True) < 0, -m_cam, m_cam)
     if prior_cam is not None:
-        q = np.asarray(prior_cam, np.float64)
-        q = q - np.dot(q, plane_n) * plane_n
-        if np.linalg.norm(q) > 1e-6 and np.dot(q, toward) > 0:
-            m_cam = q / np.linalg.norm(q)
-    return m_cam
+        q = jnp.asarray(prior_cam, jnp.float32)
+        q = q - jnp.sum(q * plane_n, -1, keepdims=True) * plane_n
+        qn = jnp.linalg.norm(q, axis=-1, keepdims=True)
+        use = (qn > 1e-6) & (jnp.sum(q * toward, -1, keepdims=True) > 0)
+        m_cam = jnp.where(use, q / jnp.maximum(qn, _EPS), m_cam)
+    return jnp.where(nn < _EPS, 0.0, m_cam)
 
 
 def _answer_to_world_rows(rc, z, dirs, camera):
@@ -241,19 +243,109 @@ def pose_from_prediction(pred: PosePrediction, depth: np.ndarray, object_mask: n
     return pose, reason
 
 
+def normal_at(depth_map: np.ndarray, rowcol, K: np.ndarray) -> np.ndarray:
+    """``depth_normals(depth_map, K)`` at the pixel containing ``rowcol`` (clipped into the
+    image), from that pixel's 3 x 3 neighbourhood alone (host, float32 as ``depth_normals``).
+
+    The same back-projection and differences (central inside, one-sided on the image border:
+    the neighbourhood is shifted inside the image and the pixel read at its place in it), so
+    one pixel's normal costs nine points instead of the whole map's.
+
+    Args:
+      depth_map: ``[H, W]`` metric z (H, W >= 3); rowcol: continuous (row, col); K: ``[3, 3]``.
+
+    Returns:
+      unit outward normal ``[3]`` (OpenCV camera frame), float32.
+    """
+    d = np.asarray(depth_map, np.float32)
+    h, w = d.shape
+    ri, ci = (int(np.clip(np.floor(v), 0, s - 1)) for v, s in zip(rowcol, (h, w), strict=True))
+    r0, c0 = min(max(ri - 1, 0), h - 3), min(max(ci - 1, 0), w - 3)
+    rr, cc = np.mgrid[r0:r0 + 3, c0:c0 + 3].astype(np.float32)
+    pts = geometry.pixel_to_cam(np.stack([rr + 0.5, cc + 0.5], -1), d[r0:r0 + 3, c0:c0 + 3],
+                                np.asarray(K, np.float32))
+    return geometry.surface_normals(pts, np.zeros(3, np.float32))[0][ri - r0, ci - c0]
+
+
+def _prompt_rows(rc, z_depth, normal, up_px, forward_px, move_px, valid, sign, camera):
+    """The jnp part of ``lift_prompts`` on rows ``[B]`` (its rules; ``sign`` 0: no M prior)."""
+    def pick(cands, score):  # the candidate [B, 2, 3] of least score [B, 2]
+        return jnp.take_along_axis(cands, jnp.argmin(score, -1)[:, None, None], 1)[:, 0]
+
+    K = camera.K
+    p_cam, p_w = lift_point(rc, z_depth, camera)
+    z_c = -lift_stroke(p_cam, up_px, K)[0]  # the red stroke shows -z
+    z_cam = jnp.where(valid[:, 1:2], pick(z_c, jnp.sum(z_c * normal[:, None], -1)), -normal)
+    y_c = -lift_stroke(p_cam, forward_px, K)[0]
+    a = jnp.where(jnp.abs(z_cam[:, :1]) < 0.9, jnp.array([1.0, 0, 0]), jnp.array([0, 1.0, 0]))
+    y_cam = jnp.where(valid[:, 2:3], pick(y_c, jnp.abs(jnp.sum(y_c * z_cam[:, None], -1))),
+                      jnp.cross(z_cam, a))
+    rot, rvalid, _ = rotation_from_directions(z_cam, y_cam, camera)
+    prior = -sign[:, None] * geometry.dirs_world_to_cam(rot[..., 2], camera)
+    m_cam = jnp.where(valid[:, 3:4], move_in_stroke_plane(p_cam, move_px, K, prior), prior)
+    return p_cam, p_w, rot, rvalid, geometry.dirs_cam_to_world(m_cam, camera)
+
+
+_lift_prompt_rows = jit_padded(_prompt_rows)
+
+
+def lift_prompts(prompts: Prompt, depth: np.ndarray, camera: Camera, task_sign=None,
+                 depth_mode: str = "nearest") -> tuple[Pose, np.ndarray, dict]:
+    """Lifts a batch of 2D prompts to 3D poses from observed depth only (no model).
+
+    Per row, as ``pose_from_prompt`` says; one jitted program per padded batch size does the
+    math of all rows (host work: the depth and the normal read at each contact pixel).
+
+    Args:
+      prompts: Prompt ``[B]`` (host leaves); depth: ``[B, H, W]`` metric depth of the views;
+      camera: Camera ``[B]``.
+      task_sign: None, or ``[B]`` +1 pull / -1 push: then M has a prior, -sign * z (the
+        geometric policy's rule): the prior's projection onto the yellow stroke's plane where
+        it agrees with the stroke (``move_in_stroke_plane``), the prior itself where the
+        prompt has no yellow stroke. None: no prior, M zero without a yellow stroke.
+      depth_mode: see ``depth_at``.
+
+    Returns:
+      (Pose ``[B]`` (world frame, float64 numpy leaves), valid ``[B, 4]`` (contact, z, y, M)
+      bool, info dict with ``point_cam [B, 3]``, ``normal_cam [B, 3]``, ``depth [B]``).
+    """
+    rc = np.asarray(prompts.contact_px, np.float64).reshape(-1, 2)
+    b = rc.shape[0]
+    valid = np.asarray(prompts.valid, bool).reshape(b, 4).copy()
+    K = np.broadcast_to(np.asarray(camera.K), (b, 3, 3))
+    z = np.empty(b)
+    normal = np.empty((b, 3), np.float32)
+    for i in range(b):
+        z[i], ok = depth_at(depth[i], rc[i], depth_mode)
+        valid[i, 0] &= ok
+        if not ok:
+            z[i] = float(np.nanmedian(np.where(np.asarray(depth[i]) < 1e3, depth[i], np.nan)))
+        normal[i] = normal_at(depth[i], rc[i], K[i])
+    sign = np.zeros(b, np.float32) if task_sign is None else np.asarray(task_sign, np.float32)
+    px = tuple(np.asarray(getattr(prompts, f), np.float32).reshape(b, 2)
+               for f in ("up_px", "forward_px", "move_px"))
+    p_cam, p_w, rot, rvalid, m_w = _lift_prompt_rows(rc, z, normal, *px, valid, sign, camera)
+    valid[:, 1] &= rvalid
+    f64 = lambda x: np.asarray(x, np.float64)
+    pose = Pose(contact=f64(p_w), up=f64(rot[..., 2]), forward=f64(rot[..., 1]),
+                move_dir=f64(m_w))
+    return pose, valid, dict(point_cam=f64(p_cam), normal_cam=normal, depth=z)
+
+
 def pose_from_prompt(prompt: Prompt, depth_map: np.ndarray, camera: Camera,
                      depth_mode: str = "nearest") -> tuple[Pose, np.ndarray, dict]:
     """Lifts a 2D prompt to a 3D pose from observed depth only (no model; demo / oracle path).
 
     - contact: ``depth_at`` the contact pixel, ``lift_point``;
     - z: ``lift_stroke`` of the red stroke (it shows -z), the candidate pointing into the
-      observed surface (``depth_normals``) is kept;
+      observed surface (``normal_at``, the ``depth_normals`` at the pixel) is kept;
     - y: ``lift_stroke`` of the green stroke (shows -y), the candidate most perpendicular to z;
     - M: the yellow stroke is a fixed 10 px, so only its image direction is known; M is taken
       parallel to the image plane at P (in the stroke's back-projection plane, perpendicular
       to the viewing ray), a documented guess for display, not a measurement.
     A missing red stroke gives z = -observed normal; a missing green stroke gives an arbitrary
-    y perpendicular to z; both are flagged invalid in the returned mask.
+    y perpendicular to z; both are flagged invalid in the returned mask. A batch of prompts:
+    ``lift_prompts`` (the same math, one program).
 
     Args:
       prompt: unbatched Prompt.
@@ -265,37 +357,9 @@ def pose_from_prompt(prompt: Prompt, depth_map: np.ndarray, camera: Camera,
       (Pose (world frame, numpy leaves), valid ``[4]`` (contact, z, y, M) bool, info dict with
       ``point_cam``, ``normal_cam``, ``depth``).
     """
-    valid = np.asarray(prompt.valid, bool).copy()
-    K = np.asarray(camera.K)
-    rc = np.asarray(prompt.contact_px, np.float64)
-    z_depth, ok = depth_at(depth_map, rc, depth_mode)
-    valid[0] &= ok
-    if not ok:
-        z_depth = float(np.nanmedian(np.where(np.asarray(depth_map) < 1e3, depth_map, np.nan)))
-    p_cam, p_w = (np.asarray(a, np.float64) for a in lift_point(jnp.asarray(rc), z_depth, camera))
-    ri, ci = (int(np.clip(np.floor(v), 0, s - 1)) for v, s in zip(rc, np.shape(depth_map),
-                                                                  strict=True))
-    n = np.asarray(depth_normals(jnp.asarray(depth_map, jnp.float32), jnp.asarray(K)))[ri, ci]
-    if valid[1]:
-        cands, _ = lift_stroke(jnp.asarray(p_cam), jnp.asarray(prompt.up_px, jnp.float32), K)
-        z_c = -np.asarray(cands)  # the red stroke shows -z
-        z_cam = z_c[int(np.argmin(z_c @ n))]  # into the surface: most negative z . n
-    else:
-        z_cam = -n
-    if valid[2]:
-        cands, _ = lift_stroke(jnp.asarray(p_cam), jnp.asarray(prompt.forward_px, jnp.float32), K)
-        y_c = -np.asarray(cands)
-        y_cam = y_c[int(np.argmin(np.abs(y_c @ z_cam)))]
-    else:
-        a = np.array([1.0, 0, 0]) if abs(z_cam[0]) < 0.9 else np.array([0, 1.0, 0])
-        y_cam = np.cross(z_cam, a)
-    rot, rvalid, _ = rotation_from_directions(z_cam, y_cam, camera)
-    rot = np.asarray(rot)
-    if valid[3]:
-        m_cam = move_in_stroke_plane(p_cam, prompt.move_px, K)
-    else:
-        m_cam = np.zeros(3)
-    m_w = np.asarray(geometry.dirs_cam_to_world(jnp.asarray(m_cam), camera))
-    valid[1] &= bool(rvalid)
-    pose = Pose(contact=p_w, up=rot[:, 2], forward=rot[:, 1], move_dir=m_w)
-    return pose, valid, dict(point_cam=p_cam, normal_cam=n, depth=z_depth)
+    one = lambda tree: jax.tree_util.tree_map(lambda x: np.asarray(x)[None], tree)
+    pose, valid, info = lift_prompts(one(prompt), np.asarray(depth_map)[None], one(camera),
+                                     depth_mode=depth_mode)
+    row = lambda tree: jax.tree_util.tree_map(lambda x: x[0], tree)
+    return row(pose), valid[0], dict(point_cam=info["point_cam"][0], depth=float(info["depth"][0]),
+                                     normal_cam=info["normal_cam"][0])

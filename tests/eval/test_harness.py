@@ -186,10 +186,10 @@ def test_move_in_stroke_plane_uses_the_prior_only_when_consistent():
     p = np.array([0.0, 0.0, 5.0])  # on the optical axis
     # a stroke toward +col: the plane holds x and z; the prior (1, 0, 1) lies in it
     m = lift.move_in_stroke_plane(p, np.array([0.0, 10.0]), K, np.array([1.0, 0, 1]))
-    np.testing.assert_allclose(m, np.array([1, 0, 1]) / np.sqrt(2), atol=1e-9)
+    np.testing.assert_allclose(m, np.array([1, 0, 1]) / np.sqrt(2), atol=1e-6)
     # a prior pointing away from the stroke end is ignored: M parallel to the image plane
     m = lift.move_in_stroke_plane(p, np.array([0.0, 10.0]), K, np.array([-1.0, 0, 1]))
-    np.testing.assert_allclose(m, [1, 0, 0], atol=1e-9)
+    np.testing.assert_allclose(m, [1, 0, 0], atol=1e-6)
 
 
 def test_unknown_names_and_writable_out_fail_cleanly(tmp_path, capsys):

@@ -117,3 +117,74 @@ def test_extracted_prompt_lifts_to_the_contact():
     # < 1 px contact error at ~5 m is < 1 cm on the surface (grazing planes stretch it)
     assert np.linalg.norm(got.contact - np.asarray(pose.contact)) < 0.03
     assert float(np.dot(got.up, np.asarray(pose.up))) > 0.8
+
+
+def test_lift_stroke_is_accurate_in_float32():
+    """The stroke inversion without the ~|P|^2 cancellation: over 500 random contacts 1-2.5 m
+    away, the lifted direction is within 5e-4 of the drawn one (the b^2 - |P|^2 + L^2 form
+    reached 7.5e-3 in float32 on these draws)."""
+    rng = np.random.default_rng(1)
+    K = jnp.array([[400.0, 0, 168], [0, 400.0, 168], [0, 0, 1]])
+    p = np.stack([rng.uniform(-0.3, 0.3, 500), rng.uniform(-0.3, 0.3, 500),
+                  rng.uniform(1.0, 2.5, 500)], -1)
+    v = rng.normal(size=(500, 3))
+    v /= np.linalg.norm(v, axis=-1, keepdims=True)
+    p32, v32 = jnp.asarray(p, jnp.float32), jnp.asarray(v, jnp.float32)
+    cands, _ = lift.lift_stroke(p32, geometry.stroke_vector(p32, v32, K, 0.13), K)
+    err = np.min(np.linalg.norm(np.asarray(cands) - v[:, None], axis=-1), -1)
+    assert err.max() < 5e-4, err.max()
+
+
+def test_normal_at_is_depth_normals_at_the_pixel():
+    """One pixel's normal from its 3 x 3 neighbourhood equals the whole map's, inside and on
+    the image border (one-sided differences), on a rough depth map with a far patch."""
+    rng = np.random.default_rng(0)
+    d = (1.0 + 0.3 * rng.random((336, 336))).astype(np.float32)
+    d[100:150, 100:150] = 2e3
+    K = np.array([[400.0, 0, 168], [0, 400.0, 168], [0, 0, 1]])
+    full = np.asarray(lift.depth_normals(jnp.asarray(d), jnp.asarray(K)))
+    pix = [(0, 0), (335, 335), (0, 200), (200, 335), (99, 99), (100, 100), (149, 150)]
+    pix += [tuple(rng.integers(0, 336, 2)) for _ in range(100)]
+    for r, c in pix:
+        np.testing.assert_allclose(lift.normal_at(d, (r + 0.3, c + 0.7), K), full[r, c],
+                                   atol=1e-4, err_msg=str((r, c)))
+
+
+def test_lift_prompts_is_pose_from_prompt_row_by_row_and_the_move_prior():
+    """The batched lift gives each row's ``pose_from_prompt``; with a task sign, a prompt
+    without a yellow stroke gets M = -sign * z, and one with it an M that still draws it."""
+    import jax
+
+    rows, depths, cams = [], [], []
+    for seed in range(6):
+        cam, pose, depth = _setup(seed)
+        pr = draw.prompt_from_pose(pose, cam)
+        if seed % 2:
+            pr = pr.replace(valid=np.array([True, True, True, False]))
+        rows.append((pr, depth, cam))
+        depths.append(depth)
+        cams.append(cam)
+    stack = lambda xs: jax.tree_util.tree_map(lambda *a: np.stack([np.asarray(x) for x in a]),
+                                              *xs)
+    prs, cam_b = stack([r[0] for r in rows]), stack(cams)
+    pose_b, valid_b, _ = lift.lift_prompts(prs, np.stack(depths), cam_b)
+    for i, (pr, depth, cam) in enumerate(rows):
+        one, valid, _ = lift.pose_from_prompt(pr, depth, cam)
+        assert valid.tolist() == valid_b[i].tolist()
+        for f in ("contact", "up", "forward", "move_dir"):
+            np.testing.assert_allclose(getattr(pose_b, f)[i], getattr(one, f), atol=1e-5)
+        if i % 2:
+            assert np.all(one.move_dir == 0)  # no stroke, no prior: zero M
+    sign = np.array([1.0, -1.0, 1.0, -1.0, -1.0, 1.0])
+    pose_s, _, info = lift.lift_prompts(prs, np.stack(depths), cam_b, task_sign=sign)
+    for i in range(6):
+        if i % 2:
+            np.testing.assert_allclose(pose_s.move_dir[i], -sign[i] * pose_s.up[i], atol=1e-6)
+        else:  # M in the yellow stroke's plane: it projects to the drawn stroke's direction
+            cam = cams[i]
+            m_cam = np.asarray(geometry.dirs_world_to_cam(jnp.asarray(pose_s.move_dir[i]), cam))
+            off = np.asarray(geometry.stroke_vector(jnp.asarray(info["point_cam"][i]),
+                                                    jnp.asarray(m_cam), cam.K, 0.05))
+            drawn = np.asarray(rows[i][0].move_px)
+            cos = off @ drawn / (np.linalg.norm(off) * np.linalg.norm(drawn))
+            assert cos > 0.999, (i, cos)
