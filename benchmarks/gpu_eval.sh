@@ -13,7 +13,8 @@
 #        gripper" or level, losses, auto; SHARDS processes; STUDY_SET adds flags, e.g. the
 #        losses study's --lt DIR --lt-lo DIR --lt-lo-lp DIR) | tasks (crayon-jax eval-tasks,
 #        TASKS / TASK_SET / TASK_TIMEOUT) | render (render_split.py, both EGL vendors) |
-#        partnet | native | train_small | adapt_small | eval_small
+#        ab (a code change's A/B: AB_BASE, AB_IDS, AB_POLICY, AB_LEVELS) | partnet | native |
+#        train_small | adapt_small | eval_small
 # EGL_VENDOR=nvidia: every step's renders through the NVIDIA driver's EGL vendor file
 # VLA_DIR=DIR: the VLA that sweep, sweep_small, studies and native judge (default .stage/ckpt);
 # SWEEP_SET adds eval flags to sweep (a CPU dry run: SWEEP_SET="--only-ids 7236"), LEVELS its
@@ -222,6 +223,34 @@ case "$STEP" in
       sharded experiments.task_eval "/tmp/eval_tasks/logs/tasks_$task" "$OUT/tasks_$task.log" 12
     done
     (cd /tmp/eval_tasks && tar cJf "$OUT/eval_tasks.tar.xz" .) ;;
+  ab)  # a code change A/B on this host, baseline in the same call: AB_BASE (.stage/base) holds
+    # the baseline's copies of the files the change touched, at their repository paths; run A
+    # swaps them in, run B has the tree's own. Each run: crayon-jax eval of AB_POLICY
+    # (geometric) at AB_LEVELS (a,b,c,d) on AB_IDS, native rollouts, SHARDS processes; then
+    # compare_sweeps A B trial by trial and each run's table and timing line (eval_report)
+    SHARDS=${SHARDS:-4}; BASE=${AB_BASE:-.stage/base}
+    files=$(cd "$BASE" 2>/dev/null && find . -type f -name '*.py')
+    [ -n "$files" ] || { echo "gpu_eval.sh ab: no .py files under $BASE; carry it" >&2; exit 2; }
+    mkdir -p /tmp/ab_tree
+    for f in $files; do mkdir -p "/tmp/ab_tree/$(dirname "$f")"; cp "$f" "/tmp/ab_tree/$f"; done
+    for run in A B; do
+      src=/tmp/ab_tree; [ "$run" = A ] && src=$BASE
+      for f in $files; do cp "$src/$f" "$f"; done
+      mkdir -p "/tmp/ab_$run/logs"
+      for i in $(seq 0 $((SHARDS - 1))); do
+        python3 -m experiments.eval --trialset "$TSET" --trialset-dir ".trialset_$TSET" \
+          --assets /tmp/assets/mjcf_assets --split seen,unseen --policy "${AB_POLICY:-geometric}" \
+          --level "${AB_LEVELS:-a,b,c,d}" --preset strict_clear --backend native --batch 512 \
+          --extract-workers ${EXTRACT_WORKERS:-2} --only-ids "${AB_IDS:?ids}" --shard "$i/$SHARDS" \
+          --no-media --no-progress --out "/tmp/ab_$run" > "/tmp/ab_$run/logs/shard_$i.log" 2>&1 &
+      done
+      wait
+      python3 -m experiments.eval_report "/tmp/ab_$run" --note "run $run" 2>&1 \
+        | grep -v -i "warp\|face_norm\|RuntimeWarning" | tee "$OUT/ab_$run.log" | tail -4
+    done
+    python3 benchmarks/compare_sweeps.py /tmp/ab_A /tmp/ab_B --out "$OUT/ab_compare.jsonl" 2>&1 \
+      | grep -v -i "warp\|face_norm\|RuntimeWarning" | tee "$OUT/ab_compare.md" | tail -6
+    (cd /tmp && tar cJf "$OUT/ab.tar.xz" ab_A ab_B) ;;
   partnet)  # MJX vs native MuJoCo throughput per object (partnet_speedup_vs_mujoco)
     IDS=${IDS:?ids}
     (cd benchmarks && python3 bench_partnet.py --assets /tmp/assets/mjcf_assets --ids "$IDS" \
