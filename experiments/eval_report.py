@@ -56,7 +56,9 @@ def main(argv=None) -> dict:
         print(f"\ntimings ({harness.TIMINGS}): {timing['outcomes']} trial outcomes in "
               f"{timing['groups']} groups by {timing['processes']} process(es), "
               f"{timing['wall_s']:.0f} s active wall = {timing['trials_per_s']:.1f} trials/s "
-              f"(start-up {timing['startup_s']:.0f} s summed; render {timing['render_s']:.0f}, "
+              f"(start-up {timing['startup_s']:.0f} s summed; after each process's first "
+              f"group: {timing['warm_outcomes']} in {timing['warm_wall_s']:.0f} s = "
+              f"{timing['warm_trials_per_s'] or 0:.1f} trials/s; render {timing['render_s']:.0f}, "
               f"policy {timing['policy_s']:.0f}, sim {timing['sim_s']:.0f}, waiting for "
               f"compiles {timing['wait_s']:.0f} s summed over groups)")
     print(f"\n{head}\nwrote {out}/table_*_report.md and report.json")

@@ -443,6 +443,8 @@ def timing_summary(lines: list[dict]) -> dict:
     time is the length of the union of those intervals (calls one after another add up,
     shards running at once overlap), so idle time between calls does not count. A process's
     start-up (model loading, the first compiles) is its first group's end minus its start.
+    The rate with start-ups left out (``warm_*``) counts the groups after each process's
+    first, over the union of the intervals from each first group's end to its last group's.
 
     Args:
       lines: parsed ``timings.jsonl`` lines (``event``, ``t``, ``pid``; group lines also
@@ -451,15 +453,16 @@ def timing_summary(lines: list[dict]) -> dict:
 
     Returns:
       ``{"processes", "groups", "outcomes", "wall_s", "trials_per_s", "startup_s"`` (summed
-      over processes)``, "render_s", "policy_s", "sim_s", "compile_s", "wait_s",
-      "policy_by_row"}`` (seconds summed over groups; compile_s in worker threads).
+      over processes)``, "warm_outcomes", "warm_wall_s", "warm_trials_per_s", "render_s",
+      "policy_s", "sim_s", "compile_s", "wait_s", "policy_by_row"}`` (seconds summed over
+      groups; compile_s in worker threads; a rate is None where its wall is 0).
     """
     spans: dict = {}  # (pid, start t) -> [start t, first group t or None, last t]
     current: dict = {}  # pid -> key of its latest start
     keys = ("render_s", "policy_s", "sim_s", "compile_s", "wait_s")
     tot = dict.fromkeys(keys, 0.0)
     by_row: dict = {}
-    groups = outcomes = 0
+    groups = outcomes = warm_outcomes = 0
     for ln in sorted(lines, key=lambda x: x["t"]):
         if ln["event"] == "start":
             current[ln["pid"]] = (ln["pid"], ln["t"])
@@ -472,7 +475,10 @@ def timing_summary(lines: list[dict]) -> dict:
             key = current[ln["pid"]] = (ln["pid"], ln["t"])
             spans[key] = [ln["t"], ln["t"], ln["t"]]
         sp = spans[key]
-        sp[1] = ln["t"] if sp[1] is None else sp[1]
+        if sp[1] is None:
+            sp[1] = ln["t"]
+        else:  # a group after the process's first: its start-up is behind it
+            warm_outcomes += ln["outcomes"]
         sp[2] = ln["t"]
         groups += 1
         outcomes += ln["outcomes"]
@@ -480,14 +486,21 @@ def timing_summary(lines: list[dict]) -> dict:
             tot[k] += ln[k]
         for row, v in ln.get("policy_by_row", {}).items():
             by_row[row] = by_row.get(row, 0.0) + v
-    wall, end = 0.0, -float("inf")
-    for a, _, b in sorted(spans.values(), key=lambda sp: sp[0]):
-        if b > end:
-            wall += b - max(a, end)
-            end = b
+    def union(intervals):  # total length of the union of [a, b] intervals
+        total, end = 0.0, -float("inf")
+        for a, b in sorted(intervals):
+            if b > end:
+                total += b - max(a, end)
+                end = b
+        return total
+
+    wall = union((a, b) for a, _, b in spans.values())
+    warm = union((f, b) for _, f, b in spans.values() if f is not None)
     return dict(processes=len(spans), groups=groups, outcomes=outcomes, wall_s=wall,
                 trials_per_s=outcomes / wall if wall > 0 else None,
                 startup_s=sum(f - a for a, f, _ in spans.values() if f is not None),
+                warm_outcomes=warm_outcomes, warm_wall_s=warm,
+                warm_trials_per_s=warm_outcomes / warm if warm > 0 else None,
                 **tot, policy_by_row=by_row)
 
 

@@ -102,6 +102,11 @@ def test_timing_summary_hand_worked():
     assert s["startup_s"] == 10.0 + 25.0 + 10.0
     assert (s["render_s"], s["wait_s"], s["policy_by_row"]) == (4.0, 1.0, {"oracle@-": 2.0})
     assert harness.timing_summary([])["trials_per_s"] is None
+    # start-ups left out: only pid 1's second group (50) comes after a first group, in [10, 20]
+    assert (s["warm_outcomes"], s["warm_wall_s"], s["warm_trials_per_s"]) == (50, 10.0, 5.0)
+    one = [dict(event="start", pid=7, t=0.0), g(7, 40.0, 10), g(7, 50.0, 100), g(7, 60.0, 100)]
+    s = harness.timing_summary(one)
+    assert s["trials_per_s"] == 210 / 60 and s["warm_trials_per_s"] == 200 / 20
 
 
 def test_unseen_first_keeps_each_splits_order():
