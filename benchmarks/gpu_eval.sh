@@ -13,11 +13,13 @@
 #        gripper" or level, losses, auto; SHARDS processes; STUDY_SET adds flags, e.g. the
 #        losses study's --lt DIR --lt-lo DIR --lt-lo-lp DIR) | tasks (crayon-jax eval-tasks,
 #        TASKS / TASK_SET / TASK_TIMEOUT) | render (render_split.py, both EGL vendors) |
-#        ab (a code change's A/B: AB_BASE, AB_IDS, AB_POLICY, AB_LEVELS) | partnet | native |
+#        ab (a code or flag A/B: AB_BASE or AB_FLAGS_A/B, AB_IDS, AB_POLICY, AB_LEVELS) |
+#        partnet | native |
 #        train_small | adapt_small | eval_small
 # EGL_VENDOR=nvidia: every step's renders through the NVIDIA driver's EGL vendor file
 # VLA_DIR=DIR: the VLA that sweep, sweep_small, studies and native judge (default .stage/ckpt);
-# SWEEP_SET adds eval flags to sweep (a CPU dry run: SWEEP_SET="--only-ids 7236"), LEVELS its
+# SWEEP_SET adds eval flags to sweep (a CPU dry run: SWEEP_SET="--only-ids 7236"), DECODER its
+# greedy VLA decoding (jump; stepwise compiles faster: one per sweep folder), LEVELS its
 # prompt levels (default a,b,c,d), SWEEP_TIMEOUT (s) stops the eval but still packs what it
 # finished (the sweep resumes per scene group when run again; STUDY_TIMEOUT the same for
 # studies, one deadline for all of STUDIES, whose records, shard logs and plots come back as
@@ -160,7 +162,7 @@ case "$STEP" in
         --level "${LEVELS:-a,b,c,d}" --preset strict_clear --backend "${SWEEP_BACKEND:-mjx}" --batch ${BATCH:-512} \
         --policy-batch ${POLICY_BATCH:-64} --extract-workers ${EXTRACT_WORKERS:-2} \
         --unseen-first --shard "$i/$SHARDS" --no-media \
-        --auto-scorer .stage/auto_scorer.npz ${SWEEP_SET:-} \
+        --auto-scorer .stage/auto_scorer.npz --decoder ${DECODER:-jump} ${SWEEP_SET:-} \
         --compile-workers ${COMPILE_WORKERS:-3} --out "$SDIR" 2>&1 | sed -u 's/\r/\n/g' \
         | grep --line-buffered -v -i "warp\|face_norm\|RuntimeWarning" > "$SDIR/logs/sweep_${SWEEP_BACKEND:-mjx}_$i.log" &
     done
@@ -225,24 +227,29 @@ case "$STEP" in
     (cd /tmp/eval_tasks && tar cJf "$OUT/eval_tasks.tar.xz" .) ;;
   ab)  # a code change A/B on this host, baseline in the same call: AB_BASE (.stage/base) holds
     # the baseline's copies of the files the change touched, at their repository paths; run A
-    # swaps them in, run B has the tree's own. Each run: crayon-jax eval of AB_POLICY
-    # (geometric) at AB_LEVELS (a,b,c,d) on AB_IDS, native rollouts, SHARDS processes; then
-    # compare_sweeps A B trial by trial and each run's table and timing line (eval_report)
+    # swaps them in, run B has the tree's own. Or a flag A/B on the tree's code: AB_FLAGS_A /
+    # AB_FLAGS_B add eval flags to run A / B (e.g. AB_FLAGS_B="--decoder stepwise"). Each run:
+    # crayon-jax eval of AB_POLICY (geometric) at AB_LEVELS (a,b,c,d) on AB_IDS, native
+    # rollouts, SHARDS processes; then compare_sweeps A B trial by trial and each run's table
+    # and timing line (eval_report)
     SHARDS=${SHARDS:-4}; BASE=${AB_BASE:-.stage/base}
     files=$(cd "$BASE" 2>/dev/null && find . -type f -name '*.py')
-    [ -n "$files" ] || { echo "gpu_eval.sh ab: no .py files under $BASE; carry it" >&2; exit 2; }
+    [ -n "$files" ] || [ -n "${AB_FLAGS_A:-}${AB_FLAGS_B:-}" ] || {
+      echo "gpu_eval.sh ab: no .py files under $BASE and no AB_FLAGS_A / AB_FLAGS_B" >&2; exit 2; }
     mkdir -p /tmp/ab_tree
     for f in $files; do mkdir -p "/tmp/ab_tree/$(dirname "$f")"; cp "$f" "/tmp/ab_tree/$f"; done
     for run in A B; do
-      src=/tmp/ab_tree; [ "$run" = A ] && src=$BASE
+      src=/tmp/ab_tree; flags=${AB_FLAGS_B:-}
+      [ "$run" = A ] && { src=$BASE; flags=${AB_FLAGS_A:-}; }
       for f in $files; do cp "$src/$f" "$f"; done
       mkdir -p "/tmp/ab_$run/logs"
+      # each run compiles into its own empty XLA cache: run B must not load run A's programs
       for i in $(seq 0 $((SHARDS - 1))); do
-        python3 -m experiments.eval --trialset "$TSET" --trialset-dir ".trialset_$TSET" \
+        CRAYON_JAX_COMPILE_CACHE="/tmp/ab_xla_$run" python3 -m experiments.eval --trialset "$TSET" --trialset-dir ".trialset_$TSET" \
           --assets /tmp/assets/mjcf_assets --split seen,unseen --policy "${AB_POLICY:-geometric}" \
           --level "${AB_LEVELS:-a,b,c,d}" --preset strict_clear --backend native --batch 512 \
           --extract-workers ${EXTRACT_WORKERS:-2} --only-ids "${AB_IDS:?ids}" --shard "$i/$SHARDS" \
-          --no-media --no-progress --out "/tmp/ab_$run" > "/tmp/ab_$run/logs/shard_$i.log" 2>&1 &
+          --no-media --no-progress $flags --out "/tmp/ab_$run" > "/tmp/ab_$run/logs/shard_$i.log" 2>&1 &
       done
       wait
       python3 -m experiments.eval_report "/tmp/ab_$run" --note "run $run" 2>&1 \

@@ -68,17 +68,18 @@ def _check_visual_prompt(spec: str, kind: str, ckpt_dir: str) -> None:
               f"as no-prompt:{ckpt_dir}")
 
 
-def _check_gripper(out: Path, gripper: str) -> None:
-    """One gripper per sweep folder (records are keyed by policy and level only): the first
-    call writes ``gripper.txt``, a later call with another gripper is refused."""
-    path = out / "gripper.txt"
-    if path.is_file():
-        have = path.read_text().strip()
-        if have != gripper:
-            _fail(f"--gripper {gripper}: {out} holds a {have} sweep; pass another --out for "
-                  f"the {gripper} trials")
-    else:
-        write_atomic(path, (gripper + "\n").encode())
+def _check_folder_setting(out: Path, flag: str, value: str, default: str | None = None
+                          ) -> None:
+    """One value of ``--flag`` per sweep folder (records are keyed by policy and level only):
+    the first call writes ``<flag>.txt``, a later call with another value is refused. A folder
+    without the file counts as ``default`` (where given: folders older than the flag)."""
+    path = out / f"{flag}.txt"
+    have = path.read_text().strip() if path.is_file() else default
+    if have is not None and have != value:
+        _fail(f"--{flag} {value}: {out} holds a {have} sweep; pass another --out for the "
+              f"{value} trials")
+    if not path.is_file():
+        write_atomic(path, (value + "\n").encode())
 
 
 def _media(groups, recs, out: Path, assets, preset: str, gripper: str) -> None:
@@ -168,6 +169,10 @@ def parse_args(argv=None) -> argparse.Namespace:
     p.add_argument("--policy-batch", type=int, default=64,
                    help="VLA rows per policy call (a scene group's views are padded to a "
                    "multiple of it; one decoder compile per size)")
+    _cli.add_choice(p, "--decoder", ("jump", "stepwise"), "jump",
+                    help="greedy VLA decoding: jump-forward chunks, or one token a lax.scan "
+                    "step (the same answers; compiles ~3x faster, runs ~1.6x slower on a "
+                    "CPU: for cold GPU starts); best-of-N always jump; one per --out folder")
     p.add_argument("--extract-workers", type=int, default=0,
                    help="processes geometric reads the drawn prompts in (0: the sweep's own; "
                    "the same answers either way)")
@@ -266,7 +271,10 @@ def main(argv=None) -> None:
             model_kinds[spec] = ms[0]
             _check_visual_prompt(spec, *ms)
     out = _cli.check_writable(a.out)
-    _check_gripper(out, a.gripper)
+    _check_folder_setting(out, "gripper", a.gripper)
+    # folders from before --decoder decoded jump-forward
+    _check_folder_setting(out, "decoder", a.decoder,
+                          "jump" if (out / "records").is_dir() else None)
     tag = "_" + hashlib.sha1(",".join(ids + tuple(splits)).encode()).hexdigest()[:8] if (
         ids or cfg.source == "partnet") else ""
     ts_dir = Path(a.trialset_dir or f"runs/trialset_{cfg.name}{tag}")
@@ -292,7 +300,8 @@ def main(argv=None) -> None:
     policies = {}
     for spec in specs:
         policies[spec] = pol.make_policy(spec, load_model=load_vla, batch_size=a.policy_batch,
-                                         auto_scorer=scorer, extract_workers=a.extract_workers)
+                                         auto_scorer=scorer, extract_workers=a.extract_workers,
+                                         stepwise=a.decoder == "stepwise")
     t0 = time.perf_counter()
     try:
         ts_summary = trialset.build(cfg, ts_dir, a.assets if cfg.source == "partnet" else None,

@@ -276,7 +276,8 @@ def random_policy(view: EvalView, key: jax.Array) -> Answer:
 
 
 def make_vla_policy(model, batch_size: int = 64, *, clean_image: bool = False,
-                    best_of: int = 1, temperature: float = 1.0) -> Policy:
+                    best_of: int = 1, temperature: float = 1.0, stepwise: bool = False
+                    ) -> Policy:
     """A policy answering with a trained VLA (constrained decoding).
 
     The jitted decoder is built once (``make_policy_fn``, or ``make_best_of_n_fn`` when
@@ -290,6 +291,10 @@ def make_vla_policy(model, batch_size: int = 64, *, clean_image: bool = False,
         the prompted image; the question text is the same.
       best_of: candidates per observation (1: greedy decoding); temperature: their sampling
         temperature.
+      stepwise: greedy decoding one token per ``lax.scan`` step (``decode_stepwise``) instead
+        of jump-forward chunks: the same answers, a program that compiles ~3x faster and
+        runs ~1.6x slower (this CPU), for cold starts where the compile dominates. Best-of-N
+        (``best_of > 1``) always decodes jump-forward.
     """
     from crayon_jax.model.policy import make_best_of_n_fn, make_policy_fn
     from crayon_jax.model.tokenizer import get_tokenizer
@@ -298,7 +303,7 @@ def make_vla_policy(model, batch_size: int = 64, *, clean_image: bool = False,
         search = make_best_of_n_fn(model, best_of, temperature)
         fn = lambda obs, key: search(obs, key)[0]  # noqa: E731
     else:
-        greedy = make_policy_fn(model)
+        greedy = make_policy_fn(model, stepwise=stepwise)
         fn = lambda obs, key: greedy(obs)  # noqa: E731
     L = model.cfg.max_prompt_len
     tok = get_tokenizer()
@@ -441,7 +446,7 @@ def is_level_free(spec: str) -> bool:
 
 def make_policy(spec: str, load_model: Callable[[str], object] | None = None,
                 batch_size: int = 64, auto_scorer: dict | None = None,
-                extract_workers: int = 0) -> Policy:
+                extract_workers: int = 0, stepwise: bool = False) -> Policy:
     """Resolves a policy spec (module doc).
 
     Args:
@@ -452,6 +457,7 @@ def make_policy(spec: str, load_model: Callable[[str], object] | None = None,
       auto_scorer: ``prompts.auto`` scorer params, needed by ``auto:`` specs.
       batch_size: VLA rows per call.
       extract_workers: processes ``geometric`` reads the drawn prompts in (0: this one).
+      stepwise: greedy VLA decoding one token a step (``make_vla_policy``).
 
     Raises:
       ValueError: unknown spec (with a did-you-mean), or ``vla:`` without a loader.
@@ -459,7 +465,7 @@ def make_policy(spec: str, load_model: Callable[[str], object] | None = None,
     noisy = noise_spec(spec)
     if noisy is not None:
         return make_noisy_policy(make_policy(noisy[1], load_model, batch_size, auto_scorer,
-                                             extract_workers), noisy[0])
+                                             extract_workers, stepwise), noisy[0])
     fixed = {"oracle": oracle, "random": random_policy,
              "geometric": (geometric if extract_workers <= 0 else functools.partial(
                  geometric, workers=extract_workers))}
@@ -481,11 +487,13 @@ def make_policy(spec: str, load_model: Callable[[str], object] | None = None,
             if auto_scorer is None:
                 raise ValueError(f"policy {spec!r} needs an auto-prompt scorer (crayon-eval "
                                  "--auto-scorer FILE)")
-            return make_auto_policy(make_vla_policy(load_model(path), batch_size), auto_scorer)
+            return make_auto_policy(make_vla_policy(load_model(path), batch_size,
+                                                    stepwise=stepwise), auto_scorer)
         m = _BEST_OF.match(kind)  # model_spec has checked its N
         best_of = int(m.group(1)) if m else 1
         return make_vla_policy(load_model(path), batch_size,
-                               clean_image=kind in ("text-only", "no-prompt"), best_of=best_of)
+                               clean_image=kind in ("text-only", "no-prompt"), best_of=best_of,
+                               stepwise=stepwise)
     hint = did_you_mean(spec.partition(":")[0],
                         list(fixed) + [k.rstrip("-") for k in MODEL_KINDS] + ["noise"])
     raise ValueError(f"unknown policy {spec!r}{hint} known: {', '.join(POLICY_NAMES)}")

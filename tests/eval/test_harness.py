@@ -299,6 +299,10 @@ def test_model_policies_text_only_and_best_of_n(swept):
     a_vla = vla(view, key)
     b1 = pol.make_policy("best-of-1:x", load_model=load, batch_size=4)(view, key)
     np.testing.assert_array_equal(b1.contact_px, a_vla.contact_px)
+    # stepwise greedy decoding (--decoder stepwise): the same answers
+    a_step = pol.make_policy("vla:x", load_model=load, batch_size=4, stepwise=True)(view, key)
+    np.testing.assert_array_equal(a_step.contact_px, a_vla.contact_px)
+    np.testing.assert_array_equal(a_step.pose.up, a_vla.pose.up)
     b8 = pol.make_policy("best-of-8:x", load_model=load, batch_size=4)(view, key)
     assert b8.reason.shape == (view.n,) and b8.contact_px.shape == (view.n, 2)
     assert pol.model_spec("best-of-8:runs/a") == ("best-of-8", "runs/a")
@@ -419,6 +423,20 @@ def test_suction_gripper_builds_suction_scenes_and_is_recorded(swept, tmp_path):
                         "--gripper", "suction", "--out", str(tmp_path), "--no-progress"],
                        cwd=ROOT, capture_output=True, text=True)
     assert r.returncode != 0 and "holds a finger sweep" in r.stderr, r.stderr[-500:]
+    # the same rule for --decoder; a folder with records but no decoder.txt decoded jump
+    from experiments import eval as ev
+
+    folder = tmp_path / "dec"
+    (folder / "records").mkdir(parents=True)
+    with pytest.raises(SystemExit):
+        ev._check_folder_setting(folder, "decoder", "stepwise", "jump")
+    ev._check_folder_setting(folder, "decoder", "jump", "jump")
+    assert (folder / "decoder.txt").read_text() == "jump\n"
+    new = tmp_path / "dec_new"
+    new.mkdir()
+    ev._check_folder_setting(new, "decoder", "stepwise", None)
+    with pytest.raises(SystemExit):
+        ev._check_folder_setting(new, "decoder", "jump", None)
 
 
 def test_eval_report_keeps_the_groups_every_row_finished(swept, tmp_path, capsys):

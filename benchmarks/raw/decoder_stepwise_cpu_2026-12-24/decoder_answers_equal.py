@@ -1,0 +1,33 @@
+"""Greedy VLA answers, jump-forward vs stepwise, on the level-(d) views of 9 `large` groups.
+
+Run from the repository root (cpu-2core):
+  MUJOCO_GL=egl python benchmarks/raw/decoder_stepwise_cpu_2026-12-24/decoder_answers_equal.py
+"""
+
+import jax.numpy as jnp
+import numpy as np
+
+from crayon_jax.eval import harness, trialset
+from crayon_jax.model.policy import make_policy_fn
+from crayon_jax.model.tokenizer import get_tokenizer
+from crayon_jax.train import loop
+from crayon_jax.types import Observation
+
+IDS = ("7236", "100432", "45146", "9748", "10040", "20453", "1343", "991")
+m = loop.load_checkpoint_model("runs/train_cpu_copy_d_more_s2")
+jump, step = make_policy_fn(m), make_policy_fn(m, stepwise=True)
+tok, L = get_tokenizer(), m.cfg.max_prompt_len
+n_all = n_eq = 0
+for g in trialset.load(".trialset_large"):
+    if str(g.object_id) not in IDS:
+        continue
+    view = harness.make_view(g, harness.render_group(harness.scene_of(g, "mjcf_assets"), g), "d")
+    tokens, mask = tok.encode_prompts(view.question, L)
+    obs = Observation(image=jnp.asarray(view.image), tokens=jnp.asarray(tokens),
+                      token_mask=jnp.asarray(mask))
+    a, b = jump(obs), step(obs)
+    eq = np.all(np.asarray(a.answer_tokens) == np.asarray(b.answer_tokens), axis=1)
+    n_all += len(eq)
+    n_eq += int(eq.sum())
+    print(g.object_id, len(eq), int(eq.sum()), flush=True)
+print("answers equal", n_eq, "of", n_all)
