@@ -293,7 +293,7 @@ def make_vla_policy(model, batch_size: int = 64, *, clean_image: bool = False,
         temperature.
       stepwise: greedy decoding one token per ``lax.scan`` step (``decode_stepwise``) instead
         of jump-forward chunks: the same answers, a program that compiles ~3x faster and
-        runs ~1.6x slower (this CPU), for cold starts where the compile dominates. Best-of-N
+        runs ~1.5x slower (this CPU), for cold starts where the compile dominates. Best-of-N
         (``best_of > 1``) always decodes jump-forward.
     """
     from crayon_jax.model.policy import make_best_of_n_fn, make_policy_fn

@@ -404,7 +404,7 @@ def test_noise_policy_turns_the_strokes_by_the_stated_angle(swept):
             pol.make_policy(bad)
 
 
-def test_suction_gripper_builds_suction_scenes_and_is_recorded(swept, tmp_path):
+def test_suction_gripper_builds_suction_scenes_and_is_recorded(swept, tmp_path, capsys):
     """--gripper suction: the group's scene carries the suction welds, records say so, and
     a sweep folder keeps one gripper (the CLI refuses another)."""
     groups, _, _ = swept
@@ -423,20 +423,19 @@ def test_suction_gripper_builds_suction_scenes_and_is_recorded(swept, tmp_path):
                         "--gripper", "suction", "--out", str(tmp_path), "--no-progress"],
                        cwd=ROOT, capture_output=True, text=True)
     assert r.returncode != 0 and "holds a finger sweep" in r.stderr, r.stderr[-500:]
-    # the same rule for --decoder; a folder with records but no decoder.txt decoded jump
+    # the same rule for --decoder (in this process: the refusal comes before any compute); a
+    # folder with records but no decoder.txt was decoded jump-forward
     from experiments import eval as ev
 
-    folder = tmp_path / "dec"
-    (folder / "records").mkdir(parents=True)
-    with pytest.raises(SystemExit):
-        ev._check_folder_setting(folder, "decoder", "stepwise", "jump")
-    ev._check_folder_setting(folder, "decoder", "jump", "jump")
-    assert (folder / "decoder.txt").read_text() == "jump\n"
-    new = tmp_path / "dec_new"
-    new.mkdir()
-    ev._check_folder_setting(new, "decoder", "stepwise", None)
-    with pytest.raises(SystemExit):
-        ev._check_folder_setting(new, "decoder", "jump", None)
+    old, kept = tmp_path / "dec_old", tmp_path / "dec_step"
+    (old / "records").mkdir(parents=True)
+    kept.mkdir()
+    (kept / "decoder.txt").write_text("stepwise\n")
+    for folder, flag, have in ((old, "stepwise", "jump"), (kept, "jump", "stepwise")):
+        with pytest.raises(SystemExit) as e:
+            ev.main(["--trialset", "debug", "--decoder", flag, "--out", str(folder),
+                     "--no-progress"])
+        assert e.value.code == 2 and f"holds a {have} sweep" in capsys.readouterr().err
 
 
 def test_eval_report_keeps_the_groups_every_row_finished(swept, tmp_path, capsys):
