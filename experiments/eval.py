@@ -170,9 +170,10 @@ def parse_args(argv=None) -> argparse.Namespace:
                    help="VLA rows per policy call (a scene group's views are padded to a "
                    "multiple of it; one decoder compile per size)")
     _cli.add_choice(p, "--decoder", ("jump", "stepwise"), "jump",
-                    help="greedy VLA decoding: jump-forward chunks, or one token a lax.scan "
-                    "step (the same answers; compiles ~3x faster, runs ~1.5x slower on a "
-                    "CPU: for cold GPU starts); best-of-N always jump; one per --out folder")
+                    help="VLA decoding: jump-forward chunks, or one token a lax.scan step "
+                    "(the same greedy answers; compiles ~3x faster, runs ~1.5x slower on a "
+                    "CPU: for cold GPU starts; best-of-N encodes each prompt once for its N "
+                    "candidates); one per --out folder")
     p.add_argument("--extract-workers", type=int, default=0,
                    help="processes geometric reads the drawn prompts in (0: the sweep's own; "
                    "the same answers either way)")

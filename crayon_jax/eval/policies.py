@@ -291,16 +291,16 @@ def make_vla_policy(model, batch_size: int = 64, *, clean_image: bool = False,
         the prompted image; the question text is the same.
       best_of: candidates per observation (1: greedy decoding); temperature: their sampling
         temperature.
-      stepwise: greedy decoding one token per ``lax.scan`` step (``decode_stepwise``) instead
-        of jump-forward chunks: the same answers, a program that compiles ~3x faster and
-        runs ~1.5x slower (this CPU), for cold starts where the compile dominates. Best-of-N
-        (``best_of > 1``) always decodes jump-forward.
+      stepwise: decode one token per ``lax.scan`` step (``decode_candidates_stepwise``)
+        instead of jump-forward chunks: the same greedy answers, a program that compiles ~3x
+        faster and runs ~1.5x slower (this CPU), for cold starts where the compile dominates;
+        best-of-N then encodes each prompt once for its N candidates.
     """
     from crayon_jax.model.policy import make_best_of_n_fn, make_policy_fn
     from crayon_jax.model.tokenizer import get_tokenizer
 
     if best_of > 1:
-        search = make_best_of_n_fn(model, best_of, temperature)
+        search = make_best_of_n_fn(model, best_of, temperature, stepwise=stepwise)
         fn = lambda obs, key: search(obs, key)[0]  # noqa: E731
     else:
         greedy = make_policy_fn(model, stepwise=stepwise)
@@ -457,7 +457,7 @@ def make_policy(spec: str, load_model: Callable[[str], object] | None = None,
       auto_scorer: ``prompts.auto`` scorer params, needed by ``auto:`` specs.
       batch_size: VLA rows per call.
       extract_workers: processes ``geometric`` reads the drawn prompts in (0: this one).
-      stepwise: greedy VLA decoding one token a step (``make_vla_policy``).
+      stepwise: VLA decoding one token a step (``make_vla_policy``).
 
     Raises:
       ValueError: unknown spec (with a did-you-mean), or ``vla:`` without a loader.

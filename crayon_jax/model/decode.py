@@ -5,7 +5,8 @@ forced position the only allowed token is the template's, at a slot only the num
 its kind (pixel 0..335 or bin -50..49). So every decode parses, whatever the weights.
 
 Two equivalent decoders:
-- ``decode_stepwise``: one token per step, ``lax.scan`` over the fixed answer length.
+- ``decode_stepwise``: one token per step, ``lax.scan`` over the fixed answer length
+  (``decode_candidates_stepwise``: the same for n greedy or sampled candidates, scored).
 - ``decode_jump``: feeds each run of forced tokens as one chunk ("jump-forward"), so only 11
   model calls are made (prefill + 10 chunks). Forced tokens have a single allowed token, so its
   output is the same as the stepwise decoder's (tested); it is the policy's default.
@@ -36,10 +37,6 @@ def allowed_table(tok: tk.Tokenizer | None = None) -> np.ndarray:
     return allow
 
 
-def _pick(logits, allow_row):
-    return jnp.argmax(jnp.where(allow_row, logits, -jnp.inf), axis=-1).astype(jnp.int32)
-
-
 def decode_stepwise(model, obs: Observation) -> jax.Array:
     """Greedy constrained decoding, one token per step (``lax.scan``, fixed length).
 
@@ -50,22 +47,64 @@ def decode_stepwise(model, obs: Observation) -> jax.Array:
     Returns:
       answer token ids ``[B, N]`` int32 (N = grammar length, EOS last).
     """
+    return decode_candidates_stepwise(model, obs)[0][:, 0]
+
+
+def decode_candidates_stepwise(model, obs: Observation, n: int = 1,
+                               key: jax.Array | None = None, temperature: float = 1.0
+                               ) -> tuple[jax.Array, jax.Array]:
+    """``n`` candidate answers per observation, one token per ``lax.scan`` step, scored.
+
+    Candidate 0 is the greedy answer; with a ``key`` candidates 1..n-1 are constrained samples
+    at ``temperature`` (without one they are greedy too). The image and prompt are encoded
+    once per observation and the cache repeated ``n`` times, so the program holds one model
+    call for the prompt and one for the scan's step, whatever ``n``. Samples use the same
+    per-slot keys and row order as ``decode_scored`` on the observations repeated ``n - 1``
+    times, so (up to float rounding of the logits) they are its samples.
+
+    Args:
+      model: ``VLA``.
+      obs: Observation with left-padded prompts ``tokens [B, L]``.
+      n: candidates per observation (static, >= 1).
+      key: PRNG key for the samples, or None; temperature: sampling temperature (> 0).
+
+    Returns:
+      ``(ids [B, n, N] int32, loglik [B, n] float32)``: the answers and their log-likelihood
+      at temperature 1 (what ``answer_log_likelihood`` computes for the same ids).
+    """
     tok = tk.get_tokenizer()
+    g = tok.grammar
     allow = jnp.asarray(allowed_table(tok))
+    slot = jnp.asarray(np.asarray(g.slot_kind) != 0)
     B, L = obs.tokens.shape
-    N = tok.grammar.length
+    N = g.length
     state = model.init_state(obs.image, L + N)
     logits, state = model.extend(state, obs.tokens, obs.token_mask, 0, logits_from=-1)
-    ones = jnp.ones((B, 1), bool)
+    if n > 1:
+        state = jax.tree_util.tree_map(lambda x: jnp.repeat(x, n, axis=0), state)
+    ones = jnp.ones((B * n, 1), bool)
+
+    def pick(last, i):
+        masked = jnp.where(allow[i], last.astype(jnp.float32), -jnp.inf)  # [B n, V]
+        t = jnp.argmax(masked, axis=-1).astype(jnp.int32)
+        if key is not None and n > 1:
+            V = masked.shape[-1]
+            rest = masked.reshape(B, n, V)[:, 1:].reshape(B * (n - 1), V)
+            drawn = jax.random.categorical(jax.random.fold_in(key, i), rest / temperature,
+                                           axis=-1).astype(jnp.int32)
+            t = t.reshape(B, n).at[:, 1:].set(drawn.reshape(B, n - 1)).reshape(B * n)
+        lp = jnp.take_along_axis(jax.nn.log_softmax(masked, axis=-1), t[:, None], axis=-1)
+        return t, jnp.where(slot[i], lp[:, 0], 0.0)
 
     def step(carry, i):
-        last, state = carry
-        t = _pick(last, allow[i])
+        last, state, ll = carry
+        t, lp = pick(last, i)
         lg, state = model.extend(state, t[:, None], ones, L + i)
-        return (lg[:, -1], state), t
+        return (lg[:, -1], state, ll + lp), t
 
-    (_, _), ids = jax.lax.scan(step, (logits[:, -1], state), jnp.arange(N))
-    return ids.T
+    init = (jnp.repeat(logits[:, -1], n, axis=0), state, jnp.zeros((B * n,), jnp.float32))
+    (_, _, ll), ids = jax.lax.scan(step, init, jnp.arange(N))
+    return ids.T.reshape(B, n, N), ll.reshape(B, n)
 
 
 def decode_jump(model, obs: Observation) -> jax.Array:

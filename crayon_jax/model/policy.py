@@ -159,8 +159,9 @@ def _inference_split(model, fold_lora: bool, attn: str | None):
     return nnx.split(inf)
 
 
-def make_best_of_n_fn(model, n: int, temperature: float = 1.0, *, fold_lora: bool = True,
-                      trim: bool = True, attn: str | None = "auto") -> CompiledPolicy:
+def make_best_of_n_fn(model, n: int, temperature: float = 1.0, *, stepwise: bool = False,
+                      fold_lora: bool = True, trim: bool = True, attn: str | None = "auto"
+                      ) -> CompiledPolicy:
     """Builds a best-of-N policy: the greedy answer plus ``n - 1`` constrained samples per
     observation, keeping the one the model itself scores highest (its log-likelihood).
 
@@ -171,6 +172,9 @@ def make_best_of_n_fn(model, n: int, temperature: float = 1.0, *, fold_lora: boo
 
     Args:
       model: ``VLA``; n: candidates per observation (>= 1); temperature: sampling temperature;
+      stepwise: decode one token per step (``decode.decode_candidates_stepwise``: the prompt
+        encoded once and its cache shared by the n candidates) instead of jump-forward (the
+        greedy row and the samples decoded as two batches, each prompt encoded n times);
       fold_lora, trim, attn: as ``make_policy_fn``.
 
     Returns:
@@ -181,17 +185,22 @@ def make_best_of_n_fn(model, n: int, temperature: float = 1.0, *, fold_lora: boo
         raise ValueError(f"best-of-N needs n >= 1, got {n}")
     graphdef, state = _inference_split(model, fold_lora, attn)
 
-    @jax.jit
-    def jitted(state, obs: Observation, key: jax.Array):
-        m = nnx.merge(graphdef, state)
+    def candidates(m, obs: Observation, key: jax.Array):
+        """``(ids [B, n, N], loglik [B, n])``, candidate 0 greedy."""
+        if stepwise:
+            return decode.decode_candidates_stepwise(m, obs, n, key, temperature)
         B = obs.tokens.shape[0]
         ids0, ll0 = decode.decode_scored(m, obs)
         if n == 1:
-            return decode.prediction_from_ids(ids0), ll0[:, None]
+            return ids0[:, None], ll0[:, None]
         rep = jax.tree_util.tree_map(lambda x: jnp.repeat(x, n - 1, axis=0), obs)
         ids_s, ll_s = decode.decode_scored(m, rep, key, temperature)
-        ids = jnp.concatenate([ids0[:, None], ids_s.reshape(B, n - 1, -1)], axis=1)
-        ll = jnp.concatenate([ll0[:, None], ll_s.reshape(B, n - 1)], axis=1)
+        return (jnp.concatenate([ids0[:, None], ids_s.reshape(B, n - 1, -1)], axis=1),
+                jnp.concatenate([ll0[:, None], ll_s.reshape(B, n - 1)], axis=1))
+
+    @jax.jit
+    def jitted(state, obs: Observation, key: jax.Array):
+        ids, ll = candidates(nnx.merge(graphdef, state), obs, key)
         best = jnp.argmax(ll, axis=1)
         kept = jnp.take_along_axis(ids, best[:, None, None], axis=1)[:, 0]
         return decode.prediction_from_ids(kept), ll

@@ -220,3 +220,25 @@ def test_best_of_n_keeps_the_highest_scored_candidate():
                                                             best.answer_tokens[:, None]))
     np.testing.assert_allclose(kept[:, 0], ll.max(1), rtol=1e-4, atol=1e-4)
     assert np.all(np.asarray(best.ok))
+
+
+def test_stepwise_candidates_equal_jump_best_of_n():
+    """The stepwise best-of-N (one prefill, its cache shared by the candidates, one token a
+    scan step) draws the jump decoder's samples (same per-slot keys and rows) and keeps the
+    same answers; its running scores equal the teacher-forced scorer's."""
+    from crayon_jax.model.policy import make_best_of_n_fn
+
+    model = SHALLOW.create(jax.random.key(13))
+    obs = SHALLOW.fake_obs(3, key=jax.random.key(5))
+    key = jax.random.key(3)
+    jump, ll_j = make_best_of_n_fn(model, 5, temperature=1.5)(obs, key)
+    step, ll_s = make_best_of_n_fn(model, 5, temperature=1.5, stepwise=True)(obs, key)
+    np.testing.assert_array_equal(step.answer_tokens, jump.answer_tokens)
+    np.testing.assert_allclose(np.asarray(ll_s), np.asarray(ll_j), rtol=1e-4, atol=1e-4)
+    ids, ll = jax.jit(decode.decode_candidates_stepwise, static_argnums=2)(
+        model, obs, 5, key, 1.5)
+    assert ids.shape == (3, 5, tk.get_tokenizer().grammar.length)
+    assert len({tuple(r) for r in np.asarray(ids).reshape(15, -1)}) > 3  # samples differ
+    ref = jax.jit(decode.answer_log_likelihood)(model, obs, ids)
+    np.testing.assert_allclose(np.asarray(ll), np.asarray(ref), rtol=1e-4, atol=1e-4)
+    np.testing.assert_array_equal(ids[:, 0], jax.jit(decode.decode_jump)(model, obs))
