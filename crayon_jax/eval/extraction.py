@@ -46,7 +46,7 @@ def render_views(assets_root, ids, views_per_object: int, seed: int):
                 key = jax.random.PRNGKey(int(rng.integers(2 ** 31)))
                 cam = geometry.sample_camera(key, scene.scale)
                 rgb, depth, geom = r.render_geoms(q, cam)
-                body = np.where(geom >= 0, m.geom_bodyid[np.maximum(geom, 0)], -1)
+                body = r.bodies_of(geom)
                 target = np.isin(body, np.asarray(scene.target_bodies)) & (geom >= 0)
                 obj = (geom >= 0) & ~np.asarray(scene.geom_is_hand)[np.maximum(geom, 0)]
                 out.append(dict(oid=oid, joint=joint, rgb=rgb, depth=depth, target=target,

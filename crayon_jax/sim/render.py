@@ -111,7 +111,12 @@ class SceneRenderer:
           pixel, -1 for background (``None`` if ``segmentation`` is False).
         """
         rgb, depth, geom = self.render_geoms(qpos, camera, hide_hand, rng)
-        return rgb, depth, self._body_of_geom[geom] if segmentation else None
+        return rgb, depth, self.bodies_of(geom) if segmentation else None
+
+    def bodies_of(self, geom: np.ndarray) -> np.ndarray:
+        """The MuJoCo body id of each geom id in ``geom`` (any shape, int; -1, the background,
+        stays -1): ``render_geoms``' map -> ``render_all``'s, the same shape, int32."""
+        return self._body_of_geom[geom]
 
     def render_geoms(self, qpos: np.ndarray, camera: Camera, hide_hand: bool = True,
                      rng: np.random.Generator | None = None
