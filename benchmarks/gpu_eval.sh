@@ -19,7 +19,8 @@
 # EGL_VENDOR=nvidia: every step's renders through the NVIDIA driver's EGL vendor file
 # VLA_DIR=DIR: the VLA that sweep, sweep_small, studies and native judge (default .stage/ckpt);
 # SWEEP_SET adds eval flags to sweep (a CPU dry run: SWEEP_SET="--only-ids 7236"), DECODER its
-# greedy VLA decoding (jump; stepwise compiles faster: one per sweep folder), LEVELS its
+# VLA decoding (stepwise: compiles faster, the same outcomes; jump: the old programs; one per
+# sweep folder), LEVELS its
 # prompt levels (default a,b,c,d), SWEEP_TIMEOUT (s) stops the eval but still packs what it
 # finished (the sweep resumes per scene group when run again; STUDY_TIMEOUT the same for
 # studies, one deadline for all of STUDIES, whose records, shard logs and plots come back as
@@ -162,7 +163,7 @@ case "$STEP" in
         --level "${LEVELS:-a,b,c,d}" --preset strict_clear --backend "${SWEEP_BACKEND:-mjx}" --batch ${BATCH:-512} \
         --policy-batch ${POLICY_BATCH:-64} --extract-workers ${EXTRACT_WORKERS:-2} \
         --unseen-first --shard "$i/$SHARDS" --no-media \
-        --auto-scorer .stage/auto_scorer.npz --decoder ${DECODER:-jump} ${SWEEP_SET:-} \
+        --auto-scorer .stage/auto_scorer.npz --decoder ${DECODER:-stepwise} ${SWEEP_SET:-} \
         --compile-workers ${COMPILE_WORKERS:-3} --out "$SDIR" 2>&1 | sed -u 's/\r/\n/g' \
         | grep --line-buffered -v -i "warp\|face_norm\|RuntimeWarning" > "$SDIR/logs/sweep_${SWEEP_BACKEND:-mjx}_$i.log" &
     done
