@@ -62,8 +62,7 @@ def candidate_features(depth: np.ndarray, K: np.ndarray, mask: np.ndarray,
     principal axis (its elongation too) and against the direction to the mask centroid.
     """
     d = candidate_directions()
-    r, c = np.floor(contact_px).astype(int)
-    n = np.asarray(lift.depth_normals(jnp.asarray(depth, jnp.float32), jnp.asarray(K)))[r, c]
+    n = lift.normal_at(depth, contact_px, K)  # depth_normals' value there, from 3 x 3 pixels
     n_img = np.array([n[1], n[0]])  # (drow, dcol) ~ (y, x) of the camera-frame normal
     n_len = np.linalg.norm(n_img)
     n_u = n_img / max(n_len, 1e-9)
