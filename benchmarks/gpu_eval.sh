@@ -229,24 +229,26 @@ case "$STEP" in
   ab)  # a code change A/B on this host, baseline in the same call: AB_BASE (.stage/base) holds
     # the baseline's copies of the files the change touched, at their repository paths; run A
     # swaps them in, run B has the tree's own. Or a flag A/B on the tree's code: AB_FLAGS_A /
-    # AB_FLAGS_B add eval flags to run A / B (e.g. AB_FLAGS_B="--decoder stepwise"). Each run:
+    # AB_FLAGS_B add eval flags to run A / B (e.g. AB_FLAGS_B="--decoder stepwise"), or an
+    # environment A/B: AB_ENV_A / AB_ENV_B, VAR=VALUE words without spaces set for run A / B
+    # (e.g. AB_ENV_B="XLA_FLAGS=--xla_gpu_autotune_level=0"). Each run:
     # crayon-jax eval of AB_POLICY (geometric) at AB_LEVELS (a,b,c,d) on AB_IDS, native
     # rollouts, SHARDS processes; then compare_sweeps A B trial by trial and each run's table
     # and timing line (eval_report)
     SHARDS=${SHARDS:-4}; BASE=${AB_BASE:-.stage/base}
     files=$(cd "$BASE" 2>/dev/null && find . -type f -name '*.py')
-    [ -n "$files" ] || [ -n "${AB_FLAGS_A:-}${AB_FLAGS_B:-}" ] || {
-      echo "gpu_eval.sh ab: no .py files under $BASE and no AB_FLAGS_A / AB_FLAGS_B" >&2; exit 2; }
+    [ -n "$files" ] || [ -n "${AB_FLAGS_A:-}${AB_FLAGS_B:-}${AB_ENV_A:-}${AB_ENV_B:-}" ] || {
+      echo "gpu_eval.sh ab: no .py files under $BASE and no AB_FLAGS_A / AB_FLAGS_B / AB_ENV_A / AB_ENV_B" >&2; exit 2; }
     mkdir -p /tmp/ab_tree
     for f in $files; do mkdir -p "/tmp/ab_tree/$(dirname "$f")"; cp "$f" "/tmp/ab_tree/$f"; done
     for run in A B; do
-      src=/tmp/ab_tree; flags=${AB_FLAGS_B:-}
-      [ "$run" = A ] && { src=$BASE; flags=${AB_FLAGS_A:-}; }
+      src=/tmp/ab_tree; flags=${AB_FLAGS_B:-}; envs=${AB_ENV_B:-}
+      [ "$run" = A ] && { src=$BASE; flags=${AB_FLAGS_A:-}; envs=${AB_ENV_A:-}; }
       for f in $files; do cp "$src/$f" "$f"; done
       mkdir -p "/tmp/ab_$run/logs"
       # each run compiles into its own empty XLA cache: run B must not load run A's programs
       for i in $(seq 0 $((SHARDS - 1))); do
-        CRAYON_JAX_COMPILE_CACHE="/tmp/ab_xla_$run" python3 -m experiments.eval --trialset "$TSET" --trialset-dir ".trialset_$TSET" \
+        env $envs CRAYON_JAX_COMPILE_CACHE="/tmp/ab_xla_$run" python3 -m experiments.eval --trialset "$TSET" --trialset-dir ".trialset_$TSET" \
           --assets /tmp/assets/mjcf_assets --split seen,unseen --policy "${AB_POLICY:-geometric}" \
           --level "${AB_LEVELS:-a,b,c,d}" --preset strict_clear --backend native --batch 512 \
           --extract-workers ${EXTRACT_WORKERS:-2} --only-ids "${AB_IDS:?ids}" --shard "$i/$SHARDS" \
