@@ -90,7 +90,9 @@ def restore(ckpt_dir: str | Path, template):
 
     Args:
       ckpt_dir: folder holding ``ckpt.npz``.
-      template: a state of the same pytree structure (its values are ignored).
+      template: a state of the same pytree structure (its values are ignored: it may be
+        abstract, ``jax.eval_shape`` of the state's constructor, where no leaf is a typed
+        PRNG key).
 
     Returns:
       ``(state, meta)``: leaves replaced by the stored arrays (as jnp arrays), and the meta

@@ -305,8 +305,11 @@ def load_checkpoint_model(ckpt_dir: str | Path):
     except (TypeError, ValueError) as e:
         raise checkpoint.CheckpointError(f"{path}: model/train config in its meta does not "
                                          f"fit this code ({e})") from e
-    _, template = make_run_step(dataclasses.replace(tcfg, init_from=""),
-                                mcfg.max_prompt_len, model=mcfg.create(jax.random.key(0)))
+    # the template's shapes alone (jax.eval_shape): no random init or optimiser state is
+    # computed, only read from the file (~5 s of eager ops less per process on this CPU)
+    template = jax.eval_shape(lambda: make_run_step(
+        dataclasses.replace(tcfg, init_from=""), mcfg.max_prompt_len,
+        model=mcfg.create(jax.random.key(0)))[1])
     state, _ = checkpoint.restore(ckpt_dir, template)
     return state.model()
 
