@@ -24,7 +24,8 @@ _, tpl = loop.make_run_step(dataclasses.replace(tcfg, init_from=""), mcfg.max_pr
 m = checkpoint.restore("{CKPT}", tpl)[0].model()
 jax.block_until_ready(jax.tree_util.tree_leaves(nnx.state(m)))
 print("eager template: load", round(time.perf_counter() - t, 2), "s")
-np.savez("/tmp/ckpt_load_eager.npz", *[np.asarray(x) for x in jax.tree_util.tree_leaves(nnx.state(m))])
+leaves = jax.tree_util.tree_leaves(nnx.state(m))
+np.savez("/tmp/ckpt_load_eager.npz", *[np.asarray(x) for x in leaves])
 """
 ABSTRACT = f"""
 import time, jax, numpy as np
@@ -36,8 +37,9 @@ jax.block_until_ready(jax.tree_util.tree_leaves(nnx.state(m)))
 print("eval_shape template (load_checkpoint_model): load", round(time.perf_counter() - t, 2), "s")
 a = np.load("/tmp/ckpt_load_eager.npz")
 b = [np.asarray(x) for x in jax.tree_util.tree_leaves(nnx.state(m))]
-print("params bitwise equal:", len(a.files) == len(b) and all(
-    np.array_equal(a[f"arr_{{i}}"], x) and a[f"arr_{{i}}"].dtype == x.dtype for i, x in enumerate(b)))
+same = [np.array_equal(a[f"arr_{{i}}"], x) and a[f"arr_{{i}}"].dtype == x.dtype
+        for i, x in enumerate(b)]
+print("params bitwise equal:", len(a.files) == len(b) and all(same))
 """
 for code in (EAGER, ABSTRACT):
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
