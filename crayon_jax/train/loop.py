@@ -306,7 +306,7 @@ def load_checkpoint_model(ckpt_dir: str | Path):
         raise checkpoint.CheckpointError(f"{path}: model/train config in its meta does not "
                                          f"fit this code ({e})") from e
     # the template's shapes alone (jax.eval_shape): no random init or optimiser state is
-    # computed, only read from the file (a fresh process loads in 0.6 s instead of 6.8 s on
+    # computed, only read from the file (a fresh process loads in 0.6 s instead of ~7 s on
     # this CPU, the same params: benchmarks/raw/ckpt_load_cpu_2026-12-24/)
     template = jax.eval_shape(lambda: make_run_step(
         dataclasses.replace(tcfg, init_from=""), mcfg.max_prompt_len,
