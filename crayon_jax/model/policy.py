@@ -167,7 +167,8 @@ def make_best_of_n_fn(model, n: int, temperature: float = 1.0, *, stepwise: bool
 
     Candidate 0 is always the greedy answer, so the kept answer never scores below greedy
     decoding's; with ``n = 1`` it is greedy decoding. Samples are drawn at ``temperature``
-    (``decode.decode_scored``), scored at temperature 1. Compiles once per batch shape (and
+    (``decode.decode_scored``, or ``decode.decode_candidates_stepwise`` with the same keys),
+    scored at temperature 1. Compiles once per batch shape (and
     kept prompt length), like ``make_policy_fn``.
 
     Args:
