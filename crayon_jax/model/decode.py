@@ -37,6 +37,28 @@ def allowed_table(tok: tk.Tokenizer | None = None) -> np.ndarray:
     return allow
 
 
+def _pick(logits, allow_row, s, key=None, temperature: float = 1.0):
+    """The token at answer position ``s`` and its log-probability under the grammar.
+
+    Args:
+      logits: ``[R, V]``; allow_row: ``[V]`` bool, the tokens allowed at ``s``.
+      s: answer position (int or traced scalar); key: None (the most likely allowed token) or
+        a PRNG key (a draw from ``softmax(logits / temperature)`` over the allowed tokens,
+        with ``fold_in(key, s)``).
+
+    Returns:
+      ``(tokens [R] int32, log-probability [R] float32 at temperature 1)``.
+    """
+    masked = jnp.where(allow_row, logits.astype(jnp.float32), -jnp.inf)
+    if key is None:
+        t = jnp.argmax(masked, axis=-1).astype(jnp.int32)
+    else:
+        t = jax.random.categorical(jax.random.fold_in(key, s), masked / temperature,
+                                   axis=-1).astype(jnp.int32)
+    lp = jnp.take_along_axis(jax.nn.log_softmax(masked, axis=-1), t[:, None], axis=-1)
+    return t, lp[:, 0]
+
+
 def decode_stepwise(model, obs: Observation) -> jax.Array:
     """Greedy constrained decoding, one token per step (``lax.scan``, fixed length).
 
@@ -84,17 +106,18 @@ def decode_candidates_stepwise(model, obs: Observation, n: int = 1,
         state = jax.tree_util.tree_map(lambda x: jnp.repeat(x, n, axis=0), state)
     ones = jnp.ones((B * n, 1), bool)
 
-    def pick(last, i):
-        masked = jnp.where(allow[i], last.astype(jnp.float32), -jnp.inf)  # [B n, V]
-        t = jnp.argmax(masked, axis=-1).astype(jnp.int32)
-        if key is not None and n > 1:
-            V = masked.shape[-1]
-            rest = masked.reshape(B, n, V)[:, 1:].reshape(B * (n - 1), V)
-            drawn = jax.random.categorical(jax.random.fold_in(key, i), rest / temperature,
-                                           axis=-1).astype(jnp.int32)
-            t = t.reshape(B, n).at[:, 1:].set(drawn.reshape(B, n - 1)).reshape(B * n)
-        lp = jnp.take_along_axis(jax.nn.log_softmax(masked, axis=-1), t[:, None], axis=-1)
-        return t, jnp.where(slot[i], lp[:, 0], 0.0)
+    def pick(last, i):  # last [B n, V]: candidate 0 greedy, the others drawn
+        if key is None or n == 1:
+            t, lp = _pick(last, allow[i], i)
+        else:
+            V = last.shape[-1]
+            by_obs = last.reshape(B, n, V)
+            t0, lp0 = _pick(by_obs[:, 0], allow[i], i)
+            ts, lps = _pick(by_obs[:, 1:].reshape(B * (n - 1), V), allow[i], i, key,
+                            temperature)
+            t = jnp.concatenate([t0[:, None], ts.reshape(B, n - 1)], 1).reshape(B * n)
+            lp = jnp.concatenate([lp0[:, None], lps.reshape(B, n - 1)], 1).reshape(B * n)
+        return t, jnp.where(slot[i], lp, 0.0)
 
     def step(carry, i):
         last, state, ll = carry
@@ -142,14 +165,7 @@ def decode_scored(model, obs: Observation, key: jax.Array | None = None,
     loglik = jnp.zeros((B,), jnp.float32)
 
     def pick(logits, s):
-        masked = jnp.where(allow[s], logits.astype(jnp.float32), -jnp.inf)
-        if key is None:
-            t = jnp.argmax(masked, axis=-1).astype(jnp.int32)
-        else:
-            t = jax.random.categorical(jax.random.fold_in(key, s), masked / temperature,
-                                       axis=-1).astype(jnp.int32)
-        lp = jnp.take_along_axis(jax.nn.log_softmax(masked, axis=-1), t[:, None], axis=-1)
-        return t, lp[:, 0]
+        return _pick(logits, allow[s], s, key, temperature)
 
     state = model.init_state(obs.image, L + N)
     chunk = jnp.concatenate([obs.tokens, forced[:, :slots[0]]], axis=1)
