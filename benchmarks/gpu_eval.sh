@@ -14,7 +14,7 @@
 #        losses study's --lt DIR --lt-lo DIR --lt-lo-lp DIR) | tasks (crayon-jax eval-tasks,
 #        TASKS / TASK_SET / TASK_TIMEOUT) | render (render_split.py, both EGL vendors) |
 #        ab (a code or flag A/B: AB_BASE or AB_FLAGS_A/B, AB_IDS, AB_POLICY, AB_LEVELS) |
-#        partnet | native |
+#        startup (profile_startup.py cold / warm / PROFILE_ENV) | partnet | native |
 #        train_small | adapt_small | eval_small
 # EGL_VENDOR=nvidia: every step's renders through the NVIDIA driver's EGL vendor file
 # VLA_DIR=DIR: the VLA that sweep, sweep_small, studies and native judge (default .stage/ckpt);
@@ -27,6 +27,7 @@
 # study_records.tar.xz, the sweep's shard logs in its tarball), SHARDS its processes (4),
 # COMPILE_WORKERS each one's compile threads (3), POLICY_BATCH the VLA rows per call (64),
 # EXTRACT_WORKERS each one's processes reading the drawn prompts for geometric (2),
+# STAGGER=1 starts sweep's shards 1.. after shard 0's first group (they load its programs),
 # SWEEP_BACKEND the rollouts' engine (mjx; native: the host's cores, no scene compiles, while
 # renders and the VLA stay on the GPU; its sweep folder is /tmp/eval_sweep_native, and its
 # tarballs eval_sweep_native*.tar.xz, so it never resumes MJX records).
@@ -154,9 +155,20 @@ case "$STEP" in
     SHARDS=${SHARDS:-4}
     SDIR=/tmp/eval_mjx; TAG=eval_mjx
     [ "${SWEEP_BACKEND:-mjx}" = mjx ] || { SDIR=/tmp/eval_sweep_native; TAG=eval_sweep_native; }
+    SDIR=${SWEEP_DIR:-$SDIR}  # another folder: a fresh sweep in a lease that already swept
     # the shards' logs go into the folder (packed with it): the device returns at most 8 files
     mkdir -p "$SDIR/logs"
+    # STAGGER=1: shard 0 starts alone and the others once it has finished its first group
+    # (or STAGGER_MAX s passed): they load its programs from the XLA cache instead of all
+    # compiling the same ones at once (programs compiling in >= 0.5 s are stored)
+    [ "${STAGGER:-0}" = 1 ] && export CRAYON_JAX_COMPILE_CACHE_MIN_S=0.5
+    t_sweep=$SECONDS
     for i in $(seq 0 $((SHARDS - 1))); do
+      if [ "$i" = 1 ] && [ "${STAGGER:-0}" = 1 ]; then
+        until grep -q '"event": "group"' "$SDIR/timings.jsonl" 2>/dev/null \
+            || [ $((SECONDS - t_sweep)) -ge "${STAGGER_MAX:-120}" ]; do sleep 1; done
+        echo "stagger: shards 1-$((SHARDS - 1)) start at $((SECONDS - t_sweep)) s"
+      fi
       timeout "${SWEEP_TIMEOUT:-0}" python3 -m experiments.eval --trialset "$TSET" \
         --trialset-dir ".trialset_$TSET" --assets /tmp/assets/mjcf_assets --split seen,unseen \
         --policy "oracle,oracle~1,oracle~2,oracle~3,oracle~5,geometric,random$VLA_ALL" \
@@ -261,6 +273,23 @@ case "$STEP" in
     python3 benchmarks/compare_sweeps.py /tmp/ab_A /tmp/ab_B --out "$OUT/ab_compare.jsonl" 2>&1 \
       | grep -v -i "warp\|face_norm\|RuntimeWarning" | tee "$OUT/ab_compare.md" | tail -6
     (cd /tmp && tar cJf "$OUT/ab.tar.xz" ab_A ab_B) ;;
+  startup)  # benchmarks/profile_startup.py: one process's compiles by source site, on
+    # PROFILE_IDS (1343) with every sweep row at level d, native rollouts: cold (an empty XLA
+    # cache), warm (the same cache again), and cold with PROFILE_ENV (e.g.
+    # "XLA_FLAGS=--xla_gpu_autotune_level=0"; skipped when empty); one JSON each in $OUT
+    pol="oracle,oracle~1,oracle~2,oracle~3,oracle~5,geometric,random$VLA_ALL"
+    for run in cold warm env; do
+      [ "$run" = env ] && [ -z "${PROFILE_ENV:-}" ] && continue
+      cache=/tmp/startup_xla_cold; [ "$run" = env ] && cache=/tmp/startup_xla_env
+      [ "$run" = warm ] || rm -rf "$cache"
+      env ${PROFILE_ENV:-} CRAYON_JAX_COMPILE_CACHE=$cache CRAYON_JAX_COMPILE_CACHE_MIN_S=0.5 \
+        python3 benchmarks/profile_startup.py --json "$OUT/startup_$run.json" -- \
+        --trialset "$TSET" --trialset-dir ".trialset_$TSET" --assets /tmp/assets/mjcf_assets \
+        --split seen,unseen --policy "$pol" --level d --preset strict_clear --backend native \
+        --only-ids "${PROFILE_IDS:-1343}" --auto-scorer .stage/auto_scorer.npz \
+        --decoder stepwise --no-media --no-progress --out "/tmp/startup_$run" 2>&1 \
+        | grep -v -i "warp\|face_norm\|RuntimeWarning" | tail -17 | tee "$OUT/startup_$run.log"
+    done ;;
   partnet)  # MJX vs native MuJoCo throughput per object (partnet_speedup_vs_mujoco)
     IDS=${IDS:?ids}
     (cd benchmarks && python3 bench_partnet.py --assets /tmp/assets/mjcf_assets --ids "$IDS" \

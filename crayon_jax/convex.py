@@ -1,7 +1,8 @@
 """Convex hulls that MuJoCo and MJX accept: degeneracy checks and repair (host numpy).
 
-A leaf module (numpy, trimesh, mujoco only) shared by the converter (``assets/``) and the
-contact-pair budget (``sim/hull_merge.py``), so both judge and repair a hull the same way.
+A leaf module (numpy, trimesh, mujoco; MJX and JAX imported by the first check) shared by the
+converter (``assets/``) and the contact-pair budget (``sim/hull_merge.py``), so both judge and
+repair a hull the same way.
 
 A hull is *defective* when it has fewer than 4 distinct points, is thinner than
 ``MIN_THICKNESS / 2`` along one principal axis (planar: a cap or a sliver) or two (collinear: a
@@ -66,6 +67,25 @@ def shape_defect(points: np.ndarray, min_thickness: float = MIN_THICKNESS) -> st
     return None
 
 
+CHECK_ON_HOST = True  # run MJX's preprocessing in mesh_defect on JAX's CPU device if it has one
+
+
+def _host_jax():
+    """Context that puts JAX's eager ops on the CPU device (``CHECK_ON_HOST`` and a CPU backend
+    present), else does nothing. MJX's mesh preprocessing converts each new array shape with a
+    small compiled program; on a GPU host these would be GPU compiles and transfers (a scene
+    build checks ~20 hulls), for a verdict the host reads back at once."""
+    if not CHECK_ON_HOST:
+        return contextlib.nullcontext()
+    import jax
+
+    try:
+        cpu = jax.devices("cpu")[0]
+    except RuntimeError:  # JAX_PLATFORMS without cpu
+        return contextlib.nullcontext()
+    return jax.default_device(cpu)
+
+
 def mesh_defect(m: mujoco.MjModel, mesh_id: int) -> str | None:
     """Why MJX's mesh preprocessing rejects mesh ``mesh_id`` of a compiled model (None if not).
 
@@ -85,7 +105,7 @@ def mesh_defect(m: mujoco.MjModel, mesh_id: int) -> str | None:
         raise ValueError(f"mesh {mesh_id} has no convex hull in this model (no geom of it "
                          "collides or is paired); check its points with points_defect")
     try:
-        with warnings.catch_warnings(record=True) as caught:
+        with warnings.catch_warnings(record=True) as caught, _host_jax():
             warnings.simplefilter("always")
             c = mjx_mesh.convex(m, mesh_id)
     except Exception as e:  # noqa: BLE001 - any failure of MJX's preprocessing is the verdict

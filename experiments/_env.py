@@ -13,6 +13,7 @@ def setup_gl() -> None:
 
 
 COMPILE_CACHE_ENV = "CRAYON_JAX_COMPILE_CACHE"
+COMPILE_CACHE_MIN_ENV = "CRAYON_JAX_COMPILE_CACHE_MIN_S"
 
 
 def enable_compile_cache(path: str | None = None, min_compile_s: float = 2.0) -> str | None:
@@ -26,7 +27,9 @@ def enable_compile_cache(path: str | None = None, min_compile_s: float = 2.0) ->
     Args:
       path: cache folder; default ``$CRAYON_JAX_COMPILE_CACHE``, else
         ``~/.cache/crayon_jax/xla``. ``""``, ``"off"`` or ``"0"`` leave the cache off.
-      min_compile_s: programs that compile faster than this are not stored.
+      min_compile_s: programs that compile faster than this are not stored;
+        ``$CRAYON_JAX_COMPILE_CACHE_MIN_S`` overrides it (e.g. processes that load what
+        another compiled, ``gpu_eval.sh sweep`` with ``STAGGER=1``).
     """
     from crayon_jax.fileio import cache_dir_setting
 
@@ -40,7 +43,14 @@ def enable_compile_cache(path: str | None = None, min_compile_s: float = 2.0) ->
     import jax
 
     jax.config.update("jax_compilation_cache_dir", path)
-    jax.config.update("jax_persistent_cache_min_compile_time_secs", float(min_compile_s))
+    raw = os.environ.get(COMPILE_CACHE_MIN_ENV)
+    if raw is not None:
+        try:
+            min_compile_s = float(raw)
+        except ValueError:
+            raise SystemExit(f"{COMPILE_CACHE_MIN_ENV}={raw!r} is not a number of seconds; "
+                             "unset it or give one, e.g. 0.5") from None
+    jax.config.update("jax_persistent_cache_min_compile_time_secs", min_compile_s)
     return path
 
 

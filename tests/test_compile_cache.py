@@ -15,13 +15,19 @@ from experiments._env import enable_compile_cache
 got = enable_compile_cache(sys.argv[1], min_compile_s=0.0)
 print("DIR", got)
 print("CFG", jax.config.jax_compilation_cache_dir)
+print("MIN", jax.config.jax_persistent_cache_min_compile_time_secs)
 print("VAL", float(jax.jit(lambda x: jnp.sin(x) * 3.0 + 1.0)(jnp.float32(0.5))))
 """
 
 
-def _run(arg: str) -> str:
-    res = subprocess.run([sys.executable, "-c", _PROG, arg], cwd=ROOT, capture_output=True,
-                         text=True, timeout=120, env={"JAX_PLATFORMS": "cpu", "PATH": "/usr/bin"})
+def _proc(arg: str, **env) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-c", _PROG, arg], cwd=ROOT, capture_output=True,
+                          text=True, timeout=120,
+                          env={"JAX_PLATFORMS": "cpu", "PATH": "/usr/bin", **env})
+
+
+def _run(arg: str, **env) -> str:
+    res = _proc(arg, **env)
     assert res.returncode == 0, res.stderr
     return res.stdout
 
@@ -48,3 +54,11 @@ def test_cache_dir_setting_by_hand():
 
     assert [cache_dir_setting(v) for v in (None, "", " OFF ", "0", "Off")] == [None] * 5
     assert cache_dir_setting("/tmp/xla") == "/tmp/xla" and cache_dir_setting("00") == "00"
+
+
+def test_min_compile_time_from_environment(tmp_path):
+    assert "MIN 0.0" in _run(str(tmp_path / "a"))  # the argument when the variable is unset
+    assert "MIN 0.5" in _run(str(tmp_path / "b"), CRAYON_JAX_COMPILE_CACHE_MIN_S="0.5")
+    bad = _proc(str(tmp_path / "c"), CRAYON_JAX_COMPILE_CACHE_MIN_S="soon")
+    assert bad.returncode != 0
+    assert "CRAYON_JAX_COMPILE_CACHE_MIN_S='soon' is not a number" in bad.stderr

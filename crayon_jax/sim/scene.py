@@ -3,7 +3,9 @@
 from __future__ import annotations
 
 import dataclasses
+import functools
 
+import jax
 import mujoco
 import numpy as np
 from mujoco import mjx
@@ -68,8 +70,8 @@ class Scene:
 
     Attributes:
       name: label, e.g. ``cabinet/drawer_slide@1.00``.
-      mj_model: compiled MuJoCo model; mjx_model: the same on the device (hull face normals
-        from ``mjx_patch.convex_mesh``).
+      mj_model: compiled MuJoCo model; ``mjx_model`` (a property, built on first use): the
+        same on the device.
       scale: object scale s; suction: suction mode.
       target_joint: name; target_qadr / target_dadr: its qpos / dof address; target_body: id of
         its child body; target_range ``[2]``; target_type: ``hinge`` or ``slide``.
@@ -98,7 +100,6 @@ class Scene:
 
     name: str
     mj_model: mujoco.MjModel
-    mjx_model: mjx.Model
     scale: float
     suction: bool
     target_joint: str
@@ -125,6 +126,15 @@ class Scene:
     native_model: mujoco.MjModel | None = None
     sensor_body: np.ndarray | None = None
     hull_repairs: tuple[str, ...] = ()
+
+    @functools.cached_property
+    def mjx_model(self) -> mjx.Model:
+        """``mj_model`` on the device (hull face normals from ``mjx_patch.convex_mesh``),
+        built on first use: the native backend never needs it, and ``put_model`` is ~40 % of a
+        scene's build (device transfers, one small compile per new array shape). Concrete
+        arrays even when first read inside a trace."""
+        with jax.ensure_compile_time_eval():
+            return mjx_patch.put_model(self.mj_model)
 
     @property
     def n_obj_q(self) -> int:
@@ -301,7 +311,6 @@ def _index_scene(m, spec, target_joint, scale, suction, weld_bodies, name, hand)
     return Scene(
         name=name,
         mj_model=m,
-        mjx_model=mjx_patch.put_model(m),
         scale=float(scale),
         suction=suction,
         target_joint=target_joint,
