@@ -338,19 +338,15 @@ def make_auto_policy(inner: Policy, scorer: dict) -> Policy:
     """
     from crayon_jax.prompts import auto
 
+    prompter = auto.make_auto_prompter(scorer)
+
     def policy(view: EvalView, key: jax.Array) -> Answer:
-        n = view.n
-        prompts = []
-        seen = np.ones(n, bool)
-        for i in range(n):
-            K = np.asarray(view.camera.K[i])
-            try:
-                pr = auto.auto_prompt(scorer, view.depth[i], K, view.part_mask[i])
-            except ValueError:  # the part is not visible: nothing to prompt
-                seen[i] = False
-                pr = tree_index(view.prompt, i)  # a placeholder drawing; the trial fails
-            prompts.append(jax.tree_util.tree_map(np.asarray, pr))
-        stacked = jax.tree_util.tree_map(lambda *xs: np.stack(xs), *prompts)
+        prompts, seen = prompter(view.depth, np.asarray(view.camera.K), view.part_mask)
+        # where the part is not visible there is nothing to prompt: the GT drawing stands in
+        # as a placeholder and the trial fails (reason below)
+        stacked = jax.tree_util.tree_map(
+            lambda a, g: np.where(seen.reshape((-1,) + (1,) * (a.ndim - 1)), a,
+                                  np.asarray(g, a.dtype)), prompts, view.prompt)
         images, questions = draw_prompts(view.rgb, stacked, "d", view.task_sign)
         auto_view = dataclasses.replace(view, level="d", image=images, question=questions)
         ans = inner(auto_view, key)

@@ -20,6 +20,7 @@ import jax.numpy as jnp
 import numpy as np
 import optax
 
+from crayon_jax import padded
 from crayon_jax.prompts import lift
 from crayon_jax.types import Prompt
 
@@ -160,22 +161,58 @@ def train_scorer(key: jax.Array, feats: np.ndarray, targets: dict[str, np.ndarra
     return params, hist
 
 
+def _picks(params: dict, feats: jax.Array) -> jax.Array:
+    """The best-scored candidate of each stroke: ``[..., 3]`` int (``STROKES`` order) for
+    features ``[..., 32, N_FEATURES]``."""
+    return jnp.stack([jnp.argmax(score(params[s], feats), -1) for s in STROKES], -1)
+
+
+def _prompts(pick, depth: np.ndarray, K: np.ndarray, mask: np.ndarray, length_px: float
+             ) -> tuple[Prompt, np.ndarray]:
+    """``auto_prompt`` of ``n`` views with ``pick(features [n, 32, F]) -> [n, 3]``; views with an
+    empty mask get a zero row and ``seen`` False."""
+    n = len(depth)
+    seen = np.ones(n, bool)
+    contact = np.zeros((n, 2))
+    feats = np.zeros((n, N_CANDIDATES, N_FEATURES), np.float32)
+    for i in range(n):
+        try:
+            contact[i] = contact_from_mask(mask[i])
+        except ValueError:
+            seen[i] = False
+            continue
+        feats[i] = candidate_features(depth[i], K[i], mask[i], contact[i])
+    idx = np.asarray(pick(feats)) if n else np.zeros((0, len(STROKES)), np.int32)
+    off = (length_px * candidate_directions()[idx]).astype(np.float32)  # [n, 3, 2]
+    return Prompt(contact_px=contact.astype(np.float32), up_px=off[:, 0], forward_px=off[:, 1],
+                  move_px=off[:, 2], valid=np.ones((n, 4), bool)), seen
+
+
+def make_auto_prompter(params: dict, length_px: float = 10.0):
+    """``auto_prompt`` for a batch of views, the scorer jitted once per padded batch size.
+
+    Returns:
+      ``prompts(depth [n, H, W], K [n, 3, 3], mask [n, H, W]) -> (Prompt, seen)``: numpy leaves
+      ``[n, ...]``; ``seen [n]`` is False where the mask is empty (that row is zeros).
+    """
+    pick = padded.jit_padded(lambda f: _picks(params, f))
+    return lambda depth, K, mask: _prompts(pick, depth, K, mask, length_px)
+
+
 def auto_prompt(params: dict, depth: np.ndarray, K: np.ndarray, mask: np.ndarray,
                 length_px: float = 10.0) -> Prompt:
     """A full level-(d) prompt from observations: mask contact + best-scored candidates.
 
     Stroke offsets are ``length_px`` long along the chosen directions (the scorer picks
-    directions only).
+    directions only). One view, the scorer run eagerly; ``make_auto_prompter`` batches views.
+
+    Raises:
+      ValueError: empty mask (no contact can be proposed).
     """
-    c = contact_from_mask(mask)
-    f = jnp.asarray(candidate_features(depth, K, mask, c))
-    d = candidate_directions()
-    off = {s: length_px * d[int(jnp.argmax(score(params[s], f)))] for s in STROKES}
-    return Prompt(contact_px=jnp.asarray(c, jnp.float32),
-                  up_px=jnp.asarray(off["up"], jnp.float32),
-                  forward_px=jnp.asarray(off["forward"], jnp.float32),
-                  move_px=jnp.asarray(off["move"], jnp.float32),
-                  valid=jnp.ones(4, bool))
+    contact_from_mask(mask)
+    pr, _ = _prompts(lambda f: _picks(params, jnp.asarray(f)), np.asarray(depth)[None],
+                     np.asarray(K)[None], np.asarray(mask)[None], length_px)
+    return jax.tree_util.tree_map(lambda x: jnp.asarray(x[0]), pr)
 
 
 def scorer_to_arrays(params: dict, meta: dict | None = None) -> dict[str, np.ndarray]:

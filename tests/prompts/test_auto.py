@@ -69,3 +69,30 @@ def test_scorer_arrays_round_trip():
         np.testing.assert_array_equal(auto.score(back[s], f), auto.score(params[s], f))
     with pytest.raises(ValueError, match="not an auto-prompt scorer"):
         auto.scorer_from_arrays({"x": np.zeros(2)})
+
+
+def test_batched_prompter_equals_per_view_and_flags_empty_masks():
+    scorer = auto.init_scorer(jax.random.PRNGKey(3))
+    rng = np.random.default_rng(0)
+    K = np.array([[532.8, 0, 32], [0, 532.8, 32], [0, 0, 1.0]])
+    depths, masks = [], []
+    for i in range(3):  # tilted planes, different boxes; view 1 shows no part
+        r0, c0 = 10 + 5 * i, 8 + 7 * i
+        depths.append(np.fromfunction(lambda r, c, i=i: 4.0 + 0.003 * (i + 1) * c - 0.002 * r,
+                                      (64, 64)) + 1e-4 * rng.standard_normal((64, 64)))
+        m = np.zeros((64, 64), bool)
+        if i != 1:
+            m[r0:r0 + 12, c0:c0 + 20 + 4 * i] = True
+        masks.append(m)
+    pr, seen = auto.make_auto_prompter(scorer)(np.stack(depths), np.stack([K] * 3),
+                                               np.stack(masks))
+    assert seen.tolist() == [True, False, True]
+    for i in (0, 2):
+        one = auto.auto_prompt(scorer, depths[i], K, masks[i])
+        for k in ("contact_px", "up_px", "forward_px", "move_px", "valid"):
+            np.testing.assert_array_equal(np.asarray(getattr(pr, k))[i],
+                                          np.asarray(getattr(one, k)))
+        np.testing.assert_allclose(np.linalg.norm(pr.up_px[i]), 10.0, rtol=1e-6)
+    np.testing.assert_array_equal(pr.contact_px[1], 0.0)
+    with pytest.raises(ValueError, match="empty part mask"):
+        auto.auto_prompt(scorer, depths[1], K, masks[1])
