@@ -71,13 +71,15 @@ CHECK_ON_HOST = True  # run MJX's preprocessing in mesh_defect on JAX's CPU devi
 
 
 def _host_jax():
-    """Context that puts JAX's eager ops on the CPU device (``CHECK_ON_HOST`` and a CPU backend
-    present), else does nothing. MJX's mesh preprocessing converts each new array shape with a
-    small compiled program; on a GPU host these would be GPU compiles and transfers (a scene
-    build checks ~20 hulls), for a verdict the host reads back at once."""
-    if not CHECK_ON_HOST:
-        return contextlib.nullcontext()
+    """Context that puts JAX's eager ops on the CPU device (``CHECK_ON_HOST``, an accelerator
+    being the default and a CPU backend present), else does nothing. MJX's mesh preprocessing
+    converts each new array shape with a small compiled program; on a GPU host these would be
+    GPU compiles and transfers (a scene build checks ~20 hulls), for a verdict the host reads
+    back at once."""
     import jax
+
+    if not CHECK_ON_HOST or jax.default_backend() == "cpu":
+        return contextlib.nullcontext()
 
     try:
         cpu = jax.devices("cpu")[0]

@@ -18,19 +18,35 @@ which the scene keeps (``Scene.hull_repairs``, ``Scene.pair_report``).
 Both backends simulate the budgeted scene, so native and MJX run the same geometry; the
 budget is a scene property (``Scene.n_pairs``; ``SimConfig.max_link_hulls`` /
 ``max_parent_hulls``).
+
+The budget is the same for every scene of one object and joint, and working it out (hull
+volumes, MJX's preprocessing of every candidate) is most of a scene's build (~1 s on a 2-core
+CPU). So its result, the plan of which hulls replace which, is cached on disk, one JSON file a
+key, in ``$CRAYON_JAX_CACHE/hull_budget/`` (``CRAYON_JAX_HULL_CACHE`` names another folder,
+``off`` turns it off). The key covers everything the plan reads: the listed geoms' names,
+bodies, types, poses and mesh vertices and faces as MuJoCo compiled them, the cap and tag, the
+hull settings, the mujoco, MJX and trimesh versions and ``PLAN_VERSION``. A plan read back is
+applied exactly as a fresh one (the same spec edits in the same order).
 """
 
 from __future__ import annotations
 
 import dataclasses
+import hashlib
+import importlib.metadata
+import json
+import os
+import pathlib
 
 import mujoco
 import numpy as np
 import trimesh
 
-from crayon_jax import convex
+from crayon_jax import convex, fileio
 
 MAX_HULL_VERTICES = convex.MAX_VERTICES
+PLAN_VERSION = 1  # bump when the merge or repair rules change: old cached plans are not read
+HULL_CACHE_ENV = "CRAYON_JAX_HULL_CACHE"
 hull_points = convex.hull_points  # the one capped-hull routine (re-exported for callers)
 
 
@@ -117,6 +133,125 @@ def _compile_collidable(spec: mujoco.MjSpec, geoms: tuple[str, ...]) -> mujoco.M
     return c.compile()
 
 
+def _version(dist: str) -> str:
+    try:
+        return importlib.metadata.version(dist)
+    except importlib.metadata.PackageNotFoundError:
+        return ""
+
+
+def _plan_key(m: mujoco.MjModel, by_body: dict[str, list[str]], cap: int, tag: str) -> str:
+    """Hash of everything ``_make_plan`` reads (module doc)."""
+    h = hashlib.sha256(json.dumps({
+        "plan": PLAN_VERSION, "cap": cap, "tag": tag, "bodies": by_body,
+        "max_vertices": MAX_HULL_VERTICES, "min_thickness": convex.MIN_THICKNESS,
+        "snap": convex.SNAP, "mujoco": mujoco.__version__, "trimesh": trimesh.__version__,
+        "mjx": _version("mujoco-mjx")}, sort_keys=True).encode())
+    for names in by_body.values():
+        for n in names:
+            g = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_GEOM, n)
+            h.update(np.array([m.geom_type[g], m.geom_dataid[g]], np.int64).tobytes())
+            h.update(np.asarray(m.geom_pos[g], np.float64).tobytes())
+            h.update(np.asarray(m.geom_quat[g], np.float64).tobytes())
+            mid = int(m.geom_dataid[g])
+            if m.geom_type[g] == mujoco.mjtGeom.mjGEOM_MESH and mid >= 0:
+                va, vn = m.mesh_vertadr[mid], m.mesh_vertnum[mid]
+                fa, fn = m.mesh_faceadr[mid], m.mesh_facenum[mid]
+                h.update(np.asarray(m.mesh_vert[va:va + vn], np.float64).tobytes())
+                h.update(np.asarray(m.mesh_face[fa:fa + fn], np.int64).tobytes())
+                h.update(np.int64(m.mesh_graphadr[mid] >= 0).tobytes())
+    return h.hexdigest()
+
+
+def _cache_path(key: str) -> pathlib.Path | None:
+    """Where the plan of ``key`` is kept: ``$CRAYON_JAX_HULL_CACHE`` (a folder; ``off``, ``0``
+    or empty: nowhere), else ``$CRAYON_JAX_CACHE/hull_budget``."""
+    setting = os.environ.get(HULL_CACHE_ENV)
+    if setting is None:
+        from crayon_jax.sim import panda_assets  # the cache root ($CRAYON_JAX_CACHE)
+
+        return panda_assets.cache_dir() / "hull_budget" / f"{key}.json"
+    folder = fileio.cache_dir_setting(setting)
+    return None if folder is None else pathlib.Path(folder) / f"{key}.json"
+
+
+def _make_plan(m: mujoco.MjModel, by_body: dict[str, list[str]], cap: int, tag: str) -> dict:
+    """The budget's decisions on the compiled model (pure: the spec is not touched).
+
+    Returns:
+      ``{"steps": [...], "repairs": [...]}``; a step is ``["keep", name]``, ``["fixed", name,
+      new name, points]`` (a repaired single hull) or ``["merged", [members], new name,
+      points]``, in the order the spec is edited; points are body-frame ``[V, 3]`` lists.
+    """
+    steps: list[list] = []
+    repairs: list[str] = []
+
+    def keep_single(body: str, name: str, gid: int) -> None:
+        if m.geom_type[gid] != mujoco.mjtGeom.mjGEOM_MESH:
+            steps.append(["keep", name])
+            return
+        verts = _body_frame_vertices(m, gid)
+        bad = convex.shape_defect(verts) or convex.mesh_defect(m, int(m.geom_dataid[gid]))
+        if bad is None:
+            steps.append(["keep", name])
+            return
+        try:
+            pts, note = convex.repair_points(verts)
+        except convex.HullError as e:
+            raise convex.HullError(f"body {body!r} hull {name!r}: {bad}; repair failed: {e}"
+                                   ) from e
+        new = f"{name}_fixed"
+        steps.append(["fixed", name, new, np.asarray(pts, np.float64).tolist()])
+        repairs.append(f"{body}/{name}: {note or bad}; replaced by {new}")
+
+    for body, names in by_body.items():
+        ids = [mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_GEOM, n) for n in names]
+        if cap <= 0 or len(names) <= cap:
+            for n, g in zip(names, ids, strict=True):
+                keep_single(body, n, g)
+            continue
+        if any(m.geom_type[g] != mujoco.mjtGeom.mjGEOM_MESH for g in ids):
+            raise ValueError(f"hull budget: body {body!r} has non-mesh geoms among {names}")
+        verts = [_body_frame_vertices(m, g) for g in ids]
+        for k, group in enumerate(merge_groups(verts, cap)):
+            if len(group) == 1:
+                keep_single(body, names[group[0]], ids[group[0]])
+                continue
+            mesh_name = f"{body}_{tag}{k}"
+            members = [names[i] for i in group]
+            try:
+                pts, note = convex.repair_points(np.concatenate([verts[i] for i in group]))
+            except convex.HullError as e:
+                repairs.append(f"{body}/{mesh_name}: merged hull of {members} is defective "
+                               f"({e}); fell back to its {len(group)} unmerged hulls")
+                for i in group:
+                    keep_single(body, names[i], ids[i])
+                continue
+            if note:
+                repairs.append(f"{body}/{mesh_name}: merged hull of {members}: {note}")
+            steps.append(["merged", members, mesh_name, np.asarray(pts, np.float64).tolist()])
+    return {"steps": steps, "repairs": repairs}
+
+
+def _apply_plan(spec: mujoco.MjSpec, plan: dict) -> BudgetedHulls:
+    """Edits ``spec`` as ``plan`` says (``_make_plan``), in its order."""
+    out: list[str] = []
+    for step in plan["steps"]:
+        if step[0] == "keep":
+            out.append(step[1])
+        elif step[0] == "fixed":
+            geom = spec.geom(step[1])
+            out.append(_add_hull(spec, geom, step[2], np.asarray(step[3], np.float64)))
+            spec.delete(geom)
+        else:
+            members = step[1]
+            out.append(_add_hull(spec, spec.geom(members[0]), step[2],
+                                 np.asarray(step[3], np.float64)))
+            for n in members:
+                spec.delete(spec.geom(n))
+    return BudgetedHulls(tuple(out), tuple(plan["repairs"]))
+
+
 def merge_link_hulls(spec: mujoco.MjSpec, geoms: tuple[str, ...], cap: int,
                      tag: str = "budget") -> BudgetedHulls:
     """Replaces the mesh geoms ``geoms`` by at most ``cap`` merged hulls per body, in place.
@@ -125,7 +260,7 @@ def merge_link_hulls(spec: mujoco.MjSpec, geoms: tuple[str, ...], cap: int,
     the first member's group, contact flags, friction and rgba; the hull geoms of a converted
     object carry no mass (explicit inertials), so dynamics do not change. Every resulting hull
     is checked and, if defective, repaired or (merged hulls) split back into its members
-    (module doc).
+    (module doc). The decisions come from the plan cache where it has them (module doc).
 
     Args:
       spec: object spec at scale 1 (before ``scale_spec``), modified in place.
@@ -147,51 +282,18 @@ def merge_link_hulls(spec: mujoco.MjSpec, geoms: tuple[str, ...], cap: int,
     for name in geoms:
         by_body.setdefault(spec.geom(name).parent.name, []).append(name)
     m = _compile_collidable(spec, geoms)
-    out: list[str] = []
-    repairs: list[str] = []
-
-    def keep_single(body: str, name: str, gid: int) -> str:
-        if m.geom_type[gid] != mujoco.mjtGeom.mjGEOM_MESH:
-            return name
-        verts = _body_frame_vertices(m, gid)
-        bad = convex.shape_defect(verts) or convex.mesh_defect(m, int(m.geom_dataid[gid]))
-        if bad is None:
-            return name
+    path = _cache_path(_plan_key(m, by_body, cap, tag))
+    plan = None
+    if path is not None and path.exists():
         try:
-            pts, note = convex.repair_points(verts)
-        except convex.HullError as e:
-            raise convex.HullError(f"body {body!r} hull {name!r}: {bad}; repair failed: {e}"
-                                   ) from e
-        geom = spec.geom(name)
-        new = _add_hull(spec, geom, f"{name}_fixed", pts)
-        spec.delete(geom)
-        repairs.append(f"{body}/{name}: {note or bad}; replaced by {new}")
-        return new
-
-    for body, names in by_body.items():
-        ids = [mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_GEOM, n) for n in names]
-        if cap <= 0 or len(names) <= cap:
-            out.extend(keep_single(body, n, g) for n, g in zip(names, ids, strict=True))
-            continue
-        if any(m.geom_type[g] != mujoco.mjtGeom.mjGEOM_MESH for g in ids):
-            raise ValueError(f"hull budget: body {body!r} has non-mesh geoms among {names}")
-        verts = [_body_frame_vertices(m, g) for g in ids]
-        for k, group in enumerate(merge_groups(verts, cap)):
-            if len(group) == 1:
-                out.append(keep_single(body, names[group[0]], ids[group[0]]))
-                continue
-            mesh_name = f"{body}_{tag}{k}"
-            members = [names[i] for i in group]
+            plan = json.loads(path.read_text())
+        except (OSError, ValueError):  # unreadable or half-written elsewhere: work it out again
+            plan = None
+    if plan is None:
+        plan = _make_plan(m, by_body, cap, tag)
+        if path is not None:
             try:
-                pts, note = convex.repair_points(np.concatenate([verts[i] for i in group]))
-            except convex.HullError as e:
-                repairs.append(f"{body}/{mesh_name}: merged hull of {members} is defective "
-                               f"({e}); fell back to its {len(group)} unmerged hulls")
-                out.extend(keep_single(body, names[i], ids[i]) for i in group)
-                continue
-            if note:
-                repairs.append(f"{body}/{mesh_name}: merged hull of {members}: {note}")
-            out.append(_add_hull(spec, spec.geom(members[0]), mesh_name, pts))
-            for n in members:
-                spec.delete(spec.geom(n))
-    return BudgetedHulls(tuple(out), tuple(repairs))
+                fileio.write_json(path, plan, indent=None)
+            except OSError:  # a read-only cache: the plan is still used, just not kept
+                pass
+    return _apply_plan(spec, plan)

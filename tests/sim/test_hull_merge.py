@@ -105,3 +105,40 @@ def test_budgeted_scene_of_converted_object(ci_converted):
 
     outside = np.min([violation(h, pts) for h in merged], axis=0)
     assert outside.max() < 0.015, outside.max()
+
+
+def _mjb(m: mujoco.MjModel) -> bytes:
+    buf = np.zeros(mujoco.mj_sizeModel(m), np.uint8)
+    mujoco.mj_saveModel(m, None, buf)
+    return buf.tobytes()
+
+
+def test_plan_cache_gives_the_same_scene_and_is_keyed_by_its_settings(ci_converted, tmp_path,
+                                                                      monkeypatch):
+    """The budgeted scene of 7221 built with the plan cache off, then cold (writes), then warm
+    (reads): the same compiled models (MJB bytes) and repairs; another cap is another key; a
+    corrupt cache file is worked out again."""
+    root, _ = ci_converted
+    asset = partnet.load_asset(root, "7221")
+    joint = asset.joints[0]["name"]
+
+    def build(cache, cap=2):
+        monkeypatch.setenv(hull_merge.HULL_CACHE_ENV, cache)
+        sim = dataclasses.replace(config.SimConfig(), max_link_hulls=cap, max_parent_hulls=2)
+        sc = partnet.object_scene(asset, joint, sim=sim)
+        return _mjb(sc.mj_model), _mjb(sc.native_model), sc.hull_repairs, sc.pair_hulls()
+
+    folder = tmp_path / "plans"
+    off = build("off")
+    assert not folder.exists()
+    cold = build(str(folder))
+    files = sorted(folder.glob("*.json"))
+    assert len(files) == 2  # the link's plan and the parent's
+    warm = build(str(folder))
+    assert off == cold == warm
+    assert sorted(folder.glob("*.json")) == files  # read, not written again
+    one = build(str(folder), cap=1)
+    assert one[3] == {"link_0": 1, "link_1": 2} and len(list(folder.glob("*.json"))) == 3
+    for f in files:
+        f.write_text("{not json")
+    assert build(str(folder)) == off
