@@ -303,6 +303,8 @@ def main(argv=None) -> None:
         policies[spec] = pol.make_policy(spec, load_model=load_vla, batch_size=a.policy_batch,
                                          auto_scorer=scorer, extract_workers=a.extract_workers,
                                          stepwise=a.decoder == "stepwise")
+    if "geometric" in specs:
+        pol.start_extract_pool(a.extract_workers)  # its workers import while we set up
     t0 = time.perf_counter()
     try:
         ts_summary = trialset.build(cfg, ts_dir, a.assets if cfg.source == "partnet" else None,

@@ -19,6 +19,10 @@ if "CRAYON_JAX_COMPILE_CACHE" not in os.environ:
     _XLA_CACHE = tempfile.mkdtemp(prefix="crayon_jax_test_xla_")
     atexit.register(shutil.rmtree, _XLA_CACHE, ignore_errors=True)
     os.environ["CRAYON_JAX_COMPILE_CACHE"] = _XLA_CACHE
+# The contact-pair budget's plan cache (sim/hull_merge.py) is off: tests patch the hull rules
+# (the cache key cannot see a monkeypatch) and must not read plans from outside the run; the
+# cache's own test names a folder of its own.
+os.environ.setdefault("CRAYON_JAX_HULL_CACHE", "off")
 # Offscreen rendering on a CPU machine goes through EGL (Mesa) where it is installed.
 if "MUJOCO_GL" not in os.environ:
     import ctypes.util

@@ -191,12 +191,12 @@ def _extract_worker_init() -> None:
 _POOLS: dict = {}  # workers -> the process pool reading prompts, made on first use
 
 
-def extract_prompts(images: np.ndarray, workers: int = 0) -> list[Prompt | None]:
-    """``extract.extract_prompt`` of every image ``[N, H, W, 3]`` (None where unreadable), in
-    this process or in ``workers`` spawned processes (kept for the process's life); the
-    results are the same either way."""
-    if workers <= 0 or len(images) < 2:
-        return [_extract_host(im) for im in images]
+def _ready() -> int:
+    """A no-op task: a worker that ran it has imported this module."""
+    return 0
+
+
+def _extract_pool(workers: int):
     if workers not in _POOLS:
         import concurrent.futures
         import multiprocessing
@@ -204,8 +204,27 @@ def extract_prompts(images: np.ndarray, workers: int = 0) -> list[Prompt | None]
         _POOLS[workers] = concurrent.futures.ProcessPoolExecutor(
             workers, mp_context=multiprocessing.get_context("spawn"),
             initializer=_extract_worker_init)
-    return list(_POOLS[workers].map(_extract_host, list(images),
-                                    chunksize=max(1, len(images) // (4 * workers))))
+    return _POOLS[workers]
+
+
+def start_extract_pool(workers: int) -> None:
+    """Starts ``extract_prompts``' pool of ``workers`` processes now, without waiting for it,
+    so that their start-up (a spawned interpreter importing JAX and this package, seconds on a
+    busy host) overlaps the caller's set-up instead of its first geometric group."""
+    if workers > 0:
+        pool = _extract_pool(workers)
+        for _ in range(workers):
+            pool.submit(_ready)
+
+
+def extract_prompts(images: np.ndarray, workers: int = 0) -> list[Prompt | None]:
+    """``extract.extract_prompt`` of every image ``[N, H, W, 3]`` (None where unreadable), in
+    this process or in ``workers`` spawned processes (kept for the process's life); the
+    results are the same either way."""
+    if workers <= 0 or len(images) < 2:
+        return [_extract_host(im) for im in images]
+    return list(_extract_pool(workers).map(_extract_host, list(images),
+                                           chunksize=max(1, len(images) // (4 * workers))))
 
 
 def geometric(view: EvalView, key: jax.Array, workers: int = 0) -> Answer:

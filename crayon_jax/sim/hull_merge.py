@@ -25,13 +25,15 @@ CPU). So its result, the plan of which hulls replace which, is cached on disk, o
 key, in ``$CRAYON_JAX_CACHE/hull_budget/`` (``CRAYON_JAX_HULL_CACHE`` names another folder,
 ``off`` turns it off). The key covers everything the plan reads: the listed geoms' names,
 bodies, types, poses and mesh vertices and faces as MuJoCo compiled them, the cap and tag, the
-hull settings, the mujoco, MJX and trimesh versions and ``PLAN_VERSION``. A plan read back is
+hull settings, the mujoco, MJX and trimesh versions and the source of this module and
+``convex``. A plan read back is
 applied exactly as a fresh one (the same spec edits in the same order).
 """
 
 from __future__ import annotations
 
 import dataclasses
+import functools
 import hashlib
 import importlib.metadata
 import json
@@ -45,7 +47,7 @@ import trimesh
 from crayon_jax import convex, fileio
 
 MAX_HULL_VERTICES = convex.MAX_VERTICES
-PLAN_VERSION = 1  # bump when the merge or repair rules change: old cached plans are not read
+PLAN_VERSION = 1  # the plan's format (the key also hashes this module's and convex's source)
 HULL_CACHE_ENV = "CRAYON_JAX_HULL_CACHE"
 hull_points = convex.hull_points  # the one capped-hull routine (re-exported for callers)
 
@@ -140,10 +142,19 @@ def _version(dist: str) -> str:
         return ""
 
 
+@functools.cache
+def _code_hash() -> str:
+    """Hash of the source of this module and ``convex`` (a changed rule is a new key)."""
+    h = hashlib.sha256()
+    for f in (__file__, convex.__file__):
+        h.update(pathlib.Path(f).read_bytes())
+    return h.hexdigest()
+
+
 def _plan_key(m: mujoco.MjModel, by_body: dict[str, list[str]], cap: int, tag: str) -> str:
     """Hash of everything ``_make_plan`` reads (module doc)."""
     h = hashlib.sha256(json.dumps({
-        "plan": PLAN_VERSION, "cap": cap, "tag": tag, "bodies": by_body,
+        "plan": PLAN_VERSION, "code": _code_hash(), "cap": cap, "tag": tag, "bodies": by_body,
         "max_vertices": MAX_HULL_VERTICES, "min_thickness": convex.MIN_THICKNESS,
         "snap": convex.SNAP, "mujoco": mujoco.__version__, "trimesh": trimesh.__version__,
         "mjx": _version("mujoco-mjx")}, sort_keys=True).encode())

@@ -466,8 +466,11 @@ def test_eval_report_keeps_the_groups_every_row_finished(swept, tmp_path, capsys
 
 
 def test_geometric_in_worker_processes_answers_the_same(swept):
-    """``geometric`` reading the prompts in 2 spawned processes gives this process's answers."""
+    """``geometric`` reading the prompts in 2 spawned processes, the pool started ahead
+    (``start_extract_pool``, as ``crayon-jax eval`` does), gives this process's answers."""
     groups, _, _ = swept
+    pol.start_extract_pool(2)
+    assert 2 in pol._POOLS  # started before any image is read  # noqa: SLF001
     g = max(groups, key=lambda x: x.n)
     view = harness.make_view(g, harness.render_group(harness.scene_of(g, None), g), "d")
     key = jax.random.PRNGKey(0)

@@ -4,8 +4,9 @@ the seconds the 75 builds take. Run once per mode into one folder, then compare 
 
   M=benchmarks/raw/hull_plan_cache_cpu_2026-12-25
   CRAYON_JAX_HULL_CACHE=off python $M/scenes_equal.py off /tmp/h
-  CRAYON_JAX_HULL_CACHE=/tmp/plans python $M/scenes_equal.py cold /tmp/h   # empty folder first
-  CRAYON_JAX_HULL_CACHE=/tmp/plans python $M/scenes_equal.py warm /tmp/h
+  P=$PWD/.stage/cache/hull_budget  # empty first
+  CRAYON_JAX_HULL_CACHE=$P python $M/scenes_equal.py cold /tmp/h
+  CRAYON_JAX_HULL_CACHE=$P python $M/scenes_equal.py warm /tmp/h
   cmp /tmp/h/off.txt /tmp/h/cold.txt && cmp /tmp/h/off.txt /tmp/h/warm.txt && echo equal
 """
 
