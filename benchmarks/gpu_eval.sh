@@ -5,6 +5,7 @@
 #   .gl/    EGL/GL loader .debs (device README)
 #   .stage/assets_test.tar.xz   converted test objects (mjcf_assets/<id>/ of both test splits)
 #   .stage/cache/panda_hand/    the Panda hand meshes (no network there)
+#   .stage/cache/hull_budget/   optional: the scenes' hull plans, made on the CPU (README)
 #   .trialset_$TSET/      the eval trial set built on the CPU (TSET=shared by default)
 #   .stage/ckpt/                optional: a VLA checkpoint folder to evaluate (vla:.stage/ckpt)
 #   .stage/auto_scorer.npz      optional: the auto-prompt scorer (auto_prompt_eval --save)
