@@ -8,6 +8,9 @@ the seconds the 75 builds take. Run once per mode into one folder, then compare 
   CRAYON_JAX_HULL_CACHE=$P python $M/scenes_equal.py cold /tmp/h
   CRAYON_JAX_HULL_CACHE=$P python $M/scenes_equal.py warm /tmp/h
   cmp /tmp/h/off.txt /tmp/h/cold.txt && cmp /tmp/h/off.txt /tmp/h/warm.txt && echo equal
+
+An optional third argument is the assets root (default mjcf_assets); groups whose object is
+not there are skipped (the GPU host's check, with one test split carried).
 """
 
 import hashlib
@@ -28,12 +31,15 @@ def mjb(m: mujoco.MjModel) -> str:
 
 
 mode, out = sys.argv[1], pathlib.Path(sys.argv[2])
+root = pathlib.Path(sys.argv[3] if len(sys.argv) > 3 else "mjcf_assets")
 out.mkdir(parents=True, exist_ok=True)
 groups = trialset.load(".trialset_large")
 t = time.perf_counter()
 lines = []
 for g in groups:
-    sc = harness.scene_of(g, "mjcf_assets")
+    if not (root / g.object_id).is_dir():
+        continue
+    sc = harness.scene_of(g, str(root))
     lines.append(f"{g.index} {mjb(sc.mj_model)} {mjb(sc.native_model)} {'|'.join(sc.hull_repairs)}")
-print(f"{mode}: {len(groups)} scenes built in {time.perf_counter() - t:.1f} s")
+print(f"{mode}: {len(lines)} scenes built in {time.perf_counter() - t:.1f} s")
 (out / f"{mode}.txt").write_text("\n".join(lines) + "\n")
