@@ -76,17 +76,29 @@ def merge_groups(hulls: list[np.ndarray], cap: int) -> list[list[int]]:
     groups = [[i] for i in range(len(hulls))]
     pts = [np.asarray(h, dtype=np.float64) for h in hulls]
     vol = [_volume(p) for p in pts]
+    # the volume of each pair's union, kept across rounds: a group's members fix its points
+    # (and two groups keep their order in the list), so a pair untouched by a merge has the
+    # same union as in the round before
+    union: dict[tuple[tuple[int, ...], tuple[int, ...]], float] = {}
+
+    def union_volume(a: int, b: int) -> float:
+        key = (tuple(groups[a]), tuple(groups[b]))
+        if key not in union:
+            union[key] = _volume(np.concatenate([pts[a], pts[b]]))
+        return union[key]
+
     while len(groups) > cap:
         best, pair = np.inf, (0, 1)
         for a in range(len(groups)):
             for b in range(a + 1, len(groups)):
-                grow = _volume(np.concatenate([pts[a], pts[b]])) - vol[a] - vol[b]
+                grow = union_volume(a, b) - vol[a] - vol[b]
                 if grow < best:
                     best, pair = grow, (a, b)
         a, b = pair
+        merged = union_volume(a, b)
         groups[a] = sorted(groups[a] + groups[b])
         pts[a] = np.concatenate([pts[a], pts[b]])
-        vol[a] = _volume(pts[a])
+        vol[a] = merged
         del groups[b], pts[b], vol[b]
     order = np.argsort([g[0] for g in groups])
     return [groups[i] for i in order]
