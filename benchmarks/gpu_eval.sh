@@ -96,6 +96,7 @@ if [ -f "$CKPT/ckpt.npz" ] || [ -d "$CKPT/last" ]; then
   VLA_ALL=",vla:$CKPT@d,text-only:$CKPT@d,best-of-8:$CKPT@d"
   [ -f .stage/auto_scorer.npz ] && VLA_ALL="$VLA_ALL,auto:$CKPT"
 fi
+SWEEP_POLICIES="oracle,oracle~1,oracle~2,oracle~3,oracle~5,geometric,random$VLA_ALL"  # sweep, startup
 # time_left VAR MARGIN NAME: sets left to the seconds before the step's one deadline
 # ($deadline, from the time limit in variable VAR) less MARGIN kept for tables and packing; 0
 # when VAR is 0 (no limit); returns 1, saying NAME is skipped, once that is 10 s or less
@@ -172,7 +173,7 @@ case "$STEP" in
       fi
       timeout "${SWEEP_TIMEOUT:-0}" python3 -m experiments.eval --trialset "$TSET" \
         --trialset-dir ".trialset_$TSET" --assets /tmp/assets/mjcf_assets --split seen,unseen \
-        --policy "oracle,oracle~1,oracle~2,oracle~3,oracle~5,geometric,random$VLA_ALL" \
+        --policy "$SWEEP_POLICIES" \
         --level "${LEVELS:-a,b,c,d}" --preset strict_clear --backend "${SWEEP_BACKEND:-mjx}" --batch ${BATCH:-512} \
         --policy-batch ${POLICY_BATCH:-64} --extract-workers ${EXTRACT_WORKERS:-2} \
         --unseen-first --shard "$i/$SHARDS" --no-media \
@@ -278,7 +279,6 @@ case "$STEP" in
     # PROFILE_IDS (1343) with every sweep row at level d, native rollouts: cold (an empty XLA
     # cache), warm (the same cache again), and cold with PROFILE_ENV (e.g.
     # "XLA_FLAGS=--xla_gpu_autotune_level=0"; skipped when empty); one JSON each in $OUT
-    pol="oracle,oracle~1,oracle~2,oracle~3,oracle~5,geometric,random$VLA_ALL"
     for run in cold warm env; do
       [ "$run" = env ] && [ -z "${PROFILE_ENV:-}" ] && continue
       cache=/tmp/startup_xla_cold; [ "$run" = env ] && cache=/tmp/startup_xla_env
@@ -286,7 +286,7 @@ case "$STEP" in
       env ${PROFILE_ENV:-} CRAYON_JAX_COMPILE_CACHE=$cache CRAYON_JAX_COMPILE_CACHE_MIN_S=0.5 \
         python3 benchmarks/profile_startup.py --json "$OUT/startup_$run.json" -- \
         --trialset "$TSET" --trialset-dir ".trialset_$TSET" --assets /tmp/assets/mjcf_assets \
-        --split seen,unseen --policy "$pol" --level d --preset strict_clear --backend native \
+        --split seen,unseen --policy "$SWEEP_POLICIES" --level d --preset strict_clear --backend native \
         --only-ids "${PROFILE_IDS:-1343}" --auto-scorer .stage/auto_scorer.npz \
         --decoder stepwise --no-media --no-progress --out "/tmp/startup_$run" 2>&1 \
         | grep -v -i "warp\|face_norm\|RuntimeWarning" | tail -17 | tee "$OUT/startup_$run.log"

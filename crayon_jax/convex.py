@@ -67,18 +67,15 @@ def shape_defect(points: np.ndarray, min_thickness: float = MIN_THICKNESS) -> st
     return None
 
 
-CHECK_ON_HOST = True  # run MJX's preprocessing in mesh_defect on JAX's CPU device if it has one
-
-
 def _host_jax():
-    """Context that puts JAX's eager ops on the CPU device (``CHECK_ON_HOST``, an accelerator
-    being the default and a CPU backend present), else does nothing. MJX's mesh preprocessing
+    """Context that puts JAX's eager ops on the CPU device where an accelerator is the default
+    and a CPU backend is present, else does nothing. MJX's mesh preprocessing
     converts each new array shape with a small compiled program; on a GPU host these would be
     GPU compiles and transfers (a scene build checks ~20 hulls), for a verdict the host reads
     back at once."""
     import jax
 
-    if not CHECK_ON_HOST or jax.default_backend() == "cpu":
+    if jax.default_backend() == "cpu":
         return contextlib.nullcontext()
 
     try:

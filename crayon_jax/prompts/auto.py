@@ -209,9 +209,10 @@ def auto_prompt(params: dict, depth: np.ndarray, K: np.ndarray, mask: np.ndarray
     Raises:
       ValueError: empty mask (no contact can be proposed).
     """
-    contact_from_mask(mask)
-    pr, _ = _prompts(lambda f: _picks(params, jnp.asarray(f)), np.asarray(depth)[None],
-                     np.asarray(K)[None], np.asarray(mask)[None], length_px)
+    pr, seen = _prompts(lambda f: _picks(params, jnp.asarray(f)), np.asarray(depth)[None],
+                        np.asarray(K)[None], np.asarray(mask)[None], length_px)
+    if not seen[0]:
+        contact_from_mask(mask)  # raises its ValueError
     return jax.tree_util.tree_map(lambda x: jnp.asarray(x[0]), pr)
 
 

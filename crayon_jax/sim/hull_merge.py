@@ -25,9 +25,9 @@ CPU). So its result, the plan of which hulls replace which, is cached on disk, o
 key, in ``$CRAYON_JAX_CACHE/hull_budget/`` (``CRAYON_JAX_HULL_CACHE`` names another folder,
 ``off`` turns it off). The key covers everything the plan reads: the listed geoms' names,
 bodies, types, poses and mesh vertices and faces as MuJoCo compiled them, the cap and tag, the
-hull settings, the mujoco, MJX and trimesh versions and the source of this module and
-``convex``. A plan read back is
-applied exactly as a fresh one (the same spec edits in the same order).
+mujoco, MJX and trimesh versions and the source of this module and ``convex`` (which holds the
+rules and the hull settings). A plan read back is applied exactly as a fresh one (the same spec
+edits in the same order).
 """
 
 from __future__ import annotations
@@ -47,7 +47,6 @@ import trimesh
 from crayon_jax import convex, fileio
 
 MAX_HULL_VERTICES = convex.MAX_VERTICES
-PLAN_VERSION = 1  # the plan's format (the key also hashes this module's and convex's source)
 HULL_CACHE_ENV = "CRAYON_JAX_HULL_CACHE"
 hull_points = convex.hull_points  # the one capped-hull routine (re-exported for callers)
 
@@ -156,7 +155,8 @@ def _version(dist: str) -> str:
 
 @functools.cache
 def _code_hash() -> str:
-    """Hash of the source of this module and ``convex`` (a changed rule is a new key)."""
+    """Hash of the source of this module and ``convex``: a changed rule, setting (hull
+    vertices, thickness, snap) or plan format is a new key."""
     h = hashlib.sha256()
     for f in (__file__, convex.__file__):
         h.update(pathlib.Path(f).read_bytes())
@@ -166,9 +166,8 @@ def _code_hash() -> str:
 def _plan_key(m: mujoco.MjModel, by_body: dict[str, list[str]], cap: int, tag: str) -> str:
     """Hash of everything ``_make_plan`` reads (module doc)."""
     h = hashlib.sha256(json.dumps({
-        "plan": PLAN_VERSION, "code": _code_hash(), "cap": cap, "tag": tag, "bodies": by_body,
-        "max_vertices": MAX_HULL_VERTICES, "min_thickness": convex.MIN_THICKNESS,
-        "snap": convex.SNAP, "mujoco": mujoco.__version__, "trimesh": trimesh.__version__,
+        "code": _code_hash(), "cap": cap, "tag": tag, "bodies": by_body,
+        "mujoco": mujoco.__version__, "trimesh": trimesh.__version__,
         "mjx": _version("mujoco-mjx")}, sort_keys=True).encode())
     for names in by_body.values():
         for n in names:

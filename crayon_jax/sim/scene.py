@@ -130,9 +130,9 @@ class Scene:
     @functools.cached_property
     def mjx_model(self) -> mjx.Model:
         """``mj_model`` on the device (hull face normals from ``mjx_patch.convex_mesh``),
-        built on first use: the native backend never needs it, and ``put_model`` is ~40 % of a
-        scene's build (device transfers, one small compile per new array shape). Concrete
-        arrays even when first read inside a trace."""
+        built on first use: the native backend never needs it, and ``put_model`` is a large
+        part of a scene's build (device transfers, one small compile per new array shape).
+        Concrete arrays even when first read inside a trace."""
         with jax.ensure_compile_time_eval():
             return mjx_patch.put_model(self.mj_model)
 
