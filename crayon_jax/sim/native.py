@@ -201,6 +201,28 @@ def _measure_all(scene: Scene, sim, mode: str, threads: int, qpos0: np.ndarray,
     return {k: jnp.asarray(np.stack([r[k] for r in res])) for k in res[0]}
 
 
+def _measure_valid(scene: Scene, sim, mode: str, threads: int, qpos0, ctrls, valid,
+                   snap: tuple[int, ...] = ()) -> dict:
+    """``_measure_all`` of the rows with ``valid [n]`` True only, so a batch padded to a fixed
+    size (``padded.pad_trials``: padding valid False) costs only its real trials. Padding rows
+    get the first simulated row's measurements (their scores mean nothing; callers cut them
+    off). A row's result does not depend on the others (each trial starts from its own
+    state), so the real rows come out the same either way.
+
+    Returns:
+      ``{name: [n, ...]}`` as ``_measure_all``.
+    """
+    qpos0, ctrls = np.asarray(qpos0, np.float64), np.asarray(ctrls, np.float64)
+    rows = np.flatnonzero(np.asarray(valid, bool))
+    if len(rows) == len(qpos0):
+        return _measure_all(scene, sim, mode, threads, qpos0, ctrls, snap)
+    rows = rows if len(rows) else np.zeros(1, int)
+    stack = _measure_all(scene, sim, mode, threads, qpos0[rows], ctrls[rows], snap)
+    pick = np.zeros(len(qpos0), int)
+    pick[rows] = np.arange(len(rows))
+    return {k: v[pick] for k, v in stack.items()}
+
+
 def make_native_rollout_fn(scene: Scene, protocol: Preset, threads: int | None = None,
                            mode: str = "auto") -> Callable[[Trial], Outcome]:
     """Builds ``rollout(trials) -> Outcome`` running every trial on native MuJoCo.
@@ -238,8 +260,7 @@ def make_native_rollout_fn(scene: Scene, protocol: Preset, threads: int | None =
     def rollout(trials: Trial) -> Outcome:
         validate_trials(scene, trials)
         plans, ctrls, qpos0 = prepare(trials)
-        stack = _measure_all(scene, sim, mode, threads, np.asarray(qpos0, np.float64),
-                             np.asarray(ctrls, np.float64))
+        stack = _measure_valid(scene, sim, mode, threads, qpos0, ctrls, trials.valid)
         return finish(trials, plans, Measure(q0=plans.object_qpos[:, ti], **stack))
 
     return rollout
@@ -282,8 +303,7 @@ def make_native_task_rollout_fn(scene: Scene, protocol: Preset, task: str,
     def rollout(tts: TaskTrial) -> TaskOutcome:
         tasks.validate_task_trials(scene, tts)
         plans, ctrls, qpos0 = prepare(tts)
-        stack = _measure_all(scene, sim, mode, threads, np.asarray(qpos0, np.float64),
-                             np.asarray(ctrls, np.float64), snap)
+        stack = _measure_valid(scene, sim, mode, threads, qpos0, ctrls, tts.trial.valid, snap)
         snaps = None
         if snap:
             snaps = Snapshots(q=stack.pop("snap_q"), link_pos=stack.pop("snap_pos"),

@@ -164,6 +164,29 @@ def test_native_rollout_path_equals_step_loop(grasp_scenes, gt_results):
         native.make_native_rollout_fn(sc, proto, mode="rollout")
 
 
+def test_native_padding_rows_are_not_simulated(grasp_scenes, gt_results, monkeypatch):
+    """A batch padded to a fixed size (valid False) simulates only its real rows, and those
+    come out bit for bit as when every row is simulated."""
+    from crayon_jax.padded import pad_trials
+
+    c = grasp_scenes["door"]
+    trials, _ = gt_results["door"]
+    padded = pad_trials(take(trials, np.arange(5)), 8)
+    simulated = []
+    real = native._measure_all
+    monkeypatch.setattr(native, "_measure_all", lambda *a, **k: simulated.append(
+        len(a[4])) or real(*a, **k))
+    fn = native.make_native_rollout_fn(c.scene, config.get_preset("strict"), mode="rollout")
+    a = fn(padded)
+    b = fn(padded.replace(valid=np.ones(8, bool)))
+    assert simulated == [5, 8]
+    for name in ("reason", "joint_delta", "touched_disp", "disp_cos", "first_contact_step",
+                 "start_in_collision"):
+        x, y = np.asarray(getattr(a, name)), np.asarray(getattr(b, name))
+        np.testing.assert_array_equal(x[:5], y[:5], err_msg=name)
+    assert np.asarray(a.valid).tolist() == [True] * 5 + [False] * 3
+
+
 def test_pre_clearance_starts_fingertips_at_the_stated_distance():
     from crayon_jax.sim.plan import make_plan
 
