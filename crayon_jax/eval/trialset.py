@@ -118,6 +118,13 @@ CONFIGS = {
         doc="The GPU sweep's set: every converted shared object of test_seen + test_unseen, "
             "48 views per joint (3x `shared`, other seeds); ~40 min on 2 CPU cores with "
             "--trialset-workers 2, a few minutes with 14."),
+    "xl": TrialSetConfig(
+        name="xl", views_per_scene=192, candidates_per_view=16, seed=2468,
+        doc="The GPU throughput sweep's set: every converted shared object of test_seen + "
+            "test_unseen, 192 views per joint (4x `large`, other seeds), so a scene group "
+            "holds ~60 trials instead of ~15 and its fixed costs (scene build, renderer, "
+            "program loads) are shared by 4x the trials; ~35 min on 2 CPU cores with "
+            "--trialset-workers 2."),
     "unseen_xl": TrialSetConfig(
         name="unseen_xl", splits=("test_unseen",), views_per_scene=96, rounds=2, seed=8765,
         doc="Unseen categories only, 4x the views of `large` (two scales per joint, 96 views "
