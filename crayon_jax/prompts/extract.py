@@ -462,7 +462,36 @@ def _screen(theta, contacts, vis, bg, half, prior, k):
     return score + prior[:, None]
 
 
-def _screened_argmin(theta, contacts, vis, bg, widths, prior, k):
+def _screen_pruned(theta, contacts, vis, bg, half, prior, k):
+    """``_screen`` where it can matter to ``_screened_argmin``, +inf where it cannot.
+
+    The visible pixels' part of the loss (plus prior) is screened first for every (width,
+    direction), at ``V`` pixels instead of ``V + B``; the full screen at each contact's best
+    such direction bounds the least screened loss from above. The loss is that part plus the
+    background's non-negative part, so an entry whose visible part alone exceeds the bound by
+    the screens' errors would be screened more than twice the error above the least: it is
+    never a candidate, and only the others get the full screen. For scans of many directions
+    of which few fit (the full-circle scan).
+
+    Returns:
+      ``[C, W, T]`` as ``_screen``, +inf where pruned.
+    """
+    e = _SCREEN_ERR_PER_PX * (len(vis) + len(bg) + 1)
+    e_vis = _SCREEN_ERR_PER_PX * (len(vis) + 1)
+    part = _screen(theta, contacts, vis, np.zeros((0, 2)), half, prior, k)  # [C, W, T]
+    seed_t = part.min(1).argmin(-1)  # [C]
+    seed = _screen(theta[np.arange(len(theta)), seed_t][:, None], contacts, vis, bg, half,
+                   prior, k)  # [C, W, 1]
+    keep = part <= (seed.min((1, 2)) + 3 * e + e_vis)[:, None, None]
+    score = np.full(part.shape, np.inf)
+    for c in range(len(theta)):
+        ts = np.flatnonzero(keep[c].any(0))
+        score[c][:, ts] = _screen(theta[c:c + 1, ts], contacts[c:c + 1], vis, bg, half, prior,
+                                  k)[0]
+    return score
+
+
+def _screened_argmin(theta, contacts, vis, bg, widths, prior, k, prune=False):
     """Per contact, the (width, direction) of least stroke loss plus width prior, as a loop
     over widths (first least loss wins, then the first width) over ``_stroke_loss`` finds it.
 
@@ -474,6 +503,7 @@ def _screened_argmin(theta, contacts, vis, bg, widths, prior, k):
       theta: ``[C, T]`` directions; contacts: ``[C, 2]``; vis: ``[V, 2]``; bg: ``[B, 2]``.
       widths, prior: ``[W]`` stroke widths and the loss added to each.
       k: 1 / edge softness.
+      prune: screen through ``_screen_pruned`` (the same candidates, so the same result).
 
     Returns:
       (least screened loss ``[C]``, its error bound, ``best``, ``where``): ``best(c)`` gives
@@ -483,7 +513,8 @@ def _screened_argmin(theta, contacts, vis, bg, widths, prior, k):
     """
     half = np.asarray(widths, np.float64) / 2.0
     err = _SCREEN_ERR_PER_PX * (len(vis) + len(bg) + 1)
-    score = _screen(theta, contacts, vis, bg, half, prior, k).reshape(len(theta), -1)
+    score = (_screen_pruned if prune else _screen)(theta, contacts, vis, bg, half, prior,
+                                                   k).reshape(len(theta), -1)
     least = score.min(-1)
     cache = {}
 
@@ -531,7 +562,7 @@ def _fit_strokes(contacts, vis, bg, cfg: ExtractConfig, theta0=None, span_deg=2.
     if theta0 is None:
         theta = np.broadcast_to(np.deg2rad(np.arange(0.0, 360.0, 1.0)), (n_c, 360))
         p5 = np.array([float(constants.STROKE_WIDTH_PX)])
-        where = _screened_argmin(theta, contacts, vis, bg, p5, np.zeros(1), k)[3]
+        where = _screened_argmin(theta, contacts, vis, bg, p5, np.zeros(1), k, prune=True)[3]
         theta0 = theta[0, [where(c)[1] for c in range(n_c)]]
     span, step = np.deg2rad(span_deg), np.deg2rad(step_deg)
     fine = np.asarray(theta0, np.float64)[:, None] + np.arange(-span, span + step / 2, step)

@@ -184,3 +184,35 @@ def test_round_trip_on_renders_hand_drawn_strokes(ci_views):
     # width 3.5-7 px, colours +-20 per channel, strokes starting 0-4 px from the contact
     recs = extraction.round_trip(ci_views, n_prompts=36, seed=12, hand=True)
     _check_bounds(recs, contact_max=1.5)
+
+
+@pytest.mark.parametrize("deg", [0.0, 33.0, 90.0, 211.5])
+def test_pruned_full_circle_screen_keeps_every_candidate(deg):
+    """The full-circle scan screened through ``_screen_pruned`` gives the same result as the
+    full screen: every (width, direction) it prunes (+inf) was screened more than twice the
+    screen's error above the least, and those it keeps have the full screen's values."""
+    contact = np.array([168.0, 160.0])
+    d = np.array([np.cos(np.radians(deg)), np.sin(np.radians(deg))])
+    img = draw.draw_prompt(GRAY, _prompt(contact, 34 * d, np.zeros(2), np.zeros(2),
+                                         (True, True, False, False)), "b")
+    cls = extract.classify_pixels(img)
+    vis = np.argwhere(cls == 1)
+    bg = extract._forbidden_near(cls, vis, 1, True) + 0.5
+    vis = vis + 0.5
+    theta = np.broadcast_to(np.deg2rad(np.arange(0.0, 360.0, 1.0)), (2, 360))
+    cs = np.stack([contact + 0.5, contact + [0.5, 1.5]])
+    half, prior, k = np.array([2.5]), np.zeros(1), 1.0 / extract.ExtractConfig().soft_px
+    full = extract._screen(theta, cs, vis, bg, half, prior, k)
+    pruned = extract._screen_pruned(theta, cs, vis, bg, half, prior, k)
+    err = extract._SCREEN_ERR_PER_PX * (len(vis) + len(bg) + 1)
+    least = full.min((1, 2))
+    gone = np.isinf(pruned)
+    assert 0.5 < gone.mean() < 1.0  # most directions pruned, the stroke's kept
+    assert (full[gone] > np.broadcast_to(least[:, None, None], full.shape)[gone] + 2 * err).all()
+    np.testing.assert_allclose(pruned[~gone], full[~gone], rtol=0, atol=1e-9)
+    for prune in (False, True):
+        where = extract._screened_argmin(theta, cs, vis, bg, [5.0], prior, k, prune)[3]
+        got = [where(c)[1] for c in range(2)]
+        if not prune:
+            want = got
+    assert got == want and abs(((want[0] - deg + 180) % 360) - 180) <= 1
