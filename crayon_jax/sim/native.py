@@ -186,10 +186,10 @@ def _check_mode(scene: Scene, mode: str) -> str:
 
 def _measure_all(scene: Scene, sim, mode: str, threads: int, qpos0: np.ndarray,
                  ctrls: np.ndarray, snap: tuple[int, ...] = ()) -> dict:
-    """Runs every trial (``qpos0 [n, nq]``, ``ctrls [n, T, nu]``); measurements as jax arrays."""
+    """Runs every trial (``qpos0 [n, nq]``, ``ctrls [n, T, nu]``); measurements as numpy
+    arrays."""
     if mode == "rollout":
-        return {k: jnp.asarray(v) for k, v in
-                _rollout_measure(scene, sim, qpos0, ctrls, threads, snap).items()}
+        return _rollout_measure(scene, sim, qpos0, ctrls, threads, snap)
     n = qpos0.shape[0]
     if scene.suction:
         models = [copy.copy(scene.mj_model) for _ in range(n)]  # eq_data is per trial
@@ -198,7 +198,7 @@ def _measure_all(scene: Scene, sim, mode: str, threads: int, qpos0: np.ndarray,
     with concurrent.futures.ThreadPoolExecutor(threads) as pool:
         res = list(pool.map(
             lambda i: _run_one(scene, sim, models[i], qpos0[i], ctrls[i], snap), range(n)))
-    return {k: jnp.asarray(np.stack([r[k] for r in res])) for k in res[0]}
+    return {k: np.stack([r[k] for r in res]) for k in res[0]}
 
 
 def _measure_valid(scene: Scene, sim, mode: str, threads: int, qpos0, ctrls, valid,
@@ -210,17 +210,17 @@ def _measure_valid(scene: Scene, sim, mode: str, threads: int, qpos0, ctrls, val
     state), so the real rows come out the same either way.
 
     Returns:
-      ``{name: [n, ...]}`` as ``_measure_all``.
+      ``{name: [n, ...]}`` jax arrays (picked on the host: no eager device op per batch).
     """
     qpos0, ctrls = np.asarray(qpos0, np.float64), np.asarray(ctrls, np.float64)
     rows = np.flatnonzero(np.asarray(valid, bool))
-    if len(rows) == len(qpos0):
-        return _measure_all(scene, sim, mode, threads, qpos0, ctrls, snap)
     rows = rows if len(rows) else np.zeros(1, int)
-    stack = _measure_all(scene, sim, mode, threads, qpos0[rows], ctrls[rows], snap)
     pick = np.zeros(len(qpos0), int)
     pick[rows] = np.arange(len(rows))
-    return {k: v[pick] for k, v in stack.items()}
+    every = len(rows) == len(qpos0)
+    stack = _measure_all(scene, sim, mode, threads, qpos0 if every else qpos0[rows],
+                         ctrls if every else ctrls[rows], snap)
+    return {k: jnp.asarray(v if every else np.asarray(v)[pick]) for k, v in stack.items()}
 
 
 def make_native_rollout_fn(scene: Scene, protocol: Preset, threads: int | None = None,

@@ -1,6 +1,7 @@
 """Closed-loop eval harness on the fixture trial set (native backend, CPU)."""
 
 import dataclasses
+import logging
 import subprocess
 import sys
 from pathlib import Path
@@ -502,3 +503,29 @@ def test_extract_prompts_read_here_while_the_pool_starts(swept, monkeypatch):
         if a is not None:
             np.testing.assert_array_equal(a.contact_px, b.contact_px)
             np.testing.assert_array_equal(a.valid, b.valid)
+
+
+def test_native_programs_compile_while_built_not_in_the_group_loop(swept):
+    """``build_programs`` (a ``run`` worker thread) compiles the native rollout's JAX programs
+    for the batch size, so the group's rollouts compile nothing; their outcomes are those of
+    a rollout function built without the warm-up."""
+    from crayon_jax.sim import config, native
+
+    groups, _, _ = swept
+    g = max(groups, key=lambda x: x.n)
+    programs = harness.build_programs(g, ("strict_clear",), "native", 8)
+    seen = []
+    handler = logging.Handler()
+    handler.emit = lambda rec: seen.append(rec.getMessage())
+    logging.getLogger("jax").addHandler(handler)
+    try:
+        with jax.log_compiles(True):
+            got = harness.run_rollouts(programs, g.trials, 8)["strict_clear"]
+    finally:
+        logging.getLogger("jax").removeHandler(handler)
+    assert not [m for m in seen if m.startswith("Compiling")], seen
+    fresh = native.make_native_rollout_fn(programs.scene, config.get_preset("strict_clear"))
+    want = harness.run_rollouts(harness.Programs(programs.scene, {"s": fresh}, 0.0), g.trials,
+                                8)["s"]
+    np.testing.assert_array_equal(got.reason, want.reason)
+    np.testing.assert_array_equal(got.joint_delta, want.joint_delta)
