@@ -27,7 +27,7 @@ from crayon_jax import constants, geometry
 from crayon_jax.data import generate
 from crayon_jax.eval import policies as pol
 from crayon_jax.eval.trialset import Group
-from crayon_jax.padded import jit_padded, map_batches, pad_rows, pad_trials
+from crayon_jax.padded import jit_padded, map_batches, pad_rows
 from crayon_jax.prompts import draw, text
 from crayon_jax.sim import config as sim_config
 from crayon_jax.sim import plan as trial_plan
@@ -147,9 +147,9 @@ def build_programs(group: Group, presets: tuple[str, ...], backend: str, batch_s
                    assets_root=None, gripper: str = "finger") -> Programs:
     """Builds the group's scene (with the ``finger`` hand or the ``suction`` cup) and rollout
     functions (MJX: lowered and compiled for a batch of ``batch_size`` trials; native: the host
-    rollout, run once on a batch of padding so that its JAX plan and scoring programs for
-    ``batch_size`` compile here, in a ``run`` worker thread ahead of the group loop, not at
-    the group's first rollout; padding costs one simulated trial)."""
+    rollout, its small JAX plan and scoring programs compiled at its first call: compiled here
+    instead, in a ``run`` worker thread, they slowed a busy host's group loop, see
+    BENCHMARKS.md)."""
     from crayon_jax.sim import native, rollout
 
     t0 = time.perf_counter()
@@ -173,9 +173,6 @@ def build_programs(group: Group, presets: tuple[str, ...], backend: str, batch_s
             fns[preset] = call
         else:
             fns[preset] = native.make_native_rollout_fn(scene, proto)
-            first = jax.tree_util.tree_map(lambda x: np.asarray(x)[:1], group.trials)
-            fns[preset](jax.tree_util.tree_map(jnp.asarray, pad_trials(
-                first.replace(valid=np.zeros(1, bool)), batch_size)))  # as run_rollouts
     return Programs(scene=scene, fns=fns, compile_s=time.perf_counter() - t0)
 
 

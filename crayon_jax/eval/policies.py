@@ -189,7 +189,6 @@ def _extract_worker_init() -> None:
 
 
 _POOLS: dict = {}  # workers -> the process pool reading prompts, made on first use
-_STARTING: dict = {}  # workers -> futures of start_extract_pool's no-op tasks
 
 
 def _ready() -> int:
@@ -214,25 +213,15 @@ def start_extract_pool(workers: int) -> None:
     busy host) overlaps the caller's set-up instead of its first geometric group."""
     if workers > 0:
         pool = _extract_pool(workers)
-        _STARTING[workers] = [pool.submit(_ready) for _ in range(workers)]
-
-
-def extract_pool_ready(workers: int, timeout: float = 0.0) -> bool:
-    """Whether the pool that ``start_extract_pool(workers)`` started has workers running its
-    tasks (waiting up to ``timeout`` s); True for a pool never started ahead."""
-    import concurrent.futures
-
-    futs = _STARTING.get(workers, [])
-    return len(concurrent.futures.wait(futs, timeout=timeout).done) == len(futs)
+        for _ in range(workers):
+            pool.submit(_ready)
 
 
 def extract_prompts(images: np.ndarray, workers: int = 0) -> list[Prompt | None]:
     """``extract.extract_prompt`` of every image ``[N, H, W, 3]`` (None where unreadable), in
     this process or in ``workers`` spawned processes (kept for the process's life); the
-    results are the same either way. While a pool started ahead is still starting (its
-    interpreters importing, seconds on a busy host), the images are read here instead of
-    waiting for it."""
-    if workers <= 0 or len(images) < 2 or not extract_pool_ready(workers):
+    results are the same either way."""
+    if workers <= 0 or len(images) < 2:
         return [_extract_host(im) for im in images]
     return list(_extract_pool(workers).map(_extract_host, list(images),
                                            chunksize=max(1, len(images) // (4 * workers))))

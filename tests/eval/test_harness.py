@@ -1,7 +1,6 @@
 """Closed-loop eval harness on the fixture trial set (native backend, CPU)."""
 
 import dataclasses
-import logging
 import subprocess
 import sys
 from pathlib import Path
@@ -472,7 +471,6 @@ def test_geometric_in_worker_processes_answers_the_same(swept):
     groups, _, _ = swept
     pol.start_extract_pool(2)
     assert 2 in pol._POOLS  # started before any image is read  # noqa: SLF001
-    assert pol.extract_pool_ready(2, timeout=300)  # else the images are read here
     g = max(groups, key=lambda x: x.n)
     view = harness.make_view(g, harness.render_group(harness.scene_of(g, None), g), "d")
     key = jax.random.PRNGKey(0)
@@ -482,50 +480,3 @@ def test_geometric_in_worker_processes_answers_the_same(swept):
     np.testing.assert_array_equal(pooled.contact_px, here.contact_px)
     for f in ("contact", "up", "forward", "move_dir"):
         np.testing.assert_array_equal(getattr(pooled.pose, f), getattr(here.pose, f))
-
-
-def test_extract_prompts_read_here_while_the_pool_starts(swept, monkeypatch):
-    """A pool started ahead whose workers are not running yet is not waited for: the images
-    are read in this process, with the same answers."""
-    import concurrent.futures
-
-    groups, _, _ = swept
-    g = max(groups, key=lambda x: x.n)
-    view = harness.make_view(g, harness.render_group(harness.scene_of(g, None), g), "c")
-    monkeypatch.setitem(pol._STARTING, 5, [concurrent.futures.Future()])  # noqa: SLF001
-    monkeypatch.setattr(pol, "_extract_pool", lambda w: pytest.fail("waited for the pool"))
-    assert not pol.extract_pool_ready(5)
-    got = pol.extract_prompts(view.image, workers=5)
-    want = pol.extract_prompts(view.image)
-    assert len(got) == len(want) == g.n
-    for a, b in zip(got, want, strict=True):
-        assert (a is None) == (b is None)
-        if a is not None:
-            np.testing.assert_array_equal(a.contact_px, b.contact_px)
-            np.testing.assert_array_equal(a.valid, b.valid)
-
-
-def test_native_programs_compile_while_built_not_in_the_group_loop(swept):
-    """``build_programs`` (a ``run`` worker thread) compiles the native rollout's JAX programs
-    for the batch size, so the group's rollouts compile nothing; their outcomes are those of
-    a rollout function built without the warm-up."""
-    from crayon_jax.sim import config, native
-
-    groups, _, _ = swept
-    g = max(groups, key=lambda x: x.n)
-    programs = harness.build_programs(g, ("strict_clear",), "native", 8)
-    seen = []
-    handler = logging.Handler()
-    handler.emit = lambda rec: seen.append(rec.getMessage())
-    logging.getLogger("jax").addHandler(handler)
-    try:
-        with jax.log_compiles(True):
-            got = harness.run_rollouts(programs, g.trials, 8)["strict_clear"]
-    finally:
-        logging.getLogger("jax").removeHandler(handler)
-    assert not [m for m in seen if m.startswith("Compiling")], seen
-    fresh = native.make_native_rollout_fn(programs.scene, config.get_preset("strict_clear"))
-    want = harness.run_rollouts(harness.Programs(programs.scene, {"s": fresh}, 0.0), g.trials,
-                                8)["s"]
-    np.testing.assert_array_equal(got.reason, want.reason)
-    np.testing.assert_array_equal(got.joint_delta, want.joint_delta)
