@@ -123,8 +123,8 @@ CONFIGS = {
         doc="The GPU throughput sweep's set: every converted shared object of test_seen + "
             "test_unseen, 192 views per joint (4x `large`, other seeds), so a scene group "
             "holds ~60 trials instead of ~15 and its fixed costs (scene build, renderer, "
-            "program loads) are shared by 4x the trials; ~35 min on 2 CPU cores with "
-            "--trialset-workers 2."),
+            "program loads) are shared by 4x the trials (4,465 trials); 27 min on 2 CPU cores "
+            "with --trialset-workers 2."),
     "unseen_xl": TrialSetConfig(
         name="unseen_xl", splits=("test_unseen",), views_per_scene=96, rounds=2, seed=8765,
         doc="Unseen categories only, 4x the views of `large` (two scales per joint, 96 views "

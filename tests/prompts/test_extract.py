@@ -210,9 +210,9 @@ def test_pruned_full_circle_screen_keeps_every_candidate(deg):
     assert 0.5 < gone.mean() < 1.0  # most directions pruned, the stroke's kept
     assert (full[gone] > np.broadcast_to(least[:, None, None], full.shape)[gone] + 2 * err).all()
     np.testing.assert_allclose(pruned[~gone], full[~gone], rtol=0, atol=1e-9)
+    picks = {}
     for prune in (False, True):
         where = extract._screened_argmin(theta, cs, vis, bg, [5.0], prior, k, prune)[3]
-        got = [where(c)[1] for c in range(2)]
-        if not prune:
-            want = got
-    assert got == want and abs(((want[0] - deg + 180) % 360) - 180) <= 1
+        picks[prune] = [where(c)[1] for c in range(2)]
+    assert picks[True] == picks[False]
+    assert abs((picks[True][0] - deg + 180) % 360 - 180) <= 1  # the drawn stroke's direction
