@@ -347,6 +347,12 @@ def _sigmoid_screen(x):
 # exact ones by ~1e-14 px, its across-stroke ones not at all, so it sees the same strips);
 # this allows five times that.
 _SCREEN_ERR_PER_PX = 5e-6
+
+
+def _screen_err(*pixel_sets: np.ndarray) -> float:
+    """Bound on |screened - exact| loss of a stroke scored on these pixel sets."""
+    return _SCREEN_ERR_PER_PX * (sum(len(px) for px in pixel_sets) + 1)
+
 _CHUNK_ELEMENTS = 1 << 16  # (contact, width, direction, pixel) elements per screened chunk
 
 
@@ -476,8 +482,7 @@ def _screen_pruned(theta, contacts, vis, bg, half, prior, k):
     Returns:
       ``[C, W, T]`` as ``_screen``, +inf where pruned.
     """
-    e = _SCREEN_ERR_PER_PX * (len(vis) + len(bg) + 1)
-    e_vis = _SCREEN_ERR_PER_PX * (len(vis) + 1)
+    e, e_vis = _screen_err(vis, bg), _screen_err(vis)
     part = _screen(theta, contacts, vis, np.zeros((0, 2)), half, prior, k)  # [C, W, T]
     seed_t = part.min(1).argmin(-1)  # [C]
     seed = _screen(theta[np.arange(len(theta)), seed_t][:, None], contacts, vis, bg, half,
@@ -512,7 +517,7 @@ def _screened_argmin(theta, contacts, vis, bg, widths, prior, k, prune=False):
       left).
     """
     half = np.asarray(widths, np.float64) / 2.0
-    err = _SCREEN_ERR_PER_PX * (len(vis) + len(bg) + 1)
+    err = _screen_err(vis, bg)
     score = (_screen_pruned if prune else _screen)(theta, contacts, vis, bg, half, prior,
                                                    k).reshape(len(theta), -1)
     least = score.min(-1)

@@ -214,13 +214,14 @@ def _measure_valid(scene: Scene, sim, mode: str, threads: int, qpos0, ctrls, val
     """
     qpos0, ctrls = np.asarray(qpos0, np.float64), np.asarray(ctrls, np.float64)
     rows = np.flatnonzero(np.asarray(valid, bool))
-    rows = rows if len(rows) else np.zeros(1, int)
-    pick = np.zeros(len(qpos0), int)
-    pick[rows] = np.arange(len(rows))
-    every = len(rows) == len(qpos0)
-    stack = _measure_all(scene, sim, mode, threads, qpos0 if every else qpos0[rows],
-                         ctrls if every else ctrls[rows], snap)
-    return {k: jnp.asarray(v if every else np.asarray(v)[pick]) for k, v in stack.items()}
+    pick = slice(None)  # every row real: nothing to pick
+    if len(rows) < len(qpos0):
+        rows = rows if len(rows) else np.zeros(1, int)
+        pick = np.zeros(len(qpos0), int)
+        pick[rows] = np.arange(len(rows))
+        qpos0, ctrls = qpos0[rows], ctrls[rows]
+    stack = _measure_all(scene, sim, mode, threads, qpos0, ctrls, snap)
+    return {k: jnp.asarray(np.asarray(v)[pick]) for k, v in stack.items()}
 
 
 def make_native_rollout_fn(scene: Scene, protocol: Preset, threads: int | None = None,

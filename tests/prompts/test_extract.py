@@ -204,7 +204,7 @@ def test_pruned_full_circle_screen_keeps_every_candidate(deg):
     half, prior, k = np.array([2.5]), np.zeros(1), 1.0 / extract.ExtractConfig().soft_px
     full = extract._screen(theta, cs, vis, bg, half, prior, k)
     pruned = extract._screen_pruned(theta, cs, vis, bg, half, prior, k)
-    err = extract._SCREEN_ERR_PER_PX * (len(vis) + len(bg) + 1)
+    err = extract._screen_err(vis, bg)
     least = full.min((1, 2))
     gone = np.isinf(pruned)
     assert 0.5 < gone.mean() < 1.0  # most directions pruned, the stroke's kept
