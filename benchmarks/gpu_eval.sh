@@ -28,6 +28,7 @@
 # study_records.tar.xz, the sweep's shard logs in its tarball), SHARDS its processes (4),
 # COMPILE_WORKERS each one's compile threads (3), POLICY_BATCH the VLA rows per call (64),
 # EXTRACT_WORKERS each one's processes reading the drawn prompts for geometric (2),
+# EXTRACT_SCREEN what screens their stroke scans (numpy | jax: float64 programs on the GPU),
 # STAGGER=1 starts sweep's shards 1.. after shard 0's first group (they load its programs),
 # SWEEP_BACKEND the rollouts' engine (mjx; native: the host's cores, no scene compiles, while
 # renders and the VLA stay on the GPU; its sweep folder is /tmp/eval_sweep_native, and its
@@ -165,6 +166,7 @@ case "$STEP" in
     # compiling the same ones at once (programs compiling in >= 0.5 s are stored)
     [ "${STAGGER:-0}" = 1 ] && export CRAYON_JAX_COMPILE_CACHE_MIN_S=0.5
     t_sweep=$SECONDS
+    head -1 /proc/stat > "$SDIR/logs/cpu_stat_start.txt"  # the host's CPU use over the sweep
     for i in $(seq 0 $((SHARDS - 1))); do
       if [ "$i" = 1 ] && [ "${STAGGER:-0}" = 1 ]; then
         until grep -q '"event": "group"' "$SDIR/timings.jsonl" 2>/dev/null \
@@ -176,12 +178,20 @@ case "$STEP" in
         --policy "$SWEEP_POLICIES" \
         --level "${LEVELS:-a,b,c,d}" --preset strict_clear --backend "${SWEEP_BACKEND:-mjx}" --batch ${BATCH:-512} \
         --policy-batch ${POLICY_BATCH:-64} --extract-workers ${EXTRACT_WORKERS:-2} \
-        --unseen-first --shard "$i/$SHARDS" --no-media \
+        --extract-screen ${EXTRACT_SCREEN:-numpy} --unseen-first --shard "$i/$SHARDS" --no-media \
         --auto-scorer .stage/auto_scorer.npz --decoder ${DECODER:-stepwise} ${SWEEP_SET:-} \
         --compile-workers ${COMPILE_WORKERS:-3} --out "$SDIR" 2>&1 | sed -u 's/\r/\n/g' \
         | grep --line-buffered -v -i "warp\|face_norm\|RuntimeWarning" > "$SDIR/logs/sweep_${SWEEP_BACKEND:-mjx}_$i.log" &
     done
     wait
+    head -1 /proc/stat > "$SDIR/logs/cpu_stat_end.txt"
+    # busy share of all the host's cores from start to end (user+nice+system+irq+softirq+steal)
+    cpu_use=$(cat "$SDIR/logs/cpu_stat_start.txt" "$SDIR/logs/cpu_stat_end.txt" | awk '
+      { idle = $5 + $6; tot = 0; for (f = 2; f <= NF; f++) tot += $f
+        if (NR == 1) { i0 = idle; t0 = tot } else { i1 = idle; t1 = tot } }
+      END { printf "%.3f", 1 - (i1 - i0) / (t1 - t0) }')
+    echo "host CPU busy over the sweep: $cpu_use of $(nproc) logical cores ($(lscpu 2>/dev/null \
+      | grep -E '^(Thread|Core)' | tr -s ' ' | paste -sd ';'))" | tee "$SDIR/logs/cpu_use.txt"
     # (each shard's log, in $TAG.tar.xz, keeps its progress lines; timings.jsonl has every group)
     python3 -m experiments.eval_report "$SDIR" --note "$(nvidia-smi --query-gpu=name \
       --format=csv,noheader | head -1), $SHARDS shards" 2>&1 | tail -4 | tee "$OUT/report.log"

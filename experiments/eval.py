@@ -177,6 +177,10 @@ def parse_args(argv=None) -> argparse.Namespace:
     p.add_argument("--extract-workers", type=int, default=0,
                    help="processes geometric reads the drawn prompts in (0: the sweep's own; "
                    "the same answers either way)")
+    _cli.add_choice(p, "--extract-screen", constants.EXTRACT_SCREENS, "numpy",
+                    help="what screens geometric's stroke scans: numpy on the host, or jax "
+                    "(float64 programs on JAX's device, in the --extract-workers processes too: "
+                    "an accelerator where there is one); the same answers either way")
     p.add_argument("--unseen-first", action="store_true",
                    help="evaluate the unseen groups before the seen ones (a sweep cut short "
                    "still has both columns; records and results do not depend on the order)")
@@ -302,9 +306,10 @@ def main(argv=None) -> None:
     for spec in specs:
         policies[spec] = pol.make_policy(spec, load_model=load_vla, batch_size=a.policy_batch,
                                          auto_scorer=scorer, extract_workers=a.extract_workers,
-                                         stepwise=a.decoder == "stepwise")
-    if "geometric" in specs:
-        pol.start_extract_pool(a.extract_workers)  # its workers import while we set up
+                                         stepwise=a.decoder == "stepwise",
+                                         extract_screen=a.extract_screen)
+    if "geometric" in specs:  # its workers import while we set up
+        pol.start_extract_pool(a.extract_workers, a.extract_screen)
     t0 = time.perf_counter()
     try:
         ts_summary = trialset.build(cfg, ts_dir, a.assets if cfg.source == "partnet" else None,

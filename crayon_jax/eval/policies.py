@@ -172,23 +172,29 @@ def perturbed_oracle(d: float) -> Policy:
     return policy
 
 
-def _extract_host(image: np.ndarray) -> Prompt | None:
-    """The prompt drawn on one image (numpy leaves), None where it cannot be read."""
+def _extract_host(image: np.ndarray, screen: str = "numpy") -> Prompt | None:
+    """The prompt drawn on one image (numpy leaves), None where it cannot be read; ``screen``:
+    ``extract.ExtractConfig.screen``."""
     try:
-        pr, _ = extract.extract_prompt(image)
+        pr, _ = extract.extract_prompt(image, extract.ExtractConfig(screen=screen))
     except extract.PromptExtractionError:
         return None
     return jax.tree_util.tree_map(np.asarray, pr)
 
 
-def _extract_worker_init() -> None:
-    """Extraction worker processes compute on the host CPU and never claim an accelerator."""
+def _extract_worker_init(screen: str = "numpy") -> None:
+    """Extraction worker processes compute on the host CPU and never claim an accelerator,
+    unless their stroke screens run in JAX (``screen`` ``jax``): then they use JAX's default
+    device, growing its memory as needed instead of preallocating it."""
     import os
 
-    os.environ["JAX_PLATFORMS"] = "cpu"
+    if screen == "numpy":
+        os.environ["JAX_PLATFORMS"] = "cpu"
+    else:
+        os.environ.setdefault("XLA_PYTHON_CLIENT_PREALLOCATE", "false")
 
 
-_POOLS: dict = {}  # workers -> the process pool reading prompts, made on first use
+_POOLS: dict = {}  # (workers, screen) -> the process pool reading prompts, made on first use
 
 
 def _ready() -> int:
@@ -196,47 +202,53 @@ def _ready() -> int:
     return 0
 
 
-def _extract_pool(workers: int):
-    if workers not in _POOLS:
+def _extract_pool(workers: int, screen: str = "numpy"):
+    if (workers, screen) not in _POOLS:
         import concurrent.futures
         import multiprocessing
 
-        _POOLS[workers] = concurrent.futures.ProcessPoolExecutor(
+        _POOLS[workers, screen] = concurrent.futures.ProcessPoolExecutor(
             workers, mp_context=multiprocessing.get_context("spawn"),
-            initializer=_extract_worker_init)
-    return _POOLS[workers]
+            initializer=_extract_worker_init, initargs=(screen,))
+    return _POOLS[workers, screen]
 
 
-def start_extract_pool(workers: int) -> None:
+def start_extract_pool(workers: int, screen: str = "numpy") -> None:
     """Starts ``extract_prompts``' pool of ``workers`` processes now, without waiting for it,
     so that their start-up (a spawned interpreter importing JAX and this package, seconds on a
     busy host) overlaps the caller's set-up instead of its first geometric group."""
     if workers > 0:
-        pool = _extract_pool(workers)
+        pool = _extract_pool(workers, screen)
         for _ in range(workers):
             pool.submit(_ready)
 
 
-def extract_prompts(images: np.ndarray, workers: int = 0) -> list[Prompt | None]:
+def extract_prompts(images: np.ndarray, workers: int = 0, screen: str = "numpy"
+                    ) -> list[Prompt | None]:
     """``extract.extract_prompt`` of every image ``[N, H, W, 3]`` (None where unreadable), in
-    this process or in ``workers`` spawned processes (kept for the process's life); the
-    results are the same either way."""
+    this process or in ``workers`` spawned processes (kept for the process's life), its stroke
+    screens in ``screen`` (``extract.SCREENS``); the results are the same either way."""
+    if screen not in extract.SCREENS:
+        raise ValueError(f"unknown stroke screen {screen!r}; expected one of {extract.SCREENS}")
+    read = functools.partial(_extract_host, screen=screen)
     if workers <= 0 or len(images) < 2:
-        return [_extract_host(im) for im in images]
-    return list(_extract_pool(workers).map(_extract_host, list(images),
-                                           chunksize=max(1, len(images) // (4 * workers))))
+        return [read(im) for im in images]
+    return list(_extract_pool(workers, screen).map(
+        read, list(images), chunksize=max(1, len(images) // (4 * workers))))
 
 
-def geometric(view: EvalView, key: jax.Array, workers: int = 0) -> Answer:
+def geometric(view: EvalView, key: jax.Array, workers: int = 0, screen: str = "numpy"
+              ) -> Answer:
     """Extracts the drawn prompt from the pixels and lifts it with depth (rules in module doc);
-    ``workers`` > 0 reads the images in that many processes (``extract_prompts``). The lift of
-    all the readable views is one batched ``lift.lift_prompts``."""
+    ``workers`` > 0 reads the images in that many processes, ``screen`` screens their stroke
+    scans (``extract_prompts``). The lift of all the readable views is one batched
+    ``lift.lift_prompts``."""
     del key
     n = view.n
     fields = {f: np.full((n, 3), np.nan) for f in ("contact", "up", "forward", "move_dir")}
     reason = np.zeros(n, np.int32)
     contact_px = np.full((n, 2), np.nan)
-    prompts = extract_prompts(view.image, workers)
+    prompts = extract_prompts(view.image, workers, screen)
     h, w = view.depth.shape[1:]
     keep = []
     for i in range(n):
@@ -461,7 +473,8 @@ def is_level_free(spec: str) -> bool:
 
 def make_policy(spec: str, load_model: Callable[[str], object] | None = None,
                 batch_size: int = 64, auto_scorer: dict | None = None,
-                extract_workers: int = 0, stepwise: bool = False) -> Policy:
+                extract_workers: int = 0, stepwise: bool = False,
+                extract_screen: str = "numpy") -> Policy:
     """Resolves a policy spec (module doc).
 
     Args:
@@ -472,6 +485,7 @@ def make_policy(spec: str, load_model: Callable[[str], object] | None = None,
       auto_scorer: ``prompts.auto`` scorer params, needed by ``auto:`` specs.
       batch_size: VLA rows per call.
       extract_workers: processes ``geometric`` reads the drawn prompts in (0: this one).
+      extract_screen: what screens ``geometric``'s stroke scans (``extract.SCREENS``).
       stepwise: VLA decoding one token a step (``make_vla_policy``).
 
     Raises:
@@ -480,10 +494,15 @@ def make_policy(spec: str, load_model: Callable[[str], object] | None = None,
     noisy = noise_spec(spec)
     if noisy is not None:
         return make_noisy_policy(make_policy(noisy[1], load_model, batch_size, auto_scorer,
-                                             extract_workers, stepwise), noisy[0])
+                                             extract_workers, stepwise, extract_screen),
+                                 noisy[0])
+    if extract_screen not in extract.SCREENS:
+        raise ValueError(f"unknown stroke screen {extract_screen!r}; expected one of "
+                         f"{extract.SCREENS}")
     fixed = {"oracle": oracle, "random": random_policy,
-             "geometric": (geometric if extract_workers <= 0 else functools.partial(
-                 geometric, workers=extract_workers))}
+             "geometric": (geometric if extract_workers <= 0 and extract_screen == "numpy"
+                           else functools.partial(geometric, workers=extract_workers,
+                                                  screen=extract_screen))}
     if spec in fixed:
         return fixed[spec]
     if spec.startswith("oracle~"):
