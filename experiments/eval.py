@@ -181,6 +181,9 @@ def parse_args(argv=None) -> argparse.Namespace:
                     help="what screens geometric's stroke scans: numpy on the host, or jax "
                     "(float64 programs on JAX's device, in the --extract-workers processes too: "
                     "an accelerator where there is one); the same answers either way")
+    p.add_argument("--no-read-ahead", action="store_true",
+                   help="with --extract-workers: read a group's images when geometric's row "
+                   "comes, not while the other rows are answered (the same answers; for timing)")
     p.add_argument("--unseen-first", action="store_true",
                    help="evaluate the unseen groups before the seen ones (a sweep cut short "
                    "still has both columns; records and results do not depend on the order)")
@@ -307,7 +310,8 @@ def main(argv=None) -> None:
         policies[spec] = pol.make_policy(spec, load_model=load_vla, batch_size=a.policy_batch,
                                          auto_scorer=scorer, extract_workers=a.extract_workers,
                                          stepwise=a.decoder == "stepwise",
-                                         extract_screen=a.extract_screen)
+                                         extract_screen=a.extract_screen,
+                                         read_ahead=not a.no_read_ahead)
     if "geometric" in specs:  # its workers import while we set up
         pol.start_extract_pool(a.extract_workers, a.extract_screen)
     t0 = time.perf_counter()

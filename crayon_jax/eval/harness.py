@@ -242,16 +242,27 @@ def evaluate_group(group: Group, policies: dict[str, pol.Policy], levels: tuple[
     t0 = time.perf_counter()
     renders = render_group(programs.scene, group)
     info.update(rendered=True, render_s=time.perf_counter() - t0)
-    views = {}
-    answers = []
-    by_row = {}
+    views, ahead, by_row, answered = {}, {}, {}, {}
     t1 = time.perf_counter()
-    for spec, lv in todo:
+    for spec, lv in todo:  # rows that read elsewhere (geometric's pool) start now ...
+        start = getattr(policies[spec], "read_ahead", None)
+        if start is not None:
+            ta = time.perf_counter()
+            if lv not in views:
+                views[lv] = make_view(group, renders, lv)
+            ahead[spec, lv] = start(views[lv])
+            by_row[f"{spec}@{lv}"] = time.perf_counter() - ta
+    # ... and are answered after the others (the answers do not depend on the order: each
+    # row's key is its own, policy_key)
+    for spec, lv in sorted(todo, key=lambda r: ahead.get(r) is not None):
         ta = time.perf_counter()
         if lv not in views:
             views[lv] = make_view(group, renders, lv)
-        answers.append(policies[spec](views[lv], policy_key(seed, group.index, spec, lv)))
-        by_row[f"{spec}@{lv}"] = time.perf_counter() - ta
+        key = policy_key(seed, group.index, spec, lv)
+        answered[spec, lv] = (policies[spec](views[lv], key) if ahead.get((spec, lv)) is None
+                              else policies[spec](views[lv], key, ahead[spec, lv]))
+        by_row[f"{spec}@{lv}"] = by_row.get(f"{spec}@{lv}", 0.0) + time.perf_counter() - ta
+    answers = [answered[r] for r in todo]
     info["policy_s"] = time.perf_counter() - t1
     info["policy_by_row"] = by_row
     t = group.trials

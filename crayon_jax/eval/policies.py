@@ -223,32 +223,42 @@ def start_extract_pool(workers: int, screen: str = "numpy") -> None:
             pool.submit(_ready)
 
 
+def read_ahead(images: np.ndarray, workers: int = 0, screen: str = "numpy"
+               ) -> Callable[[], list[Prompt | None]]:
+    """``extract_prompts`` started now: with ``workers`` > 0 the images are queued to the
+    pool at once and read while the caller goes on; the returned call waits for the results
+    (in this process, ``workers`` <= 0, it reads them then)."""
+    if screen not in extract.SCREENS:
+        raise ValueError(f"unknown stroke screen {screen!r}; expected one of {extract.SCREENS}")
+    read = functools.partial(_extract_host, screen=screen)
+    if workers <= 0 or len(images) < 2:
+        return lambda: [read(im) for im in images]
+    it = _extract_pool(workers, screen).map(  # Executor.map queues every chunk here
+        read, list(images), chunksize=max(1, len(images) // (4 * workers)))
+    return lambda: list(it)
+
+
 def extract_prompts(images: np.ndarray, workers: int = 0, screen: str = "numpy"
                     ) -> list[Prompt | None]:
     """``extract.extract_prompt`` of every image ``[N, H, W, 3]`` (None where unreadable), in
     this process or in ``workers`` spawned processes (kept for the process's life), its stroke
     screens in ``screen`` (``extract.SCREENS``); the results are the same either way."""
-    if screen not in extract.SCREENS:
-        raise ValueError(f"unknown stroke screen {screen!r}; expected one of {extract.SCREENS}")
-    read = functools.partial(_extract_host, screen=screen)
-    if workers <= 0 or len(images) < 2:
-        return [read(im) for im in images]
-    return list(_extract_pool(workers, screen).map(
-        read, list(images), chunksize=max(1, len(images) // (4 * workers))))
+    return read_ahead(images, workers, screen)()
 
 
-def geometric(view: EvalView, key: jax.Array, workers: int = 0, screen: str = "numpy"
-              ) -> Answer:
+def geometric(view: EvalView, key: jax.Array, workers: int = 0, screen: str = "numpy",
+              prompts: list[Prompt | None] | None = None) -> Answer:
     """Extracts the drawn prompt from the pixels and lifts it with depth (rules in module doc);
     ``workers`` > 0 reads the images in that many processes, ``screen`` screens their stroke
-    scans (``extract_prompts``). The lift of all the readable views is one batched
-    ``lift.lift_prompts``."""
+    scans (``extract_prompts``), ``prompts`` (one per view) are the images read already. The
+    lift of all the readable views is one batched ``lift.lift_prompts``."""
     del key
     n = view.n
     fields = {f: np.full((n, 3), np.nan) for f in ("contact", "up", "forward", "move_dir")}
     reason = np.zeros(n, np.int32)
     contact_px = np.full((n, 2), np.nan)
-    prompts = extract_prompts(view.image, workers, screen)
+    if prompts is None:
+        prompts = extract_prompts(view.image, workers, screen)
     h, w = view.depth.shape[1:]
     keep = []
     for i in range(n):
@@ -274,6 +284,29 @@ def geometric(view: EvalView, key: jax.Array, workers: int = 0, screen: str = "n
         for f in fields:
             fields[f][lifted] = getattr(pose, f)[valid[:, 0]]
     return Answer(pose=Pose(**fields), reason=reason, contact_px=contact_px)
+
+
+@dataclasses.dataclass(frozen=True)
+class Geometric:
+    """``geometric`` reading in ``workers`` processes (``screen``: their stroke screens), as a
+    policy that can start its reading ahead: ``harness.evaluate_group`` calls
+    ``read_ahead(view)`` before the group's other rows and passes its result back, so the
+    workers read while this process answers those rows. The answers are ``geometric``'s."""
+
+    workers: int = 0
+    screen: str = "numpy"
+    ahead: bool = True  # False: read when answered (the A/B of BENCHMARKS.md)
+
+    def read_ahead(self, view: EvalView) -> Callable[[], list[Prompt | None]] | None:
+        """The view's reading started in the pool (None in this process, where there is
+        nothing to gain, or with ``ahead`` off)."""
+        if self.workers <= 0 or not self.ahead:
+            return None
+        return read_ahead(view.image, self.workers, self.screen)
+
+    def __call__(self, view: EvalView, key: jax.Array, ahead=None) -> Answer:
+        return geometric(view, key, self.workers, self.screen,
+                         None if ahead is None else ahead())
 
 
 _lift_points = jit_padded(lambda rc, z, cam: lift.lift_point(rc, z, cam)[1])
@@ -474,7 +507,7 @@ def is_level_free(spec: str) -> bool:
 def make_policy(spec: str, load_model: Callable[[str], object] | None = None,
                 batch_size: int = 64, auto_scorer: dict | None = None,
                 extract_workers: int = 0, stepwise: bool = False,
-                extract_screen: str = "numpy") -> Policy:
+                extract_screen: str = "numpy", read_ahead: bool = True) -> Policy:
     """Resolves a policy spec (module doc).
 
     Args:
@@ -486,6 +519,8 @@ def make_policy(spec: str, load_model: Callable[[str], object] | None = None,
       batch_size: VLA rows per call.
       extract_workers: processes ``geometric`` reads the drawn prompts in (0: this one).
       extract_screen: what screens ``geometric``'s stroke scans (``extract.SCREENS``).
+      read_ahead: ``geometric`` in worker processes starts reading a group's images before
+        its other rows (``Geometric``).
       stepwise: VLA decoding one token a step (``make_vla_policy``).
 
     Raises:
@@ -494,15 +529,15 @@ def make_policy(spec: str, load_model: Callable[[str], object] | None = None,
     noisy = noise_spec(spec)
     if noisy is not None:
         return make_noisy_policy(make_policy(noisy[1], load_model, batch_size, auto_scorer,
-                                             extract_workers, stepwise, extract_screen),
-                                 noisy[0])
+                                             extract_workers, stepwise, extract_screen,
+                                             read_ahead), noisy[0])
     if extract_screen not in extract.SCREENS:
         raise ValueError(f"unknown stroke screen {extract_screen!r}; expected one of "
                          f"{extract.SCREENS}")
     fixed = {"oracle": oracle, "random": random_policy,
              "geometric": (geometric if extract_workers <= 0 and extract_screen == "numpy"
-                           else functools.partial(geometric, workers=extract_workers,
-                                                  screen=extract_screen))}
+                           else Geometric(max(extract_workers, 0), extract_screen,
+                                          read_ahead))}
     if spec in fixed:
         return fixed[spec]
     if spec.startswith("oracle~"):

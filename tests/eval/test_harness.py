@@ -485,3 +485,38 @@ def test_geometric_in_worker_processes_answers_the_same(swept):
             np.testing.assert_array_equal(getattr(pooled.pose, f), getattr(here.pose, f))
     with pytest.raises(ValueError, match="unknown stroke screen 'cuda'"):
         pol.make_policy("geometric", extract_screen="cuda")
+
+
+def test_read_ahead_rows_start_first_and_answer_the_same(swept, tmp_path):
+    """A policy with ``read_ahead`` (``Geometric`` in 2 processes) is started before the
+    group's other rows and answered after them; its records, and the others', equal the
+    sweep's own (in-process geometric)."""
+    groups, _, out = swept
+    g = max(groups, key=lambda x: x.n)
+    events = []
+
+    class Spy:
+        inner = pol.Geometric(2)
+
+        def read_ahead(self, view):
+            events.append("read_ahead")
+            return self.inner.read_ahead(view)
+
+        def __call__(self, view, key, ahead=None):
+            events.append("geometric" if ahead is not None else "geometric without read")
+            return self.inner(view, key, ahead)
+
+    def oracle(view, key):
+        events.append("oracle")
+        return pol.oracle(view, key)
+
+    harness.evaluate_group(g, {"geometric": Spy(), "oracle": oracle}, ("d",), ("strict_clear",),
+                           tmp_path)
+    assert events == ["read_ahead", "oracle", "geometric"]
+    for spec in ("geometric", "oracle"):
+        lv, = harness.levels_of(spec, ("d",))
+        with np.load(harness.record_path(out, spec, lv, g.index)) as a, np.load(
+                harness.record_path(tmp_path, spec, lv, g.index)) as b:
+            assert set(a.files) == set(b.files)
+            for f in a.files:
+                np.testing.assert_array_equal(a[f], b[f], err_msg=f"{spec} {f}")
