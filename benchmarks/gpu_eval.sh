@@ -27,8 +27,7 @@
 # studies, one deadline for all of STUDIES, whose records, shard logs and plots come back as
 # study_records.tar.xz, the sweep's shard logs in its tarball), SHARDS its processes (4),
 # COMPILE_WORKERS each one's compile threads (3), POLICY_BATCH the VLA rows per call (64),
-# EXTRACT_WORKERS each one's processes reading the drawn prompts for geometric (2),
-# EXTRACT_SCREEN what screens their stroke scans (numpy | jax: float64 programs on the GPU),
+# EXTRACT_WORKERS each one's processes reading the drawn prompts for geometric (sweep 3, else 2),
 # READ_AHEAD=0 has them read a group's images only when geometric's row comes (timing A/B),
 # STAGGER=1 starts sweep's shards 1.. after shard 0's first group (they load its programs),
 # SWEEP_BACKEND the rollouts' engine (mjx; native: the host's cores, no scene compiles, while
@@ -178,8 +177,8 @@ case "$STEP" in
         --trialset-dir ".trialset_$TSET" --assets /tmp/assets/mjcf_assets --split seen,unseen \
         --policy "$SWEEP_POLICIES" \
         --level "${LEVELS:-a,b,c,d}" --preset strict_clear --backend "${SWEEP_BACKEND:-mjx}" --batch ${BATCH:-512} \
-        --policy-batch ${POLICY_BATCH:-64} --extract-workers ${EXTRACT_WORKERS:-2} \
-        --extract-screen ${EXTRACT_SCREEN:-numpy} $([ "${READ_AHEAD:-1}" = 0 ] && echo --no-read-ahead) \
+        --policy-batch ${POLICY_BATCH:-64} --extract-workers ${EXTRACT_WORKERS:-3} \
+        $([ "${READ_AHEAD:-1}" = 0 ] && echo --no-read-ahead) \
         --unseen-first --shard "$i/$SHARDS" --no-media \
         --auto-scorer .stage/auto_scorer.npz --decoder ${DECODER:-stepwise} ${SWEEP_SET:-} \
         --compile-workers ${COMPILE_WORKERS:-3} --out "$SDIR" 2>&1 | sed -u 's/\r/\n/g' \

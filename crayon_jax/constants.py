@@ -47,7 +47,5 @@ COLORS = {  # RGB, exact (no antialiasing)
 # (``task_gt.search_second``; ``crayon-jax eval-tasks --second-candidates``)
 SECOND_CANDIDATES = 16
 SECOND_MODES = ("search", "carried")  # how key-frame 2's GT is made (``--second``)
-# What screens the prompt reader's stroke scans (prompts/extract.py ExtractConfig.screen)
-EXTRACT_SCREENS = ("numpy", "jax")
 EVAL_TASKS = ("pull_regrasp_push", "rotate")  # the closed-loop tasks (``eval-tasks --task``)
 TASK_COUNTS = ("feasible", "all")  # which task trials are scored (``eval-tasks --count``)

@@ -177,10 +177,6 @@ def parse_args(argv=None) -> argparse.Namespace:
     p.add_argument("--extract-workers", type=int, default=0,
                    help="processes geometric reads the drawn prompts in (0: the sweep's own; "
                    "the same answers either way)")
-    _cli.add_choice(p, "--extract-screen", constants.EXTRACT_SCREENS, "numpy",
-                    help="what screens geometric's stroke scans: numpy on the host, or jax "
-                    "(float64 programs on JAX's device, in the --extract-workers processes too: "
-                    "an accelerator where there is one); the same answers either way")
     p.add_argument("--no-read-ahead", action="store_true",
                    help="with --extract-workers: read a group's images when geometric's row "
                    "comes, not while the other rows are answered (the same answers; for timing)")
@@ -310,10 +306,9 @@ def main(argv=None) -> None:
         policies[spec] = pol.make_policy(spec, load_model=load_vla, batch_size=a.policy_batch,
                                          auto_scorer=scorer, extract_workers=a.extract_workers,
                                          stepwise=a.decoder == "stepwise",
-                                         extract_screen=a.extract_screen,
                                          read_ahead=not a.no_read_ahead)
     if "geometric" in specs:  # its workers import while we set up
-        pol.start_extract_pool(a.extract_workers, a.extract_screen)
+        pol.start_extract_pool(a.extract_workers)
     t0 = time.perf_counter()
     try:
         ts_summary = trialset.build(cfg, ts_dir, a.assets if cfg.source == "partnet" else None,

@@ -41,7 +41,6 @@ Every policy maps an ``EvalView`` (renders, drawn prompt, question text, camera)
 from __future__ import annotations
 
 import dataclasses
-import functools
 import re
 from collections.abc import Callable
 
@@ -172,29 +171,23 @@ def perturbed_oracle(d: float) -> Policy:
     return policy
 
 
-def _extract_host(image: np.ndarray, screen: str = "numpy") -> Prompt | None:
-    """The prompt drawn on one image (numpy leaves), None where it cannot be read; ``screen``:
-    ``extract.ExtractConfig.screen``."""
+def _extract_host(image: np.ndarray) -> Prompt | None:
+    """The prompt drawn on one image (numpy leaves), None where it cannot be read."""
     try:
-        pr, _ = extract.extract_prompt(image, extract.ExtractConfig(screen=screen))
+        pr, _ = extract.extract_prompt(image)
     except extract.PromptExtractionError:
         return None
     return jax.tree_util.tree_map(np.asarray, pr)
 
 
-def _extract_worker_init(screen: str = "numpy") -> None:
-    """Extraction worker processes compute on the host CPU and never claim an accelerator,
-    unless their stroke screens run in JAX (``screen`` ``jax``): then they use JAX's default
-    device, growing its memory as needed instead of preallocating it."""
+def _extract_worker_init() -> None:
+    """Extraction worker processes compute on the host CPU and never claim an accelerator."""
     import os
 
-    if screen == "numpy":
-        os.environ["JAX_PLATFORMS"] = "cpu"
-    else:
-        os.environ.setdefault("XLA_PYTHON_CLIENT_PREALLOCATE", "false")
+    os.environ["JAX_PLATFORMS"] = "cpu"
 
 
-_POOLS: dict = {}  # (workers, screen) -> the process pool reading prompts, made on first use
+_POOLS: dict = {}  # workers -> the process pool reading prompts, made on first use
 
 
 def _ready() -> int:
@@ -202,63 +195,58 @@ def _ready() -> int:
     return 0
 
 
-def _extract_pool(workers: int, screen: str = "numpy"):
-    if (workers, screen) not in _POOLS:
+def _extract_pool(workers: int):
+    if workers not in _POOLS:
         import concurrent.futures
         import multiprocessing
 
-        _POOLS[workers, screen] = concurrent.futures.ProcessPoolExecutor(
+        _POOLS[workers] = concurrent.futures.ProcessPoolExecutor(
             workers, mp_context=multiprocessing.get_context("spawn"),
-            initializer=_extract_worker_init, initargs=(screen,))
-    return _POOLS[workers, screen]
+            initializer=_extract_worker_init)
+    return _POOLS[workers]
 
 
-def start_extract_pool(workers: int, screen: str = "numpy") -> None:
+def start_extract_pool(workers: int) -> None:
     """Starts ``extract_prompts``' pool of ``workers`` processes now, without waiting for it,
     so that their start-up (a spawned interpreter importing JAX and this package, seconds on a
     busy host) overlaps the caller's set-up instead of its first geometric group."""
     if workers > 0:
-        pool = _extract_pool(workers, screen)
+        pool = _extract_pool(workers)
         for _ in range(workers):
             pool.submit(_ready)
 
 
-def read_ahead(images: np.ndarray, workers: int = 0, screen: str = "numpy"
-               ) -> Callable[[], list[Prompt | None]]:
+def read_ahead(images: np.ndarray, workers: int = 0) -> Callable[[], list[Prompt | None]]:
     """``extract_prompts`` started now: with ``workers`` > 0 the images are queued to the
     pool at once and read while the caller goes on; the returned call waits for the results
     (in this process, ``workers`` <= 0, it reads them then)."""
-    if screen not in extract.SCREENS:
-        raise ValueError(f"unknown stroke screen {screen!r}; expected one of {extract.SCREENS}")
-    read = functools.partial(_extract_host, screen=screen)
     if workers <= 0 or len(images) < 2:
-        return lambda: [read(im) for im in images]
-    it = _extract_pool(workers, screen).map(  # Executor.map queues every chunk here
-        read, list(images), chunksize=max(1, len(images) // (4 * workers)))
+        return lambda: [_extract_host(im) for im in images]
+    it = _extract_pool(workers).map(  # Executor.map queues every chunk here
+        _extract_host, list(images), chunksize=max(1, len(images) // (4 * workers)))
     return lambda: list(it)
 
 
-def extract_prompts(images: np.ndarray, workers: int = 0, screen: str = "numpy"
-                    ) -> list[Prompt | None]:
+def extract_prompts(images: np.ndarray, workers: int = 0) -> list[Prompt | None]:
     """``extract.extract_prompt`` of every image ``[N, H, W, 3]`` (None where unreadable), in
-    this process or in ``workers`` spawned processes (kept for the process's life), its stroke
-    screens in ``screen`` (``extract.SCREENS``); the results are the same either way."""
-    return read_ahead(images, workers, screen)()
+    this process or in ``workers`` spawned processes (kept for the process's life); the
+    results are the same either way."""
+    return read_ahead(images, workers)()
 
 
-def geometric(view: EvalView, key: jax.Array, workers: int = 0, screen: str = "numpy",
+def geometric(view: EvalView, key: jax.Array, workers: int = 0,
               prompts: list[Prompt | None] | None = None) -> Answer:
     """Extracts the drawn prompt from the pixels and lifts it with depth (rules in module doc);
-    ``workers`` > 0 reads the images in that many processes, ``screen`` screens their stroke
-    scans (``extract_prompts``), ``prompts`` (one per view) are the images read already. The
-    lift of all the readable views is one batched ``lift.lift_prompts``."""
+    ``workers`` > 0 reads the images in that many processes (``extract_prompts``), ``prompts``
+    (one per view) are the images read already. The lift of all the readable views is one
+    batched ``lift.lift_prompts``."""
     del key
     n = view.n
     fields = {f: np.full((n, 3), np.nan) for f in ("contact", "up", "forward", "move_dir")}
     reason = np.zeros(n, np.int32)
     contact_px = np.full((n, 2), np.nan)
     if prompts is None:
-        prompts = extract_prompts(view.image, workers, screen)
+        prompts = extract_prompts(view.image, workers)
     h, w = view.depth.shape[1:]
     keep = []
     for i in range(n):
@@ -288,13 +276,12 @@ def geometric(view: EvalView, key: jax.Array, workers: int = 0, screen: str = "n
 
 @dataclasses.dataclass(frozen=True)
 class Geometric:
-    """``geometric`` reading in ``workers`` processes (``screen``: their stroke screens), as a
-    policy that can start its reading ahead: ``harness.evaluate_group`` calls
-    ``read_ahead(view)`` before the group's other rows and passes its result back, so the
-    workers read while this process answers those rows. The answers are ``geometric``'s."""
+    """``geometric`` reading in ``workers`` processes, as a policy that can start its reading
+    ahead: ``harness.evaluate_group`` calls ``read_ahead(view)`` before the group's other rows
+    and passes its result back, so the workers read while this process answers those rows.
+    The answers are ``geometric``'s."""
 
     workers: int = 0
-    screen: str = "numpy"
     ahead: bool = True  # False: read when answered (the A/B of BENCHMARKS.md)
 
     def read_ahead(self, view: EvalView) -> Callable[[], list[Prompt | None]] | None:
@@ -302,11 +289,10 @@ class Geometric:
         nothing to gain, or with ``ahead`` off)."""
         if self.workers <= 0 or not self.ahead:
             return None
-        return read_ahead(view.image, self.workers, self.screen)
+        return read_ahead(view.image, self.workers)
 
     def __call__(self, view: EvalView, key: jax.Array, ahead=None) -> Answer:
-        return geometric(view, key, self.workers, self.screen,
-                         None if ahead is None else ahead())
+        return geometric(view, key, self.workers, None if ahead is None else ahead())
 
 
 _lift_points = jit_padded(lambda rc, z, cam: lift.lift_point(rc, z, cam)[1])
@@ -507,7 +493,7 @@ def is_level_free(spec: str) -> bool:
 def make_policy(spec: str, load_model: Callable[[str], object] | None = None,
                 batch_size: int = 64, auto_scorer: dict | None = None,
                 extract_workers: int = 0, stepwise: bool = False,
-                extract_screen: str = "numpy", read_ahead: bool = True) -> Policy:
+                read_ahead: bool = True) -> Policy:
     """Resolves a policy spec (module doc).
 
     Args:
@@ -518,7 +504,6 @@ def make_policy(spec: str, load_model: Callable[[str], object] | None = None,
       auto_scorer: ``prompts.auto`` scorer params, needed by ``auto:`` specs.
       batch_size: VLA rows per call.
       extract_workers: processes ``geometric`` reads the drawn prompts in (0: this one).
-      extract_screen: what screens ``geometric``'s stroke scans (``extract.SCREENS``).
       read_ahead: ``geometric`` in worker processes starts reading a group's images before
         its other rows (``Geometric``).
       stepwise: VLA decoding one token a step (``make_vla_policy``).
@@ -529,15 +514,10 @@ def make_policy(spec: str, load_model: Callable[[str], object] | None = None,
     noisy = noise_spec(spec)
     if noisy is not None:
         return make_noisy_policy(make_policy(noisy[1], load_model, batch_size, auto_scorer,
-                                             extract_workers, stepwise, extract_screen,
-                                             read_ahead), noisy[0])
-    if extract_screen not in extract.SCREENS:
-        raise ValueError(f"unknown stroke screen {extract_screen!r}; expected one of "
-                         f"{extract.SCREENS}")
+                                             extract_workers, stepwise, read_ahead), noisy[0])
     fixed = {"oracle": oracle, "random": random_policy,
-             "geometric": (geometric if extract_workers <= 0 and extract_screen == "numpy"
-                           else Geometric(max(extract_workers, 0), extract_screen,
-                                          read_ahead))}
+             "geometric": (geometric if extract_workers <= 0
+                           else Geometric(extract_workers, read_ahead))}
     if spec in fixed:
         return fixed[spec]
     if spec.startswith("oracle~"):

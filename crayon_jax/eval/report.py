@@ -288,7 +288,8 @@ def paired_comparison(records_a: list[dict], records_b: list[dict], preset: str,
       success; ``a_only`` / ``b_only``: trials succeeding in one sweep only (``b_rate - a_rate
       = (b_only - a_only) / trials``); ``sign_p``: the exact sign test of those two counts
       (``metrics.sign_test``), whether one sweep succeeds more often than chance allows;
-    - ``same_px``: the same predicted contact pixel; ``same_dirs``: the same three lifted
+    - ``same_px``: the same predicted contact pixel (none in both, NaN, counts as the same);
+      ``same_dirs``: the same three lifted
       directions within 1e-5 (rotated from the answer by the camera only, so the same
       answer); ``differ_same_answer``: trials whose success differs although pixel and
       directions agree (the simulators' share of the disagreement);
@@ -331,7 +332,8 @@ def paired_comparison(records_a: list[dict], records_b: list[dict], preset: str,
             d = per.setdefault(str(x["split"]), dict(sa=[], sb=[], px=[], dirs=[], pose=[]))
             d["sa"].append(np.asarray(x[key], bool))
             d["sb"].append(np.asarray(y[key], bool))
-            d["px"].append(np.all(x["pred_px"] == y["pred_px"], axis=-1))
+            qa, qb = np.asarray(x["pred_px"]), np.asarray(y["pred_px"])  # NaN: nothing read
+            d["px"].append(np.all((qa == qb) | (np.isnan(qa) & np.isnan(qb)), axis=-1))
             pa, pb = np.asarray(x["pred_pose"]), np.asarray(y["pred_pose"])  # [n, 4, 3]
             diff = np.abs(pa - pb)
             close = (diff <= 1e-5) | (np.isnan(pa) & np.isnan(pb))

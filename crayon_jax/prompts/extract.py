@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import dataclasses
-import functools
 
 import cv2
 import jax.numpy as jnp
@@ -62,10 +61,6 @@ class ExtractConfig:
       protocol_order: the crayons were drawn in the protocol's order (blue, red, green,
         yellow), so a stroke cannot contain pixels of a colour drawn before it. Set False for
         images drawn in another order: only background then bounds a stroke.
-      screen: what screens the stroke scans (``SCREENS``): ``numpy`` on the host, ``jax`` one
-        jitted float64 program per scan on JAX's default device (an accelerator where there is
-        one). Both are within ``_screen_err`` of the exact loss, which decides, so the outputs
-        are the same.
     """
 
     image_size: tuple[int, int] | None = (constants.IMAGE_SIZE, constants.IMAGE_SIZE)
@@ -82,14 +77,6 @@ class ExtractConfig:
     soft_px: float = 0.25
     protocol_order: bool = True
     width_prior: float = 1.0
-    screen: str = "numpy"
-
-    def __post_init__(self):
-        if self.screen not in SCREENS:
-            raise ValueError(f"unknown stroke screen {self.screen!r}; expected one of {SCREENS}")
-
-
-SCREENS = constants.EXTRACT_SCREENS
 
 
 @dataclasses.dataclass(frozen=True)
@@ -376,8 +363,7 @@ def _membership(a, ax, start, end, half, k, sigmoid=_sigmoid):
       a, ax: ``[..., P]`` along-stroke coordinate and absolute across-stroke coordinate.
       start, end: ``[...]`` stroke start and end along it; half: ``[...]`` half widths
         (each broadcast against ``a[..., 0]``).
-      k: edge sharpness (1 / soft px); sigmoid: ``_sigmoid``, ``_sigmoid_screen`` or
-        ``jax.nn.sigmoid`` (``_screen_jax``).
+      k: edge sharpness (1 / soft px); sigmoid: ``_sigmoid`` or ``_sigmoid_screen``.
 
     Returns:
       ``[..., P]`` membership in (0, 1).
@@ -414,8 +400,7 @@ def _stroke_frames(theta: np.ndarray, contacts: np.ndarray, pts: np.ndarray, row
     return a, x
 
 
-def _stroke_loss(a_v, x_v, a_b, x_b, half, k, sigmoid=_sigmoid, inliers=True, xp=np,
-                 w_v=None, w_b=None):
+def _stroke_loss(a_v, x_v, a_b, x_b, half, k, sigmoid=_sigmoid, inliers=True):
     """Soft disagreement between straight stroke models and the observed pixels.
 
     The model is the flat-ended rectangle ``2 half`` wide from the contact along the
@@ -432,27 +417,21 @@ def _stroke_loss(a_v, x_v, a_b, x_b, half, k, sigmoid=_sigmoid, inliers=True, xp
       k: 1 / edge softness (px).
       sigmoid: ``_sigmoid`` (the loss) or ``_sigmoid_screen`` (``_screened_argmin``).
       inliers: count the inliers (else None is returned for them).
-      xp: the array module (``numpy``, or ``jax.numpy`` in ``_screen_jax``).
-      w_v, w_b: None, or ``[..., V]`` / ``[..., B]`` bool: only these pixels count (padded
-        pixel sets; None leaves the numpy path's arithmetic as it is).
 
     Returns:
       loss ``[...]`` (float64), end ``[...]`` (contact to end), inliers ``[...]`` (visible
       pixels inside).
     """
-    ax_v = xp.abs(x_v)
+    ax_v = np.abs(x_v)
     in_strip = ax_v <= half[..., None]
-    if w_v is not None:
-        in_strip = in_strip & w_v
     big = 1e9
-    end = xp.where(in_strip, a_v, -big).max(-1) + 0.5
-    start = xp.maximum(xp.where(in_strip, a_v, big).min(-1) - 0.5, 0.0)
-    end = xp.maximum(end, start)
-    miss = 1.0 - _membership(a_v, ax_v, start, end, half, k, sigmoid)
-    loss = (miss if w_v is None else xp.where(w_v, miss, 0.0)).sum(-1, xp.float64)
+    end = np.where(in_strip, a_v, -big).max(-1) + 0.5
+    start = np.maximum(np.where(in_strip, a_v, big).min(-1) - 0.5, 0.0)
+    end = np.maximum(end, start)
+    loss = (1.0 - _membership(a_v, ax_v, start, end, half, k, sigmoid)).sum(-1, np.float64)
     if a_b.shape[-1]:
-        hit = _membership(a_b, xp.abs(x_b), start, end, half, k, sigmoid)
-        loss = loss + (hit if w_b is None else xp.where(w_b, hit, 0.0)).sum(-1, xp.float64)
+        loss = loss + _membership(a_b, np.abs(x_b), start, end, half, k, sigmoid).sum(
+            -1, np.float64)
     if not inliers:
         return loss, end, None
     inl = (in_strip & (a_v >= start[..., None] - 0.5) & (a_v <= end[..., None])).sum(-1)
@@ -517,88 +496,7 @@ def _screen_pruned(theta, contacts, vis, bg, half, prior, k):
     return score
 
 
-_JAX_ELEMENTS = 1 << 22  # (entry, pixel) elements per ``_screen_jax`` call at most
-_EDGE_PX = 1e-9  # a visible pixel this close to a strip's edge: the host screens that entry
-
-
-def _bucket(n: int, low: int) -> int:
-    """The power of two >= max(n, low): a padded size (one compile per size)."""
-    return max(low, 1 << max(int(n) - 1, 0).bit_length())
-
-
-@functools.cache
-def _screen_jax_fn():
-    """The jitted ``_screen_jax`` program (float64: run it under ``jax.enable_x64``).
-
-    ``(theta [E], contact [E, 2], half [E], prior [E], pts [P, 2], w_v [P], w_b [P], k) ->
-    (loss + prior [E], edge [E])``: the stroke loss of each entry on the visible (``w_v``)
-    and background (``w_b``) pixels of ``pts`` (both read from the one padded pixel set), and
-    the least distance of a visible pixel's across-stroke coordinate to the strip's edge.
-    """
-    import jax
-    import jax.numpy as jnp
-
-    def screen(theta, contact, half, prior, pts, w_v, w_b, k):
-        # the frames of _stroke_frames, elementwise (x exactly as there; a differs from its
-        # matrix product in the last bits only, which moves the ends continuously)
-        u0, u1 = jnp.cos(theta)[:, None], jnp.sin(theta)[:, None]
-        d0 = pts[None, :, 0] - contact[:, 0:1]
-        d1 = pts[None, :, 1] - contact[:, 1:2]
-        a = u0 * d0 + u1 * d1
-        x = u1 * -d0 + u0 * d1
-        loss, _, _ = _stroke_loss(a, x, a, x, half, k, jax.nn.sigmoid, inliers=False, xp=jnp,
-                                  w_v=w_v, w_b=w_b)
-        edge = jnp.where(w_v, jnp.abs(jnp.abs(x) - half[:, None]), jnp.inf).min(-1)
-        return loss + prior, edge
-
-    return jax.jit(screen)
-
-
-def _screen_jax(theta, contacts, vis, bg, half, prior, k):
-    """``_screen`` as jitted float64 JAX on the default device (``ExtractConfig.screen``).
-
-    Every (contact, width, direction) is one entry of a padded batch (entries and pixels
-    padded to powers of two, so a few programs serve every scan). Float64 throughout, it is
-    within ~1e-12 of the exact loss, far inside ``_screen_err``, provided it sees the same
-    strips: its across-stroke coordinates may differ from the host's in the last bit, so an
-    entry with a visible pixel within ``_EDGE_PX`` of a strip's edge is screened by
-    ``_screen`` on the host instead.
-
-    Args / Returns: as ``_screen`` (``[C, W, T]`` float64).
-    """
-    import jax
-
-    n_c, n_t = theta.shape
-    n_w = len(half)
-    ci, wi, ti = (g.ravel() for g in np.meshgrid(np.arange(n_c), np.arange(n_w),
-                                                  np.arange(n_t), indexing="ij"))
-    n_v, n_p = len(vis), len(vis) + len(bg)
-    size_p = _bucket(n_p, 128)
-    pts = np.zeros((size_p, 2))
-    pts[:n_v], pts[n_v:n_p] = vis, bg
-    w_v, w_b = np.zeros(size_p, bool), np.zeros(size_p, bool)
-    w_v[:n_v], w_b[n_v:n_p] = True, True
-    rows = (theta[ci, ti], contacts[ci], half[wi], prior[wi])
-    step = max(64, _JAX_ELEMENTS // size_p)
-    score, edge = np.empty(len(ci)), np.empty(len(ci))
-    fn = _screen_jax_fn()
-    with jax.enable_x64(True):
-        for e0 in range(0, len(ci), step):
-            part = [r[e0:e0 + step] for r in rows]
-            m = len(part[0])
-            size_e = _bucket(m, 64)
-            padded = [np.concatenate([r, np.zeros((size_e - m,) + r.shape[1:])]) for r in part]
-            loss, near = fn(*padded, pts, w_v, w_b, float(k))
-            score[e0:e0 + m], edge[e0:e0 + m] = np.asarray(loss)[:m], np.asarray(near)[:m]
-    score = score.reshape(n_c, n_w, n_t)
-    for e in np.flatnonzero(edge < _EDGE_PX):
-        c, w, t = ci[e], wi[e], ti[e]
-        score[c, w, t] = _screen(theta[c:c + 1, t:t + 1], contacts[c:c + 1], vis, bg,
-                                 half[w:w + 1], prior[w:w + 1], k)[0, 0, 0]
-    return score
-
-
-def _screened_argmin(theta, contacts, vis, bg, widths, prior, k, prune=False, screen="numpy"):
+def _screened_argmin(theta, contacts, vis, bg, widths, prior, k, prune=False):
     """Per contact, the (width, direction) of least stroke loss plus width prior, as a loop
     over widths (first least loss wins, then the first width) over ``_stroke_loss`` finds it.
 
@@ -611,8 +509,6 @@ def _screened_argmin(theta, contacts, vis, bg, widths, prior, k, prune=False, sc
       widths, prior: ``[W]`` stroke widths and the loss added to each.
       k: 1 / edge softness.
       prune: screen through ``_screen_pruned`` (the same candidates, so the same result).
-      screen: ``numpy`` (``_screen`` / ``_screen_pruned``) or ``jax`` (``_screen_jax``, which
-        needs no pruning: the same result again).
 
     Returns:
       (least screened loss ``[C]``, its error bound, ``best``, ``where``): ``best(c)`` gives
@@ -622,8 +518,8 @@ def _screened_argmin(theta, contacts, vis, bg, widths, prior, k, prune=False, sc
     """
     half = np.asarray(widths, np.float64) / 2.0
     err = _screen_err(vis, bg)
-    fn = _screen_jax if screen == "jax" else _screen_pruned if prune else _screen
-    score = fn(theta, contacts, vis, bg, half, prior, k).reshape(len(theta), -1)
+    score = (_screen_pruned if prune else _screen)(theta, contacts, vis, bg, half, prior,
+                                                   k).reshape(len(theta), -1)
     least = score.min(-1)
     cache = {}
 
@@ -671,14 +567,12 @@ def _fit_strokes(contacts, vis, bg, cfg: ExtractConfig, theta0=None, span_deg=2.
     if theta0 is None:
         theta = np.broadcast_to(np.deg2rad(np.arange(0.0, 360.0, 1.0)), (n_c, 360))
         p5 = np.array([float(constants.STROKE_WIDTH_PX)])
-        where = _screened_argmin(theta, contacts, vis, bg, p5, np.zeros(1), k, prune=True,
-                                 screen=cfg.screen)[3]
+        where = _screened_argmin(theta, contacts, vis, bg, p5, np.zeros(1), k, prune=True)[3]
         theta0 = theta[0, [where(c)[1] for c in range(n_c)]]
     span, step = np.deg2rad(span_deg), np.deg2rad(step_deg)
     fine = np.asarray(theta0, np.float64)[:, None] + np.arange(-span, span + step / 2, step)
     prior = np.array([cfg.width_prior * abs(wd - constants.STROKE_WIDTH_PX) for wd in widths])
-    least, err, best, _ = _screened_argmin(fine, contacts, vis, bg, widths, prior, k,
-                                           screen=cfg.screen)
+    least, err, best, _ = _screened_argmin(fine, contacts, vis, bg, widths, prior, k)
 
     def fit(c: int):
         loss, wi, ti, end, inl = best(c)

@@ -467,24 +467,19 @@ def test_eval_report_keeps_the_groups_every_row_finished(swept, tmp_path, capsys
 
 def test_geometric_in_worker_processes_answers_the_same(swept):
     """``geometric`` reading the prompts in 2 spawned processes, the pool started ahead
-    (``start_extract_pool``, as ``crayon-jax eval`` does), gives this process's answers, with
-    the numpy stroke screen and with the JAX one."""
+    (``start_extract_pool``, as ``crayon-jax eval`` does), gives this process's answers."""
     groups, _, _ = swept
     pol.start_extract_pool(2)
-    assert (2, "numpy") in pol._POOLS  # started before any image is read  # noqa: SLF001
+    assert 2 in pol._POOLS  # started before any image is read  # noqa: SLF001
     g = max(groups, key=lambda x: x.n)
     view = harness.make_view(g, harness.render_group(harness.scene_of(g, None), g), "d")
     key = jax.random.PRNGKey(0)
-    here = pol.geometric(view, key)
-    for screen in ("numpy", "jax"):
-        pooled = pol.make_policy("geometric", extract_workers=2, extract_screen=screen)(
-            view, key)
-        np.testing.assert_array_equal(pooled.reason, here.reason)
-        np.testing.assert_array_equal(pooled.contact_px, here.contact_px)
-        for f in ("contact", "up", "forward", "move_dir"):
-            np.testing.assert_array_equal(getattr(pooled.pose, f), getattr(here.pose, f))
-    with pytest.raises(ValueError, match="unknown stroke screen 'cuda'"):
-        pol.make_policy("geometric", extract_screen="cuda")
+    here, pooled = pol.geometric(view, key), pol.make_policy("geometric", extract_workers=2)(
+        view, key)
+    np.testing.assert_array_equal(pooled.reason, here.reason)
+    np.testing.assert_array_equal(pooled.contact_px, here.contact_px)
+    for f in ("contact", "up", "forward", "move_dir"):
+        np.testing.assert_array_equal(getattr(pooled.pose, f), getattr(here.pose, f))
 
 
 def test_read_ahead_rows_start_first_and_answer_the_same(swept, tmp_path):

@@ -42,6 +42,16 @@ def test_counts_by_hand():
     assert both["sign_p"] == 1.0 and unseen["sign_p"] == 1.0  # 0 against 1: 2 * 1 / 2 = 1
 
 
+def test_no_pixel_in_both_sweeps_is_the_same_pixel():
+    """A trial neither sweep could read (NaN pixel, e.g. ``unparsed``) has the same answer in
+    both; NaN in one sweep only does not."""
+    nan = [np.nan, np.nan]
+    a = [_rec(0, "test_seen", [0, 0, 1], [nan, nan, [3, 3]], [0, 0, 0])]
+    b = [_rec(0, "test_seen", [0, 0, 1], [nan, [2, 2], [3, 3]], [0, 0, 0])]
+    both = {r["split"]: r for r in report.paired_comparison(a, b, "strict_clear")}["both"]
+    assert both["same_px"] == pytest.approx(2 / 3)
+
+
 def test_sign_test_by_hand():
     assert metrics.sign_test(0, 5) == pytest.approx(2 / 32)         # 2 * C(5,0) / 2^5
     assert metrics.sign_test(4, 1) == pytest.approx(2 * 6 / 32)     # 2 * (1 + 5) / 2^5

@@ -3,7 +3,6 @@ objects (protocol and hand-drawn-style strokes)."""
 
 import os
 
-import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
@@ -217,97 +216,3 @@ def test_pruned_full_circle_screen_keeps_every_candidate(deg):
         picks[prune] = [where(c)[1] for c in range(2)]
     assert picks[True] == picks[False]
     assert abs((picks[True][0] - deg + 180) % 360 - 180) <= 1  # the drawn stroke's direction
-
-
-def _stroke_case(deg: float, length: float = 30.0):
-    """A level-(b) red stroke at ``deg`` from (168, 160): its visible and background pixels."""
-    contact = np.array([168.0, 160.0])
-    d = np.array([np.cos(np.radians(deg)), np.sin(np.radians(deg))])
-    img = draw.draw_prompt(GRAY, _prompt(contact, length * d, np.zeros(2), np.zeros(2),
-                                         (True, True, False, False)), "b")
-    cls = extract.classify_pixels(img)
-    vis = np.argwhere(cls == 1)
-    return contact + 0.5, vis + 0.5, extract._forbidden_near(cls, vis, 1, True) + 0.5
-
-
-@pytest.mark.parametrize("deg", [0.0, 47.0, 90.0, 200.0])
-def test_jax_screen_is_within_the_screen_error_of_the_exact_loss(deg):
-    """``_screen_jax`` (float64, padded entries and pixels) against ``_stroke_loss`` itself,
-    entry by entry, on several contacts, widths and directions: far inside ``_screen_err``."""
-    contact, vis, bg = _stroke_case(deg)
-    cs = contact + np.array([[0.0, 0.0], [0.4, -0.2], [-1.0, 0.6]])
-    theta = np.deg2rad(deg) + np.deg2rad(np.arange(-6.0, 6.1, 0.5))[None].repeat(3, 0)
-    half, prior, k = np.array([1.5, 2.5, 3.5]), np.array([2.0, 0.0, 2.0]), 4.0
-    got = extract._screen_jax(theta, cs, vis, bg, half, prior, k)
-    assert got.shape == (3, 3, len(theta[0]))
-    for c in range(3):
-        a_v, x_v = extract._stroke_frames(theta[c:c + 1], cs[c:c + 1], vis)
-        a_b, x_b = extract._stroke_frames(theta[c:c + 1], cs[c:c + 1], bg)
-        for w in range(3):
-            exact = extract._stroke_loss(a_v[0], x_v[0], a_b[0], x_b[0],
-                                         np.full(theta.shape[1], half[w]), k)[0] + prior[w]
-            np.testing.assert_allclose(got[c, w], exact, rtol=0, atol=1e-9)
-    # the numpy screen is within its (float32) bound too, so both pick the same candidates
-    assert np.abs(extract._screen(theta, cs, vis, bg, half, prior, k) - got).max() < (
-        extract._screen_err(vis, bg))
-
-
-def test_jax_screen_hands_strip_edge_entries_to_the_host(monkeypatch):
-    """An entry with a visible pixel exactly on its strip's edge (|x| = half: the device's
-    last bit could put it on either side) is screened by the numpy ``_screen``; the others are
-    not."""
-    vis = np.array([[3.0, 2.5], [6.0, 0.0], [9.0, -1.0]])  # (3, 2.5): |x| = 2.5 at theta 0
-    bg = np.array([[5.0, 6.0], [1.0, -5.0]])
-    theta = np.array([[0.0, 0.3]])
-    calls = []
-    host = extract._screen
-
-    def spy(th, *args):
-        calls.append(th.copy())
-        return host(th, *args)
-
-    monkeypatch.setattr(extract, "_screen", spy)
-    got = extract._screen_jax(theta, np.zeros((1, 2)), vis, bg, np.array([2.5]), np.zeros(1),
-                              4.0)
-    assert [c.tolist() for c in calls] == [[[0.0]]]  # only theta 0's entry
-    assert got[0, 0, 0] == host(theta[:, :1], np.zeros((1, 2)), vis, bg, np.array([2.5]),
-                                np.zeros(1), 4.0)[0, 0, 0]
-
-
-def _read(img, screen):
-    try:
-        pr, rep = extract.extract_prompt(img, extract.ExtractConfig(screen=screen))
-    except extract.PromptExtractionError as e:
-        return repr(e)
-    return [np.asarray(x).tolist() for x in jax.tree_util.tree_leaves(pr)] + [repr(rep)]
-
-
-def _reader_cases():
-    rng = np.random.default_rng(7)
-    imgs = []
-    for i in range(6):
-        c = rng.uniform(60, 270, 2)
-        dirs = [rng.normal(size=2) for _ in range(3)]
-        dirs = [d / np.linalg.norm(d) * rng.uniform(9, 30) for d in dirs]
-        imgs.append(draw.draw_prompt(GRAY, _prompt(c, *dirs), "bcd"[i % 3]))
-    pr = _prompt([120.3, 200.7], [-9.0, 8.0], [7.0, 9.5], [-2.0, -9.8])
-    return imgs + [draw.draw_prompt(GRAY, pr, "d")[:, :, ::-1].copy(), GRAY.copy()]
-
-
-def test_jax_screen_reads_the_same_prompts():
-    """The whole reader with its scans screened in JAX gives the same Prompt and report,
-    field for field (errors too), as with the numpy screen (the 485-image corpus of
-    ``benchmarks/extract_speed.py`` does too, BENCHMARKS.md)."""
-    for img in _reader_cases():
-        assert _read(img, "jax") == _read(img, "numpy")
-    with pytest.raises(ValueError, match="unknown stroke screen 'gpu'"):
-        extract.ExtractConfig(screen="gpu")
-
-
-@pytest.mark.gpu
-def test_jax_screen_reads_the_same_prompts_on_the_gpu():
-    """As above with the screens on a GPU (``JAX_PLATFORMS=cuda pytest -m gpu``)."""
-    if jax.default_backend() != "gpu":
-        pytest.skip("needs a GPU")
-    for img in _reader_cases():
-        assert _read(img, "jax") == _read(img, "numpy")
