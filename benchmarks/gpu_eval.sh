@@ -29,6 +29,8 @@
 # COMPILE_WORKERS each one's compile threads (3), POLICY_BATCH the VLA rows per call (64),
 # EXTRACT_WORKERS each one's processes reading the drawn prompts for geometric (sweep 3, else 2),
 # READ_AHEAD=0 has them read a group's images only when geometric's row comes (timing A/B),
+# QUEUE=1 has sweep's shards share the groups as one queue (--claim-dir), largest first,
+# instead of each taking index % SHARDS,
 # STAGGER=1 starts sweep's shards 1.. after shard 0's first group (they load its programs),
 # SWEEP_BACKEND the rollouts' engine (mjx; native: the host's cores, no scene compiles, while
 # renders and the VLA stay on the GPU; its sweep folder is /tmp/eval_sweep_native, and its
@@ -166,6 +168,7 @@ case "$STEP" in
     # compiling the same ones at once (programs compiling in >= 0.5 s are stored)
     [ "${STAGGER:-0}" = 1 ] && export CRAYON_JAX_COMPILE_CACHE_MIN_S=0.5
     t_sweep=$SECONDS
+    launch=$(date +%s)  # QUEUE=1: this launch's claim folder (a resumed sweep gets a new one)
     head -1 /proc/stat > "$SDIR/logs/cpu_stat_start.txt"  # the host's CPU use over the sweep
     for i in $(seq 0 $((SHARDS - 1))); do
       if [ "$i" = 1 ] && [ "${STAGGER:-0}" = 1 ]; then
@@ -179,6 +182,7 @@ case "$STEP" in
         --level "${LEVELS:-a,b,c,d}" --preset strict_clear --backend "${SWEEP_BACKEND:-mjx}" --batch ${BATCH:-512} \
         --policy-batch ${POLICY_BATCH:-64} --extract-workers ${EXTRACT_WORKERS:-3} \
         $([ "${READ_AHEAD:-1}" = 0 ] && echo --no-read-ahead) \
+        $([ "${QUEUE:-0}" = 1 ] && echo --claim-dir "$SDIR/claims/$launch") \
         --unseen-first --shard "$i/$SHARDS" --no-media \
         --auto-scorer .stage/auto_scorer.npz --decoder ${DECODER:-stepwise} ${SWEEP_SET:-} \
         --compile-workers ${COMPILE_WORKERS:-3} --out "$SDIR" 2>&1 | sed -u 's/\r/\n/g' \

@@ -201,6 +201,11 @@ def parse_args(argv=None) -> argparse.Namespace:
                    help="I/N: evaluate only the trial-set groups with index %% N == I (one "
                         "share per host or process; copy the hosts' records/ into one --out "
                         "and rerun there for the whole table: nothing runs twice)")
+    p.add_argument("--claim-dir", default=None,
+                   help="processes of one sweep on one host share the groups as a queue "
+                   "instead of --shard's fixed split: each takes the next group (largest "
+                   "first, after the unseen ones with --unseen-first) that none has claimed, "
+                   "by creating a file in this folder; use a fresh folder per launch")
     return p.parse_args(argv)
 
 
@@ -263,6 +268,13 @@ def main(argv=None) -> None:
     if cfg.source != "fixtures" and not Path(a.assets).is_dir():
         _fail(f"--assets {a.assets}: no such folder; convert objects first "
               "(crayon-jax convert ../shared/partnet_mobility --out mjcf_assets)")
+    claim = None
+    if a.claim_dir:  # made now: a folder that cannot be made fails before any compute
+        try:
+            claim = harness.claim_files(a.claim_dir)
+        except OSError as e:
+            _fail(f"--claim-dir {a.claim_dir}: cannot make it ({e.strerror}); give a writable "
+                  "folder")
     model_kinds = {}  # spec -> model kind, for the model-backed specs
     for spec in specs:  # fail fast on names, before any compute
         try:
@@ -323,13 +335,16 @@ def main(argv=None) -> None:
         if missing:
             _fail(f"--only-ids: {sorted(missing)} not in trial set {ts_dir}")
         groups = [g for g in groups if g.object_id in only]
-    groups = [g for g in groups if g.index % n_shards == shard]
+    if claim is not None:  # a shared queue: every process sees every group
+        groups = harness.largest_first(groups)
+    else:
+        groups = [g for g in groups if g.index % n_shards == shard]
     if a.unseen_first:
         groups = harness.unseen_first(groups)
     stats = harness.run(groups, policies, levels=levels, presets=presets, out_dir=out,
                         assets_root=a.assets, backend=backend, batch_size=a.batch, seed=a.seed,
                         progress=not a.no_progress, policy_levels=policy_levels,
-                        gripper=a.gripper,
+                        gripper=a.gripper, claim=claim,
                         compile_workers=(a.compile_workers if a.compile_workers >= 0
                                          else 6 if backend == "mjx" else 0))
     # The tables cover every record of the sweep folder: calls that add policies or levels to

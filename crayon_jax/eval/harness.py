@@ -13,10 +13,12 @@ missing.
 from __future__ import annotations
 
 import dataclasses
+import os
 import re
 import threading
 import time
 import zlib
+from collections.abc import Callable
 from pathlib import Path
 
 import jax
@@ -360,11 +362,42 @@ def _needs_work(g: Group, policies, levels, out_dir, policy_levels=None) -> bool
                for lv in levels_of(spec, levels, policy_levels))
 
 
+def claim_files(folder: str | Path) -> Callable[[Group], bool]:
+    """Groups shared by the processes of one sweep through files: ``claim(group)`` is True for
+    the one process that first creates ``folder/group_<index>`` (``O_EXCL``: atomic on a local
+    file system), False for every other. Use a fresh folder per launch: a resumed sweep
+    skips finished groups by their records, and re-claims the rest.
+
+    Raises:
+      OSError: the folder cannot be made.
+    """
+    folder = Path(folder)
+    folder.mkdir(parents=True, exist_ok=True)
+
+    def claim(group: Group) -> bool:
+        try:
+            fd = os.open(folder / f"group_{group.index}", os.O_CREAT | os.O_EXCL | os.O_WRONLY)
+        except FileExistsError:
+            return False
+        os.write(fd, f"{os.getpid()}\n".encode())
+        os.close(fd)
+        return True
+
+    return claim
+
+
+def largest_first(groups: list[Group]) -> list[Group]:
+    """The groups by trial count, largest first (stable): processes that share a queue of
+    groups (``claim_files``) then end close together, the small groups filling the tail."""
+    return sorted(groups, key=lambda g: -g.n)
+
+
 def run(groups: list[Group], policies: dict[str, pol.Policy], *, levels: tuple[str, ...],
         presets: tuple[str, ...], out_dir: str | Path, assets_root=None, backend: str = "native",
         batch_size: int = 64, seed: int = 0, progress: bool = True,
         backend_name: str | None = None, compile_workers: int = 0,
-        policy_levels: dict | None = None, gripper: str = "finger") -> SweepStats:
+        policy_levels: dict | None = None, gripper: str = "finger",
+        claim: Callable[[Group], bool] | None = None) -> SweepStats:
     """Evaluates policies on every group (resumable; see module doc).
 
     Args:
@@ -376,6 +409,10 @@ def run(groups: list[Group], policies: dict[str, pol.Policy], *, levels: tuple[s
         rollouts ahead of the group loop (0: in the loop, one group at a time);
       policy_levels: spec -> levels for policies that run at fewer levels than ``levels``;
       gripper: ``finger`` | ``suction`` (one per sweep folder: the CLI keeps them apart).
+      claim: None (every group with work is this call's), or ``group -> bool`` (e.g.
+        ``claim_files``): the groups are a queue shared with other processes, and this call
+        evaluates only those it claims, in order, each claimed once when it is next (or is
+        queued for a compile-ahead build: then at most ``compile_workers`` ahead).
     """
     import concurrent.futures
 
@@ -394,15 +431,33 @@ def run(groups: list[Group], policies: dict[str, pol.Policy], *, levels: tuple[s
     bar = tqdm(total=len(work), desc=f"eval ({backend})", unit="scene", disable=not progress)
     pool = (concurrent.futures.ThreadPoolExecutor(compile_workers) if compile_workers
             else None)
+    claimed: dict[int, bool] = {}
+
+    def mine(g: Group) -> bool:  # claimed once, by this call or another process
+        if g.index not in claimed:
+            claimed[g.index] = claim is None or claim(g)
+        return claimed[g.index]
+
+    window = compile_workers if claim is not None else 2 * compile_workers
     try:
         ahead = {}
         build = lambda g: build_programs(g, presets, backend, batch_size, assets_root, gripper)
         for i, g in enumerate(work):
             wait_before = wait_s
             if pool is not None:
-                for h in work[i:i + 2 * compile_workers]:  # keep a window of builds queued
+                queued = 0
+                for h in work[i:]:  # keep a window of builds queued (of this call's groups)
+                    if queued >= window:
+                        break
                     if h.index not in ahead:
+                        if not mine(h):
+                            continue
                         ahead[h.index] = pool.submit(build, h)
+                    queued += 1
+            if not mine(g):
+                bar.update(1)
+                continue
+            if pool is not None:
                 tw = time.perf_counter()
                 programs = ahead.pop(g.index).result()
                 wait_s += time.perf_counter() - tw

@@ -3,6 +3,7 @@
 import dataclasses
 import subprocess
 import sys
+import types
 from pathlib import Path
 
 import jax
@@ -515,3 +516,43 @@ def test_read_ahead_rows_start_first_and_answer_the_same(swept, tmp_path):
             assert set(a.files) == set(b.files)
             for f in a.files:
                 np.testing.assert_array_equal(a[f], b[f], err_msg=f"{spec} {f}")
+
+
+def test_claim_files_give_each_group_to_one_process(tmp_path):
+    """Two claimers of one folder: each group goes to the first that asks, once; a fresh
+    folder (a new launch) hands the groups out again."""
+    groups = [types.SimpleNamespace(index=i) for i in range(4)]
+    a, b = harness.claim_files(tmp_path / "run1"), harness.claim_files(tmp_path / "run1")
+    got = [(a(g), b(g)) if g.index % 2 == 0 else (b(g), a(g)) for g in groups]
+    assert got == [(True, False)] * 4
+    assert not any(a(g) or b(g) for g in groups)  # all taken
+    assert harness.claim_files(tmp_path / "run2")(groups[0])
+
+
+def test_shared_queue_runs_each_group_once_and_resumes(swept, tmp_path):
+    """``run`` with a claim: groups another process claimed are left to it, the rest are
+    evaluated (largest first), with the sweep's own records; a second launch (fresh claim
+    folder) on the same output finishes the others, nothing run twice."""
+    groups, pols, out = swept
+    order = harness.largest_first(groups)
+    assert [g.n for g in order] == sorted((g.n for g in groups), reverse=True)
+    other = harness.claim_files(tmp_path / "claims1")
+    assert other(order[0])  # "another process" holds the largest group
+    first = harness.run(order, pols, levels=("d",), presets=("strict_clear",),
+                        out_dir=tmp_path / "o", progress=False,
+                        claim=harness.claim_files(tmp_path / "claims1"))
+    assert first.groups_run == len([g for g in groups if g.n]) - 1
+    lines = [ln for ln in harness.read_timings(tmp_path / "o") if ln["event"] == "group"]
+    assert [ln["group"] for ln in lines] == [g.index for g in order[1:] if g.n]
+    assert not harness.record_path(tmp_path / "o", "oracle", "-", order[0].index).exists()
+    second = harness.run(order, pols, levels=("d",), presets=("strict_clear",),
+                         out_dir=tmp_path / "o", progress=False, compile_workers=1,
+                         claim=harness.claim_files(tmp_path / "claims2"))
+    assert second.groups_run == 1  # only the group the first launch never got
+    for spec in POLICIES:
+        lv, = harness.levels_of(spec, ("d",))
+        for g in groups:
+            with np.load(harness.record_path(out, spec, lv, g.index)) as x, np.load(
+                    harness.record_path(tmp_path / "o", spec, lv, g.index)) as y:
+                for f in x.files:
+                    np.testing.assert_array_equal(x[f], y[f], err_msg=f"{spec} {g.index} {f}")
