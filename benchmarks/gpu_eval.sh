@@ -29,6 +29,7 @@
 # COMPILE_WORKERS each one's compile threads (3), POLICY_BATCH the VLA rows per call (64),
 # EXTRACT_WORKERS each one's processes reading the drawn prompts for geometric (sweep 3, else 2),
 # READ_AHEAD=0 has them read a group's images only when geometric's row comes (timing A/B),
+# PIPELINE=0 has each shard finish a group before beginning the next (timing A/B),
 # QUEUE=1 has sweep's shards share the groups as one queue (--claim-dir), largest first,
 # instead of each taking index % SHARDS,
 # STAGGER=1 starts sweep's shards 1.. after shard 0's first group (they load its programs),
@@ -181,7 +182,7 @@ case "$STEP" in
         --policy "$SWEEP_POLICIES" \
         --level "${LEVELS:-a,b,c,d}" --preset strict_clear --backend "${SWEEP_BACKEND:-mjx}" --batch ${BATCH:-512} \
         --policy-batch ${POLICY_BATCH:-64} --extract-workers ${EXTRACT_WORKERS:-3} \
-        $([ "${READ_AHEAD:-1}" = 0 ] && echo --no-read-ahead) \
+        $([ "${READ_AHEAD:-1}" = 0 ] && echo --no-read-ahead) $([ "${PIPELINE:-1}" = 0 ] && echo --no-pipeline) \
         $([ "${QUEUE:-0}" = 1 ] && echo --claim-dir "$SDIR/claims/$launch") \
         --unseen-first --shard "$i/$SHARDS" --no-media \
         --auto-scorer .stage/auto_scorer.npz --decoder ${DECODER:-stepwise} ${SWEEP_SET:-} \

@@ -177,6 +177,10 @@ def parse_args(argv=None) -> argparse.Namespace:
     p.add_argument("--extract-workers", type=int, default=0,
                    help="processes geometric reads the drawn prompts in (0: the sweep's own; "
                    "the same answers either way)")
+    p.add_argument("--no-pipeline", action="store_true",
+                   help="finish each scene group (its read-ahead rows, rollouts and records) "
+                   "before beginning the next, instead of beginning the next one first (the "
+                   "same records; for timing)")
     p.add_argument("--no-read-ahead", action="store_true",
                    help="with --extract-workers: read a group's images when geometric's row "
                    "comes, not while the other rows are answered (the same answers; for timing)")
@@ -344,7 +348,7 @@ def main(argv=None) -> None:
     stats = harness.run(groups, policies, levels=levels, presets=presets, out_dir=out,
                         assets_root=a.assets, backend=backend, batch_size=a.batch, seed=a.seed,
                         progress=not a.no_progress, policy_levels=policy_levels,
-                        gripper=a.gripper, claim=claim,
+                        gripper=a.gripper, claim=claim, pipeline=not a.no_pipeline,
                         compile_workers=(a.compile_workers if a.compile_workers >= 0
                                          else 6 if backend == "mjx" else 0))
     # The tables cover every record of the sweep folder: calls that add policies or levels to

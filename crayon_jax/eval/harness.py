@@ -211,6 +211,23 @@ def evaluate_group(group: Group, policies: dict[str, pol.Policy], levels: tuple[
                    policy_levels: dict | None = None, gripper: str = "finger") -> dict:
     """Evaluates every (policy, level) of one group that has no record yet; writes records.
 
+    ``begin_group`` then its returned ``finish``; the arguments and the result are theirs.
+    """
+    return begin_group(group, policies, levels, presets, out_dir, assets_root, backend,
+                       batch_size, seed, backend_name, programs, policy_levels, gripper)()
+
+
+def begin_group(group: Group, policies: dict[str, pol.Policy], levels: tuple[str, ...],
+                presets: tuple[str, ...], out_dir: Path, assets_root=None,
+                backend: str = "native", batch_size: int = 64, seed: int = 0,
+                backend_name: str | None = None, programs: Programs | None = None,
+                policy_levels: dict | None = None, gripper: str = "finger"
+                ) -> Callable[[], dict]:
+    """The first half of ``evaluate_group``: renders the group, starts the rows that read
+    elsewhere (``read_ahead``: geometric's pool) and answers the others. The returned
+    ``finish()`` answers the read-ahead rows, runs the rollouts, writes the records and
+    returns the timings, so a caller may begin the next group in between (``run``).
+
     Args:
       group: the stored scene group; policies: spec -> Policy; levels: prompt levels;
       presets: scoring presets (each a rollout); out_dir: sweep folder; assets_root: converted
@@ -221,10 +238,10 @@ def evaluate_group(group: Group, policies: dict[str, pol.Policy], levels: tuple[
         trial set's finger poses).
 
     Returns:
-      timings and counts: ``{"rendered": bool, "runs": k, "render_s", "policy_s", "sim_s",
-      "compile_s", "policy_by_row"}`` (compile_s: building the scene and programs, in
-      whichever thread; policy_by_row: ``"spec@level"`` -> seconds, drawing the view
-      included).
+      ``finish``, whose call returns the timings and counts: ``{"rendered": bool, "runs": k,
+      "render_s", "policy_s", "sim_s", "compile_s", "policy_by_row"}`` (compile_s: building
+      the scene and programs, in whichever thread; policy_s and policy_by_row: this group's
+      rows only, ``"spec@level"`` -> seconds, drawing the view included).
     """
     todo = []
     for spec in policies:
@@ -237,7 +254,7 @@ def evaluate_group(group: Group, policies: dict[str, pol.Policy], levels: tuple[
         for spec, lv in todo:  # an empty group still gets (empty) records
             _write_records(out_dir, spec, lv, group, None, None, presets, backend_name or backend,
                            gripper=gripper)
-        return info
+        return lambda: info
     if programs is None:
         programs = build_programs(group, presets, backend, batch_size, assets_root, gripper)
     info["compile_s"] = programs.compile_s
@@ -254,38 +271,51 @@ def evaluate_group(group: Group, policies: dict[str, pol.Policy], levels: tuple[
                 views[lv] = make_view(group, renders, lv)
             ahead[spec, lv] = start(views[lv])
             by_row[f"{spec}@{lv}"] = time.perf_counter() - ta
-    # ... and are answered after the others (the answers do not depend on the order: each
-    # row's key is its own, policy_key)
-    for spec, lv in sorted(todo, key=lambda r: ahead.get(r) is not None):
-        ta = time.perf_counter()
-        if lv not in views:
-            views[lv] = make_view(group, renders, lv)
-        key = policy_key(seed, group.index, spec, lv)
-        answered[spec, lv] = (policies[spec](views[lv], key) if ahead.get((spec, lv)) is None
-                              else policies[spec](views[lv], key, ahead[spec, lv]))
-        by_row[f"{spec}@{lv}"] = by_row.get(f"{spec}@{lv}", 0.0) + time.perf_counter() - ta
-    answers = [answered[r] for r in todo]
-    info["policy_s"] = time.perf_counter() - t1
+    # ... and are answered after the others, in finish (the answers do not depend on the
+    # order: each row's key is its own, policy_key)
+
+    def answer(rows):
+        t_rows = time.perf_counter()
+        for spec, lv in rows:
+            ta = time.perf_counter()
+            if lv not in views:
+                views[lv] = make_view(group, renders, lv)
+            key = policy_key(seed, group.index, spec, lv)
+            answered[spec, lv] = (policies[spec](views[lv], key) if ahead.get((spec, lv)) is None
+                                  else policies[spec](views[lv], key, ahead[spec, lv]))
+            by_row[f"{spec}@{lv}"] = by_row.get(f"{spec}@{lv}", 0.0) + time.perf_counter() - ta
+        info["policy_s"] += time.perf_counter() - t_rows
+
+    info["policy_s"] = time.perf_counter() - t1  # starting the read-ahead rows
+    answer([r for r in todo if ahead.get(r) is None])
     info["policy_by_row"] = by_row
-    t = group.trials
-    k = len(todo)
-    rep = lambda x: np.concatenate([np.asarray(x)] * k)
-    poses = [safe_pose(a) for a in answers]
-    trials = Trial(object_qpos=rep(t.object_qpos),
-                   pose=jax.tree_util.tree_map(lambda *xs: np.concatenate(xs), *poses),
-                   task_sign=rep(t.task_sign),
-                   camera=Camera(K=rep(t.camera.K), world_from_cam=rep(t.camera.world_from_cam)),
-                   valid=np.ones(k * group.n, bool))
-    t2 = time.perf_counter()
-    outs = run_rollouts(programs, trials, batch_size)
-    info["sim_s"] = time.perf_counter() - t2
-    n = group.n
-    for j, (spec, lv) in enumerate(todo):
-        sl = slice(j * n, (j + 1) * n)
-        part = {p: jax.tree_util.tree_map(lambda x, sl=sl: x[sl], o) for p, o in outs.items()}
-        _write_records(out_dir, spec, lv, group, answers[j], part, presets,
-                       backend_name or backend, views.get(lv), gripper)
-    return info
+
+    def finish() -> dict:
+        answer([r for r in todo if ahead.get(r) is not None])
+        answers = [answered[r] for r in todo]
+        t = group.trials
+        k = len(todo)
+        rep = lambda x: np.concatenate([np.asarray(x)] * k)
+        poses = [safe_pose(a) for a in answers]
+        trials = Trial(object_qpos=rep(t.object_qpos),
+                       pose=jax.tree_util.tree_map(lambda *xs: np.concatenate(xs), *poses),
+                       task_sign=rep(t.task_sign),
+                       camera=Camera(K=rep(t.camera.K),
+                                     world_from_cam=rep(t.camera.world_from_cam)),
+                       valid=np.ones(k * group.n, bool))
+        t2 = time.perf_counter()
+        outs = run_rollouts(programs, trials, batch_size)
+        info["sim_s"] = time.perf_counter() - t2
+        n = group.n
+        for j, (spec, lv) in enumerate(todo):
+            sl = slice(j * n, (j + 1) * n)
+            part = {p: jax.tree_util.tree_map(lambda x, sl=sl: x[sl], o)
+                    for p, o in outs.items()}
+            _write_records(out_dir, spec, lv, group, answers[j], part, presets,
+                           backend_name or backend, views.get(lv), gripper)
+        return info
+
+    return finish
 
 
 def _write_records(out_dir, spec, lv, group: Group, ans, outs, presets, backend, view=None,
@@ -397,7 +427,7 @@ def run(groups: list[Group], policies: dict[str, pol.Policy], *, levels: tuple[s
         batch_size: int = 64, seed: int = 0, progress: bool = True,
         backend_name: str | None = None, compile_workers: int = 0,
         policy_levels: dict | None = None, gripper: str = "finger",
-        claim: Callable[[Group], bool] | None = None) -> SweepStats:
+        claim: Callable[[Group], bool] | None = None, pipeline: bool = True) -> SweepStats:
     """Evaluates policies on every group (resumable; see module doc).
 
     Args:
@@ -413,6 +443,10 @@ def run(groups: list[Group], policies: dict[str, pol.Policy], *, levels: tuple[s
         ``claim_files``): the groups are a queue shared with other processes, and this call
         evaluates only those it claims, in order, each claimed once when it is next (or is
         queued for a compile-ahead build: then at most ``compile_workers`` ahead).
+      pipeline: begin each group (``begin_group``) before finishing the one before, so that
+        rows reading elsewhere (geometric's pool) read while this process renders and answers
+        the next group; the records are the same (a group that fails or is interrupted while
+        beginning first lets the one before finish).
     """
     import concurrent.futures
 
@@ -439,6 +473,22 @@ def run(groups: list[Group], policies: dict[str, pol.Policy], *, levels: tuple[s
         return claimed[g.index]
 
     window = compile_workers if claim is not None else 2 * compile_workers
+
+    def done(g: Group, finish: Callable[[], dict], waited: float) -> None:
+        nonlocal run_groups, trials
+        info = finish()
+        run_groups += 1
+        trials += info["runs"] * g.n * len(presets)
+        for k in tot:
+            tot[k] += info[k]
+        log_timing(out_dir, dict(
+            event="group", group=g.index, object_id=g.object_id, split=g.split, n=g.n,
+            runs=info["runs"], outcomes=info["runs"] * g.n * len(presets), wait_s=waited,
+            **{k: info[k] for k in tot}, policy_by_row=info["policy_by_row"]))
+        bar.update(1)
+        bar.set_postfix(trials=trials)
+
+    pending = None  # (group, finish, programs wait) begun and not finished
     try:
         ahead = {}
         build = lambda g: build_programs(g, presets, backend, batch_size, assets_root, gripper)
@@ -463,20 +513,22 @@ def run(groups: list[Group], policies: dict[str, pol.Policy], *, levels: tuple[s
                 wait_s += time.perf_counter() - tw
             else:
                 programs = None
-            info = evaluate_group(g, policies, levels, presets, out_dir, assets_root, backend,
-                                  batch_size, seed, backend_name, programs, policy_levels,
-                                  gripper)
-            run_groups += 1
-            trials += info["runs"] * g.n * len(presets)
-            for k in tot:
-                tot[k] += info[k]
-            log_timing(out_dir, dict(
-                event="group", group=g.index, object_id=g.object_id, split=g.split, n=g.n,
-                runs=info["runs"], outcomes=info["runs"] * g.n * len(presets),
-                wait_s=wait_s - wait_before, **{k: info[k] for k in tot},
-                policy_by_row=info["policy_by_row"]))
-            bar.update(1)
-            bar.set_postfix(trials=trials)
+            try:
+                begun = (g, begin_group(g, policies, levels, presets, out_dir, assets_root,
+                                        backend, batch_size, seed, backend_name, programs,
+                                        policy_levels, gripper), wait_s - wait_before)
+            except BaseException:  # (a kill too) the group begun before is answered: keep it
+                if pending is not None:
+                    done(*pending)
+                raise
+            if pending is not None:
+                done(*pending)
+            pending = begun
+            if not pipeline:
+                done(*pending)
+                pending = None
+        if pending is not None:
+            done(*pending)
     finally:
         if pool is not None:
             pool.shutdown(wait=False, cancel_futures=True)

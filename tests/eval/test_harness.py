@@ -556,3 +556,45 @@ def test_shared_queue_runs_each_group_once_and_resumes(swept, tmp_path):
                     harness.record_path(tmp_path / "o", spec, lv, g.index)) as y:
                 for f in x.files:
                     np.testing.assert_array_equal(x[f], y[f], err_msg=f"{spec} {g.index} {f}")
+
+
+def test_pipeline_begins_the_next_group_first_with_the_same_records(swept, tmp_path):
+    """``run`` (pipeline on, as ``swept`` ran) begins group k + 1 before finishing group k:
+    its read-ahead rows read while the next group is answered. With the pipeline off the
+    records are the same, every group logged once."""
+    groups, pols, out = swept
+    two = sorted(groups, key=lambda g: -g.n)[:2]
+    events = []
+
+    class Spy:
+        inner = pol.Geometric(2)
+
+        def read_ahead(self, view):
+            events.append(("read_ahead", view.group))
+            return self.inner.read_ahead(view)
+
+        def __call__(self, view, key, ahead=None):
+            events.append(("geometric", view.group))
+            return self.inner(view, key, ahead)
+
+    harness.run(two, {"geometric": Spy()}, levels=("d",), presets=("strict_clear",),
+                out_dir=tmp_path / "p", progress=False)
+    a, b = (g.index for g in two)
+    assert events == [("read_ahead", a), ("read_ahead", b), ("geometric", a), ("geometric", b)]
+    serial = harness.run(groups, pols, levels=("d",), presets=("strict_clear",),
+                         out_dir=tmp_path / "s", progress=False, pipeline=False)
+    assert serial.groups_run == len([g for g in groups if g.n])
+    logged = [ln["group"] for ln in harness.read_timings(tmp_path / "s") if ln["event"] == "group"]
+    assert sorted(logged) == sorted(g.index for g in groups if g.n)
+    for spec in POLICIES:
+        lv, = harness.levels_of(spec, ("d",))
+        for g in groups:
+            with np.load(harness.record_path(out, spec, lv, g.index)) as x, np.load(
+                    harness.record_path(tmp_path / "s", spec, lv, g.index)) as y:
+                for f in x.files:
+                    np.testing.assert_array_equal(x[f], y[f], err_msg=f"{spec} {g.index} {f}")
+    for g in two:  # the pipelined spy's geometric records equal the sweep's
+        with np.load(harness.record_path(out, "geometric", "d", g.index)) as x, np.load(
+                harness.record_path(tmp_path / "p", "geometric", "d", g.index)) as y:
+            for f in x.files:
+                np.testing.assert_array_equal(x[f], y[f], err_msg=f"{g.index} {f}")
