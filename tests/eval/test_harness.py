@@ -483,6 +483,18 @@ def test_geometric_in_worker_processes_answers_the_same(swept):
         np.testing.assert_array_equal(getattr(pooled.pose, f), getattr(here.pose, f))
 
 
+def _assert_same_records(out_a, out_b, specs, groups):
+    """Every level-(d) sweep record of ``specs`` x ``groups`` equal, field by field."""
+    for spec in specs:
+        lv, = harness.levels_of(spec, ("d",))
+        for g in groups:
+            with np.load(harness.record_path(out_a, spec, lv, g.index)) as x, np.load(
+                    harness.record_path(out_b, spec, lv, g.index)) as y:
+                assert set(x.files) == set(y.files)
+                for f in x.files:
+                    np.testing.assert_array_equal(x[f], y[f], err_msg=f"{spec} {g.index} {f}")
+
+
 def test_read_ahead_rows_start_first_and_answer_the_same(swept, tmp_path):
     """A policy with ``read_ahead`` (``Geometric`` in 2 processes) is started before the
     group's other rows and answered after them; its records, and the others', equal the
@@ -509,13 +521,7 @@ def test_read_ahead_rows_start_first_and_answer_the_same(swept, tmp_path):
     harness.evaluate_group(g, {"geometric": Spy(), "oracle": oracle}, ("d",), ("strict_clear",),
                            tmp_path)
     assert events == ["read_ahead", "oracle", "geometric"]
-    for spec in ("geometric", "oracle"):
-        lv, = harness.levels_of(spec, ("d",))
-        with np.load(harness.record_path(out, spec, lv, g.index)) as a, np.load(
-                harness.record_path(tmp_path, spec, lv, g.index)) as b:
-            assert set(a.files) == set(b.files)
-            for f in a.files:
-                np.testing.assert_array_equal(a[f], b[f], err_msg=f"{spec} {f}")
+    _assert_same_records(out, tmp_path, ("geometric", "oracle"), [g])
 
 
 def test_claim_files_give_each_group_to_one_process(tmp_path):
@@ -549,13 +555,7 @@ def test_shared_queue_runs_each_group_once_and_resumes(swept, tmp_path):
                          out_dir=tmp_path / "o", progress=False, compile_workers=1,
                          claim=harness.claim_files(tmp_path / "claims2"))
     assert second.groups_run == 1  # only the group the first launch never got
-    for spec in POLICIES:
-        lv, = harness.levels_of(spec, ("d",))
-        for g in groups:
-            with np.load(harness.record_path(out, spec, lv, g.index)) as x, np.load(
-                    harness.record_path(tmp_path / "o", spec, lv, g.index)) as y:
-                for f in x.files:
-                    np.testing.assert_array_equal(x[f], y[f], err_msg=f"{spec} {g.index} {f}")
+    _assert_same_records(out, tmp_path / "o", POLICIES, groups)
 
 
 def test_pipeline_begins_the_next_group_first_with_the_same_records(swept, tmp_path):
@@ -586,15 +586,5 @@ def test_pipeline_begins_the_next_group_first_with_the_same_records(swept, tmp_p
     assert serial.groups_run == len([g for g in groups if g.n])
     logged = [ln["group"] for ln in harness.read_timings(tmp_path / "s") if ln["event"] == "group"]
     assert sorted(logged) == sorted(g.index for g in groups if g.n)
-    for spec in POLICIES:
-        lv, = harness.levels_of(spec, ("d",))
-        for g in groups:
-            with np.load(harness.record_path(out, spec, lv, g.index)) as x, np.load(
-                    harness.record_path(tmp_path / "s", spec, lv, g.index)) as y:
-                for f in x.files:
-                    np.testing.assert_array_equal(x[f], y[f], err_msg=f"{spec} {g.index} {f}")
-    for g in two:  # the pipelined spy's geometric records equal the sweep's
-        with np.load(harness.record_path(out, "geometric", "d", g.index)) as x, np.load(
-                harness.record_path(tmp_path / "p", "geometric", "d", g.index)) as y:
-            for f in x.files:
-                np.testing.assert_array_equal(x[f], y[f], err_msg=f"{g.index} {f}")
+    _assert_same_records(out, tmp_path / "s", POLICIES, groups)
+    _assert_same_records(out, tmp_path / "p", ("geometric",), two)  # the pipelined spy's
