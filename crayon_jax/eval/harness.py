@@ -262,14 +262,20 @@ def begin_group(group: Group, policies: dict[str, pol.Policy], levels: tuple[str
     renders = render_group(programs.scene, group)
     info.update(rendered=True, render_s=time.perf_counter() - t0)
     views, ahead, by_row, answered = {}, {}, {}, {}
+
+    def view(lv: str) -> pol.EvalView:  # drawn once per level, by the first row that needs it
+        if lv not in views:
+            views[lv] = make_view(group, renders, lv)
+        return views[lv]
+
     t1 = time.perf_counter()
     for spec, lv in todo:  # rows that read elsewhere (geometric's pool) start now ...
         start = getattr(policies[spec], "read_ahead", None)
         if start is not None:
             ta = time.perf_counter()
-            if lv not in views:
-                views[lv] = make_view(group, renders, lv)
-            ahead[spec, lv] = start(views[lv])
+            handle = start(view(lv))
+            if handle is not None:
+                ahead[spec, lv] = handle
             by_row[f"{spec}@{lv}"] = time.perf_counter() - ta
     # ... and are answered after the others, in finish (the answers do not depend on the
     # order: each row's key is its own, policy_key)
@@ -278,20 +284,18 @@ def begin_group(group: Group, policies: dict[str, pol.Policy], levels: tuple[str
         t_rows = time.perf_counter()
         for spec, lv in rows:
             ta = time.perf_counter()
-            if lv not in views:
-                views[lv] = make_view(group, renders, lv)
             key = policy_key(seed, group.index, spec, lv)
-            answered[spec, lv] = (policies[spec](views[lv], key) if ahead.get((spec, lv)) is None
-                                  else policies[spec](views[lv], key, ahead[spec, lv]))
+            answered[spec, lv] = (policies[spec](view(lv), key, ahead[spec, lv])
+                                  if (spec, lv) in ahead else policies[spec](view(lv), key))
             by_row[f"{spec}@{lv}"] = by_row.get(f"{spec}@{lv}", 0.0) + time.perf_counter() - ta
         info["policy_s"] += time.perf_counter() - t_rows
 
     info["policy_s"] = time.perf_counter() - t1  # starting the read-ahead rows
-    answer([r for r in todo if ahead.get(r) is None])
+    answer([r for r in todo if r not in ahead])
     info["policy_by_row"] = by_row
 
     def finish() -> dict:
-        answer([r for r in todo if ahead.get(r) is not None])
+        answer([r for r in todo if r in ahead])
         answers = [answered[r] for r in todo]
         t = group.trials
         k = len(todo)
