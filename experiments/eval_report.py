@@ -61,6 +61,14 @@ def main(argv=None) -> dict:
               f"{timing['warm_trials_per_s'] or 0:.1f} trials/s; render {timing['render_s']:.0f}, "
               f"policy {timing['policy_s']:.0f}, sim {timing['sim_s']:.0f}, waiting for "
               f"compiles {timing['wait_s']:.0f} s summed over groups)")
+        if timing["cpu_self_s"] or timing["cpu_children_s"]:
+            cpu = timing["cpu_self_s"] + timing["cpu_children_s"]
+            print(f"CPU, start line to last line: {cpu:.0f} core-s = "
+                  f"{1e3 * cpu / max(timing['outcomes'], 1):.1f} core-ms an outcome (the "
+                  f"processes' own {timing['cpu_self_s']:.0f}, of which render "
+                  f"{timing['cpu_render_s']:.0f}, policy {timing['cpu_policy_s']:.0f}, sim "
+                  f"{timing['cpu_sim_s']:.0f}; their child processes, e.g. geometric's "
+                  f"readers, {timing['cpu_children_s']:.0f})")
     print(f"\n{head}\nwrote {out}/table_*_report.md and report.json")
     return info
 

@@ -239,9 +239,11 @@ def begin_group(group: Group, policies: dict[str, pol.Policy], levels: tuple[str
 
     Returns:
       ``finish``, whose call returns the timings and counts: ``{"rendered": bool, "runs": k,
-      "render_s", "policy_s", "sim_s", "compile_s", "policy_by_row"}`` (compile_s: building
-      the scene and programs, in whichever thread; policy_s and policy_by_row: this group's
-      rows only, ``"spec@level"`` -> seconds, drawing the view included).
+      "render_s", "policy_s", "sim_s", "compile_s", "policy_by_row", "cpu_render_s",
+      "cpu_policy_s", "cpu_sim_s"}`` (compile_s: building the scene and programs, in
+      whichever thread; policy_s and policy_by_row: this group's rows only, ``"spec@level"``
+      -> seconds, drawing the view included; ``cpu_*``: this process's CPU seconds, all its
+      threads, over the render, policy and sim stages).
     """
     todo = []
     for spec in policies:
@@ -249,7 +251,8 @@ def begin_group(group: Group, policies: dict[str, pol.Policy], levels: tuple[str
             if not record_path(out_dir, spec, lv, group.index).is_file():
                 todo.append((spec, lv))
     info = dict(rendered=False, runs=len(todo), render_s=0.0, policy_s=0.0, sim_s=0.0,
-                compile_s=0.0, policy_by_row={})
+                compile_s=0.0, policy_by_row={}, cpu_render_s=0.0, cpu_policy_s=0.0,
+                cpu_sim_s=0.0)
     if not todo or group.n == 0:
         for spec, lv in todo:  # an empty group still gets (empty) records
             _write_records(out_dir, spec, lv, group, None, None, presets, backend_name or backend,
@@ -258,9 +261,10 @@ def begin_group(group: Group, policies: dict[str, pol.Policy], levels: tuple[str
     if programs is None:
         programs = build_programs(group, presets, backend, batch_size, assets_root, gripper)
     info["compile_s"] = programs.compile_s
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     renders = render_group(programs.scene, group)
-    info.update(rendered=True, render_s=time.perf_counter() - t0)
+    info.update(rendered=True, render_s=time.perf_counter() - t0,
+                cpu_render_s=time.process_time() - c0)
     views, ahead, by_row, answered = {}, {}, {}, {}
 
     def view(lv: str) -> pol.EvalView:  # drawn once per level, by the first row that needs it
@@ -268,7 +272,7 @@ def begin_group(group: Group, policies: dict[str, pol.Policy], levels: tuple[str
             views[lv] = make_view(group, renders, lv)
         return views[lv]
 
-    t1 = time.perf_counter()
+    t1, c1 = time.perf_counter(), time.process_time()
     for spec, lv in todo:  # rows that read elsewhere (geometric's pool) start now ...
         start = getattr(policies[spec], "read_ahead", None)
         if start is not None:
@@ -281,7 +285,7 @@ def begin_group(group: Group, policies: dict[str, pol.Policy], levels: tuple[str
     # order: each row's key is its own, policy_key)
 
     def answer(rows):
-        t_rows = time.perf_counter()
+        t_rows, c_rows = time.perf_counter(), time.process_time()
         for spec, lv in rows:
             ta = time.perf_counter()
             key = policy_key(seed, group.index, spec, lv)
@@ -289,8 +293,10 @@ def begin_group(group: Group, policies: dict[str, pol.Policy], levels: tuple[str
                                   if (spec, lv) in ahead else policies[spec](view(lv), key))
             by_row[f"{spec}@{lv}"] = by_row.get(f"{spec}@{lv}", 0.0) + time.perf_counter() - ta
         info["policy_s"] += time.perf_counter() - t_rows
+        info["cpu_policy_s"] += time.process_time() - c_rows
 
     info["policy_s"] = time.perf_counter() - t1  # starting the read-ahead rows
+    info["cpu_policy_s"] = time.process_time() - c1
     answer([r for r in todo if r not in ahead])
     info["policy_by_row"] = by_row
 
@@ -307,9 +313,9 @@ def begin_group(group: Group, policies: dict[str, pol.Policy], levels: tuple[str
                        camera=Camera(K=rep(t.camera.K),
                                      world_from_cam=rep(t.camera.world_from_cam)),
                        valid=np.ones(k * group.n, bool))
-        t2 = time.perf_counter()
+        t2, c2 = time.perf_counter(), time.process_time()
         outs = run_rollouts(programs, trials, batch_size)
-        info["sim_s"] = time.perf_counter() - t2
+        info.update(sim_s=time.perf_counter() - t2, cpu_sim_s=time.process_time() - c2)
         n = group.n
         for j, (spec, lv) in enumerate(todo):
             sl = slice(j * n, (j + 1) * n)
@@ -488,7 +494,8 @@ def run(groups: list[Group], policies: dict[str, pol.Policy], *, levels: tuple[s
         log_timing(out_dir, dict(
             event="group", group=g.index, object_id=g.object_id, split=g.split, n=g.n,
             runs=info["runs"], outcomes=info["runs"] * g.n * len(presets), wait_s=waited,
-            **{k: info[k] for k in tot}, policy_by_row=info["policy_by_row"]))
+            **{k: info[k] for k in tot}, policy_by_row=info["policy_by_row"],
+            **{k: info[k] for k in CPU_STAGES}))
         bar.update(1)
         bar.set_postfix(trials=trials)
 
@@ -542,22 +549,44 @@ def run(groups: list[Group], policies: dict[str, pol.Policy], *, levels: tuple[s
 
 
 TIMINGS = "timings.jsonl"  # per-group timing lines of a sweep folder (all calls, all shards)
+CPU_STAGES = ("cpu_render_s", "cpu_policy_s", "cpu_sim_s")  # a group line's stage CPU seconds
+
+
+def cpu_seconds() -> tuple[float, float]:
+    """(this process's CPU seconds, all threads, user + system; the same of its live child
+    processes, e.g. geometric's reader pool, read from ``/proc``: 0 where that is missing),
+    both counted from each process's start."""
+    import multiprocessing
+
+    t = os.times()
+    children = 0.0
+    tick = os.sysconf("SC_CLK_TCK") if hasattr(os, "sysconf") else 100
+    for c in multiprocessing.active_children():
+        try:
+            with open(f"/proc/{c.pid}/stat") as f:
+                fields = f.read().rsplit(")", 1)[1].split()
+            children += (int(fields[11]) + int(fields[12])) / tick  # utime, stime
+        except (OSError, IndexError, ValueError):
+            continue
+    return t.user + t.system, children
 
 
 def log_timing(out_dir: str | Path, line: dict) -> None:
-    """Appends one JSON line (plus ``t``: wall clock, ``pid``) to the sweep's ``timings.jsonl``.
+    """Appends one JSON line (plus ``t``: wall clock, ``pid``, ``cpu_self_s`` and
+    ``cpu_children_s``: ``cpu_seconds()`` so far) to the sweep's ``timings.jsonl``.
 
     ``event="start"`` marks a process's start (``crayon-jax eval`` writes it before loading its
     policies), ``event="group"`` one finished scene group (``run``). One short ``write`` in
     append mode per line, so shard processes sharing a folder do not interleave lines.
     """
     import json
-    import os
 
     path = Path(out_dir) / TIMINGS
     path.parent.mkdir(parents=True, exist_ok=True)
+    own, children = cpu_seconds()
     with open(path, "a") as f:
-        f.write(json.dumps({**line, "t": time.time(), "pid": os.getpid()}) + "\n")
+        f.write(json.dumps({**line, "t": time.time(), "pid": os.getpid(), "cpu_self_s": own,
+                            "cpu_children_s": children}) + "\n")
 
 
 def timing_summary(lines: list[dict]) -> dict:
@@ -578,19 +607,26 @@ def timing_summary(lines: list[dict]) -> dict:
     Returns:
       ``{"processes", "groups", "outcomes", "wall_s", "trials_per_s", "startup_s"`` (summed
       over processes)``, "warm_outcomes", "warm_wall_s", "warm_trials_per_s", "render_s",
-      "policy_s", "sim_s", "compile_s", "wait_s", "policy_by_row"}`` (seconds summed over
-      groups; compile_s in worker threads; a rate is None where its wall is 0).
+      "policy_s", "sim_s", "compile_s", "wait_s", "policy_by_row", "cpu_render_s",
+      "cpu_policy_s", "cpu_sim_s", "cpu_self_s", "cpu_children_s"}`` (seconds summed over
+      groups; compile_s in worker threads; a rate is None where its wall is 0; ``cpu_*_s``
+      CPU seconds: the stages' in the processes' own threads, summed over groups, and each
+      process's own and its live children's from its start line to its last line, summed;
+      0 for lines written without them).
     """
     spans: dict = {}  # (pid, start t) -> [start t, first group t or None, last t]
     current: dict = {}  # pid -> key of its latest start
+    cpu: dict = {}  # key -> [(self, children) at its start, the same at its last line]
     keys = ("render_s", "policy_s", "sim_s", "compile_s", "wait_s")
-    tot = dict.fromkeys(keys, 0.0)
+    tot = dict.fromkeys(keys + CPU_STAGES, 0.0)
+    at = lambda ln: (ln.get("cpu_self_s", 0.0), ln.get("cpu_children_s", 0.0))
     by_row: dict = {}
     groups = outcomes = warm_outcomes = 0
     for ln in sorted(lines, key=lambda x: x["t"]):
         if ln["event"] == "start":
             current[ln["pid"]] = (ln["pid"], ln["t"])
             spans[current[ln["pid"]]] = [ln["t"], None, ln["t"]]
+            cpu[current[ln["pid"]]] = [at(ln), at(ln)]
             continue
         if ln["event"] != "group":
             continue
@@ -598,7 +634,9 @@ def timing_summary(lines: list[dict]) -> dict:
         if key is None:  # no start line (a harness.run called from code): from this group
             key = current[ln["pid"]] = (ln["pid"], ln["t"])
             spans[key] = [ln["t"], ln["t"], ln["t"]]
+            cpu[key] = [at(ln), at(ln)]
         sp = spans[key]
+        cpu[key][1] = at(ln)
         if sp[1] is None:
             sp[1] = ln["t"]
         else:  # a group after the process's first: its start-up is behind it
@@ -608,6 +646,8 @@ def timing_summary(lines: list[dict]) -> dict:
         outcomes += ln["outcomes"]
         for k in keys:
             tot[k] += ln[k]
+        for k in CPU_STAGES:
+            tot[k] += ln.get(k, 0.0)
         for row, v in ln.get("policy_by_row", {}).items():
             by_row[row] = by_row.get(row, 0.0) + v
     def union(intervals):  # total length of the union of [a, b] intervals
@@ -625,6 +665,8 @@ def timing_summary(lines: list[dict]) -> dict:
                 startup_s=sum(f - a for a, f, _ in spans.values() if f is not None),
                 warm_outcomes=warm_outcomes, warm_wall_s=warm,
                 warm_trials_per_s=warm_outcomes / warm if warm > 0 else None,
+                cpu_self_s=sum(b[0] - a[0] for a, b in cpu.values()),
+                cpu_children_s=sum(b[1] - a[1] for a, b in cpu.values()),
                 **tot, policy_by_row=by_row)
 
 

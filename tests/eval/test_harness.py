@@ -1,8 +1,10 @@
 """Closed-loop eval harness on the fixture trial set (native backend, CPU)."""
 
 import dataclasses
+import os
 import subprocess
 import sys
+import time
 import types
 from pathlib import Path
 
@@ -86,19 +88,29 @@ def test_every_trial_gets_one_outcome_and_oracle_beats_random(swept):
     assert sum(x["outcomes"] for x in lines) == n_trials * len(POLICIES)
     assert all(set(x["policy_by_row"]) == {"oracle@-", "geometric@d", "random@-"}
                for x in lines)
+    # each line carries the process's CPU so far (never decreasing) and its stages' CPU
+    own = [x["cpu_self_s"] for x in lines if x["pid"] == lines[0]["pid"]]
+    assert own == sorted(own) and own[-1] > 0
+    assert all(x["cpu_sim_s"] > 0 and x["cpu_render_s"] > 0 for x in lines)
 
 
 def test_timing_summary_hand_worked():
     """Two shards at once, then one resumed call: the wall is the union of the processes'
     active intervals ([0, 30] and [100, 110]: 40 s), the idle gap between calls not counted."""
-    g = lambda pid, t, n: dict(event="group", pid=pid, t=t, outcomes=n, render_s=1.0,
-                               policy_s=2.0, sim_s=0.5, compile_s=3.0, wait_s=0.25,
-                               policy_by_row={"oracle@-": 0.5})
-    lines = [dict(event="start", pid=1, t=0.0), g(1, 10.0, 100), g(1, 20.0, 50),
-             dict(event="start", pid=2, t=5.0), g(2, 30.0, 30),
-             dict(event="start", pid=1, t=100.0), g(1, 110.0, 20), dict(event="other", t=1.0)]
+    g = lambda pid, t, n, **cpu: dict(event="group", pid=pid, t=t, outcomes=n, render_s=1.0,
+                                      policy_s=2.0, sim_s=0.5, compile_s=3.0, wait_s=0.25,
+                                      policy_by_row={"oracle@-": 0.5}, **cpu)
+    c = lambda own, kids: dict(cpu_self_s=own, cpu_children_s=kids)
+    lines = [dict(event="start", pid=1, t=0.0, **c(2.0, 0.0)),
+             g(1, 10.0, 100, **c(7.0, 4.0), cpu_sim_s=1.5), g(1, 20.0, 50, **c(9.0, 6.0)),
+             dict(event="start", pid=2, t=5.0, **c(1.0, 0.5)), g(2, 30.0, 30, **c(4.0, 3.5)),
+             dict(event="start", pid=1, t=100.0, **c(3.0, 0.0)), g(1, 110.0, 20, **c(3.5, 1.0)),
+             dict(event="other", t=1.0)]
     s = harness.timing_summary(lines)
     assert (s["processes"], s["groups"], s["outcomes"]) == (3, 4, 200)
+    # CPU from each process's start line to its last: (9 - 2) + (4 - 1) + (3.5 - 3) own,
+    # (6 - 0) + (3.5 - 0.5) + (1 - 0) children; stage CPU summed where a line has it
+    assert (s["cpu_self_s"], s["cpu_children_s"], s["cpu_sim_s"]) == (10.5, 10.0, 1.5)
     assert s["wall_s"] == 40.0 and s["trials_per_s"] == 5.0
     assert s["startup_s"] == 10.0 + 25.0 + 10.0
     assert (s["render_s"], s["wait_s"], s["policy_by_row"]) == (4.0, 1.0, {"oracle@-": 2.0})
@@ -588,3 +600,25 @@ def test_pipeline_begins_the_next_group_first_with_the_same_records(swept, tmp_p
     assert sorted(logged) == sorted(g.index for g in groups if g.n)
     _assert_same_records(out, tmp_path / "s", POLICIES, groups)
     _assert_same_records(out, tmp_path / "p", ("geometric",), two)  # the pipelined spy's
+
+
+def test_cpu_seconds_counts_a_busy_child_process():
+    """``cpu_seconds`` reads a live child's CPU from /proc (geometric's readers are such
+    children): a child summing a long range shows its CPU while this process sleeps."""
+    import multiprocessing
+
+    if not os.path.isdir("/proc/self"):
+        pytest.skip("no /proc")
+    own0, kids0 = harness.cpu_seconds()
+    child = multiprocessing.get_context("spawn").Process(target=sum, args=(range(10**9),))
+    child.start()
+    try:
+        deadline = time.time() + 60
+        while harness.cpu_seconds()[1] - kids0 < 0.3 and time.time() < deadline:
+            time.sleep(0.1)
+        own1, kids1 = harness.cpu_seconds()
+    finally:
+        child.terminate()
+        child.join()
+    assert kids1 - kids0 >= 0.3
+    assert own1 - own0 < kids1 - kids0  # the parent only slept and polled
