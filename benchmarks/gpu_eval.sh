@@ -200,7 +200,7 @@ case "$STEP" in
       | grep -E '^(Thread|Core)' | tr -s ' ' | paste -sd ';'))" | tee "$SDIR/logs/cpu_use.txt"
     # (each shard's log, in $TAG.tar.xz, keeps its progress lines; timings.jsonl has every group)
     python3 -m experiments.eval_report "$SDIR" --note "$(nvidia-smi --query-gpu=name \
-      --format=csv,noheader | head -1), $SHARDS shards" 2>&1 | tail -4 | tee "$OUT/report.log"
+      --format=csv,noheader | head -1), $SHARDS shards" 2>&1 | tail -6 | tee "$OUT/report.log"
     (cd "$SDIR" && tar cJf "$OUT/$TAG.tar.xz" --exclude='records' . && tar cJf "$OUT/${TAG}_records.tar.xz" records) ;;
   sweep_small)
     python3 -m experiments.eval --trialset "$TSET" --trialset-dir ".trialset_$TSET" \

@@ -197,6 +197,21 @@ def policy_key(seed: int, group_index: int, spec: str, level: str) -> jax.Array:
     return jax.random.fold_in(key, zlib.crc32(f"{spec}|{level}".encode()) & 0x7FFFFFFF)
 
 
+def first_repeats(pose: Pose, n: int) -> np.ndarray:
+    """For each row of ``pose [k n]`` (k rows of a group's n trials, row ``r`` is trial
+    ``r % n``), the first row with the same trial and a bit-identical pose (itself if none).
+
+    Returns:
+      ``[k n]`` int row indices, ``first[r] <= r``.
+    """
+    leaves = [np.ascontiguousarray(x).reshape(np.shape(x)[0], -1)
+              for x in jax.tree_util.tree_leaves(pose)]
+    rows = np.concatenate([x.view(np.uint8).reshape(len(x), -1) for x in leaves], 1)
+    seen: dict = {}
+    return np.array([seen.setdefault((r % n, rows[r].tobytes()), r) for r in range(len(rows))],
+                    np.int64)
+
+
 def safe_pose(ans: pol.Answer) -> Pose:
     """NaN answers become a finite dummy pose (the rollout parks non-finite poses anyway; the
     prediction-stage reason overrides the outcome)."""
@@ -240,10 +255,11 @@ def begin_group(group: Group, policies: dict[str, pol.Policy], levels: tuple[str
     Returns:
       ``finish``, whose call returns the timings and counts: ``{"rendered": bool, "runs": k,
       "render_s", "policy_s", "sim_s", "compile_s", "policy_by_row", "cpu_render_s",
-      "cpu_policy_s", "cpu_sim_s"}`` (compile_s: building the scene and programs, in
-      whichever thread; policy_s and policy_by_row: this group's rows only, ``"spec@level"``
-      -> seconds, drawing the view included; ``cpu_*``: this process's CPU seconds, all its
-      threads, over the render, policy and sim stages).
+      "cpu_policy_s", "cpu_sim_s", "rollouts"}`` (rollouts: trial rows simulated, a row
+      repeating an earlier row's trial and pose not again; compile_s: building the scene and
+      programs, in whichever thread; policy_s and policy_by_row: this group's rows only,
+      ``"spec@level"`` -> seconds, drawing the view included; ``cpu_*``: this process's CPU
+      seconds, all its threads, over the render, policy and sim stages).
     """
     todo = []
     for spec in policies:
@@ -252,7 +268,7 @@ def begin_group(group: Group, policies: dict[str, pol.Policy], levels: tuple[str
                 todo.append((spec, lv))
     info = dict(rendered=False, runs=len(todo), render_s=0.0, policy_s=0.0, sim_s=0.0,
                 compile_s=0.0, policy_by_row={}, cpu_render_s=0.0, cpu_policy_s=0.0,
-                cpu_sim_s=0.0)
+                cpu_sim_s=0.0, rollouts=0)
     if not todo or group.n == 0:
         for spec, lv in todo:  # an empty group still gets (empty) records
             _write_records(out_dir, spec, lv, group, None, None, presets, backend_name or backend,
@@ -313,9 +329,16 @@ def begin_group(group: Group, policies: dict[str, pol.Policy], levels: tuple[str
                        camera=Camera(K=rep(t.camera.K),
                                      world_from_cam=rep(t.camera.world_from_cam)),
                        valid=np.ones(k * group.n, bool))
+        # a row whose trial and pose repeat an earlier row's (e.g. best-of-N keeping the
+        # greedy answer) is not simulated again: rows are independent, so it gets that
+        # row's outcome, the one its own rollout would give
+        first = first_repeats(trials.pose, group.n)
+        trials = trials.replace(valid=first == np.arange(len(first)))
         t2, c2 = time.perf_counter(), time.process_time()
-        outs = run_rollouts(programs, trials, batch_size)
-        info.update(sim_s=time.perf_counter() - t2, cpu_sim_s=time.process_time() - c2)
+        outs = {p: jax.tree_util.tree_map(lambda x: np.asarray(x)[first], o)
+                for p, o in run_rollouts(programs, trials, batch_size).items()}
+        info.update(sim_s=time.perf_counter() - t2, cpu_sim_s=time.process_time() - c2,
+                    rollouts=int(trials.valid.sum()))
         n = group.n
         for j, (spec, lv) in enumerate(todo):
             sl = slice(j * n, (j + 1) * n)
@@ -495,7 +518,7 @@ def run(groups: list[Group], policies: dict[str, pol.Policy], *, levels: tuple[s
             event="group", group=g.index, object_id=g.object_id, split=g.split, n=g.n,
             runs=info["runs"], outcomes=info["runs"] * g.n * len(presets), wait_s=waited,
             **{k: info[k] for k in tot}, policy_by_row=info["policy_by_row"],
-            **{k: info[k] for k in CPU_STAGES}))
+            rollouts=info["rollouts"], **{k: info[k] for k in CPU_STAGES}))
         bar.update(1)
         bar.set_postfix(trials=trials)
 

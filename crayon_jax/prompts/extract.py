@@ -6,6 +6,7 @@ import dataclasses
 
 import cv2
 import jax.numpy as jnp
+import numba
 import numpy as np
 
 from crayon_jax import constants
@@ -180,22 +181,31 @@ def classify_pixels(rgb: np.ndarray, tol: int = 24, unknown_saturation: int = 15
       ``[H, W]`` int8: index into ``ELEMENTS`` (0 blue, 1 red, 2 green, 3 yellow),
       ``BACKGROUND`` (-1) or ``UNKNOWN`` (4).
     """
-    x = np.moveaxis(rgb, -1, 0).astype(np.int16)  # [3, H, W]: whole planes, no 3-long axes
-    best = np.zeros(x.shape[1:], np.int8)
-    least = None
-    for e, col in enumerate(_PALETTE):
-        dist = np.abs(x[0] - col[0])  # Chebyshev distance to the colour, [H, W]
-        for c in (1, 2):
-            np.maximum(dist, np.abs(x[c] - col[c]), out=dist)
-        if least is None:
-            least = dist
-        else:
-            best[dist < least] = e  # strictly nearer: ties keep the first colour (argmin)
-            np.minimum(least, dist, out=least)
-    cls = np.where(least <= tol, best, np.int8(BACKGROUND))
-    spread = np.maximum(np.maximum(x[0], x[1]), x[2]) - np.minimum(np.minimum(x[0], x[1]), x[2])
-    cls[(cls == BACKGROUND) & (spread >= unknown_saturation)] = UNKNOWN
+    cls = np.empty(rgb.shape[:2], np.int8)
+    _classify_kernel(np.ascontiguousarray(rgb, np.uint8), _PALETTE, int(tol),
+                     int(unknown_saturation), cls)
     return cls
+
+
+@numba.njit(cache=True, nogil=True)
+def _classify_kernel(rgb, palette, tol, unknown_saturation, out):
+    """``classify_pixels`` into ``out [H, W]`` int8: per pixel the Chebyshev-nearest palette
+    colour (ties: the first), kept within ``tol``, else ``UNKNOWN`` from a channel spread of
+    ``unknown_saturation``, else ``BACKGROUND``."""
+    for i in range(rgb.shape[0]):
+        for j in range(rgb.shape[1]):
+            r, g, b = np.int32(rgb[i, j, 0]), np.int32(rgb[i, j, 1]), np.int32(rgb[i, j, 2])
+            best, least = 0, 1 << 30
+            for e in range(palette.shape[0]):
+                d = max(abs(r - palette[e, 0]), abs(g - palette[e, 1]), abs(b - palette[e, 2]))
+                if d < least:
+                    best, least = e, d
+            if least <= tol:
+                out[i, j] = best
+            elif max(r, g, b) - min(r, g, b) >= unknown_saturation:
+                out[i, j] = UNKNOWN
+            else:
+                out[i, j] = BACKGROUND
 
 
 # ---------------------------------------------------------------------------------------------
@@ -325,27 +335,96 @@ def _sigmoid(x):
     return 0.5 * (1.0 + np.tanh(0.5 * x))
 
 
-def _sigmoid_screen(x):
-    """``_sigmoid`` in float32 through ``exp`` (SIMD on the host: about 7x cheaper than
-    float64 ``tanh``), for ``_screen`` only.
+# A sigmoid argument beyond +-_SATURATE is taken as exactly 1 or 0 by the screen: the value
+# it stands for is within exp(-16.5) = 6.8e-8 of that (and for x > 16.6 float32 rounds it to
+# 1 anyway), below the 2.3e-7 of the computed ones.
+_SATURATE = 16.5
 
-    Error against ``_sigmoid``: rounding ``x`` (float64) to float32 moves the value by at most
+
+@numba.njit(inline="always")
+def _sigmoid_screen(x):
+    """``_sigmoid`` of a float64 ``x`` in float32 through ``exp``, for ``_screen`` only.
+
+    Error against ``_sigmoid``: rounding ``x`` to float32 moves the value by at most
     ``max |x sigmoid'(x)| 2^-24 = 1.4e-8``, float32 ``exp`` (<= 3 ulp) by 9e-8, ``1 + e`` and
-    the reciprocal by 6e-8 each, the clip to +-25 (which keeps products of three memberships
-    out of float32's subnormal range, two orders of magnitude slower) by 1.4e-11: < 2.3e-7.
+    the division by 6e-8 each; beyond ``+-_SATURATE`` (no ``exp``) by 6.8e-8: < 2.3e-7.
     """
-    z = np.negative(x, dtype=np.float32)
-    np.clip(z, -25.0, 25.0, out=z)
-    np.exp(z, out=z)
-    z += 1.0
-    return np.reciprocal(z, out=z)
+    if x > _SATURATE:
+        return np.float32(1.0)
+    if x < -_SATURATE:
+        return np.float32(0.0)
+    return np.float32(1.0) / (np.float32(1.0) + np.exp(np.float32(-x)))
+
+
+@numba.njit(inline="always")
+def _membership_screen(a, ax, start, end, half, k):
+    """``_membership`` of one pixel through ``_sigmoid_screen`` (float32 product, 0 as soon as
+    a factor is)."""
+    m = _sigmoid_screen(k * (half - ax))
+    if m == 0.0:
+        return m
+    m = m * _sigmoid_screen(k * (a - start))
+    if m == 0.0:
+        return m
+    return m * _sigmoid_screen(k * (end - a))
+
+
+@numba.njit(cache=True, nogil=True, error_model="numpy")  # (no zero-division checks: 1 + e > 0)
+def _screen_kernel(cos, sin, d0v, d1v, d0b, d1b, half, k, out):
+    """Screened stroke loss (no prior) of every (contact, width, direction), fused: no
+    ``[C, W, T, P]`` temporaries.
+
+    Args:
+      cos, sin: ``[C, T]`` direction cosines; d0v, d1v: ``[C, V]`` row and column offsets of
+        the visible pixels from each contact, d0b, d1b: ``[C, B]`` of the background pixels;
+      half: ``[W]`` half widths; k: 1 / edge softness; out: ``[C, W, T]`` float64, written.
+
+    The across-stroke coordinate is ``sin * -d0 + cos * d1`` in ``_stroke_frames``' order of
+    operations (the same strips), the along-stroke one ``cos * d0 + sin * d1`` (within ~1e-14
+    px of its matrix product); start and end as ``_stroke_loss``; ``1 - m`` in float32, sums
+    in float64.
+    """
+    n_c, n_t = cos.shape
+    n_v, n_b = d0v.shape[1], d0b.shape[1]
+    av, axv = np.empty(n_v), np.empty(n_v)
+    ab, axb = np.empty(n_b), np.empty(n_b)
+    widest = half.max()
+    for c in range(n_c):
+        for t in range(n_t):
+            u0, u1 = cos[c, t], sin[c, t]
+            for p in range(n_v):
+                av[p] = u0 * d0v[c, p] + u1 * d1v[c, p]
+                x = u1 * -d0v[c, p]
+                axv[p] = abs(x + u0 * d1v[c, p])
+            near = 0  # background pixels whose across sigmoid is not 0 at the widest strip
+            for p in range(n_b):  # (the others add exactly 0 at every width)
+                x = u1 * -d0b[c, p]
+                ax = abs(x + u0 * d1b[c, p])
+                if k * (widest - ax) >= -_SATURATE:
+                    ab[near] = u0 * d0b[c, p] + u1 * d1b[c, p]
+                    axb[near] = ax
+                    near += 1
+            for w in range(half.shape[0]):
+                h = half[w]
+                hi, lo = -1e9, 1e9
+                for p in range(n_v):
+                    if axv[p] <= h:
+                        hi = max(hi, av[p])
+                        lo = min(lo, av[p])
+                start = max(lo - 0.5, 0.0)
+                end = max(hi + 0.5, start)
+                loss = 0.0
+                for p in range(n_v):
+                    loss += np.float32(1.0) - _membership_screen(av[p], axv[p], start, end, h, k)
+                for p in range(near):
+                    loss += _membership_screen(ab[p], axb[p], start, end, h, k)
+                out[c, w, t] = loss
 
 
 # Bound on |screened - exact| stroke loss per pixel: the screen's error is at most
 # 3 * 2.3e-7 (the three sigmoids) + 1.8e-7 (float32 products and 1 - m) < 1e-6 a pixel (its
-# sums are float64; its along-stroke coordinates, products of other shapes, differ from the
-# exact ones by ~1e-14 px, its across-stroke ones not at all, so it sees the same strips);
-# this allows five times that.
+# sums are float64; its along-stroke coordinates differ from the exact ones by ~1e-14 px, its
+# across-stroke ones not at all, so it sees the same strips); this allows five times that.
 _SCREEN_ERR_PER_PX = 5e-6
 
 
@@ -353,23 +432,21 @@ def _screen_err(*pixel_sets: np.ndarray) -> float:
     """Bound on |screened - exact| loss of a stroke scored on these pixel sets."""
     return _SCREEN_ERR_PER_PX * (sum(len(px) for px in pixel_sets) + 1)
 
-_CHUNK_ELEMENTS = 1 << 16  # (contact, width, direction, pixel) elements per screened chunk
 
-
-def _membership(a, ax, start, end, half, k, sigmoid=_sigmoid):
+def _membership(a, ax, start, end, half, k):
     """Soft membership of pixels in flat-ended strokes (see ``_stroke_loss``).
 
     Args:
       a, ax: ``[..., P]`` along-stroke coordinate and absolute across-stroke coordinate.
       start, end: ``[...]`` stroke start and end along it; half: ``[...]`` half widths
         (each broadcast against ``a[..., 0]``).
-      k: edge sharpness (1 / soft px); sigmoid: ``_sigmoid`` or ``_sigmoid_screen``.
+      k: edge sharpness (1 / soft px).
 
     Returns:
       ``[..., P]`` membership in (0, 1).
     """
-    return (sigmoid(k * (half[..., None] - ax)) * sigmoid(k * (a - start[..., None]))
-            * sigmoid(k * (end[..., None] - a)))
+    return (_sigmoid(k * (half[..., None] - ax)) * _sigmoid(k * (a - start[..., None]))
+            * _sigmoid(k * (end[..., None] - a)))
 
 
 def _stroke_frames(theta: np.ndarray, contacts: np.ndarray, pts: np.ndarray, rows=None):
@@ -400,7 +477,7 @@ def _stroke_frames(theta: np.ndarray, contacts: np.ndarray, pts: np.ndarray, row
     return a, x
 
 
-def _stroke_loss(a_v, x_v, a_b, x_b, half, k, sigmoid=_sigmoid, inliers=True):
+def _stroke_loss(a_v, x_v, a_b, x_b, half, k):
     """Soft disagreement between straight stroke models and the observed pixels.
 
     The model is the flat-ended rectangle ``2 half`` wide from the contact along the
@@ -415,8 +492,6 @@ def _stroke_loss(a_v, x_v, a_b, x_b, half, k, sigmoid=_sigmoid, inliers=True):
         pixels; a_b, x_b: ``[..., B]`` of the background pixels near it.
       half: ``[...]`` half widths (px, broadcast against ``a_v[..., 0]``).
       k: 1 / edge softness (px).
-      sigmoid: ``_sigmoid`` (the loss) or ``_sigmoid_screen`` (``_screened_argmin``).
-      inliers: count the inliers (else None is returned for them).
 
     Returns:
       loss ``[...]`` (float64), end ``[...]`` (contact to end), inliers ``[...]`` (visible
@@ -428,18 +503,16 @@ def _stroke_loss(a_v, x_v, a_b, x_b, half, k, sigmoid=_sigmoid, inliers=True):
     end = np.where(in_strip, a_v, -big).max(-1) + 0.5
     start = np.maximum(np.where(in_strip, a_v, big).min(-1) - 0.5, 0.0)
     end = np.maximum(end, start)
-    loss = (1.0 - _membership(a_v, ax_v, start, end, half, k, sigmoid)).sum(-1, np.float64)
+    loss = (1.0 - _membership(a_v, ax_v, start, end, half, k)).sum(-1, np.float64)
     if a_b.shape[-1]:
-        loss = loss + _membership(a_b, np.abs(x_b), start, end, half, k, sigmoid).sum(
+        loss = loss + _membership(a_b, np.abs(x_b), start, end, half, k).sum(
             -1, np.float64)
-    if not inliers:
-        return loss, end, None
     inl = (in_strip & (a_v >= start[..., None] - 0.5) & (a_v <= end[..., None])).sum(-1)
     return loss, end, inl
 
 
 def _screen(theta, contacts, vis, bg, half, prior, k):
-    """Screened stroke loss (``_sigmoid_screen``) plus width prior of every (width, direction).
+    """Screened stroke loss (``_screen_kernel``) plus width prior of every (width, direction).
 
     Args:
       theta: ``[C, T]`` directions; contacts: ``[C, 2]``; vis: ``[V, 2]``; bg: ``[B, 2]``.
@@ -448,23 +521,15 @@ def _screen(theta, contacts, vis, bg, half, prior, k):
 
     Returns:
       ``[C, W, T]`` float64, within ``_SCREEN_ERR_PER_PX * (V + B)`` of the exact loss plus
-      prior. Computed in chunks of about ``_CHUNK_ELEMENTS`` (contact, width, direction, pixel)
-      elements, which keeps the temporaries in the CPU cache.
+      prior.
     """
-    n_c, n_t = theta.shape
-    per_dir = len(half) * (len(vis) + len(bg) + 1)
-    step_t = max(1, min(n_t, _CHUNK_ELEMENTS // per_dir))
-    step_c = max(1, _CHUNK_ELEMENTS // (per_dir * step_t))
-    wide = (slice(None), None)  # [c, t, P] -> [c, 1, t, P] against half [W, 1]
-    score = np.empty((n_c, len(half), n_t))
-    for c0 in range(0, n_c, step_c):
-        for t0 in range(0, n_t, step_t):
-            cs, ts = slice(c0, c0 + step_c), slice(t0, t0 + step_t)
-            a_v, x_v = _stroke_frames(theta[cs, ts], contacts[cs], vis)
-            a_b, x_b = _stroke_frames(theta[cs, ts], contacts[cs], bg)
-            score[cs, :, ts], _, _ = _stroke_loss(a_v[wide], x_v[wide], a_b[wide], x_b[wide],
-                                                  half[:, None], k, _sigmoid_screen,
-                                                  inliers=False)
+    theta = np.asarray(theta, np.float64)
+    offsets = lambda pts, j: np.ascontiguousarray(  # [C, P], as in _stroke_frames
+        np.asarray(pts, np.float64).reshape(-1, 2)[:, j] - contacts[:, j:j + 1])
+    score = np.empty((len(theta), len(half), theta.shape[1]))
+    _screen_kernel(np.cos(theta), np.sin(theta), offsets(vis, 0), offsets(vis, 1),
+                   offsets(bg, 0), offsets(bg, 1), np.asarray(half, np.float64), float(k),
+                   score)
     return score + prior[:, None]
 
 

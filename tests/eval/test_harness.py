@@ -622,3 +622,17 @@ def test_cpu_seconds_counts_a_busy_child_process():
         child.join()
     assert kids1 - kids0 >= 0.3
     assert own1 - own0 < kids1 - kids0  # the parent only slept and polled
+
+
+def test_first_repeats_hand_worked():
+    """Rows are (row // n)-th policy's answer to trial row % n: a row repeats an earlier one
+    only for the same trial and bit-identical pose (-0.0 and 0.0 differ in bits, so they are
+    simulated apart)."""
+    n = 2
+    contact = np.array([[0, 0, 0], [1, 0, 0],      # policy 0: trials 0, 1
+                        [0, 0, 0], [1, 0, 0],      # policy 1: the same answers
+                        [1, 0, 0], [1, 0, 1e-7],   # policy 2: trial 0 gets trial 1's pose
+                        [-0.0, 0, 0], [1, 0, 0]], np.float32)  # policy 3
+    up = np.tile(np.float32([0, 0, 1]), (8, 1))
+    pose = Pose(contact=contact, up=up, forward=up[:, [2, 0, 1]], move_dir=up)
+    np.testing.assert_array_equal(harness.first_repeats(pose, n), [0, 1, 0, 1, 4, 5, 6, 1])

@@ -216,3 +216,49 @@ def test_pruned_full_circle_screen_keeps_every_candidate(deg):
         picks[prune] = [where(c)[1] for c in range(2)]
     assert picks[True] == picks[False]
     assert abs((picks[True][0] - deg + 180) % 360 - 180) <= 1  # the drawn stroke's direction
+
+
+@pytest.mark.parametrize("widths", [(5.0,), (3.0, 5.0, 8.0)])
+def test_screen_is_within_its_error_bound_of_the_exact_loss(widths):
+    """``_screen`` (the fused float32 kernel, saturated sigmoids taken as 0 or 1) against the
+    float64 ``_stroke_loss`` plus prior at every (contact, width, direction) of a drawn stroke,
+    its background beside it and pixels far from it: within ``_screen_err``, and not equal (it
+    is a screen)."""
+    contact = np.array([168.0, 160.0])
+    d = np.array([np.cos(np.radians(57.0)), np.sin(np.radians(57.0))])
+    img = draw.draw_prompt(GRAY, _prompt(contact, 30 * d, np.zeros(2), np.zeros(2),
+                                         (True, True, False, False)), "b")
+    cls = extract.classify_pixels(img)
+    vis = np.argwhere(cls == 1)
+    far = np.array([[20.5, 20.5], [300.5, 40.5]])  # background far from every strip
+    bg = np.concatenate([extract._forbidden_near(cls, vis, 1, True) + 0.5, far])
+    vis = vis + 0.5
+    theta = np.deg2rad(np.stack([np.arange(0.0, 360.0, 3.0), np.arange(50.0, 62.0, 0.1)]))
+    cs = np.stack([contact + 0.5, contact + [0.3, 0.7]])
+    half = np.asarray(widths) / 2.0
+    prior = np.abs(np.asarray(widths) - 5.0)
+    k = 1.0 / extract.ExtractConfig().soft_px
+    screened = extract._screen(theta, cs, vis, bg, half, prior, k)  # [C, W, T]
+    exact = np.empty_like(screened)
+    for c in range(len(cs)):
+        a_v, x_v = extract._stroke_frames(theta[c:c + 1], cs[c:c + 1], vis)
+        a_b, x_b = extract._stroke_frames(theta[c:c + 1], cs[c:c + 1], bg)
+        for w in range(len(half)):
+            loss, _, _ = extract._stroke_loss(a_v[0], x_v[0], a_b[0], x_b[0],
+                                              np.full(theta.shape[1], half[w]), k)
+            exact[c, w] = loss + prior[w]
+    dev = np.abs(screened - exact)
+    assert dev.max() <= extract._screen_err(vis, bg) / 5  # < 1e-6 a pixel, as claimed
+    assert dev.max() > 0
+
+
+def test_classify_pixels_hand_worked():
+    """Nearest crayon colour by Chebyshev distance within the tolerance (24), else unknown
+    from a channel spread (max - min) of 150, else background."""
+    blue, red = constants.COLORS["contact"], constants.COLORS["up"]
+    px = [blue, np.add(blue, (24, -24, 0)), np.add(blue, (25, 0, 0)), red, (250, 0, 250),
+          (128, 128, 128), (200, 60, 100), (150, 0, 0), (149, 0, 0), (20, 148, 20)]
+    img = np.clip(np.array(px, np.int64), 0, 255).astype(np.uint8)[None]
+    bg, unknown = extract.BACKGROUND, extract.UNKNOWN
+    want = [0, 0, unknown, 1, unknown, bg, bg, unknown, bg, 2]
+    np.testing.assert_array_equal(extract.classify_pixels(img)[0], want)
