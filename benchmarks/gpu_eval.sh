@@ -30,6 +30,7 @@
 # EXTRACT_WORKERS each one's processes reading the drawn prompts for geometric (sweep 3, else 2),
 # READ_AHEAD=0 has them read a group's images only when geometric's row comes (timing A/B),
 # PIPELINE=0 has each shard finish a group before beginning the next (timing A/B),
+# SIM_THREADS each sweep shard's native rollout threads (default all the host's cores),
 # QUEUE=1 has sweep's shards share the groups as one queue (--claim-dir), largest first,
 # instead of each taking index % SHARDS,
 # STAGGER=1 starts sweep's shards 1.. after shard 0's first group (they load its programs),
@@ -186,7 +187,7 @@ case "$STEP" in
         $([ "${QUEUE:-0}" = 1 ] && echo --claim-dir "$SDIR/claims/$launch") \
         --unseen-first --shard "$i/$SHARDS" --no-media \
         --auto-scorer .stage/auto_scorer.npz --decoder ${DECODER:-stepwise} ${SWEEP_SET:-} \
-        --compile-workers ${COMPILE_WORKERS:-3} --out "$SDIR" 2>&1 | sed -u 's/\r/\n/g' \
+        --compile-workers ${COMPILE_WORKERS:-3} --sim-threads ${SIM_THREADS:-0} --out "$SDIR" 2>&1 | sed -u 's/\r/\n/g' \
         | grep --line-buffered -v -i "warp\|face_norm\|RuntimeWarning" > "$SDIR/logs/sweep_${SWEEP_BACKEND:-mjx}_$i.log" &
     done
     wait

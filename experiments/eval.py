@@ -187,6 +187,9 @@ def parse_args(argv=None) -> argparse.Namespace:
     p.add_argument("--unseen-first", action="store_true",
                    help="evaluate the unseen groups before the seen ones (a sweep cut short "
                    "still has both columns; records and results do not depend on the order)")
+    p.add_argument("--sim-threads", type=int, default=0,
+                   help="native rollout threads of this process (0: all the host's cores; "
+                   "the same outcomes, any count)")
     p.add_argument("--compile-workers", type=int, default=-1,
                    help="threads building and compiling the next scenes ahead (-1: 6 for mjx, "
                    "0 for native)")
@@ -349,6 +352,7 @@ def main(argv=None) -> None:
                         assets_root=a.assets, backend=backend, batch_size=a.batch, seed=a.seed,
                         progress=not a.no_progress, policy_levels=policy_levels,
                         gripper=a.gripper, claim=claim, pipeline=not a.no_pipeline,
+                        sim_threads=a.sim_threads or None,
                         compile_workers=(a.compile_workers if a.compile_workers >= 0
                                          else 6 if backend == "mjx" else 0))
     # The tables cover every record of the sweep folder: calls that add policies or levels to

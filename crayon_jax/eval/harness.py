@@ -146,12 +146,13 @@ class Programs:
 
 
 def build_programs(group: Group, presets: tuple[str, ...], backend: str, batch_size: int,
-                   assets_root=None, gripper: str = "finger") -> Programs:
+                   assets_root=None, gripper: str = "finger",
+                   sim_threads: int | None = None) -> Programs:
     """Builds the group's scene (with the ``finger`` hand or the ``suction`` cup) and rollout
     functions (MJX: lowered and compiled for a batch of ``batch_size`` trials; native: the host
-    rollout, its small JAX plan and scoring programs compiled at its first call: compiled here
-    instead, in a ``run`` worker thread, they slowed a busy host's group loop, see
-    BENCHMARKS.md)."""
+    rollout on ``sim_threads`` threads (None: all cores), its small JAX plan and scoring
+    programs compiled at its first call: compiled here instead, in a ``run`` worker thread,
+    they slowed a busy host's group loop, see BENCHMARKS.md)."""
     from crayon_jax.sim import native, rollout
 
     t0 = time.perf_counter()
@@ -174,7 +175,7 @@ def build_programs(group: Group, presets: tuple[str, ...], backend: str, batch_s
 
             fns[preset] = call
         else:
-            fns[preset] = native.make_native_rollout_fn(scene, proto)
+            fns[preset] = native.make_native_rollout_fn(scene, proto, threads=sim_threads)
     return Programs(scene=scene, fns=fns, compile_s=time.perf_counter() - t0)
 
 
@@ -460,7 +461,8 @@ def run(groups: list[Group], policies: dict[str, pol.Policy], *, levels: tuple[s
         batch_size: int = 64, seed: int = 0, progress: bool = True,
         backend_name: str | None = None, compile_workers: int = 0,
         policy_levels: dict | None = None, gripper: str = "finger",
-        claim: Callable[[Group], bool] | None = None, pipeline: bool = True) -> SweepStats:
+        claim: Callable[[Group], bool] | None = None, pipeline: bool = True,
+        sim_threads: int | None = None) -> SweepStats:
     """Evaluates policies on every group (resumable; see module doc).
 
     Args:
@@ -480,6 +482,8 @@ def run(groups: list[Group], policies: dict[str, pol.Policy], *, levels: tuple[s
         rows reading elsewhere (geometric's pool) read while this process renders and answers
         the next group; the records are the same (a group that fails or is interrupted while
         beginning first lets the one before finish).
+      sim_threads: native rollout threads (None: all the host's cores; several processes on
+        one host may each take fewer).
     """
     import concurrent.futures
 
@@ -525,7 +529,8 @@ def run(groups: list[Group], policies: dict[str, pol.Policy], *, levels: tuple[s
     pending = None  # (group, finish, programs wait) begun and not finished
     try:
         ahead = {}
-        build = lambda g: build_programs(g, presets, backend, batch_size, assets_root, gripper)
+        build = lambda g: build_programs(g, presets, backend, batch_size, assets_root, gripper,
+                                         sim_threads)
         for i, g in enumerate(work):
             wait_before = wait_s
             if pool is not None:
@@ -549,8 +554,9 @@ def run(groups: list[Group], policies: dict[str, pol.Policy], *, levels: tuple[s
                 programs = None
             try:
                 begun = (g, begin_group(g, policies, levels, presets, out_dir, assets_root,
-                                        backend, batch_size, seed, backend_name, programs,
-                                        policy_levels, gripper), wait_s - wait_before)
+                                        backend, batch_size, seed, backend_name,
+                                        programs or build(g), policy_levels, gripper),
+                         wait_s - wait_before)
             except BaseException:  # (a kill too) the group begun before is answered: keep it
                 if pending is not None:
                     done(*pending)

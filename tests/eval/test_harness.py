@@ -572,8 +572,8 @@ def test_shared_queue_runs_each_group_once_and_resumes(swept, tmp_path):
 
 def test_pipeline_begins_the_next_group_first_with_the_same_records(swept, tmp_path):
     """``run`` (pipeline on, as ``swept`` ran) begins group k + 1 before finishing group k:
-    its read-ahead rows read while the next group is answered. With the pipeline off the
-    records are the same, every group logged once."""
+    its read-ahead rows read while the next group is answered. With the pipeline off (and one
+    native rollout thread) the records are the same, every group logged once."""
     groups, pols, out = swept
     two = sorted(groups, key=lambda g: -g.n)[:2]
     events = []
@@ -594,7 +594,8 @@ def test_pipeline_begins_the_next_group_first_with_the_same_records(swept, tmp_p
     a, b = (g.index for g in two)
     assert events == [("read_ahead", a), ("read_ahead", b), ("geometric", a), ("geometric", b)]
     serial = harness.run(groups, pols, levels=("d",), presets=("strict_clear",),
-                         out_dir=tmp_path / "s", progress=False, pipeline=False)
+                         out_dir=tmp_path / "s", progress=False, pipeline=False,
+                         sim_threads=1)  # (one rollout thread: the same outcomes)
     assert serial.groups_run == len([g for g in groups if g.n])
     logged = [ln["group"] for ln in harness.read_timings(tmp_path / "s") if ln["event"] == "group"]
     assert sorted(logged) == sorted(g.index for g in groups if g.n)
