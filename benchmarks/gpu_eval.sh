@@ -25,14 +25,14 @@
 # prompt levels (default a,b,c,d), SWEEP_TIMEOUT (s) stops the eval but still packs what it
 # finished (the sweep resumes per scene group when run again; STUDY_TIMEOUT the same for
 # studies, one deadline for all of STUDIES, whose records, shard logs and plots come back as
-# study_records.tar.xz, the sweep's shard logs in its tarball), SHARDS its processes (4),
+# study_records.tar.xz, the sweep's shard logs in its tarball), SHARDS its processes (sweep 8, else 4),
 # COMPILE_WORKERS each one's compile threads (3), POLICY_BATCH the VLA rows per call (64),
 # EXTRACT_WORKERS each one's processes reading the drawn prompts for geometric (sweep 3, else 2),
 # READ_AHEAD=0 has them read a group's images only when geometric's row comes (timing A/B),
 # PIPELINE=0 has each shard finish a group before beginning the next (timing A/B),
 # SIM_THREADS each sweep shard's native rollout threads (default all the host's cores),
-# QUEUE=1 has sweep's shards share the groups as one queue (--claim-dir), largest first,
-# instead of each taking index % SHARDS,
+# QUEUE=0 has sweep's shards each take the groups of index % SHARDS instead of sharing them as
+# one queue (--claim-dir, largest first: the default, 547.6 against 532.5 trials/s on an H200),
 # STAGGER=1 starts sweep's shards 1.. after shard 0's first group (they load its programs),
 # SWEEP_BACKEND the rollouts' engine (mjx; native: the host's cores, no scene compiles, while
 # renders and the VLA stay on the GPU; its sweep folder is /tmp/eval_sweep_native, and its
@@ -159,7 +159,7 @@ case "$STEP" in
     # (--shard) with COMPILE_WORKERS threads compiling ahead: tracing, rendering and the host
     # policies run in parallel instead of under one interpreter lock. Unseen groups first.
     # The trial set must exist (built on the CPU and carried): the shards only read it.
-    SHARDS=${SHARDS:-4}
+    SHARDS=${SHARDS:-8}  # (8: the sweeps of BENCHMARKS.md since session 27)
     SDIR=/tmp/eval_mjx; TAG=eval_mjx
     [ "${SWEEP_BACKEND:-mjx}" = mjx ] || { SDIR=/tmp/eval_sweep_native; TAG=eval_sweep_native; }
     SDIR=${SWEEP_DIR:-$SDIR}  # another folder: a fresh sweep in a lease that already swept
@@ -184,7 +184,7 @@ case "$STEP" in
         --level "${LEVELS:-a,b,c,d}" --preset strict_clear --backend "${SWEEP_BACKEND:-mjx}" --batch ${BATCH:-512} \
         --policy-batch ${POLICY_BATCH:-64} --extract-workers ${EXTRACT_WORKERS:-3} \
         $([ "${READ_AHEAD:-1}" = 0 ] && echo --no-read-ahead) $([ "${PIPELINE:-1}" = 0 ] && echo --no-pipeline) \
-        $([ "${QUEUE:-0}" = 1 ] && echo --claim-dir "$SDIR/claims/$launch") \
+        $([ "${QUEUE:-1}" = 1 ] && echo --claim-dir "$SDIR/claims/$launch") \
         --unseen-first --shard "$i/$SHARDS" --no-media \
         --auto-scorer .stage/auto_scorer.npz --decoder ${DECODER:-stepwise} ${SWEEP_SET:-} \
         --compile-workers ${COMPILE_WORKERS:-3} --sim-threads ${SIM_THREADS:-0} --out "$SDIR" 2>&1 | sed -u 's/\r/\n/g' \
