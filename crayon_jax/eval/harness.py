@@ -546,17 +546,16 @@ def run(groups: list[Group], policies: dict[str, pol.Policy], *, levels: tuple[s
             if not mine(g):
                 bar.update(1)
                 continue
-            if pool is not None:
-                tw = time.perf_counter()
-                programs = ahead.pop(g.index).result()
-                wait_s += time.perf_counter() - tw
-            else:
-                programs = None
             try:
+                if pool is not None:
+                    tw = time.perf_counter()
+                    programs = ahead.pop(g.index).result()
+                    wait_s += time.perf_counter() - tw
+                else:
+                    programs = build(g)
                 begun = (g, begin_group(g, policies, levels, presets, out_dir, assets_root,
-                                        backend, batch_size, seed, backend_name,
-                                        programs or build(g), policy_levels, gripper),
-                         wait_s - wait_before)
+                                        backend, batch_size, seed, backend_name, programs,
+                                        policy_levels, gripper), wait_s - wait_before)
             except BaseException:  # (a kill too) the group begun before is answered: keep it
                 if pending is not None:
                     done(*pending)

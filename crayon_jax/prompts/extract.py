@@ -449,6 +449,12 @@ def _membership(a, ax, start, end, half, k):
             * _sigmoid(k * (end[..., None] - a)))
 
 
+def _offsets(contacts: np.ndarray, pts: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Row and column offsets ``[C, P]`` of pixel centres ``pts [P, 2]`` from each of
+    ``contacts [C, 2]`` (the frames' inputs in ``_stroke_frames`` and ``_screen_kernel``)."""
+    return pts[:, 0] - contacts[:, 0:1], pts[:, 1] - contacts[:, 1:2]
+
+
 def _stroke_frames(theta: np.ndarray, contacts: np.ndarray, pts: np.ndarray, rows=None):
     """Pixel coordinates in the frames of strokes from each contact.
 
@@ -464,8 +470,7 @@ def _stroke_frames(theta: np.ndarray, contacts: np.ndarray, pts: np.ndarray, row
       product's shape.
     """
     u = np.stack([np.cos(theta), np.sin(theta)], -1)  # [C, T, 2]
-    d0 = pts[:, 0] - contacts[:, 0:1]  # [C, P]
-    d1 = pts[:, 1] - contacts[:, 1:2]
+    d0, d1 = _offsets(contacts, pts)  # [C, P]
     d = np.stack([d0, d1], -1)  # [C, P, 2]
     a = np.empty(theta.shape + (len(pts),))
     for c in range(len(contacts)):
@@ -524,12 +529,9 @@ def _screen(theta, contacts, vis, bg, half, prior, k):
       prior.
     """
     theta = np.asarray(theta, np.float64)
-    offsets = lambda pts, j: np.ascontiguousarray(  # [C, P], as in _stroke_frames
-        np.asarray(pts, np.float64).reshape(-1, 2)[:, j] - contacts[:, j:j + 1])
     score = np.empty((len(theta), len(half), theta.shape[1]))
-    _screen_kernel(np.cos(theta), np.sin(theta), offsets(vis, 0), offsets(vis, 1),
-                   offsets(bg, 0), offsets(bg, 1), np.asarray(half, np.float64), float(k),
-                   score)
+    _screen_kernel(np.cos(theta), np.sin(theta), *_offsets(contacts, vis),
+                   *_offsets(contacts, bg), np.asarray(half, np.float64), float(k), score)
     return score + prior[:, None]
 
 

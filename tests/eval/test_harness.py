@@ -575,7 +575,7 @@ def test_pipeline_begins_the_next_group_first_with_the_same_records(swept, tmp_p
     its read-ahead rows read while the next group is answered. With the pipeline off (and one
     native rollout thread) the records are the same, every group logged once."""
     groups, pols, out = swept
-    two = sorted(groups, key=lambda g: -g.n)[:2]
+    two = harness.largest_first(groups)[:2]
     events = []
 
     class Spy:
