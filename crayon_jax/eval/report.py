@@ -289,10 +289,10 @@ def paired_comparison(records_a: list[dict], records_b: list[dict], preset: str,
       = (b_only - a_only) / trials``); ``sign_p``: the exact sign test of those two counts
       (``metrics.sign_test``), whether one sweep succeeds more often than chance allows;
     - ``same_px``: the same predicted contact pixel (none in both, NaN, counts as the same);
-      ``same_dirs``: the same three lifted
-      directions within 1e-5 (rotated from the answer by the camera only, so the same
-      answer); ``differ_same_answer``: trials whose success differs although pixel and
-      directions agree (the simulators' share of the disagreement);
+      ``same_dirs``: the same three lifted directions within 1e-5 (rotated from the answer by
+      the camera only, so the same answer); ``differ_same_answer``: trials whose success
+      differs although pixel and directions agree (the simulators' share of the
+      disagreement);
     - ``pose_diff_p50`` / ``pose_diff_max``: the largest |pred_pose a - pred_pose b| entry per
       trial (m or unit), over trials where it is finite.
 
