@@ -169,6 +169,12 @@ case "$STEP" in
     # (or STAGGER_MAX s passed): they load its programs from the XLA cache instead of all
     # compiling the same ones at once (programs compiling in >= 0.5 s are stored)
     [ "${STAGGER:-0}" = 1 ] && export CRAYON_JAX_COMPILE_CACHE_MIN_S=0.5
+    # numba's reader kernels compiled (or loaded) once here, so that the shards' reader
+    # processes load them from its cache instead of each compiling them (~3-4 s of CPU each);
+    # the cache's state before (numba checks the source file's time stamp) goes in the logs
+    ls -la --time-style=full-iso crayon_jax/prompts/extract.py crayon_jax/prompts/__pycache__ \
+      > "$SDIR/logs/numba_cache.txt" 2>&1
+    { time python3 -c "from crayon_jax.prompts import extract; extract.warm_kernels()"; } 2>> "$SDIR/logs/numba_cache.txt" || exit 1
     t_sweep=$SECONDS
     launch=$(date +%s)  # QUEUE=1: this launch's claim folder (a resumed sweep gets a new one)
     head -1 /proc/stat > "$SDIR/logs/cpu_stat_start.txt"  # the host's CPU use over the sweep

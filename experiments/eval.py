@@ -235,6 +235,7 @@ def main(argv=None) -> None:
     from crayon_jax.eval import harness, report, trialset
     from crayon_jax.eval import policies as pol
     from crayon_jax.eval.sweep import resolve_backend
+    from crayon_jax.prompts import extract
     from crayon_jax.sim import config as sim_config
 
     specs, policy_levels = [], {}
@@ -327,6 +328,7 @@ def main(argv=None) -> None:
                                          stepwise=a.decoder == "stepwise",
                                          read_ahead=not a.no_read_ahead)
     if "geometric" in specs:  # its workers import while we set up
+        extract.single_thread_opencv()  # (for reads in this process: --extract-workers 0)
         pol.start_extract_pool(a.extract_workers)
     t0 = time.perf_counter()
     try:

@@ -174,17 +174,18 @@ def perturbed_oracle(d: float) -> Policy:
 def _extract_host(image: np.ndarray) -> Prompt | None:
     """The prompt drawn on one image (numpy leaves), None where it cannot be read."""
     try:
-        pr, _ = extract.extract_prompt(image)
+        return extract.extract_prompt(image)[0]
     except extract.PromptExtractionError:
         return None
-    return jax.tree_util.tree_map(np.asarray, pr)
 
 
 def _extract_worker_init() -> None:
-    """Extraction worker processes compute on the host CPU and never claim an accelerator."""
+    """Extraction worker processes compute on the host CPU and never claim an accelerator,
+    and run OpenCV on one thread (``extract.single_thread_opencv``)."""
     import os
 
     os.environ["JAX_PLATFORMS"] = "cpu"
+    extract.single_thread_opencv()
 
 
 _POOLS: dict = {}  # workers -> the process pool reading prompts, made on first use
@@ -200,6 +201,7 @@ def _extract_pool(workers: int):
         import concurrent.futures
         import multiprocessing
 
+        extract.warm_kernels()  # the workers then load them from numba's cache
         _POOLS[workers] = concurrent.futures.ProcessPoolExecutor(
             workers, mp_context=multiprocessing.get_context("spawn"),
             initializer=_extract_worker_init)

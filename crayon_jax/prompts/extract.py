@@ -5,7 +5,6 @@ from __future__ import annotations
 import dataclasses
 
 import cv2
-import jax.numpy as jnp
 import numba
 import numpy as np
 
@@ -128,6 +127,28 @@ class ExtractionReport:
     unknown_colors: tuple[tuple[tuple[int, int, int], int, tuple[float, float]], ...]
     ignored_specks: tuple[tuple[float, float], ...]
     notes: tuple[str, ...]
+
+
+def single_thread_opencv() -> None:
+    """Has OpenCV run its calls in the calling thread, for processes that read many prompts.
+
+    Its thread pool costs more than it gains on one 336 x 336 image: on a 2-core CPU a read
+    took 25.5 ms of CPU (20.7 ms wall) with the pool and 17.8 (17.8) without, with the same
+    outputs (BENCHMARKS.md, "OpenCV's thread pool"); on many cores the pool's threads cost
+    more. A process-wide OpenCV setting, so callers choose it (the eval's reader processes and
+    ``crayon-eval`` do); ``extract_prompt`` itself does not.
+    """
+    cv2.setNumThreads(1)
+
+
+def warm_kernels() -> None:
+    """Compiles this module's numba kernels for the argument types ``extract_prompt`` passes,
+    or loads them from numba's on-disk cache (``cache=True``): about 4 s of CPU to compile,
+    well under 1 s to load. Call it once before starting processes that read prompts, so that
+    they load the kernels instead of each compiling them at its first read."""
+    classify_pixels(np.full((2, 2, 3), 128, np.uint8))
+    z = np.zeros((1, 2))
+    _screen(np.zeros((1, 1)), z, z, z, np.ones(1), np.zeros(1), 4.0)
 
 
 def check_image(rgb, image_size: tuple[int, int] | None = (constants.IMAGE_SIZE,) * 2
@@ -734,7 +755,8 @@ def extract_prompt(rgb, cfg: ExtractConfig = ExtractConfig()) -> tuple[Prompt, E
       cfg: tolerances.
 
     Returns:
-      (Prompt, ExtractionReport). Prompt leaves: ``contact_px [2]`` (continuous (row, col)),
+      (Prompt, ExtractionReport). Prompt leaves (numpy float32, ``valid`` bool):
+      ``contact_px [2]`` (continuous (row, col)),
       ``up_px``/``forward_px``/``move_px [2]`` (drow, dcol) offsets from the contact to each
       stroke's end (zero where invalid), ``valid [4]``.
 
@@ -817,12 +839,12 @@ def extract_prompt(rgb, cfg: ExtractConfig = ExtractConfig()) -> tuple[Prompt, E
         ignored_specks=tuple((float(s[:, 0].mean() + 0.5), float(s[:, 1].mean() + 0.5))
                              for s in specks),
         notes=tuple(notes))
-    prompt = Prompt(
-        contact_px=jnp.asarray(contact, jnp.float32),
-        up_px=jnp.asarray(offsets["up"], jnp.float32),
-        forward_px=jnp.asarray(offsets["forward"], jnp.float32),
-        move_px=jnp.asarray(offsets["move"], jnp.float32),
-        valid=jnp.asarray([True, found["up"], found["forward"], found["move"]]))
+    prompt = Prompt(  # numpy leaves: a host result (no device transfer per image)
+        contact_px=np.asarray(contact, np.float32),
+        up_px=np.asarray(offsets["up"], np.float32),
+        forward_px=np.asarray(offsets["forward"], np.float32),
+        move_px=np.asarray(offsets["move"], np.float32),
+        valid=np.asarray([True, found["up"], found["forward"], found["move"]]))
     return prompt, report
 
 

@@ -46,6 +46,18 @@ def test_hand_worked_prompt_of_test_draw():
     assert abs(rep.strokes["move"].length_px - 10.0) < 1.0
 
 
+def test_warm_kernels_compiles_what_a_read_uses():
+    """After ``warm_kernels`` a level-(d) read adds no kernel specialisation: reader
+    processes started after it load everything from numba's cache, none compiles."""
+    extract.warm_kernels()
+    kernels = (extract._classify_kernel, extract._screen_kernel)
+    before = [list(k.signatures) for k in kernels]
+    pr = _prompt([120.3, 200.7], [-9.0, 8.0], [7.0, 9.5], [-2.0, -9.8])
+    e, rep = extract.extract_prompt(draw.draw_prompt(GRAY, pr, "d"))
+    assert rep.level == "d" and isinstance(e.contact_px, np.ndarray)
+    assert all(before) and [list(k.signatures) for k in kernels] == before
+
+
 @pytest.mark.parametrize("level", ["a", "b", "c", "d"])
 def test_levels_found_exactly(level):
     pr = _prompt([120.3, 200.7], [-9.0, 8.0], [7.0, 9.5], [-2.0, -9.8])
