@@ -358,23 +358,62 @@ def _sigmoid(x):
 
 # A sigmoid argument beyond +-_SATURATE is taken as exactly 1 or 0 by the screen: the value
 # it stands for is within exp(-16.5) = 6.8e-8 of that (and for x > 16.6 float32 rounds it to
-# 1 anyway), below the 2.3e-7 of the computed ones.
+# 1 anyway), below the 2e-7 of the computed ones.
 _SATURATE = 16.5
+
+# _exp_screen's constants (float32): e^x = 2^(n/8) e^r, n = rint(x 8 / ln 2). ln 2 / 8 is split
+# into _EXP_STEP_HI (ln 2 to 15 significant bits, float32 0x3f317200, over 8: n * hi is exact
+# for |n| < 512) and _EXP_STEP_LO (the rest); _EXP_C2, _EXP_C3: e^r ~ 1 + r + c2 r^2 + c3 r^3,
+# the minimax of the relative error on |r| <= 0.043324 (linear programming on 1e5 points),
+# rounded to float32; _EXP_EIGHTHS[n + _EXP_N] = 2^(n/8) rounded to float32 (relative error
+# <= 2^-24), |n| <= _EXP_N for |x| <= _SATURATE.
+_EXP_INV_STEP = np.float32(8.0 / np.log(2.0))
+_EXP_STEP_HI = np.float32(0.693145751953125 / 8.0)
+_EXP_STEP_LO = np.float32((np.log(2.0) - 0.693145751953125) / 8.0)
+_EXP_C2, _EXP_C3 = np.float32(0.5000645), np.float32(0.16666858)
+_EXP_N = int(np.ceil(_SATURATE * 8.0 / np.log(2.0)))  # 191
+_EXP_EIGHTHS = (2.0 ** (np.arange(-_EXP_N, _EXP_N + 1) / 8.0)).astype(np.float32)  # [383]
+
+
+@numba.njit(fastmath={"contract"})
+def _exp_screen(x):
+    """``exp`` of a float32 ``x``, ``|x| <= _SATURATE`` (not checked), in float32 within a
+    relative 2.2e-7: ``_sigmoid_screen``'s, a few inlined instructions in place of a call to
+    libm's ``expf``.
+
+    ``x = n ln2/8 + r`` (Cody-Waite): ``|x 8/ln2 - n| <= 1/2 + 1.1e-5`` (the rounded product),
+    so ``|r| <= a = 0.043324``; ``x - n hi`` is exact (``n hi`` is, and for ``n != 0`` the
+    difference is a multiple of 2^-28 below 2^-4), ``- n lo`` errs by ``<= 2^-24 a + 4e-12``.
+    Relative errors in units of ``u = 2^-24``: that 0.043, the polynomial's truncation 0.432
+    (float64, on 4e6 points of ``|r| <= a``), its Horner steps with every product and sum
+    rounded 1.091 (running error bound, its maximum on the same points), the table entry 1
+    (plus float64's 2^-52) and the final product 1: 3.57 u = 2.13e-7 < 2.2e-7 (measured on
+    every float32 of the range: 1.64e-7). ``contract`` lets LLVM fuse its products and sums
+    (FMA: fewer roundings, the same bound); the flag holds for this function's instructions
+    only, which is why LLVM inlines it, not numba (``inline="always"`` would compile it with
+    its caller's flags). ``_exp_screen(0) == 1`` exactly; the result is > 0.
+    """
+    n = np.rint(x * _EXP_INV_STEP)
+    r = (x - n * _EXP_STEP_HI) - n * _EXP_STEP_LO
+    p = np.float32(1.0) + r * (np.float32(1.0) + r * (_EXP_C2 + r * _EXP_C3))
+    return p * _EXP_EIGHTHS[int(n) + _EXP_N]
 
 
 @numba.njit(inline="always")
 def _sigmoid_screen(x):
-    """``_sigmoid`` of a float64 ``x`` in float32 through ``exp``, for ``_screen`` only.
+    """``_sigmoid`` of a float64 ``x`` in float32 through ``_exp_screen``, for ``_screen``
+    only.
 
     Error against ``_sigmoid``: rounding ``x`` to float32 moves the value by at most
-    ``max |x sigmoid'(x)| 2^-24 = 1.4e-8``, float32 ``exp`` (<= 3 ulp) by 9e-8, ``1 + e`` and
-    the division by 6e-8 each; beyond ``+-_SATURATE`` (no ``exp``) by 6.8e-8: < 2.3e-7.
+    ``max |x sigmoid'(x)| 2^-24 = 1.4e-8``, ``_exp_screen`` (relative 2.2e-7, times
+    ``max sigmoid (1 - sigmoid) = 1/4``) by 5.5e-8, ``1 + e`` and the division by 6e-8 each;
+    beyond ``+-_SATURATE`` (no ``exp``) by 6.8e-8: < 2e-7.
     """
     if x > _SATURATE:
         return np.float32(1.0)
     if x < -_SATURATE:
         return np.float32(0.0)
-    return np.float32(1.0) / (np.float32(1.0) + np.exp(np.float32(-x)))
+    return np.float32(1.0) / (np.float32(1.0) + _exp_screen(np.float32(-x)))
 
 
 @numba.njit(inline="always")
@@ -443,7 +482,7 @@ def _screen_kernel(cos, sin, d0v, d1v, d0b, d1b, half, k, out):
 
 
 # Bound on |screened - exact| stroke loss per pixel: the screen's error is at most
-# 3 * 2.3e-7 (the three sigmoids) + 1.8e-7 (float32 products and 1 - m) < 1e-6 a pixel (its
+# 3 * 2e-7 (the three sigmoids) + 1.8e-7 (float32 products and 1 - m) < 1e-6 a pixel (its
 # sums are float64; its along-stroke coordinates differ from the exact ones by ~1e-14 px, its
 # across-stroke ones not at all, so it sees the same strips); this allows five times that.
 _SCREEN_ERR_PER_PX = 5e-6

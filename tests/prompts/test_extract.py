@@ -1,9 +1,13 @@
 """Prompt extraction: hand-worked prompts, bad inputs, and round trips on renders of shared
 objects (protocol and hand-drawn-style strokes)."""
 
+import math
 import os
+import re
 
 import jax.numpy as jnp
+import llvmlite.binding as llvm
+import numba
 import numpy as np
 import pytest
 
@@ -262,6 +266,67 @@ def test_screen_is_within_its_error_bound_of_the_exact_loss(widths):
     dev = np.abs(screened - exact)
     assert dev.max() <= extract._screen_err(vis, bg) / 5  # < 1e-6 a pixel, as claimed
     assert dev.max() > 0
+
+
+EXP_SCREEN_ERR = 2.2e-7  # _exp_screen's relative error bound (its docstring)
+
+
+@numba.njit
+def _exp_screen_all(x):
+    """``_exp_screen`` of each of ``x [N]`` float32 (as the kernel calls it: compiled)."""
+    out = np.empty_like(x)
+    for i in range(len(x)):
+        out[i] = extract._exp_screen(x[i])
+    return out
+
+
+def test_exp_screen_within_its_bound_on_a_dense_grid():
+    """``_exp_screen`` against float64 ``exp`` on 2^23 + 1 float32 points spread over
+    ``[-_SATURATE, _SATURATE]`` (~22000 in each reduction interval), and on the 16 float32
+    neighbours each side of every interval's ends ``(n + 1/2) ln2 / 8``, where ``|r|`` is largest
+    and ``rint`` may round either way: within its bound, and not exact (it is not libm's)."""
+    s = extract._SATURATE
+    grid = np.linspace(-s, s, 2 ** 23 + 1).astype(np.float32)
+    ends = ((np.arange(-extract._EXP_N, extract._EXP_N) + 0.5) * np.log(2.0) / 8.0)
+    ends = ends[np.abs(ends) <= s].astype(np.float32)
+    near = [ends]
+    for step in (np.float32(np.inf), np.float32(-np.inf)):
+        x = ends
+        for _ in range(16):
+            x = np.nextafter(x, step)
+            near.append(x)
+    for x in (grid, np.concatenate(near)):
+        rel = np.abs(_exp_screen_all(x) / np.exp(x.astype(np.float64)) - 1.0)
+        assert rel.max() <= EXP_SCREEN_ERR, (rel.max(), x[rel.argmax()])
+        assert rel.max() > 2.0 ** -24
+
+
+def test_exp_screen_hand_worked():
+    """exp(0) = 1 exactly (n = 0, r = 0, p = 1, table entry 2^0); within the bound:
+    exp(ln 2) = 2 (n = 8: the table's exact 2, r = 1.9e-9, the float32 ln 2's excess),
+    exp(1) = e, and the range ends exp(+-16.5) (n = +-190, r = +-0.0378)."""
+    f = extract._exp_screen
+    assert f(np.float32(0.0)) == 1.0
+    assert abs(f(np.float32(math.log(2.0))) - 2.0) <= 2.0 * EXP_SCREEN_ERR
+    assert abs(f(np.float32(1.0)) - math.e) <= math.e * EXP_SCREEN_ERR
+    for x in (16.5, -16.5):
+        assert abs(f(np.float32(x)) / math.exp(x) - 1.0) <= EXP_SCREEN_ERR, x
+
+
+def test_screen_kernel_fuses_only_exp_screen():
+    """FMA (``_exp_screen``'s ``contract``) only in float32 instructions of ``_screen_kernel``'s
+    machine code: its float64 frame coordinates keep ``_stroke_frames``' roundings (the same
+    strips). The kernel is compiled again, uncached, to be inspected."""
+    k = extract._screen_kernel
+    kernel = numba.njit(**{o: v for o, v in k.targetoptions.items() if o != "nopython"})(
+        k.py_func)
+    theta, d = np.zeros((1, 3)), np.ones((1, 4))
+    kernel(np.cos(theta), np.sin(theta), d, d, d, d, np.array([2.5]), 4.0, np.empty((1, 1, 3)))
+    asm = kernel.inspect_asm(kernel.signatures[0])
+    fused = re.findall(r"\bvfn?m(?:add|sub)\w*[sp]([sd])\b", asm)  # scalar or packed
+    assert "d" not in fused
+    if llvm.get_host_cpu_features().get("fma", False):
+        assert "s" in fused  # (the host has FMA: _exp_screen's are there)
 
 
 def test_classify_pixels_hand_worked():
