@@ -170,7 +170,7 @@ case "$STEP" in
     # compiling the same ones at once (programs compiling in >= 0.5 s are stored)
     [ "${STAGGER:-0}" = 1 ] && export CRAYON_JAX_COMPILE_CACHE_MIN_S=0.5
     # numba's reader kernels compiled (or loaded) once here, so that the shards' reader
-    # processes load them from its cache instead of each compiling them (~3-4 s of CPU each);
+    # processes load them from its cache instead of each compiling them (~3 s of CPU each);
     # the cache's state before (numba checks the source file's time stamp) goes in the logs
     ls -la --time-style=full-iso crayon_jax/prompts/extract.py crayon_jax/prompts/__pycache__ \
       > "$SDIR/logs/numba_cache.txt" 2>&1

@@ -132,20 +132,21 @@ class ExtractionReport:
 def single_thread_opencv() -> None:
     """Has OpenCV run its calls in the calling thread, for processes that read many prompts.
 
-    Its thread pool costs more than it gains on one 336 x 336 image: on a 2-core CPU a read
-    took 25.5 ms of CPU (20.7 ms wall) with the pool and 17.8 (17.8) without, with the same
-    outputs (BENCHMARKS.md, "OpenCV's thread pool"); on many cores the pool's threads cost
-    more. A process-wide OpenCV setting, so callers choose it (the eval's reader processes and
-    ``crayon-eval`` do); ``extract_prompt`` itself does not.
+    Its thread pool costs more than it gains on one 336 x 336 image: a read alone took 16.9
+    ms of CPU with the pool and 14.0 without on a 2-core CPU, 44.1 and 19.0 on a 16-core GPU
+    host, with the same outputs (``benchmarks/reader_cpu.py``; BENCHMARKS.md "1,020
+    trials/s"). A process-wide OpenCV setting, so callers choose it (the eval's reader
+    processes and ``crayon-eval`` do); ``extract_prompt`` itself does not.
     """
     cv2.setNumThreads(1)
 
 
 def warm_kernels() -> None:
     """Compiles this module's numba kernels for the argument types ``extract_prompt`` passes,
-    or loads them from numba's on-disk cache (``cache=True``): about 4 s of CPU to compile,
-    well under 1 s to load. Call it once before starting processes that read prompts, so that
-    they load the kernels instead of each compiling them at its first read."""
+    or loads them from numba's on-disk cache (``cache=True``): about 3 s of CPU to compile
+    on a 2-core CPU, 0.5 s to load. Call it once before starting processes that read
+    prompts, so that they load the kernels instead of each compiling them at its first
+    read."""
     classify_pixels(np.full((2, 2, 3), 128, np.uint8))
     z = np.zeros((1, 2))
     _screen(np.zeros((1, 1)), z, z, z, np.ones(1), np.zeros(1), 4.0)
