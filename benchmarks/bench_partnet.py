@@ -5,6 +5,7 @@ Usage:
   ... --hull-buckets 1,0 --variant-ids 7221   # also MJX's per-hull kernels (0) on 7221
   ... --budgets 2:2,0:0                       # pair budgets (link:parent hulls; 0:0 = all)
   ... --mjx-line-contacts                      # SimConfig.mjx_line_contacts on every variant
+  ... --finger-proxy capsule                   # capsule finger pads (2 contacts a pair, not 4)
 
 Per object (first movable joint, finger grasp, strict preset, surface-sampled GT trials):
 MJX compile time and trials/s at ``--batch``; native backend (``mujoco.rollout`` + contact
@@ -13,6 +14,9 @@ agreement of the two engines (same success, same reason, |dq| difference). ``--h
 lists ``SimConfig.hull_buckets`` variants and ``--budgets`` contact-pair budgets
 (``SimConfig.max_link_hulls:max_parent_hulls``): the first of each is the headline (and the one
 compared with native); the others are timed too (MJX only), on ``--variant-ids`` only.
+``--finger-proxy`` builds every scene, MJX and native, with that finger collision proxy
+(``HandParams.finger_proxy``; ``benchmarks/hand_proxy.py`` measures what it does to GT
+success).
 """
 
 from __future__ import annotations
@@ -28,12 +32,12 @@ import mujoco
 import numpy as np
 from _timing import compile_and_time
 
-from crayon_jax.sim import config, native, partnet, rollout, samplers
+from crayon_jax.sim import config, hand, native, partnet, rollout, samplers
 
 
 def bench_object(assets: str, oid: str, batch: int, native_n: int, repeats: int,
                  buckets: list[int], budgets: list[tuple[int, int]],
-                 line_contacts: bool = False) -> dict:
+                 line_contacts: bool = False, finger_proxy: str = "box") -> dict:
     """One object: MJX compile/throughput per variant, native throughput, agreement."""
     asset = partnet.load_asset(assets, oid)
     joint = asset.joints[0]["name"]
@@ -43,7 +47,8 @@ def bench_object(assets: str, oid: str, batch: int, native_n: int, repeats: int,
     variants = []
     for k, (nl, npar) in runs:
         proto = base.with_sim(hull_buckets=k, max_link_hulls=nl, max_parent_hulls=npar)
-        sc_v = partnet.object_scene(asset, joint, sim=proto.sim)
+        sc_v = partnet.object_scene(asset, joint, sim=proto.sim,
+                                    hand=hand.HandParams(finger_proxy=finger_proxy))
         if not variants:  # the headline: its scene's trials are the ones every variant runs
             sc, head_proto = sc_v, proto
             trials = samplers.batch(partnet.surface_trial, jax.random.PRNGKey(int(oid) % 9973),
@@ -70,6 +75,7 @@ def bench_object(assets: str, oid: str, batch: int, native_n: int, repeats: int,
         object=oid, category=asset.category, joint=joint, pairs=sc.n_pairs, batch=batch,
         hull_buckets=head["hull_buckets"], max_link_hulls=head["max_link_hulls"],
         max_parent_hulls=head["max_parent_hulls"], mjx_line_contacts=line_contacts,
+        finger_proxy=finger_proxy,
         compile_s=head["compile_s"], run_s=head["run_s"],
         mjx_trials_per_s=head["mjx_trials_per_s"], variants=variants,
         native_n=n, native_trials_per_s=n / native_s,
@@ -99,6 +105,8 @@ def main():
                    help="objects on which the other variants run too (default: all)")
     p.add_argument("--mjx-line-contacts", action="store_true",
                    help="SimConfig.mjx_line_contacts (mjx_patch.edge_as_points) on MJX")
+    p.add_argument("--finger-proxy", default="box", choices=("box", "capsule"),
+                   help="HandParams.finger_proxy of every scene (default: the hand's)")
     p.add_argument("--out", default="")
     a = p.parse_args()
     res = dict(device=config.device_name(),
@@ -115,7 +123,7 @@ def main():
             res["rows"].append(bench_object(a.assets, oid, a.batch, a.native_n, a.repeats,
                                             buckets if every else buckets[:1],
                                             budgets if every else budgets[:1],
-                                            a.mjx_line_contacts))
+                                            a.mjx_line_contacts, a.finger_proxy))
         except Exception as e:  # one bad object is reported, not fatal
             print(json.dumps(dict(object=oid, error=f"{type(e).__name__}: {e}")), flush=True)
         _summarize(res)

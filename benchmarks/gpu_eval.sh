@@ -15,7 +15,8 @@
 #        losses study's --lt DIR --lt-lo DIR --lt-lo-lp DIR) | tasks (crayon-jax eval-tasks,
 #        TASKS / TASK_SET / TASK_TIMEOUT) | render (render_split.py, both EGL vendors) |
 #        ab (a code or flag A/B: AB_BASE or AB_FLAGS_A/B, AB_IDS, AB_POLICY, AB_LEVELS) |
-#        startup (profile_startup.py cold / warm / PROFILE_ENV) | partnet | native |
+#        startup (profile_startup.py cold / warm / PROFILE_ENV) | partnet (PARTNET_SET adds
+#        bench_partnet.py flags, e.g. "--finger-proxy capsule") | native |
 #        train_small | adapt_small | eval_small
 # EGL_VENDOR=nvidia: every step's renders through the NVIDIA driver's EGL vendor file
 # VLA_DIR=DIR: the VLA that sweep, sweep_small, studies and native judge (default .stage/ckpt);
@@ -317,7 +318,7 @@ case "$STEP" in
   partnet)  # MJX vs native MuJoCo throughput per object (partnet_speedup_vs_mujoco)
     IDS=${IDS:?ids}
     (cd benchmarks && python3 bench_partnet.py --assets /tmp/assets/mjcf_assets --ids "$IDS" \
-      --batch "${BATCH:-16384}" --native-n 1024 --repeats 1 --out "$OUT/bench_partnet.json" 2>&1 \
+      --batch "${BATCH:-16384}" --native-n 1024 --repeats 1 ${PARTNET_SET:-} --out "$OUT/bench_partnet.json" 2>&1 \
       | grep -v -i "warp\|face_norm\|RuntimeWarning" | tee "$OUT/bench_partnet.log") ;;
   native)
     IDS=${IDS:?ids}
