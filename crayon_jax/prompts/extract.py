@@ -412,7 +412,7 @@ def _sigmoid_screen(x):
     """
     if x > _SATURATE:
         return np.float32(1.0)
-    if x < -_SATURATE:
+    if not x >= -_SATURATE:  # (a NaN too: _exp_screen's table index needs a number)
         return np.float32(0.0)
     return np.float32(1.0) / (np.float32(1.0) + _exp_screen(np.float32(-x)))
 

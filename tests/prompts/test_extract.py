@@ -4,6 +4,8 @@ objects (protocol and hand-drawn-style strokes)."""
 import math
 import os
 import re
+import subprocess
+import sys
 
 import jax.numpy as jnp
 import llvmlite.binding as llvm
@@ -52,14 +54,26 @@ def test_hand_worked_prompt_of_test_draw():
 
 def test_warm_kernels_compiles_what_a_read_uses():
     """After ``warm_kernels`` a level-(d) read adds no kernel specialisation: reader
-    processes started after it load everything from numba's cache, none compiles."""
-    extract.warm_kernels()
-    kernels = (extract._classify_kernel, extract._screen_kernel)
-    before = [list(k.signatures) for k in kernels]
-    pr = _prompt([120.3, 200.7], [-9.0, 8.0], [7.0, 9.5], [-2.0, -9.8])
-    e, rep = extract.extract_prompt(draw.draw_prompt(GRAY, pr, "d"))
-    assert rep.level == "d" and isinstance(e.contact_px, np.ndarray)
-    assert all(before) and [list(k.signatures) for k in kernels] == before
+    processes started after it load everything from numba's cache, none compiles. In a
+    fresh interpreter, so that no earlier test's reads have compiled them already."""
+    code = """
+import numpy as np
+from crayon_jax.prompts import draw, extract
+from crayon_jax.types import Prompt
+extract.warm_kernels()
+kernels = (extract._classify_kernel, extract._screen_kernel)
+before = [list(k.signatures) for k in kernels]
+pr = Prompt(contact_px=np.array([120.3, 200.7]), up_px=np.array([-9.0, 8.0]),
+            forward_px=np.array([7.0, 9.5]), move_px=np.array([-2.0, -9.8]),
+            valid=np.array([True] * 4))
+e, rep = extract.extract_prompt(draw.draw_prompt(np.full((336, 336, 3), 128, np.uint8), pr, "d"))
+assert rep.level == "d" and isinstance(e.contact_px, np.ndarray), rep
+assert all(before) and [list(k.signatures) for k in kernels] == before, before
+"""
+    env = dict(os.environ, JAX_PLATFORMS="cpu")
+    res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env,
+                         timeout=300)
+    assert res.returncode == 0, res.stderr[-2000:]
 
 
 @pytest.mark.parametrize("level", ["a", "b", "c", "d"])
