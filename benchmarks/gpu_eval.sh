@@ -175,7 +175,7 @@ case "$STEP" in
     # the cache's state before (numba checks the source file's time stamp) goes in the logs
     ls -la --time-style=full-iso crayon_jax/prompts/extract.py crayon_jax/prompts/__pycache__ \
       > "$SDIR/logs/numba_cache.txt" 2>&1
-    { time python3 -c "from crayon_jax.prompts import extract; extract.warm_kernels()"; } 2>> "$SDIR/logs/numba_cache.txt" || exit 1
+    { time python3 -c "from crayon_jax.prompts import extract; extract.warm_kernels()"; } 2>> "$SDIR/logs/numba_cache.txt" || { echo "gpu_eval.sh sweep: warming numba's reader kernels failed: see $SDIR/logs/numba_cache.txt" >&2; exit 1; }
     t_sweep=$SECONDS
     launch=$(date +%s)  # QUEUE=1: this launch's claim folder (a resumed sweep gets a new one)
     head -1 /proc/stat > "$SDIR/logs/cpu_stat_start.txt"  # the host's CPU use over the sweep
