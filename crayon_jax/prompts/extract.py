@@ -213,10 +213,24 @@ def classify_pixels(rgb: np.ndarray, tol: int = 24, unknown_saturation: int = 15
 def _classify_kernel(rgb, palette, tol, unknown_saturation, out):
     """``classify_pixels`` into ``out [H, W]`` int8: per pixel the Chebyshev-nearest palette
     colour (ties: the first), kept within ``tol``, else ``UNKNOWN`` from a channel spread of
-    ``unknown_saturation``, else ``BACKGROUND``."""
+    ``unknown_saturation``, else ``BACKGROUND``.
+
+    A pixel within ``tol`` of a palette colour ``p`` has a channel spread of at least
+    ``spread(p) - 2 tol`` (its largest channel is >= max(p) - tol, its smallest <= min(p) +
+    tol), so one whose spread is below every such bound and below ``unknown_saturation`` is
+    ``BACKGROUND`` without the palette loop (most pixels of a render: the same classes).
+    """
+    plain = unknown_saturation  # spreads below this are background
+    for e in range(palette.shape[0]):
+        lo = min(palette[e, 0], palette[e, 1], palette[e, 2])
+        plain = min(plain, max(palette[e, 0], palette[e, 1], palette[e, 2]) - lo - 2 * tol)
     for i in range(rgb.shape[0]):
         for j in range(rgb.shape[1]):
             r, g, b = np.int32(rgb[i, j, 0]), np.int32(rgb[i, j, 1]), np.int32(rgb[i, j, 2])
+            spread = max(r, g, b) - min(r, g, b)
+            if spread < plain:
+                out[i, j] = BACKGROUND
+                continue
             best, least = 0, 1 << 30
             for e in range(palette.shape[0]):
                 d = max(abs(r - palette[e, 0]), abs(g - palette[e, 1]), abs(b - palette[e, 2]))
@@ -224,7 +238,7 @@ def _classify_kernel(rgb, palette, tol, unknown_saturation, out):
                     best, least = e, d
             if least <= tol:
                 out[i, j] = best
-            elif max(r, g, b) - min(r, g, b) >= unknown_saturation:
+            elif spread >= unknown_saturation:
                 out[i, j] = UNKNOWN
             else:
                 out[i, j] = BACKGROUND

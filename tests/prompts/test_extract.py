@@ -343,6 +343,26 @@ def test_screen_kernel_fuses_only_exp_screen():
         assert "s" in fused  # (the host has FMA: _exp_screen's are there)
 
 
+@pytest.mark.parametrize("tol", [0, 24, 55, 80])
+def test_classify_pixels_is_the_plain_rule(tol):
+    """The kernel (which skips the palette for low-spread pixels) against the rule written
+    out in numpy: random colours, and colours at every spread near the skip bound
+    (``spread(green) - 2 tol``) and at palette colours +- tol."""
+    rng = np.random.default_rng(tol)
+    pal = np.array([constants.COLORS[e] for e in extract.ELEMENTS], np.int64)
+    near = np.concatenate([np.clip(pal[i] + rng.integers(-tol - 2, tol + 3, (500, 3)), 0, 255)
+                           for i in range(4)])
+    bound = 128 - 2 * tol
+    grey = rng.integers(0, 100, (2000, 1)) + np.zeros((1, 3), np.int64)
+    grey[:, 1] += np.clip(rng.integers(bound - 3, bound + 4, 2000), 0, 155)
+    px = np.concatenate([rng.integers(0, 256, (20000, 3)), near, grey]).astype(np.uint8)
+    d = np.abs(px[:, None, :].astype(np.int64) - pal[None]).max(-1)  # [N, 4]
+    spread = px.max(-1).astype(np.int64) - px.min(-1)
+    want = np.where(d.min(-1) <= tol, d.argmin(-1),
+                    np.where(spread >= 150, extract.UNKNOWN, extract.BACKGROUND))
+    np.testing.assert_array_equal(extract.classify_pixels(px[None], tol)[0], want)
+
+
 def test_classify_pixels_hand_worked():
     """Nearest crayon colour by Chebyshev distance within the tolerance (24), else unknown
     from a channel spread (max - min) of 150, else background."""
