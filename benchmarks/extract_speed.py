@@ -176,6 +176,12 @@ def build_corpus(path: Path, a) -> tuple[list[str], np.ndarray]:
     return labels, images
 
 
+def load_corpus(path: str | Path) -> tuple[list[str], np.ndarray]:
+    """A corpus written by ``build_corpus``: (labels, images ``[N, H, W, 3]``)."""
+    with np.load(path) as f:
+        return [str(s) for s in f["labels"]], f["images"]
+
+
 def outputs(extract_mod, img: np.ndarray) -> dict:
     """Everything ``extract_prompt`` returns for one image, as JSON-ready values."""
     try:
@@ -315,8 +321,7 @@ def main(argv=None) -> None:
 
     corpus = Path(a.corpus)
     if corpus.is_file():
-        with np.load(corpus) as f:
-            labels, images = [str(s) for s in f["labels"]], f["images"]
+        labels, images = load_corpus(corpus)
     else:
         labels, images = build_corpus(corpus, a)
     if a.limit:

@@ -47,31 +47,30 @@ def _reader(corpus: str, which: str, threads: str, repeats: int, ready, start, q
     """One process: warms up, puts a token on ``ready``, reads the images ``repeats`` times
     once ``start`` is set, then puts (wall s, CPU s, reads, OpenCV threads) on ``queue``."""
     import cv2
+    from extract_speed import _time_one, load_corpus
 
     from crayon_jax.prompts import extract
 
-    if threads != "default":
-        cv2.setNumThreads(int(threads))
-    with np.load(corpus) as f:
-        labels, images = [str(s) for s in f["labels"]], f["images"]
+    _set_threads(threads)
+    labels, images = load_corpus(corpus)
     images = images[_select(labels, which)]
     for img in images[:3]:  # warm-up: numba's cache, first calls
-        _read(extract, img)
+        _time_one(extract, img)
     ready.put(0)
     start.wait()
     t0, c0 = time.perf_counter(), time.process_time()
     for _ in range(repeats):
         for img in images:
-            _read(extract, img)
+            _time_one(extract, img)
     queue.put((time.perf_counter() - t0, time.process_time() - c0, repeats * len(images),
                cv2.getNumThreads()))
 
 
-def _read(extract, img) -> None:
-    try:
-        extract.extract_prompt(img)
-    except extract.PromptExtractionError:
-        pass
+def _set_threads(threads: str) -> None:
+    """OpenCV's threads: ``default`` (its own: one a core) or a number."""
+    import cv2
+
+    cv2.setNumThreads(-1 if threads == "default" else int(threads))  # (< 0: the default)
 
 
 def run_setting(corpus: str, which: str, threads: str, procs: int, repeats: int) -> dict:
@@ -119,20 +118,16 @@ def main(argv=None) -> None:
     result = dict(corpus=a.corpus, select=a.select, cpu=platform.processor() or
                   platform.machine(), cores=os.cpu_count(), runs=[], checks={})
     if a.ref:
-        import cv2
         import extract_speed
 
         from crayon_jax.prompts import extract
 
         ref = json.loads(Path(a.ref).read_text())
-        with np.load(a.corpus) as f:
-            labels, images = [str(s) for s in f["labels"]], f["images"]
+        labels, images = extract_speed.load_corpus(a.corpus)
         for t in threads:
-            if t != "default":
-                cv2.setNumThreads(int(t))
+            _set_threads(t)
             print(f"check, OpenCV threads {t}:", end=" ", flush=True)
             result["checks"][t] = extract_speed.check(ref, labels, images, extract, 1e-6)
-        cv2.setNumThreads(-1)  # back to OpenCV's default
     for n in (int(x) for x in a.procs.split(",")):
         for t in threads:
             r = run_setting(a.corpus, a.select, t, n, a.repeats)

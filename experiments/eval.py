@@ -328,7 +328,7 @@ def main(argv=None) -> None:
                                          stepwise=a.decoder == "stepwise",
                                          read_ahead=not a.no_read_ahead)
     if "geometric" in specs:  # its workers import while we set up
-        extract.single_thread_opencv()  # (for reads in this process: --extract-workers 0)
+        extract.single_thread_opencv()  # this process's reads (--extract-workers 0) too
         pol.start_extract_pool(a.extract_workers)
     t0 = time.perf_counter()
     try:
